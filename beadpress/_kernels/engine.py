@@ -1,0 +1,357 @@
+"""The step kernel: fused force/energy/virial pass, Cundall-damped leapfrog, PeriTriaxController.
+
+Everything runs many steps per call; the Python run loop (``beadpress.simulate``) only rebuilds pair
+lists, samples and writes files between calls.  Work is split over ``T`` thread chunks (``prange``): the pair
+pass accumulates forces into per-thread buffers ``fbuf[t]`` (no races), which the bead pass then sums.
+
+Units: SI.  Arrays: s (K, 3) scaled positions; u (K, 3) fluctuating velocities [m/s]; L (3,) cell [m].
+"""
+
+import math
+import types
+
+import numpy as np
+from numba import njit, prange
+
+from beadpress.contact import hertz as contact_law
+
+# status codes returned by run_chunk
+CHUNK_DONE = 0
+CONVERGED = 1
+REBUILD = 2
+FAIL_NAN = 3
+FAIL_OVERLAP = 4
+FAIL_CELL = 5
+
+# layout of the per-thread scalar accumulator acc[t, :]
+A_ENERGY = 0
+A_NCONT = 1
+A_SUMFC = 2
+A_MAXOV = 3
+A_VIR = 4  # 6 entries: xx yy zz yz xz xy
+A_STIFF = 10  # 3 entries
+A_SUMFI = 13
+A_KIN = 14
+A_DISP = 15
+A_BAD = 16
+NACC = 17
+
+# controller parameter vector cpar
+P_GOAL = 0  # 3
+P_MASK = 3  # 3 (1.0 = stress-controlled axis, 0.0 = strain-controlled)
+P_MAXRATE = 6  # 3
+P_RELTOL = 9
+P_ABSTOL = 10
+P_MAXUNB = 11
+P_GROWDAMP = 12
+P_GLOBUPD = 13
+NCPAR = 14
+
+# controller memory cstate
+C_STRESS = 0  # 3: stress as YADE keeps it (recomputed every global_update steps, predicted between)
+C_STIFF = 3  # 3: mean contact stiffness per axis
+C_PREV = 6  # 3: previous strain rates (prevGrow)
+C_STRAIN = 9  # 3
+C_UNB = 12  # current unbalanced force (NaN until first computed, as YADE's currUnbalanced)
+C_RATE = 13  # 3: strain rates (velGrad diagonal) now in force
+NCSTATE = 16
+
+
+def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc):
+    """Forces into fbuf[t] (zeroed here), energy/virial/stiffness sums into acc[t] for T = fbuf.shape[0].
+
+    Pair d = (s_j + n - s_i) * L, r = |d|, delta = 2R - r; for delta > 0 the law gives F, U, kn and
+    j receives +F d/r, i receives -F d/r.  Virial W = -sum F/r d (x) d, so that the Love-Weber stress
+    sigma = W / V is negative in compression (YADE's convention, Shop::getStress).
+    """
+    T = fbuf.shape[0]
+    P = pi.shape[0]
+    K = s.shape[0]
+    twoR = 2.0 * R
+    for t in prange(T):
+        fb = fbuf[t]
+        for i in range(K):
+            fb[i, 0] = 0.0
+            fb[i, 1] = 0.0
+            fb[i, 2] = 0.0
+        a = acc[t]
+        for q in range(NACC):
+            a[q] = 0.0
+        p0 = (P * t) // T
+        p1 = (P * (t + 1)) // T
+        for p in range(p0, p1):
+            i = pi[p]
+            j = pj[p]
+            d0 = (s[j, 0] + ps[p, 0] - s[i, 0]) * L[0]
+            d1 = (s[j, 1] + ps[p, 1] - s[i, 1]) * L[1]
+            d2 = (s[j, 2] + ps[p, 2] - s[i, 2]) * L[2]
+            r2 = d0 * d0 + d1 * d1 + d2 * d2
+            if r2 >= twoR * twoR:
+                continue
+            r = math.sqrt(r2)
+            delta = twoR - r
+            f, e, kn = contact_law(delta, k)
+            ks = kso * math.sqrt(delta)
+            fr = f / r
+            f0 = fr * d0
+            f1 = fr * d1
+            f2 = fr * d2
+            fb[j, 0] += f0
+            fb[j, 1] += f1
+            fb[j, 2] += f2
+            fb[i, 0] -= f0
+            fb[i, 1] -= f1
+            fb[i, 2] -= f2
+            a[A_ENERGY] += e
+            a[A_NCONT] += 1.0
+            a[A_SUMFC] += f
+            if delta > a[A_MAXOV]:
+                a[A_MAXOV] = delta
+            a[A_VIR + 0] -= f0 * d0
+            a[A_VIR + 1] -= f1 * d1
+            a[A_VIR + 2] -= f2 * d2
+            a[A_VIR + 3] -= f1 * d2
+            a[A_VIR + 4] -= f0 * d2
+            a[A_VIR + 5] -= f0 * d1
+            # YADE PeriTriaxController stiffness: |n_i| kn + (1 - |n_i|) ks per contact
+            n0 = abs(d0) / r
+            n1 = abs(d1) / r
+            n2 = abs(d2) / r
+            a[A_STIFF + 0] += n0 * kn + (1.0 - n0) * ks
+            a[A_STIFF + 1] += n1 * kn + (1.0 - n1) * ks
+            a[A_STIFF + 2] += n2 * kn + (1.0 - n2) * ks
+
+
+@njit(cache=True)
+def reduce_acc(acc, out):
+    """Sum the per-thread accumulators acc (T, NACC) into out (NACC,) (max for the max-type entries)."""
+    for q in range(NACC):
+        out[q] = 0.0
+    for t in range(acc.shape[0]):
+        for q in range(NACC):
+            if q == A_MAXOV or q == A_DISP:
+                out[q] = max(out[q], acc[t, q])
+            else:
+                out[q] += acc[t, q]
+
+
+def sum_forces_py(fbuf, f, acc):
+    """f = sum_t fbuf[t]; acc[t, A_SUMFI] = sum |f_i| over the beads of chunk t."""
+    T = fbuf.shape[0]
+    K = f.shape[0]
+    for t in prange(T):
+        b0 = (K * t) // T
+        b1 = (K * (t + 1)) // T
+        sfi = 0.0
+        for i in range(b0, b1):
+            x = 0.0
+            y = 0.0
+            z = 0.0
+            for q in range(T):
+                x += fbuf[q, i, 0]
+                y += fbuf[q, i, 1]
+                z += fbuf[q, i, 2]
+            f[i, 0] = x
+            f[i, 1] = y
+            f[i, 2] = z
+            sfi += math.sqrt(x * x + y * y + z * z)
+        acc[t, A_SUMFI] = sfi
+
+
+def kick_drift_py(s, u, f, sb, L, Ln, inv_m, dt, damping, mass, acc):
+    """Damped leapfrog for one step.
+
+    Cundall local damping exactly as YADE's ``NewtonIntegrator::cundallDamp2nd``, per component:
+        a_i <- a_i * (1 - lambda * sign(a_i * (u_i + dt/2 * a_i))),  sign(0) = 0,
+    with u the fluctuating velocity; then u <- u + dt a and s <- s + dt u / L_new, so the beads move with
+    the cell homothetically (affine part) plus their own displacement.
+    Per thread: kinetic energy 1/2 m |u|^2, max |(s - sb) * L_new| (displacement since the pair list was
+    built) and a NaN flag.
+    """
+    T = acc.shape[0]
+    K = s.shape[0]
+    for t in prange(T):
+        b0 = (K * t) // T
+        b1 = (K * (t + 1)) // T
+        kin = 0.0
+        dmax2 = 0.0
+        bad = 0.0
+        for i in range(b0, b1):
+            u2 = 0.0
+            dd = 0.0
+            for c in range(3):
+                a = f[i, c] * inv_m
+                x = a * (u[i, c] + 0.5 * dt * a)
+                if x > 0.0:
+                    a *= 1.0 - damping
+                elif x < 0.0:
+                    a *= 1.0 + damping
+                v = u[i, c] + dt * a
+                u[i, c] = v
+                s[i, c] += dt * v / Ln[c]
+                u2 += v * v
+                e = (s[i, c] - sb[i, c]) * Ln[c]
+                dd += e * e
+            if not (u2 < 1e300):  # NaN or inf
+                bad = 1.0
+            kin += u2
+            if dd > dmax2:
+                dmax2 = dd
+        acc[t, A_KIN] = 0.5 * mass * kin
+        acc[t, A_DISP] = math.sqrt(dmax2)
+        acc[t, A_BAD] = bad
+
+
+@njit(cache=True)
+def controller_update(step, L, Lref, tot, cpar, cst, dt, K):
+    """One call of YADE's ``PeriTriaxController::action`` (pkg/dem/PeriIsoCompressor.cpp), diagonal cell.
+
+    Followed line by line: every ``global_update`` steps (or while a stiffness is <= 0) the stress is the
+    Love-Weber tensor and the stiffness the mean over contacts of |n_i| kn + (1-|n_i|) ks; otherwise both
+    are YADE's predictions.  Stress-controlled axis:  rate = (goal - stress) * A_i / (stiff_i * dt);
+    strain-controlled: rate = (exp(goal - strain) - 1) / dt;  then rate <- (1-grow_damping) rate +
+    0.8 prev_rate, capped at +-max_rate; predicted stress += (rate dt / L_i) * stiff_i / A_i.  Convergence:
+    every stress-controlled axis within rel_tol (and abs_tol) of its goal and the unbalanced force
+    (mean |net force| / mean |contact force|) below max_unbalanced.
+    Deliberate difference: YADE clamps shrinking at 2.1 x the bead span (a collider limit beadpress does
+    not have); beadpress does not.
+    Writes the new strain rates into cst[C_RATE:C_RATE+3]; returns True when converged.
+    """
+    area0 = L[1] * L[2]
+    area1 = L[0] * L[2]
+    area2 = L[0] * L[1]
+    V = L[0] * L[1] * L[2]
+    gu = int(cpar[P_GLOBUPD])
+    do_update = (step % gu) == 0
+    ncont = tot[A_NCONT]
+    if do_update or min(cst[C_STIFF], min(cst[C_STIFF + 1], cst[C_STIFF + 2])) <= 0.0:
+        for a in range(3):
+            cst[C_STRAIN + a] = math.log(L[a] / Lref[a])
+            cst[C_STRESS + a] = tot[A_VIR + a] / V
+            cst[C_STIFF + a] = tot[A_STIFF + a] / ncont if ncont > 0 else 0.0
+    allok = True
+    for a in range(3):
+        area = area0 if a == 0 else (area1 if a == 1 else area2)
+        goal = cpar[P_GOAL + a]
+        if cpar[P_MASK + a] != 0.0:
+            st = cst[C_STIFF + a]
+            rate = (goal - cst[C_STRESS + a]) * area / (st if st > 0.0 else 1.0) / dt
+        else:
+            rate = (math.exp(goal - cst[C_STRAIN + a]) - 1.0) / dt
+        rate = (1.0 - cpar[P_GROWDAMP]) * rate + 0.8 * cst[C_PREV + a]
+        mr = cpar[P_MAXRATE + a]
+        if abs(rate) > mr:
+            rate = mr if rate > 0 else -mr
+        cst[C_STRAIN + a] += rate * dt
+        if cpar[P_MASK + a] != 0.0:
+            cur = cst[C_STRESS + a]
+            if (goal != 0.0 and abs((cur - goal) / goal) > cpar[P_RELTOL]) or abs(cur - goal) > cpar[P_ABSTOL]:
+                allok = False
+        else:
+            cur = cst[C_STRAIN + a]
+            if (goal != 0.0 and abs((cur - goal) / goal) > 1e-6) or abs(cur - goal) > 1e-6:
+                allok = False
+        cst[C_RATE + a] = rate
+    for a in range(3):
+        area = area0 if a == 0 else (area1 if a == 1 else area2)
+        if cst[C_STIFF + a] > 0.0:
+            cst[C_STRESS + a] += (cst[C_RATE + a] * dt / L[a]) * (cst[C_STIFF + a] / area)
+        cst[C_PREV + a] = cst[C_RATE + a]
+    converged = False
+    if allok:
+        if do_update or cst[C_UNB] < 0.0:
+            cst[C_UNB] = unbalanced(tot, K)
+        if cst[C_UNB] < cpar[P_MAXUNB]:
+            converged = True
+    # As in YADE, currUnbalanced starts as NaN and is recomputed only on refresh steps with allOk (the
+    # "< 0" branch never fires after that), so a non-refresh step may use a stale value.
+    return converged
+
+
+@njit(cache=True)
+def unbalanced(tot, K):
+    """YADE's Shop::unbalancedForce(useMaxForce=False): mean |net force| / mean |contact force|."""
+    if tot[A_NCONT] <= 0.0 or tot[A_SUMFC] <= 0.0:
+        return np.inf
+    return (tot[A_SUMFI] / K) / (tot[A_SUMFC] / tot[A_NCONT])
+
+
+def run_chunk_py(s, u, f, fbuf, acc, tot, sb, pi, pj, ps, L, Lref, Lb, rlist, R, k, kso, mass, dt, damping,
+              cpar, cst, step0, nsteps, max_overlap, min_cell):
+    """Advance up to ``nsteps`` steps from step number ``step0``.
+
+    Returns ``(status, steps_done)``.  A step is: forces at (s, L); controller sets strain rates; damped
+    leapfrog; cell L <- L (1 + dt rate) (YADE's Cell::integrateAndUpdate, which YADE runs at the start of
+    the next step).  Stops early on CONVERGED (right after the controller's check, leaving the beads where
+    convergence was verified; the step counts as done, as YADE counts the doneHook's step), REBUILD (the pair list may miss a contact next step: lambda rlist - 2 max|disp| <= 2R with
+    lambda = min(L / Lb)), FAIL_NAN, FAIL_OVERLAP (delta > max_overlap) or FAIL_CELL (an edge below
+    ``min_cell``).  ``tot`` holds the accumulators of the last completed force pass.
+    """
+    K = s.shape[0]
+    inv_m = 1.0 / mass
+    Ln = np.empty(3)
+    twoR = 2.0 * R
+    for n in range(nsteps):
+        step = step0 + n
+        force_pass(s, L, pi, pj, ps, R, k, kso, fbuf, acc)
+        sum_forces(fbuf, f, acc)
+        reduce_acc(acc, tot)
+        if not (tot[A_ENERGY] < 1e300):
+            return FAIL_NAN, n
+        if tot[A_MAXOV] > max_overlap:
+            return FAIL_OVERLAP, n
+        conv = controller_update(step, L, Lref, tot, cpar, cst, dt, K)
+        if conv:
+            # Stop at the state where convergence was verified (its force pass is the one YADE reports;
+            # YADE's doneHook lets Newton move the beads once more, which changes nothing it records).
+            return CONVERGED, n + 1
+        for a in range(3):
+            Ln[a] = L[a] * (1.0 + dt * cst[C_RATE + a])
+        kick_drift(s, u, f, sb, L, Ln, inv_m, dt, damping, mass, acc)
+        bad = 0.0
+        dmax = 0.0
+        for t in range(acc.shape[0]):
+            bad = max(bad, acc[t, A_BAD])
+            dmax = max(dmax, acc[t, A_DISP])
+        tot[A_KIN] = 0.0
+        for t in range(acc.shape[0]):
+            tot[A_KIN] += acc[t, A_KIN]
+        tot[A_DISP] = dmax
+        lam = 1e300
+        for a in range(3):
+            L[a] = Ln[a]
+            lam = min(lam, L[a] / Lb[a])
+        if bad != 0.0:
+            return FAIL_NAN, n + 1
+        if min(L[0], min(L[1], L[2])) < min_cell:
+            return FAIL_CELL, n + 1
+        if lam * rlist - 2.0 * dmax <= twoR:
+            return REBUILD, n + 1
+    return CHUNK_DONE, nsteps
+
+
+def _compile(parallel: bool) -> dict:
+    """Compile the templates ``*_py`` into serial or parallel (prange) variants.
+
+    Each variant is a clone of the template with its own name (so numba's on-disk cache keeps both) and its
+    own globals, in which the names ``force_pass``, ``sum_forces``, ``kick_drift`` resolve to the same
+    variant.  Serial variants avoid the fixed cost of launching parallel regions (~100 us per step), which
+    dominates below a few thousand beads.
+    """
+    ns = dict(globals())
+    suffix = "_parallel" if parallel else "_serial"
+    out = {}
+    for name in ("force_pass", "sum_forces", "kick_drift", "run_chunk"):
+        tpl = globals()[name + "_py"]
+        clone = types.FunctionType(tpl.__code__, ns, name + suffix, tpl.__defaults__)
+        clone.__qualname__ = name + suffix
+        clone.__doc__ = tpl.__doc__
+        clone.__module__ = tpl.__module__
+        out[name] = ns[name] = njit(cache=True, parallel=parallel and name != "run_chunk")(clone)
+    return out
+
+
+SERIAL = _compile(False)
+PARALLEL = _compile(True)
+force_pass = SERIAL["force_pass"]
+sum_forces = SERIAL["sum_forces"]

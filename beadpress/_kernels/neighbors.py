@@ -1,0 +1,172 @@
+"""Verlet pair list in scaled coordinates, valid for any cell size (no minimum-image assumption).
+
+A pair entry is (i, j, n): bead j seen through the periodic image shifted by the integer vector n, with
+branch vector d = (s_j + n - s_i) * L.  For i == j only n in one half-space is kept (a bead's contact with
+its own image at +n is the same contact as the one at -n).  Cells at least three list radii wide on every
+axis use a cell list (O(K)); smaller cells use all pairs and every image within reach (O(K^2), only ever
+used for cells of a few hundred beads).
+"""
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def _half_space(n0, n1, n2):
+    # lexicographic n > 0: keeps one of each (n, -n) for self-image pairs
+    if n0 != 0:
+        return n0 > 0
+    if n1 != 0:
+        return n1 > 0
+    return n2 > 0
+
+
+@njit(cache=True)
+def _brute(s, L, rlist, fill, pi, pj, ps):
+    K = s.shape[0]
+    r2 = rlist * rlist
+    m0 = int(math.ceil(rlist / L[0])) + 1
+    m1 = int(math.ceil(rlist / L[1])) + 1
+    m2 = int(math.ceil(rlist / L[2])) + 1
+    c = 0
+    for i in range(K):
+        for j in range(i, K):
+            b0 = s[j, 0] - s[i, 0]
+            b1 = s[j, 1] - s[i, 1]
+            b2 = s[j, 2] - s[i, 2]
+            for n0 in range(-m0, m0 + 1):
+                d0 = (b0 + n0) * L[0]
+                if abs(d0) >= rlist:
+                    continue
+                for n1 in range(-m1, m1 + 1):
+                    d1 = (b1 + n1) * L[1]
+                    if abs(d1) >= rlist:
+                        continue
+                    for n2 in range(-m2, m2 + 1):
+                        d2 = (b2 + n2) * L[2]
+                        if d0 * d0 + d1 * d1 + d2 * d2 >= r2:
+                            continue
+                        if i == j and not _half_space(n0, n1, n2):
+                            continue
+                        if fill:
+                            pi[c] = i
+                            pj[c] = j
+                            ps[c, 0] = n0
+                            ps[c, 1] = n1
+                            ps[c, 2] = n2
+                        c += 1
+    return c
+
+
+@njit(cache=True)
+def _binned(s, L, rlist, nb, fill, pi, pj, ps, start, order):
+    K = s.shape[0]
+    r2 = rlist * rlist
+    c = 0
+    for i in range(K):
+        bi0 = min(int(s[i, 0] * nb[0]), nb[0] - 1)
+        bi1 = min(int(s[i, 1] * nb[1]), nb[1] - 1)
+        bi2 = min(int(s[i, 2] * nb[2]), nb[2] - 1)
+        for o0 in range(-1, 2):
+            c0 = bi0 + o0
+            n0 = 0
+            if c0 < 0:
+                c0 += nb[0]
+                n0 = -1
+            elif c0 >= nb[0]:
+                c0 -= nb[0]
+                n0 = 1
+            for o1 in range(-1, 2):
+                c1 = bi1 + o1
+                n1 = 0
+                if c1 < 0:
+                    c1 += nb[1]
+                    n1 = -1
+                elif c1 >= nb[1]:
+                    c1 -= nb[1]
+                    n1 = 1
+                for o2 in range(-1, 2):
+                    c2 = bi2 + o2
+                    n2 = 0
+                    if c2 < 0:
+                        c2 += nb[2]
+                        n2 = -1
+                    elif c2 >= nb[2]:
+                        c2 -= nb[2]
+                        n2 = 1
+                    b = (c0 * nb[1] + c1) * nb[2] + c2
+                    for q in range(start[b], start[b + 1]):
+                        j = order[q]
+                        if j <= i:
+                            continue
+                        d0 = (s[j, 0] + n0 - s[i, 0]) * L[0]
+                        d1 = (s[j, 1] + n1 - s[i, 1]) * L[1]
+                        d2 = (s[j, 2] + n2 - s[i, 2]) * L[2]
+                        if d0 * d0 + d1 * d1 + d2 * d2 < r2:
+                            if fill:
+                                pi[c] = i
+                                pj[c] = j
+                                ps[c, 0] = n0
+                                ps[c, 1] = n1
+                                ps[c, 2] = n2
+                            c += 1
+    return c
+
+
+@njit(cache=True)
+def build_pairs(s, L, rlist):
+    """All (i, j, n) with |(s_j + n - s_i) * L| < rlist.  ``s`` (K, 3) must lie in [0, 1).
+
+    Returns ``(pi int32 (P,), pj int32 (P,), shift float64 (P, 3))``, sorted by i.
+    """
+    K = s.shape[0]
+    nb = np.empty(3, np.int64)
+    for a in range(3):
+        nb[a] = int(L[a] / rlist)
+    pi0 = np.empty(0, np.int32)
+    ps0 = np.empty((0, 3), np.float64)
+    if nb.min() < 3:
+        n = _brute(s, L, rlist, False, pi0, pi0, ps0)
+        pi = np.empty(n, np.int32)
+        pj = np.empty(n, np.int32)
+        ps = np.empty((n, 3), np.float64)
+        _brute(s, L, rlist, True, pi, pj, ps)
+        return pi, pj, ps
+    nbin = nb[0] * nb[1] * nb[2]
+    binof = np.empty(K, np.int64)
+    count = np.zeros(nbin + 1, np.int64)
+    for i in range(K):
+        b0 = min(int(s[i, 0] * nb[0]), nb[0] - 1)
+        b1 = min(int(s[i, 1] * nb[1]), nb[1] - 1)
+        b2 = min(int(s[i, 2] * nb[2]), nb[2] - 1)
+        b = (b0 * nb[1] + b1) * nb[2] + b2
+        binof[i] = b
+        count[b + 1] += 1
+    start = np.cumsum(count)
+    fillp = start[:-1].copy()
+    order = np.empty(K, np.int64)
+    for i in range(K):
+        b = binof[i]
+        order[fillp[b]] = i
+        fillp[b] += 1
+    n = _binned(s, L, rlist, nb, False, pi0, pi0, ps0, start, order)
+    pi = np.empty(n, np.int32)
+    pj = np.empty(n, np.int32)
+    ps = np.empty((n, 3), np.float64)
+    _binned(s, L, rlist, nb, True, pi, pj, ps, start, order)
+    return pi, pj, ps
+
+
+@njit(cache=True)
+def spatial_order(s, nb):
+    """Permutation of beads sorted by bin of an nb^3 grid (cache locality after a sort), shape (K,)."""
+    K = s.shape[0]
+    key = np.empty(K, np.int64)
+    for i in range(K):
+        b0 = min(int(s[i, 0] * nb), nb - 1)
+        b1 = min(int(s[i, 1] * nb), nb - 1)
+        b2 = min(int(s[i, 2] * nb), nb - 1)
+        key[i] = (b0 * nb + b1) * nb + b2
+    return np.argsort(key, kind="mergesort")

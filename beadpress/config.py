@@ -1,0 +1,223 @@
+"""Run configuration: TOML sections [packing], [material], [loading], [output], [engine].
+
+Every key has a default (the study's defaults); validation names the key, the value and what is allowed
+(:class:`ConfigError`).  ``Config.from_toml`` / ``Config.from_dict`` / ``Config.with_overrides`` build a
+validated config; ``Config.to_dict`` gives the fully resolved one written as ``config.toml``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from beadpress.integrator import MAX_DT_FACTOR
+from beadpress.lattice import LATTICES
+
+
+class ConfigError(ValueError):
+    """Bad input: the message names the key, the value and what is allowed."""
+
+
+@dataclass(frozen=True)
+class Packing:
+    lattice: str = "bcc"
+    cells: tuple = (4, 4, 4)
+    perturbation: float = 1e-6
+    seed: int = 0
+    ci16_x: float = 0.05
+
+
+@dataclass(frozen=True)
+class Material:
+    radius: float = 0.01
+    young: float = 1e9
+    poisson: float = 0.3
+    density: float = 2600.0
+
+
+@dataclass(frozen=True)
+class Loading:
+    sigma0: float = 1e6
+    dsigma: float = 0.0
+    max_strain_rate: float = 0.1
+    max_unbalanced: float = 1e-3
+    rel_stress_tol: float = 1e-3
+    abs_stress_tol: float = 1e3
+    damping: float = 0.9
+    dt_factor: float = 0.5
+    global_update: int = 5
+    grow_damping: float = 0.25
+    max_steps: int = 2_000_000
+    allow_high_stress: bool = False
+
+
+@dataclass(frozen=True)
+class Output:
+    sample_every: int = 100
+    frame_every: int = 0
+    checkpoint_every: int = 100_000
+
+
+@dataclass(frozen=True)
+class Engine:
+    skin: float = 0.15
+    threads: int = 0
+
+
+SECTIONS = {"packing": Packing, "material": Material, "loading": Loading, "output": Output, "engine": Engine}
+
+# (kind, check, allowed-text) per key; kind in float, int, bool, str, cells
+_POS = (lambda v: v > 0, "a number > 0")
+_RULES = {
+    ("packing", "lattice"): ("str", lambda v: v in LATTICES, "one of " + ", ".join(LATTICES)),
+    ("packing", "cells"): ("cells", None, "an integer >= 1 or a list of three integers >= 1"),
+    ("packing", "perturbation"): ("float", lambda v: 0 <= v < 0.5, "a number in [0, 0.5) (units of R)"),
+    ("packing", "seed"): ("int", lambda v: v >= 0, "an integer >= 0"),
+    ("packing", "ci16_x"): ("float", lambda v: 0 <= v < 0.125, "a number in [0, 0.125)"),
+    ("material", "radius"): ("float",) + _POS,
+    ("material", "young"): ("float",) + _POS,
+    ("material", "poisson"): ("float", lambda v: -1 < v < 0.5, "a number in (-1, 0.5)"),
+    ("material", "density"): ("float",) + _POS,
+    ("loading", "sigma0"): ("float",) + _POS,
+    ("loading", "dsigma"): ("float", lambda v: -10 < v < 1, "a number in (-10, 1) (dsigma >= 1 would be tension)"),
+    ("loading", "max_strain_rate"): ("float",) + _POS,
+    ("loading", "max_unbalanced"): ("float",) + _POS,
+    ("loading", "rel_stress_tol"): ("float",) + _POS,
+    ("loading", "abs_stress_tol"): ("float",) + _POS,
+    ("loading", "damping"): ("float", lambda v: 0 <= v < 1, "a number in [0, 1)"),
+    ("loading", "dt_factor"): ("float", lambda v: 0 < v <= MAX_DT_FACTOR,
+                               f"a number in (0, {MAX_DT_FACTOR:g}] (larger time steps are unstable)"),
+    ("loading", "global_update"): ("int", lambda v: v >= 1, "an integer >= 1"),
+    ("loading", "grow_damping"): ("float", lambda v: 0 <= v <= 1, "a number in [0, 1]"),
+    ("loading", "max_steps"): ("int", lambda v: v >= 1, "an integer >= 1"),
+    ("loading", "allow_high_stress"): ("bool", None, "true or false"),
+    ("output", "sample_every"): ("int", lambda v: v >= 1, "an integer >= 1"),
+    ("output", "frame_every"): ("int", lambda v: v >= 0, "an integer >= 0 (0: final frame only)"),
+    ("output", "checkpoint_every"): ("int", lambda v: v >= 0, "an integer >= 0 (0: never)"),
+    ("engine", "skin"): ("float", lambda v: 0 < v <= 2, "a number in (0, 2] (units of R)"),
+    ("engine", "threads"): ("int", lambda v: v >= 0, "an integer >= 0 (0: all cores)"),
+}
+
+
+def _coerce(section: str, key: str, value):
+    kind, check, allowed = _RULES[(section, key)]
+    name = f"{section}.{key}"
+    bad = ConfigError(f"{name} = {value!r}: must be {allowed}")
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise bad
+        return value
+    if kind == "str":
+        if not isinstance(value, str) or not check(value.lower()):
+            raise bad
+        return value.lower()
+    if kind == "cells":
+        if isinstance(value, bool):
+            raise bad
+        if isinstance(value, int):
+            value = [value] * 3
+        if not isinstance(value, (list, tuple)) or len(value) != 3 or not all(
+                isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in value):
+            raise bad
+        return tuple(int(v) for v in value)
+    if kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int) or not check(value):
+            raise bad
+        return int(value)
+    # float
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise bad
+    value = float(value)
+    if not math.isfinite(value) or not check(value):
+        raise bad
+    return value
+
+
+def _suggest(word: str, options) -> str:
+    m = difflib.get_close_matches(word, list(options), n=1)
+    return f" (did you mean {m[0]!r}?)" if m else ""
+
+
+@dataclass(frozen=True)
+class Config:
+    packing: Packing = field(default_factory=Packing)
+    material: Material = field(default_factory=Material)
+    loading: Loading = field(default_factory=Loading)
+    output: Output = field(default_factory=Output)
+    engine: Engine = field(default_factory=Engine)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "Config":
+        if not isinstance(data, dict):
+            raise ConfigError(f"config must be a table of sections, got {type(data).__name__}")
+        parts = {}
+        for sec, body in data.items():
+            if sec not in SECTIONS:
+                raise ConfigError(f"unknown section [{sec}]{_suggest(sec, SECTIONS)}; "
+                                  f"allowed: {', '.join(SECTIONS)}")
+            if not isinstance(body, dict):
+                raise ConfigError(f"[{sec}] must be a table of keys, got {body!r}")
+            keys = {f.name for f in dataclasses.fields(SECTIONS[sec])}
+            vals = {}
+            for key, value in body.items():
+                if key not in keys:
+                    raise ConfigError(f"unknown key {sec}.{key}{_suggest(key, keys)}; "
+                                      f"allowed in [{sec}]: {', '.join(sorted(keys))}")
+                vals[key] = _coerce(sec, key, value)
+            parts[sec] = SECTIONS[sec](**vals)
+        cfg = cls(**parts)
+        cfg._check_combined()
+        return cfg
+
+    @classmethod
+    def from_toml(cls, path) -> "Config":
+        p = Path(path)
+        try:
+            text = p.read_text()
+        except FileNotFoundError:
+            raise ConfigError(f"config file {str(p)!r} does not exist") from None
+        except (OSError, UnicodeDecodeError) as e:
+            raise ConfigError(f"config file {str(p)!r} cannot be read: {e}") from None
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"config file {str(p)!r} is not valid TOML: {e}") from None
+        return cls.from_dict(data)
+
+    def to_dict(self) -> dict:
+        out = {}
+        for sec in SECTIONS:
+            d = dataclasses.asdict(getattr(self, sec))
+            out[sec] = {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
+        return out
+
+    def with_overrides(self, assignments) -> "Config":
+        """Apply ``section.key=value`` strings (value parsed as TOML, else taken as a string)."""
+        data = self.to_dict()
+        for a in assignments:
+            if "=" not in a:
+                raise ConfigError(f"--set {a!r}: expected section.key=value")
+            lhs, rhs = a.split("=", 1)
+            if lhs.count(".") != 1:
+                raise ConfigError(f"--set {a!r}: expected section.key=value with one dot in the key")
+            sec, key = lhs.strip().split(".")
+            try:
+                value = tomllib.loads(f"v = {rhs.strip()}")["v"]
+            except tomllib.TOMLDecodeError:
+                value = rhs.strip()
+            data.setdefault(sec, {})[key] = value
+        return Config.from_dict(data)
+
+    def _check_combined(self) -> None:
+        ld, m = self.loading, self.material
+        if ld.sigma0 > 1e-2 * m.young and not ld.allow_high_stress:
+            raise ConfigError(f"loading.sigma0 = {ld.sigma0:g}: must be <= 1e-2 * material.young = "
+                              f"{1e-2 * m.young:g} Pa (Hertz theory stops being valid); "
+                              "set loading.allow_high_stress = true to override")
+        if ld.sigma0 > 0.1 * m.young:
+            raise ConfigError(f"loading.sigma0 = {ld.sigma0:g}: must be <= 0.1 * material.young even with "
+                              "allow_high_stress (overlaps would exceed 0.2 R)")

@@ -1,0 +1,58 @@
+"""The cell controller: YADE's ``PeriTriaxController`` as a method acting on the box.
+
+Stress set-points are a vector ``goal`` (3,) with a ``mask`` (3,) of booleans: True = the axis is
+stress-controlled (goal in Pa, compression negative), False = strain-controlled (goal = ln(L/L0)).  The
+algorithm itself (compiled) is ``beadpress._kernels.engine.controller_update``; its docstring states the
+equations and where it follows YADE (pkg/dem/PeriIsoCompressor.cpp, 2023.02a) and where it differs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from beadpress._kernels import engine as _k
+
+
+@dataclass(frozen=True)
+class PeriTriax:
+    """Controller parameters (SI).  Defaults are the beadpress/YADE-script defaults.
+
+    goal: (3,) target stresses (Pa, negative = compression) or strains per axis; mask: (3,) stress-controlled.
+    max_strain_rate: cap on |edot| (1/s).  rel_stress_tol / abs_stress_tol: stress tolerance (relative, Pa).
+    max_unbalanced: unbalanced-force tolerance.  grow_damping: YADE's growDamping.  global_update: steps
+    between exact stress/stiffness evaluations (YADE's globUpdate).
+    """
+
+    goal: tuple = (-1e6, -1e6, -1e6)
+    mask: tuple = (True, True, True)
+    max_strain_rate: float = 0.1
+    rel_stress_tol: float = 1e-3
+    abs_stress_tol: float = 1e3
+    max_unbalanced: float = 1e-3
+    grow_damping: float = 0.25
+    global_update: int = 5
+
+    @classmethod
+    def triaxial(cls, sigma0: float, dsigma: float = 0.0, **kw) -> "PeriTriax":
+        """Goal (-sigma0 + dsigma sigma0, -sigma0, -sigma0): dsigma > 0 reduces the x compression."""
+        return cls(goal=(-sigma0 + dsigma * sigma0, -sigma0, -sigma0), mask=(True, True, True), **kw)
+
+    @classmethod
+    def fixed_cell(cls) -> "PeriTriax":
+        """All axes strain-controlled at their current strain: the cell never moves."""
+        return cls(goal=(0.0, 0.0, 0.0), mask=(False, False, False), max_unbalanced=-1.0)
+
+    def parameters(self) -> np.ndarray:
+        """The parameter vector the kernel reads, shape (NCPAR,)."""
+        p = np.zeros(_k.NCPAR)
+        p[_k.P_GOAL:_k.P_GOAL + 3] = self.goal
+        p[_k.P_MASK:_k.P_MASK + 3] = [1.0 if m else 0.0 for m in self.mask]
+        p[_k.P_MAXRATE:_k.P_MAXRATE + 3] = self.max_strain_rate
+        p[_k.P_RELTOL] = self.rel_stress_tol
+        p[_k.P_ABSTOL] = self.abs_stress_tol
+        p[_k.P_MAXUNB] = self.max_unbalanced
+        p[_k.P_GROWDAMP] = self.grow_damping
+        p[_k.P_GLOBUPD] = self.global_update
+        return p

@@ -1,0 +1,48 @@
+"""Verlet pair list with a skin, kept in scaled coordinates (Python side of ``_kernels.neighbors``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from beadpress._kernels import neighbors as _nb
+
+
+@dataclass
+class PairList:
+    """Pairs (i, j, image shift n) within ``rlist`` of each other when built.
+
+    i, j: int32 (P,); shift: float64 (P, 3) integer image vectors; lengths: cell edges at build (3,), m;
+    scaled: scaled positions at build (K, 3); rlist: list radius, m.
+    """
+
+    i: np.ndarray
+    j: np.ndarray
+    shift: np.ndarray
+    lengths: np.ndarray
+    scaled: np.ndarray
+    rlist: float
+    builds: int = 0
+
+    @classmethod
+    def build(cls, scaled: np.ndarray, lengths: np.ndarray, rlist: float) -> "PairList":
+        """Wraps ``scaled`` into [0, 1) in place and lists every pair within ``rlist`` (m)."""
+        np.subtract(scaled, np.floor(scaled), out=scaled)
+        scaled[scaled >= 1.0] = 0.0  # floor rounding at 1 - ulp
+        pi, pj, ps = _nb.build_pairs(scaled, lengths, rlist)
+        return cls(pi, pj, ps, lengths.copy(), scaled.copy(), float(rlist))
+
+    def rebuild(self, scaled: np.ndarray, lengths: np.ndarray) -> None:
+        new = PairList.build(scaled, lengths, self.rlist)
+        self.i, self.j, self.shift, self.lengths, self.scaled = new.i, new.j, new.shift, new.lengths, new.scaled
+        self.builds += 1
+
+    def __len__(self) -> int:
+        return int(self.i.shape[0])
+
+
+def spatial_sort(scaled: np.ndarray, rlist_scaled: float) -> np.ndarray:
+    """Permutation that orders beads by spatial bin (cache locality), shape (K,)."""
+    nb = max(1, int(1.0 / max(rlist_scaled, 1e-12)))
+    return _nb.spatial_order(np.mod(scaled, 1.0), min(nb, 1024))

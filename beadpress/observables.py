@@ -1,0 +1,98 @@
+"""Observables of a packing: stress, energy, density, enthalpy, coordination, unbalanced force.
+
+Definitions (SI; K beads of volume V_p in a cell of volume V_c):
+  Love-Weber stress  sigma = (1/V_c) sum_contacts f (x) l   (f the force on one bead, l the branch vector to
+                     it from the other, through the right periodic image; compression negative, YADE's
+                     convention: Shop::getStress);
+  E = (1/K) sum_contacts 2/5 k delta^(5/2)  elastic energy per bead [J];
+  phi = K V_p / V_c  packing fraction;  H = E + sigma0 V_p / phi  enthalpy per bead [J];
+  Z = 2 N_contacts / K  mean coordination;  unbalanced = mean |net force| / mean |contact force|;
+  kinetic = (1/K) sum 1/2 M |u|^2 (fluctuating velocities) [J per bead].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from beadpress._kernels import engine as _k
+from beadpress._kernels import neighbors as _nb
+
+#: Column order of timeseries.csv.
+COLUMNS = ("step", "time", "sxx", "syy", "szz", "syz", "sxz", "sxy", "ex", "ey", "ez", "volume",
+           "energy_per_bead", "phi", "enthalpy_per_bead", "kinetic_per_bead", "unbalanced", "coordination",
+           "max_overlap_over_R")
+
+
+@dataclass
+class ForcePass:
+    """Result of one force evaluation: forces (K, 3) [N], energy [J, total], virial W (3, 3) [N m] with
+    sigma = W / V, contacts (number with overlap > 0), max_overlap [m], stiffness (3,) summed YADE
+    stiffness per axis [N/m], sum_contact_force [N], sum_net_force [N]."""
+
+    forces: np.ndarray
+    energy: float
+    virial: np.ndarray
+    contacts: int
+    max_overlap: float
+    stiffness: np.ndarray
+    sum_contact_force: float
+    sum_net_force: float
+
+    @property
+    def unbalanced(self) -> float:
+        K = self.forces.shape[0]
+        if self.contacts == 0 or self.sum_contact_force <= 0:
+            return float("inf")
+        return (self.sum_net_force / K) / (self.sum_contact_force / self.contacts)
+
+
+def _tensor(v) -> np.ndarray:
+    xx, yy, zz, yz, xz, xy = v
+    return np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
+
+
+def evaluate(box, scaled, radius, k, kso=0.0, pairs=None, threads: int = 1) -> ForcePass:
+    """Forces, energy and virial of beads at scaled positions ``scaled`` (K, 3) in the cell ``box`` (3,).
+
+    ``pairs`` = (i, j, shift) may be given; otherwise all pairs within 2R are listed afresh.
+    """
+    box = np.asarray(box, dtype=np.float64)
+    s = np.ascontiguousarray(np.mod(scaled, 1.0), dtype=np.float64)
+    if pairs is None:
+        pairs = _nb.build_pairs(s, box, 2.0 * radius * (1.0 + 1e-9))
+        s_use = s
+    else:
+        s_use = np.ascontiguousarray(scaled, dtype=np.float64)
+    pi, pj, ps = pairs
+    K = s.shape[0]
+    fbuf = np.zeros((threads, K, 3))
+    acc = np.zeros((threads, _k.NACC))
+    f = np.zeros((K, 3))
+    tot = np.zeros(_k.NACC)
+    _k.force_pass(s_use, box, pi, pj, ps, radius, k, kso, fbuf, acc)
+    _k.sum_forces(fbuf, f, acc)
+    _k.reduce_acc(acc, tot)
+    return ForcePass(forces=f, energy=float(tot[_k.A_ENERGY]), virial=_tensor(tot[_k.A_VIR:_k.A_VIR + 6]),
+                     contacts=int(tot[_k.A_NCONT]), max_overlap=float(tot[_k.A_MAXOV]),
+                     stiffness=tot[_k.A_STIFF:_k.A_STIFF + 3].copy(), sum_contact_force=float(tot[_k.A_SUMFC]),
+                     sum_net_force=float(tot[_k.A_SUMFI]))
+
+
+def sample(state, fp: ForcePass, radius: float, sigma0: float, mass: float) -> dict:
+    """One row of observables (keys = COLUMNS) for ``state`` and its force pass ``fp``."""
+    K = state.scaled.shape[0]
+    L = state.lengths
+    V = float(np.prod(L))
+    vp = 4.0 / 3.0 * np.pi * radius**3
+    sig = fp.virial / V
+    eps = state.strain
+    E = fp.energy / K
+    phi = K * vp / V
+    return dict(step=state.step, time=state.time, sxx=sig[0, 0], syy=sig[1, 1], szz=sig[2, 2], syz=sig[1, 2],
+                sxz=sig[0, 2], sxy=sig[0, 1], ex=eps[0], ey=eps[1], ez=eps[2], volume=V, energy_per_bead=E,
+                phi=phi, enthalpy_per_bead=E + sigma0 * vp / phi,
+                kinetic_per_bead=0.5 * mass * float((state.velocity**2).sum()) / K,
+                unbalanced=fp.unbalanced, coordination=2.0 * fp.contacts / K,
+                max_overlap_over_R=fp.max_overlap / radius)

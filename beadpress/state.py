@@ -1,0 +1,62 @@
+"""Simulation state: a plain dataclass of arrays (everything needed to continue a run exactly)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from beadpress._kernels import engine as _k
+
+
+@dataclass
+class State:
+    """State of a periodic packing.
+
+    scaled: bead positions in units of the cell edges, shape (K, 3) (x = scaled * lengths).
+    velocity: fluctuating velocities (velocity minus the affine field edot * x), shape (K, 3), m/s.
+    lengths: cell edges (3,), m.  reference: cell edges at zero strain (3,), m.
+    step: steps done.  time: simulated time, s.
+    controller: controller memory (YADE PeriTriaxController's stress, stiff, prevGrow, strain,
+        currUnbalanced and the current strain rates), shape (16,), see ``_kernels.engine.C_*``.
+    """
+
+    scaled: np.ndarray
+    velocity: np.ndarray
+    lengths: np.ndarray
+    reference: np.ndarray
+    step: int = 0
+    time: float = 0.0
+    controller: np.ndarray = field(default_factory=lambda: _initial_controller())
+
+    @classmethod
+    def from_positions(cls, box, positions) -> "State":
+        box = np.asarray(box, dtype=np.float64)
+        s = np.mod(np.asarray(positions, dtype=np.float64) / box, 1.0)
+        return cls(scaled=np.ascontiguousarray(s), velocity=np.zeros_like(s), lengths=box.copy(),
+                   reference=box.copy())
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Positions wrapped into the cell, (K, 3), m."""
+        return np.mod(self.scaled, 1.0) * self.lengths
+
+    @property
+    def strain(self) -> np.ndarray:
+        """ln(L / L0), shape (3,)."""
+        return np.log(self.lengths / self.reference)
+
+    @property
+    def strain_rate(self) -> np.ndarray:
+        """Current strain rates (diagonal of the velocity gradient), 1/s, shape (3,)."""
+        return self.controller[_k.C_RATE:_k.C_RATE + 3].copy()
+
+    def copy(self) -> "State":
+        return State(self.scaled.copy(), self.velocity.copy(), self.lengths.copy(), self.reference.copy(),
+                     self.step, self.time, self.controller.copy())
+
+
+def _initial_controller() -> np.ndarray:
+    c = np.zeros(_k.NCSTATE)
+    c[_k.C_UNB] = np.nan
+    return c

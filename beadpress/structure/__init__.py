@@ -1,0 +1,30 @@
+"""Structure identification for crystals of beads: SC, BCC, FCC, HCP, SH, cI16 or "other" (disordered).
+
+Takes a periodic box and bead positions (it never imports the simulation engine)::
+
+    from beadpress.structure import Classifier, identify
+    cls = Classifier().compute(box, positions)
+    cls.labels, cls.fractions, cls.grains
+    v = identify(box, positions)        # Verdict: v.phase == "defect-free cI16", v.fractions, v.grains, ...
+
+See ``docs/structure.md`` for how each class is decided.
+"""
+
+from ._references import BAIN_SWITCH, CI16_X_MIN, CLASSES, CRYSTAL_CLASSES
+from .classify import Classifier
+from .symmetry import EXPECTED_GROUPS, space_group
+from .verdict import Verdict, ci16_structure_factor, identify, phase_summary
+
+__all__ = [
+    "BAIN_SWITCH",
+    "CI16_X_MIN",
+    "CLASSES",
+    "CRYSTAL_CLASSES",
+    "Classifier",
+    "EXPECTED_GROUPS",
+    "Verdict",
+    "ci16_structure_factor",
+    "identify",
+    "phase_summary",
+    "space_group",
+]

@@ -1,0 +1,103 @@
+"""Box handling and periodic k-nearest-neighbour queries (orthorhombic, triclinic or free boundaries)."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+def box_matrix(box) -> np.ndarray | None:
+    """Return the 3x3 cell matrix (rows = lattice vectors, m) of ``box``, or None for free boundaries.
+
+    ``box`` may be None (no periodicity), a (3,) array of orthorhombic edge lengths, or a 3x3 matrix whose
+    rows are the lattice vectors a1, a2, a3.
+    """
+    if box is None:
+        return None
+    b = np.asarray(box, dtype=np.float64)
+    if b.shape == (3,):
+        m = np.diag(b)
+    elif b.shape == (3, 3):
+        m = b.copy()
+    else:
+        raise ValueError(f"box must have shape (3,) or (3, 3), got {b.shape}")
+    vol = np.linalg.det(m)
+    if not np.isfinite(vol) or abs(vol) < 1e-300:
+        raise ValueError("box is degenerate (zero or non-finite volume)")
+    return m
+
+
+def check_positions(positions) -> np.ndarray:
+    p = np.ascontiguousarray(positions, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"positions must have shape (K, 3), got {p.shape}")
+    if len(p) < 1:
+        raise ValueError("no beads")
+    if not np.isfinite(p).all():
+        raise ValueError("positions contain NaN or inf")
+    return p
+
+
+def widths(m: np.ndarray) -> np.ndarray:
+    """Perpendicular widths (distance between opposite faces) of the cell with row vectors ``m``."""
+    vol = abs(np.linalg.det(m))
+    return np.array([vol / np.linalg.norm(np.cross(m[(i + 1) % 3], m[(i + 2) % 3])) for i in range(3)])
+
+
+def knn(box, positions, k: int):
+    """The ``k`` nearest neighbours of every bead (periodic images included, the bead itself excluded).
+
+    Returns ``(dist, idx, vec)``: distances (K, k) in m sorted ascending, neighbour indices (K, k) into
+    ``positions``, and separation vectors r_j - r_i (K, k, 3) in m (minimum image / actual image used).
+    For free boundaries (``box`` None) the query is not periodic and needs K > k.
+    Cells too small for ``k`` neighbours inside half a box are handled by adding periodic images.
+    """
+    pos = check_positions(positions)
+    m = box_matrix(box)
+    n = len(pos)
+    if m is None:
+        if n <= k:
+            raise ValueError(f"free-boundary cluster needs more than {k} beads")
+        tree = cKDTree(pos)
+        d, i = tree.query(pos, k + 1, workers=-1)
+        d, i = d[:, 1:], i[:, 1:]
+        vec = pos[i] - pos[:, None, :]
+        return d, i, vec
+    inv = np.linalg.inv(m)
+    frac = pos @ inv
+    frac -= np.floor(frac)
+    base = frac @ m
+    vol = abs(np.linalg.det(m))
+    d_est = (vol / n) ** (1.0 / 3.0)
+    r_cut = 2.6 * d_est * (k / 18.0) ** (1.0 / 3.0)
+    for _attempt in range(12):
+        w = widths(m)
+        margin = r_cut / w  # in fractional units per axis
+        reach = np.ceil(margin).astype(int)
+        shifts = np.array(list(itertools.product(*(range(-r, r + 1) for r in reach))), dtype=float)
+        shifts = shifts[np.any(shifts != 0, axis=1)]
+        ext = [base]
+        ext_idx = [np.arange(n)]
+        for s in shifts:
+            f = frac + s
+            keep = np.all((f > -margin) & (f < 1.0 + margin), axis=1)
+            if keep.any():
+                ext.append(f[keep] @ m)
+                ext_idx.append(np.nonzero(keep)[0])
+        ext = np.concatenate(ext)
+        ext_idx = np.concatenate(ext_idx)
+        if len(ext) <= k:
+            r_cut *= 1.5
+            continue
+        tree = cKDTree(ext)
+        d, i = tree.query(base, k + 1, workers=-1)
+        if np.isfinite(d).all() and d[:, -1].max() < r_cut:
+            break
+        r_cut *= 1.5
+    else:
+        raise ValueError("could not find the neighbours of every bead (degenerate cell?)")
+    d, i = d[:, 1:], i[:, 1:]
+    vec = ext[i] - base[:, None, :]
+    return d, ext_idx[i], vec

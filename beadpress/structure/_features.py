@@ -1,0 +1,92 @@
+"""Per-bead rotation- and scale-invariant descriptors used by the classifier.
+
+For bead i with its K_NN = 20 nearest neighbours at distances r_ij (sorted) the local length scale is
+
+    d_i = mean of the 6 smallest r_ij
+
+and every neighbour gets, for each window rho in WINDOWS, a Fermi weight
+
+    w_ij(rho) = 1 / (1 + exp((r_ij / d_i - rho) / DELTA)),   DELTA = 0.03,
+
+set to 0 where below W_MIN = 1e-3.
+
+Window 1 (rho = 1.09) holds the first shell (SC 6, BCC 8, SH 8, FCC/HCP 12); window 2 (rho = 1.30) adds
+the second BCC shell (BCC 8+6 = 14, cI16 3+2+6+3 = 14).  For each window the descriptors are
+
+    n      = sum_j w_ij                      (smooth coordination number)
+    q4, q6, w^4, w^6                          (weighted Steinhardt parameters, see _steinhardt)
+    m      = |sum_j w_ij r_ij| / (W_i d_i)   (off-centre mean neighbour vector; 0 in every
+                                              centrosymmetric lattice and in HCP, > 0 in cI16)
+    csp    = sum_j w_ij min_k |r_ij + r_ik|^2 / (W_i d_i^2)   (weighted centro-symmetry parameter;
+                                              k runs over all 20 listed neighbours, k != j; 0 in
+                                              every Bravais lattice, > 0 in HCP and cI16)
+
+giving 14 numbers per bead.  Everything is invariant to rotation and to uniform scaling (compression).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._box import knn
+from ._steinhardt import ql_wl, qlm
+
+K_NN = 20
+WINDOWS = (1.09, 1.30)
+DELTA = 0.03
+W_MIN = 1e-3
+NAMES = tuple(f"{n}@{rho}" for rho in WINDOWS for n in ("n", "q4", "q6", "w4", "w6", "m", "csp"))
+
+
+def neighbour_data(box, positions, k: int = K_NN):
+    dist, idx, vec = knn(box, positions, k)
+    d_loc = dist[:, :6].mean(axis=1)
+    d_loc = np.where(d_loc > 0, d_loc, 1.0)
+    rel = dist / d_loc[:, None]
+    wts = np.stack([1.0 / (1.0 + np.exp(np.clip((rel - rho) / DELTA, -60, 60))) for rho in WINDOWS])
+    wts[wts < W_MIN] = 0.0  # neighbours beyond the 20 listed would only carry weights below W_MIN
+    return dist, idx, vec, d_loc, wts
+
+
+def features_from(dist, vec, d_loc, wts) -> np.ndarray:
+    """Descriptor matrix (K, 12) from neighbour data (see module docstring)."""
+    safe = np.where(dist > 0, dist, 1.0)
+    unit = vec / safe[..., None]
+    unit[dist <= 0] = (0.0, 0.0, 1.0)
+    cols = {}
+    qs = {}
+    for l in (4, 6):
+        q = qlm(unit, wts, l)  # (n_windows, K, 2l+1)
+        qs[l] = q
+        cols[f"q{l}"], cols[f"w{l}"] = ql_wl(q, l)
+    n = wts.sum(-1)  # (n_windows, K)
+    mvec = np.einsum("wij,ijc->wic", wts, vec) / np.maximum(n, 1e-12)[..., None]
+    m = np.linalg.norm(mvec, axis=-1) / d_loc[None]
+    # centro-symmetry: for each neighbour j the best partner k among all listed neighbours (|r_j + r_k| min)
+    r2 = (vec**2).sum(-1)
+    best = r2[:, :, None] + r2[:, None, :] + 2.0 * np.einsum("ijc,ikc->ijk", vec, vec)  # |r_j + r_k|^2
+    kk = np.arange(vec.shape[1])
+    best[:, kk, kk] = np.inf
+    best = best.min(-1) / d_loc[:, None] ** 2  # (K, k)
+    csp = (wts * best[None]).sum(-1) / np.maximum(n, 1e-12)
+    out = []
+    for w in range(len(WINDOWS)):
+        out += [n[w] / 12.0, cols["q4"][w], cols["q6"][w], cols["w4"][w], cols["w6"][w], m[w], csp[w]]
+    return np.stack(out, axis=1), qs
+
+
+def smooth(f: np.ndarray, idx: np.ndarray, wts: np.ndarray) -> np.ndarray:
+    """Neighbour-averaged descriptors (K, F): f_bar_i = (f_i + sum_j w_ij f_j) / (1 + sum_j w_ij),
+
+    with the window-2 weights w_ij (the 14-neighbour shell of BCC), in the spirit of Lechner & Dellago,
+    J. Chem. Phys. 129, 114707 (2008).  It halves the noise of every descriptor.
+    """
+    w = wts[-1]
+    return (f + np.einsum("ij,ijf->if", w, f[idx])) / (1.0 + w.sum(1))[:, None]
+
+
+def features(box, positions):
+    """(raw (K, F), smoothed (K, F)) descriptors of every bead."""
+    dist, idx, vec, d_loc, wts = neighbour_data(box, positions)
+    f, _ = features_from(dist, vec, d_loc, wts)
+    return f, smooth(f, idx, wts)

@@ -1,0 +1,222 @@
+"""Per-bead structure classification: SC, BCC, FCC, HCP, SH, cI16 or "other".
+
+Method (details and measured accuracies in ``docs/structure.md``):
+
+1. Neighbours: the 20 nearest neighbours of every bead (periodic images included, any triclinic cell, or
+   free boundaries when ``box`` is None).
+2. Descriptors (``_features``): smooth coordination numbers, weighted Steinhardt q4, q6, w^4, w^6, the
+   off-centre mean neighbour vector and a weighted centro-symmetry parameter, in two distance windows
+   (r/d < 1.09 and r/d < 1.30, d = mean of the 6 nearest distances) -- 14 numbers, invariant to rotation
+   and uniform compression; plus their neighbour averages (``smooth``).
+3. Nearest reference: every bead is compared with the descriptors of ideal (and noisy) reference crystals
+   -- SC; the whole Bain path BCC -> FCC (body-centred tetragonal c/a = 0.90 ... 1.60, "bcc" below
+   c/a = 2**0.25, "fcc" above); HCP c/a 1.50 ... 1.78; SH c/a 0.85 ... 1.20; cI16 x = 0.003 ... 0.09 ("bcc"
+   below x = 0.015).  The class c minimising the Gaussian score
+       S_c = min_r sum_f [(fbar_f - r_f) / s_cf]^2 + 2 sum_f ln s_cf
+   over the references r of class c (s_cf: standard deviation of descriptor f under 2 % noise in the
+   reference family of r: sc, bct (= bcc and fcc), hcp, sh, ci16)
+   is chosen, using the smoothed descriptors fbar.
+4. "other": a bead is "other" when the root-mean-square z-score of its smoothed descriptors to the chosen
+   reference exceeds ``max_smooth_z`` or that of its own (raw) descriptors exceeds ``max_raw_z``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._features import NAMES, features_from, neighbour_data, smooth
+from ._references import CLASSES, CRYSTAL_CLASSES, tables
+
+__all__ = ["Classifier", "CLASSES"]
+
+_CLASS_INDEX = {c: i for i, c in enumerate(CLASSES)}
+_CHUNK = 32768
+
+
+def _nearest(f: np.ndarray, refs: np.ndarray, scale_ref: np.ndarray, chunk: int = 8192):
+    """For rows of ``f`` (K, F): index of the best reference (Gaussian score) and its RMS z-score."""
+    logterm = 2.0 * np.log(scale_ref).sum(1)
+    inv2 = 1.0 / scale_ref**2  # (M, F)
+    a2 = (refs**2 * inv2).sum(1)  # (M,)
+    b = refs * inv2  # (M, F)
+    best = np.empty(len(f), dtype=int)
+    rmsz = np.empty(len(f))
+    for s in range(0, len(f), chunk):
+        fa = f[s : s + chunk]
+        z2 = (fa**2) @ inv2.T - 2.0 * fa @ b.T + a2[None]  # (n, M) = sum_f ((f - r) / s)^2
+        np.maximum(z2, 0.0, out=z2)
+        j = np.argmin(z2 + logterm[None], axis=1)
+        best[s : s + chunk] = j
+        rmsz[s : s + chunk] = np.sqrt(z2[np.arange(len(fa)), j] / f.shape[1])
+    return best, rmsz
+
+
+class Classifier:
+    """Per-bead structure classifier.
+
+    Usage::
+
+        cls = Classifier()
+        cls.compute(box, positions)
+        cls.labels      # (K,) str class of every bead ("sc", "bcc", "fcc", "hcp", "sh", "ci16", "other")
+        cls.fractions   # {class: fraction of beads}, all 7 classes, sums to 1
+
+    Parameters
+    ----------
+    max_smooth_z : float
+        largest RMS z-score (in units of the descriptor spread under 2 % noise) of the neighbour-averaged
+        descriptors to the nearest reference for a crystalline label; beyond it the bead is "other".
+    max_raw_z : float
+        the same for the bead's own descriptors (catches isolated defects that averaging would hide).
+    """
+
+    def __init__(self, max_smooth_z: float = 6.0, max_raw_z: float = 5.0):
+        self.max_smooth_z = float(max_smooth_z)
+        self.max_raw_z = float(max_raw_z)
+        self._labels = None
+
+    def compute(self, box, positions):
+        """Classify every bead.
+
+        box: None (free boundaries), (3,) orthorhombic edge lengths or 3x3 matrix with the lattice vectors as
+        rows, in any length unit; positions: (K, 3) absolute coordinates in the same unit.  Returns self.
+        """
+        t = tables()
+        dist, idx, vec, d_loc, wts = neighbour_data(box, positions)
+        raw = np.empty((len(dist), len(NAMES)))
+        q4 = np.empty((len(dist), 9), dtype=np.complex128)
+        for a in range(0, len(dist), _CHUNK):  # bounded memory for millions of beads
+            sl = slice(a, a + _CHUNK)
+            raw[sl], qs = features_from(dist[sl], vec[sl], d_loc[sl], wts[:, sl])
+            q4[sl] = qs[4][0]  # window 1, l = 4 (grain orientation)
+        smo = smooth(raw, idx, wts)
+        ref_cls = np.array([CRYSTAL_CLASSES.index(c) for c in t["labels"]])
+        fam = t["family"]
+        j_s, z_s = _nearest(smo, t["smooth"], t["scale_smooth"][fam])
+        cls = ref_cls[j_s]
+        # raw check against the references of the chosen class only
+        z_r = np.empty(len(raw))
+        for c in np.unique(cls):
+            rows = np.nonzero(cls == c)[0]
+            cols = np.nonzero(ref_cls == c)[0]
+            _, z_r[rows] = _nearest(raw[rows], t["raw"][cols], t["scale_raw"][fam[cols]])
+        other = (z_s > self.max_smooth_z) | (z_r > self.max_raw_z)
+        code = np.where(other, _CLASS_INDEX["other"], cls)
+        self._codes = code.astype(np.int8)
+        self._z_smooth = z_s
+        self._z_raw = z_r
+        self._param = np.where(other, np.nan, t["params"][j_s])
+        self._raw = raw
+        self._smooth = smo
+        self._idx = idx
+        self._wts = wts
+        self._vec = vec
+        self._d_loc = d_loc
+        q4bar = q4 + np.einsum("ij,ijm->im", wts[-1], q4[idx])
+        self._q4bar = q4bar / np.maximum(np.linalg.norm(q4bar, axis=1), 1e-300)[:, None]
+        self._grain_ids = None
+        self._labels = np.array(CLASSES, dtype=object)[code].astype(str)
+        return self
+
+    def _need(self):
+        if self._labels is None:
+            raise RuntimeError("call compute(box, positions) first")
+
+    @property
+    def labels(self) -> np.ndarray:
+        """(K,) str: class of every bead."""
+        self._need()
+        return self._labels
+
+    @property
+    def codes(self) -> np.ndarray:
+        """(K,) int8: index of every bead's class in ``CLASSES`` (sc 0, bcc 1, fcc 2, hcp 3, sh 4, ci16 5, other 6)."""
+        self._need()
+        return self._codes
+
+    @property
+    def fractions(self) -> dict:
+        """{class: fraction of beads in it} for all seven classes (floats summing to 1)."""
+        self._need()
+        counts = np.bincount(self._codes, minlength=len(CLASSES))
+        return {c: float(counts[i]) / len(self._codes) for i, c in enumerate(CLASSES)}
+
+    @property
+    def parameter(self) -> np.ndarray:
+        """(K,) float: family parameter of the matched reference (c/a for bcc/fcc (BCT), hcp, sh; x for cI16;
+        1 for sc; NaN for "other" and for matches to noisy references)."""
+        self._need()
+        return self._param
+
+    @property
+    def scores(self) -> tuple:
+        """(z_smooth (K,), z_raw (K,)): RMS z-scores to the matched reference (see class docstring)."""
+        self._need()
+        return self._z_smooth, self._z_raw
+
+    @property
+    def descriptors(self) -> np.ndarray:
+        """(K, 14) raw descriptors, columns named by ``descriptor_names``."""
+        self._need()
+        return self._raw
+
+    descriptor_names = NAMES
+
+    #: two neighbouring beads of one class belong to one grain when the overlap of their neighbour-averaged,
+    #: normalised q_4m vectors (window 1) exceeds this (1 for equal orientation)
+    grain_orientation_min = 0.8
+    #: smallest cluster counted as a grain (the whole cell if it has fewer beads)
+    grain_min_size = 10
+
+    def _compute_grains(self):
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        k = len(self._codes)
+        i = np.repeat(np.arange(k), self._idx.shape[1])
+        j = self._idx.ravel()
+        close = self._wts[-1].ravel() > 0.5
+        same = self._codes[i] == self._codes[j]
+        crystal = self._codes[i] != _CLASS_INDEX["other"]
+        overlap = np.real(np.einsum("im,im->i", self._q4bar[i], np.conj(self._q4bar[j])))
+        keep = close & same & crystal & (overlap > self.grain_orientation_min) & (i != j)
+        g = coo_matrix((np.ones(keep.sum()), (i[keep], j[keep])), shape=(k, k))
+        n, comp = connected_components(g, directed=False)
+        sizes = np.bincount(comp, minlength=n)
+        min_size = min(self.grain_min_size, k)
+        ids = np.full(k, -1, dtype=np.int64)
+        grains = {c: [] for c in CRYSTAL_CLASSES}
+        order = np.argsort(-sizes, kind="stable")
+        gid = 0
+        for c_id in order:
+            if sizes[c_id] < min_size:
+                break
+            members = np.nonzero(comp == c_id)[0]
+            code = self._codes[members[0]]
+            if code == _CLASS_INDEX["other"]:
+                continue
+            ids[members] = gid
+            grains[CLASSES[code]].append(int(sizes[c_id]))
+            gid += 1
+        self._grain_ids = ids
+        self._grains = grains
+
+    @property
+    def grain_ids(self) -> np.ndarray:
+        """(K,) int: grain index of every bead (grains numbered by decreasing size), -1 if in none.
+
+        A grain is a connected cluster (bonds: neighbours in window 2, r/d < 1.30) of beads of one class
+        and one orientation (see ``grain_orientation_min``) with at least ``grain_min_size`` beads.
+        """
+        self._need()
+        if self._grain_ids is None:
+            self._compute_grains()
+        return self._grain_ids
+
+    @property
+    def grains(self) -> dict:
+        """{class: [sizes of its grains, largest first]} for the six crystal classes."""
+        self._need()
+        if self._grain_ids is None:
+            self._compute_grains()
+        return self._grains

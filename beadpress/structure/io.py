@@ -1,0 +1,158 @@
+"""Reading particle files (extended XYZ with a Lattice, LAMMPS text dump, HOOMD GSD) and writing classes.
+
+Every reader returns ``(box, positions)`` of the *last* frame: box a 3x3 matrix, rows = lattice vectors,
+positions (K, 3), both in the file's length unit.  Anything unreadable raises :class:`StructureFileError`
+with a one-line, human-readable reason.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+import numpy as np
+
+
+_GSD_MAGIC = (0x65DF65DF65DF65DF).to_bytes(8, "little")
+
+
+class StructureFileError(Exception):
+    """A file that cannot be used: missing, empty, truncated, not a particle file, or without a cell."""
+
+
+def _detect(path: str) -> str:
+    low = path.lower()
+    if low.endswith(".gsd"):
+        return "gsd"
+    with open(path, "rb") as fh:
+        head = fh.read(4096)
+    if not head.strip():
+        raise StructureFileError("empty file")
+    if head[:8] == _GSD_MAGIC:
+        return "gsd"
+    if b"\x00" in head:
+        raise StructureFileError("not a particle file (binary data of unknown format)")
+    first = head.lstrip().split(b"\n", 1)[0]
+    if first.startswith(b"ITEM:"):
+        return "lammps-dump-text"
+    return "extxyz"
+
+
+def _read_gsd(path: str):
+    import gsd.hoomd
+
+    try:
+        with gsd.hoomd.open(path, "r") as traj:
+            n = len(traj)
+            if n == 0:
+                raise StructureFileError("GSD file has no frames")
+            frame = traj[n - 1]
+            pos = np.asarray(frame.particles.position, dtype=np.float64)
+            box = np.asarray(frame.configuration.box, dtype=np.float64)
+    except StructureFileError:
+        raise
+    except Exception as e:  # gsd raises RuntimeError/OSError/KeyError on truncated or foreign files
+        raise StructureFileError(f"cannot read GSD file ({type(e).__name__}: {e})") from None
+    if pos.size == 0:
+        raise StructureFileError("GSD frame has no particles")
+    lx, ly, lz, xy, xz, yz = box
+    if lz == 0:
+        raise StructureFileError("GSD box is two-dimensional (Lz = 0)")
+    m = np.array([[lx, 0.0, 0.0], [xy * ly, ly, 0.0], [xz * lz, yz * lz, lz]])
+    return m, pos.reshape(-1, 3)  # GSD positions are centred on the origin; periodic wrapping is harmless
+
+
+def _check_lammps_dump(path: str) -> None:
+    """ASE silently returns a short last frame of a truncated dump: count its atom lines ourselves."""
+    n_atoms = None
+    n_lines = 0
+    in_atoms = False
+    expect_n = False
+    with open(path, "r", errors="replace") as fh:
+        for line in fh:
+            if line.startswith("ITEM:"):
+                expect_n = line.startswith("ITEM: NUMBER OF ATOMS")
+                if line.startswith("ITEM: ATOMS"):
+                    in_atoms, n_lines = True, 0
+                elif line.startswith("ITEM: TIMESTEP"):
+                    in_atoms = False
+                continue
+            if expect_n:
+                try:
+                    n_atoms = int(line.split()[0])
+                except (ValueError, IndexError):
+                    raise StructureFileError("malformed LAMMPS dump (bad NUMBER OF ATOMS)") from None
+                expect_n = False
+            elif in_atoms and line.strip():
+                n_lines += 1
+    if n_atoms is None or not in_atoms:
+        raise StructureFileError("malformed LAMMPS dump (no NUMBER OF ATOMS / ATOMS section)")
+    if n_lines < n_atoms:
+        raise StructureFileError(f"truncated LAMMPS dump (last frame has {n_lines} of {n_atoms} atoms)")
+
+
+def _read_ase(path: str, fmt: str):
+    import ase.io
+
+    if fmt == "lammps-dump-text":
+        _check_lammps_dump(path)
+
+    try:
+        atoms = ase.io.read(path, index=-1, format=fmt)
+    except Exception as e:
+        kind = "extended XYZ" if fmt == "extxyz" else "LAMMPS dump"
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise StructureFileError(f"cannot read as {kind} (truncated or not a particle file: {msg})") from None
+    cell = np.asarray(atoms.cell.array, dtype=np.float64)
+    if len(atoms) == 0:
+        raise StructureFileError("no particles in the last frame")
+    if atoms.cell.rank < 3 or abs(np.linalg.det(cell)) < 1e-300:
+        raise StructureFileError("no periodic cell (extended XYZ needs a Lattice=\"...\" in the header)")
+    return cell, np.asarray(atoms.positions, dtype=np.float64)
+
+
+def read_structure(path: str):
+    """(box (3, 3), positions (K, 3)) of the last frame of ``path``; raises StructureFileError."""
+    if not os.path.exists(path):
+        raise StructureFileError("no such file")
+    if os.path.isdir(path):
+        raise StructureFileError("is a directory")
+    try:
+        fmt = _detect(path)
+    except OSError as e:
+        raise StructureFileError(f"cannot open ({e.strerror})") from None
+    box, pos = _read_gsd(path) if fmt == "gsd" else _read_ase(path, fmt)
+    if not np.isfinite(pos).all() or not np.isfinite(box).all():
+        raise StructureFileError("positions or cell contain NaN or inf")
+    return box, pos
+
+
+def write_classes(path: str, box, positions, labels, codes=None, grain_ids=None) -> None:
+    """Write an extended XYZ file with per-bead columns ``structure`` (str), ``structure_id`` (int:
+    sc 0, bcc 1, fcc 2, hcp 3, sh 4, ci16 5, other 6) and ``grain`` (int, -1 = none).
+
+    The file is written to a temporary name in the same folder and renamed, so a failure never leaves a
+    partial file behind.
+    """
+    import ase
+    import ase.io
+
+    from ._box import box_matrix
+
+    m = box_matrix(box)
+    atoms = ase.Atoms(numbers=np.zeros(len(positions), dtype=int), positions=positions, cell=m, pbc=True)
+    atoms.new_array("structure", np.asarray(labels).astype("U5"))
+    if codes is not None:
+        atoms.new_array("structure_id", np.asarray(codes, dtype=int))
+    if grain_ids is not None:
+        atoms.new_array("grain", np.asarray(grain_ids, dtype=int))
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".extxyz", dir=folder)
+    os.close(fd)
+    try:
+        ase.io.write(tmp, atoms, format="extxyz")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise

@@ -1,0 +1,99 @@
+"""Ideal reference crystals used to calibrate the classifier (and handy for tests).
+
+All builders return ``(box, positions)`` like :func:`beadpress.lattice.build`: box (3,) orthorhombic edge
+lengths in m, positions (K, 3) in m wrapped into [0, L), nearest-neighbour distance ``d`` (m) unless noted.
+
+* :func:`ci16` -- cI16 (space group I-43d, No. 220, Wyckoff 16c (x, x, x)).  The 16c orbit is generated from
+  the symmetry operations of No. 220 in the standard setting (moyopy), so it is exact for any x.
+* :func:`bct` -- body-centred tetragonal cells of the Bain path: BCC (c/a = 1) -> FCC (c/a = sqrt 2), c/a
+  measured in the BCT cell (a = basal edge, c = axis along z); volume per bead kept equal to BCC's.
+* :func:`sh` -- simple hexagonal with any c/a > 0 (also c/a < 1).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+
+
+@functools.lru_cache(maxsize=None)
+def _ops220():
+    import moyopy
+
+    ops = moyopy.operations_from_number(220)
+    return np.array(ops.rotations, dtype=float), np.array(ops.translations, dtype=float)
+
+
+def ci16_fractional(x: float) -> np.ndarray:
+    """Fractional coordinates (16, 3) of Wyckoff 16c (x, x, x) of I-43d (No. 220), sorted."""
+    rot, tr = _ops220()
+    p = np.array([x, x, x], dtype=float)
+    pts = np.mod(rot @ p + tr, 1.0)
+    pts = np.round(pts, 10) % 1.0
+    uniq = np.unique(pts, axis=0)
+    if len(uniq) != 16:  # x = 0, 1/4, ... are special positions with fewer images
+        raise ValueError(f"x={x} is a special value of 16c (orbit of {len(uniq)} sites); use 0 < x < 1/8")
+    return uniq
+
+
+def _supercell(edges, frac, cells):
+    n = np.array([cells] * 3 if np.isscalar(cells) else list(cells), dtype=int)
+    grid = np.stack(np.meshgrid(*(np.arange(k) for k in n), indexing="ij"), -1).reshape(-1, 3)
+    scaled = (grid[:, None, :] + frac[None, :, :]).reshape(-1, 3) / n
+    box = np.asarray(edges, dtype=float) * n
+    return box, np.ascontiguousarray(np.mod(scaled * box, box))
+
+
+def _nn_distance(edges, frac) -> float:
+    shifts = np.array([[i, j, k] for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)], float)
+    best = math.inf
+    for f in frac:
+        r = np.linalg.norm((frac[None] - f + shifts[:, None]) * edges, axis=-1)
+        r[r < 1e-12] = math.inf
+        best = min(best, float(r.min()))
+    return best
+
+
+def ci16(cells=1, x: float = 0.05, d: float = 0.02):
+    """cI16 supercell of ``cells`` conventional cubic cells (16 beads each), nearest neighbours at ``d``."""
+    frac = ci16_fractional(x)
+    a = d / _nn_distance(np.ones(3), frac)
+    return _supercell(np.full(3, a), frac, cells)
+
+
+def bct(cells=1, c_over_a: float = 1.0, d: float = 0.02):
+    """Body-centred tetragonal supercell (2 beads per cell, axis z); nearest neighbours at ``d``."""
+    edges = np.array([1.0, 1.0, c_over_a])
+    frac = np.array([[0.0, 0.0, 0.0], [0.5, 0.5, 0.5]])
+    edges = edges * d / _nn_distance(edges, frac)
+    return _supercell(edges, frac, cells)
+
+
+def sh(cells=1, c_over_a: float = 1.0, d: float = 0.02):
+    """Simple hexagonal supercell in an orthorhombic a x a*sqrt(3) x c cell (2 beads per cell)."""
+    edges = np.array([1.0, math.sqrt(3.0), c_over_a])
+    frac = np.array([[0.0, 0.0, 0.0], [0.5, 0.5, 0.0]])
+    edges = edges * d / _nn_distance(edges, frac)
+    return _supercell(edges, frac, cells)
+
+
+def hcp(cells=1, c_over_a: float = math.sqrt(8.0 / 3.0), d: float = 0.02):
+    """Hexagonal close packed (ABAB along z) in an a x a*sqrt(3) x c cell (4 beads per cell)."""
+    edges = np.array([1.0, math.sqrt(3.0), c_over_a])
+    frac = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 1.0 / 6.0, 0.5], [0.0, 2.0 / 3.0, 0.5]])
+    edges = edges * d / _nn_distance(edges, frac)
+    return _supercell(edges, frac, cells)
+
+
+def sc(cells=1, d: float = 0.02):
+    return _supercell(np.full(3, d), np.zeros((1, 3)), cells)
+
+
+def fcc(cells=1, d: float = 0.02):
+    return bct(cells, math.sqrt(2.0), d)  # FCC is BCT with c/a = sqrt 2 (rotated by 45 degrees about z)
+
+
+def bcc(cells=1, d: float = 0.02):
+    return bct(cells, 1.0, d)

@@ -1,0 +1,60 @@
+"""The descriptor building blocks: Steinhardt parameters (checked against freud), neighbours, invariance."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from beadpress.structure._box import knn
+from beadpress.structure._features import features
+from beadpress.structure._steinhardt import ql_wl, qlm
+from structure_helpers import crystal, rotated_periodic
+
+# literature values (Steinhardt 1983; Lechner & Dellago 2008), first shell
+KNOWN = {("fcc", 12): (0.19094, 0.57452, -0.15932, -0.01316), ("hcp", 12): (0.09722, 0.48476, 0.13410, -0.01244),
+         ("bcc", 14): (0.03637, 0.51069, 0.15932, 0.01316), ("sc", 6): (0.76376, 0.35355, 0.15932, 0.01316)}
+
+
+@pytest.mark.parametrize("name,k", list(KNOWN))
+def test_steinhardt_known_values(name, k):
+    box, pos, _ = crystal(name, 2)
+    d, _, v = knn(box, pos, k)
+    u = v / d[..., None]
+    w = np.ones(d.shape)
+    q4, w4 = ql_wl(qlm(u, w, 4), 4)
+    q6, w6 = ql_wl(qlm(u, w, 6), 6)
+    np.testing.assert_allclose([q4.mean(), q6.mean(), w4.mean(), w6.mean()], KNOWN[(name, k)], atol=2e-4)
+
+
+def test_steinhardt_matches_freud_on_a_noisy_crystal():
+    freud = pytest.importorskip("freud")
+    box, pos, _ = crystal("fcc", 3)
+    pos = np.mod(pos + np.random.default_rng(0).normal(0, 0.001, pos.shape), box)
+    k = 12
+    d, i, v = knn(box, pos, k)
+    u = v / d[..., None]
+    q6, w6 = ql_wl(qlm(u, np.ones(d.shape), 6), 6)
+    fbox = freud.box.Box.from_box(box)
+    st = freud.order.Steinhardt(6, wl=True, wl_normalize=True)
+    st.compute((fbox, pos - box / 2), neighbors={"num_neighbors": k, "exclude_ii": True})
+    st_q = freud.order.Steinhardt(6)
+    st_q.compute((fbox, pos - box / 2), neighbors={"num_neighbors": k, "exclude_ii": True})
+    np.testing.assert_allclose(q6, st_q.particle_order, atol=1e-6)
+    np.testing.assert_allclose(w6, st.particle_order, atol=1e-6)
+
+
+def test_knn_small_cell_uses_images():
+    box, pos, _ = crystal("bcc", 1)  # 2 beads: all 20 neighbours are periodic images
+    d, i, _ = knn(box, pos, 20)
+    np.testing.assert_allclose(d[:, :8], 0.02)
+    np.testing.assert_allclose(d[:, 8:14], 0.02 * 2 / np.sqrt(3))
+    assert set(np.unique(i)) <= {0, 1}
+
+
+def test_descriptors_invariant_to_rotation_and_scale():
+    box, pos, _ = crystal("ci16", 1)
+    f, fs = features(box, pos)
+    m, p = rotated_periodic(box, pos, seed=3)
+    g, gs = features(m * 0.97, p * 0.97)
+    np.testing.assert_allclose(f, g, atol=1e-9)
+    np.testing.assert_allclose(fs, gs, atol=1e-9)

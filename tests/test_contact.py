@@ -1,0 +1,62 @@
+import math
+
+import numpy as np
+import pytest
+
+from beadpress.contact import Hertz, hertz
+from beadpress.observables import evaluate
+
+
+def test_constants_match_formulas():
+    m = Hertz()
+    ystar = 1e9 / (2 * (1 - 0.3**2))
+    assert m.effective_modulus == pytest.approx(ystar, rel=1e-15)
+    assert m.k == pytest.approx(4 / 3 * ystar * math.sqrt(0.005), rel=1e-15)
+    # YADE's probed kno and kso for these beads (validation/yade_reference/yade_algorithm.md)
+    assert m.k == pytest.approx(51802694.59242106, rel=1e-13)
+    assert m.kso == pytest.approx(63991563.90828484, rel=1e-13)
+    assert m.mass == pytest.approx(2600 * 4 / 3 * math.pi * 1e-6, rel=1e-15)
+
+
+@pytest.mark.parametrize("delta", [1e-7, 1e-5, 3e-4, 2e-3])
+def test_scalar_law_force_energy_stiffness(delta):
+    k = Hertz().k
+    f, u, kn = hertz(delta, k)
+    assert f == pytest.approx(k * delta**1.5, rel=1e-14)
+    assert u == pytest.approx(0.4 * k * delta**2.5, rel=1e-14)
+    assert kn == pytest.approx(1.5 * k * delta**0.5, rel=1e-14)
+    h = delta * 1e-5  # F = dU/d(delta) and kn = dF/d(delta), central differences
+    assert (hertz(delta + h, k)[1] - hertz(delta - h, k)[1]) / (2 * h) == pytest.approx(f, rel=1e-8)
+    assert (hertz(delta + h, k)[0] - hertz(delta - h, k)[0]) / (2 * h) == pytest.approx(kn, rel=1e-8)
+
+
+@pytest.mark.parametrize("delta_over_R", [1e-3, 1e-2, 5e-2])
+def test_two_beads_in_a_large_cell(delta_over_R):
+    m = Hertz()
+    R = m.radius
+    box = np.full(3, 10 * R)
+    d = np.array([1.0, 2.0, -0.5])
+    d /= np.linalg.norm(d)
+    r = 2 * R - delta_over_R * R
+    x = np.array([[0.3, 0.3, 0.5], [0.3, 0.3, 0.5]]) * box
+    x[1] += r * d
+    fp = evaluate(box, x / box, R, m.k, m.kso)
+    F = m.k * (delta_over_R * R) ** 1.5
+    assert fp.contacts == 1
+    np.testing.assert_allclose(fp.forces[1], F * d, rtol=1e-12)
+    np.testing.assert_allclose(fp.forces[0], -F * d, rtol=1e-12)
+    assert fp.energy == pytest.approx(0.4 * m.k * (delta_over_R * R) ** 2.5, rel=1e-12)
+    np.testing.assert_allclose(fp.virial, -F * r * np.outer(d, d), rtol=1e-12, atol=1e-12 * F * r)
+    # F = -dU/dr: move bead 1 along d
+    h = 1e-9
+    e = [evaluate(box, (x + np.array([[0, 0, 0], s * h * d])) / box, R, m.k).energy for s in (1, -1)]
+    assert -(e[0] - e[1]) / (2 * h) == pytest.approx(F, rel=1e-5)
+
+
+def test_no_force_when_apart_or_just_touching():
+    m = Hertz()
+    R = m.radius
+    box = np.full(3, 10 * R)
+    x = np.array([[0.0, 0.0, 0.0], [2 * R, 0.0, 0.0]]) + 3 * R
+    fp = evaluate(box, x / box, R, m.k)
+    assert fp.contacts == 0 and fp.energy == 0.0 and not fp.forces.any()

@@ -1,0 +1,90 @@
+"""The compiled force pass equals the NumPy reference (tests/reference.py) on random packings."""
+
+import numpy as np
+import pytest
+from reference import forces_energy_virial
+
+from beadpress._kernels import engine as _k
+from beadpress._kernels import neighbors as _nb
+from beadpress.contact import Hertz
+from beadpress.lattice import build
+from beadpress.observables import evaluate
+
+M = Hertz()
+R = M.radius
+
+
+def _random_packing(lattice, cells, squeeze, noise, seed):
+    box, x = build(lattice, cells, R)
+    box = box * (1 - squeeze)
+    x = x * (1 - squeeze)
+    rng = np.random.default_rng(seed)
+    x = x + rng.normal(scale=noise * R, size=x.shape)
+    return box, x
+
+
+CASES = [
+    ("sc", 1, 0.03, 0.02),   # a bead touching its own images
+    ("sc", 2, 0.02, 0.03),   # SC N=2: the same neighbour through two images
+    ("bcc", 1, 0.02, 0.02),
+    ("bcc", 2, 0.02, 0.03),
+    ("fcc", 2, 0.01, 0.02),
+    ("hcp", 2, 0.01, 0.02),
+    ("sh", (2, 1, 3), 0.02, 0.02),
+    ("bcc", 4, 0.02, 0.05),  # binned (cell-list) path
+    ("sc", 5, 0.03, 0.05),
+]
+
+
+@pytest.mark.parametrize("lattice,cells,squeeze,noise", CASES)
+def test_kernel_matches_reference(lattice, cells, squeeze, noise):
+    box, x = _random_packing(lattice, cells, squeeze, noise, seed=hash((lattice, str(cells))) % 1000)
+    f_ref, e_ref, w_ref, n_ref = forces_energy_virial(box, x, R, M.k)
+    assert n_ref > 0
+    fp = evaluate(box, x / box, R, M.k, M.kso)
+    assert fp.contacts == n_ref
+    scale = np.abs(f_ref).max()
+    np.testing.assert_allclose(fp.forces, f_ref, atol=1e-10 * scale)
+    assert fp.energy == pytest.approx(e_ref, rel=1e-11)
+    np.testing.assert_allclose(fp.virial, w_ref, atol=1e-11 * np.abs(w_ref).max())
+
+
+@pytest.mark.parametrize("threads", [1, 2, 3])
+def test_parallel_variant_matches_serial(threads):
+    box, x = _random_packing("bcc", 6, 0.02, 0.05, seed=3)
+    s = np.mod(x / box, 1.0)
+    pi, pj, ps = _nb.build_pairs(s, box, 2.2 * R)
+    out = []
+    for variant, T in ((_k.SERIAL, 1), (_k.PARALLEL, threads)):
+        fbuf = np.zeros((T, len(s), 3))
+        acc = np.zeros((T, _k.NACC))
+        f = np.zeros((len(s), 3))
+        tot = np.zeros(_k.NACC)
+        variant["force_pass"](s, box, pi, pj, ps, R, M.k, M.kso, fbuf, acc)
+        variant["sum_forces"](fbuf, f, acc)
+        _k.reduce_acc(acc, tot)
+        out.append((f, tot))
+    np.testing.assert_allclose(out[0][0], out[1][0], atol=1e-9 * np.abs(out[0][0]).max())
+    np.testing.assert_allclose(out[0][1], out[1][1], rtol=1e-12)
+
+
+def test_pair_list_has_every_pair_within_range_once():
+    box, x = _random_packing("bcc", 2, 0.0, 0.1, seed=1)  # small cell: brute-force path with images
+    s = np.mod(x / box, 1.0)
+    rl = 2.3 * R
+    pi, pj, ps = _nb.build_pairs(s, box, rl)
+    got = sorted((int(i), int(j), tuple(int(v) for v in n)) for i, j, n in zip(pi, pj, ps))
+    assert len(got) == len(set(got))
+    d = (s[pj] + ps - s[pi]) * box
+    assert (np.linalg.norm(d, axis=1) < rl).all()
+    # count by brute force
+    want = 0
+    for i in range(len(s)):
+        for j in range(i, len(s)):
+            for n in np.ndindex(5, 5, 5):
+                n = np.array(n) - 2
+                if i == j and tuple(n) <= (0, 0, 0):
+                    continue
+                if np.linalg.norm((s[j] + n - s[i]) * box) < rl:
+                    want += 1
+    assert len(got) == want

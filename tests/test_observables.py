@@ -1,0 +1,38 @@
+"""Love-Weber stress and energy of ideal compressed lattices equal their analytic values."""
+
+import numpy as np
+import pytest
+
+from beadpress.contact import Hertz
+from beadpress.lattice import build
+from beadpress.observables import evaluate, sample
+from beadpress.state import State
+
+M = Hertz()
+R = M.radius
+
+
+@pytest.mark.parametrize("lattice,z", [("sc", 6), ("bcc", 8), ("fcc", 12)])
+@pytest.mark.parametrize("c", [0.005, 0.02])
+def test_ideal_lattice_stress_and_energy(lattice, z, c):
+    box, x = build(lattice, 3, R)
+    box, x = box * (1 - c), x * (1 - c)
+    K = len(x)
+    V = box.prod()
+    r = 2 * R * (1 - c)
+    delta = 2 * R - r
+    F = M.k * delta**1.5
+    fp = evaluate(box, x / box, R, M.k, M.kso)
+    assert fp.contacts == K * z // 2
+    sigma = -(K * z / 2) * F * r / (3 * V)  # isotropic: tr(sum f (x) l) / 3
+    np.testing.assert_allclose(np.diag(fp.virial / V), sigma, rtol=1e-12)
+    off = fp.virial / V - np.diag(np.diag(fp.virial / V))
+    assert np.abs(off).max() < 1e-10 * abs(sigma)
+    assert fp.energy / K == pytest.approx(z / 2 * 0.4 * M.k * delta**2.5, rel=1e-12)
+    assert np.abs(fp.forces).max() < 1e-9 * F
+    st = State.from_positions(box, x)
+    row = sample(st, fp, R, 1e6, M.mass)
+    assert row["phi"] == pytest.approx(K * 4 / 3 * np.pi * R**3 / V, rel=1e-14)
+    assert row["coordination"] == z
+    assert row["enthalpy_per_bead"] == pytest.approx(row["energy_per_bead"] + 1e6 * V / K, rel=1e-14)
+    assert row["max_overlap_over_R"] == pytest.approx(2 * c, rel=1e-9)

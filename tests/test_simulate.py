@@ -1,0 +1,84 @@
+"""The run loop: outputs, determinism, every cell size, failure detection."""
+
+import json
+
+import numpy as np
+import pytest
+
+import beadpress
+from beadpress.config import Config
+from beadpress.simulate import Simulation, SimulationError, run
+
+SUMMARY_KEYS = {"lattice", "cells", "beads", "steps", "converged", "phi", "energy_per_bead", "enthalpy_per_bead",
+                "stress", "strain", "unbalanced", "wall_s", "bead_steps_per_s"}
+
+
+def test_default_run_writes_a_complete_directory(tmp_path):
+    cfg = Config().with_overrides(["packing.cells=2", "output.frame_every=5000"])
+    res = beadpress.run(cfg, out=tmp_path / "r")
+    d = tmp_path / "r"
+    summary = json.loads((d / "summary.json").read_text())
+    assert SUMMARY_KEYS <= set(summary)
+    assert summary["converged"] and summary["beads"] == 16
+    assert Config.from_toml(d / "config.toml") == cfg
+    import ase.io
+
+    final = ase.io.read(d / "final.extxyz")
+    assert len(final) == 16 and np.allclose(final.cell.lengths(), np.exp(summary["strain"]) * 4 * 0.02 / 3**0.5)
+    assert {"velo", "forces", "radius"} <= set(final.arrays) | set(final.calc.results if final.calc else {})
+    frames = ase.io.read(d / "trajectory.extxyz", index=":")
+    assert len(frames) == summary["steps"] // 5000
+    lines = (d / "timeseries.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    for col in ("step", "sxx", "syy", "szz", "ex", "volume", "energy_per_bead", "phi", "enthalpy_per_bead",
+                "unbalanced", "coordination", "max_overlap_over_R", "kinetic_per_bead"):
+        assert col in header
+    last = dict(zip(header, map(float, lines[-1].split(","))))
+    assert last["step"] == summary["steps"] and last["phi"] == summary["phi"]
+    assert res.summary == summary
+
+
+def test_same_seed_same_result_other_seed_differs():
+    cfg = Config().with_overrides(["packing.cells=2", "packing.perturbation=1e-3", "packing.seed=4"])
+    a = run(cfg, write=False).summary
+    b = run(cfg, write=False).summary
+    c = run(cfg.with_overrides(["packing.seed=5"]), write=False).summary
+    drop = {"wall_s", "bead_steps_per_s"}
+    assert {k: v for k, v in a.items() if k not in drop} == {k: v for k, v in b.items() if k not in drop}
+    assert a["energy_per_bead"] != c["energy_per_bead"]
+
+
+@pytest.mark.parametrize("lattice", ["sc", "bcc"])
+def test_smallest_cells_run(lattice):
+    # N = 2: the same neighbour through several images (YADE refuses SC N = 2)
+    s = run(Config().with_overrides([f"packing.lattice='{lattice}'", "packing.cells=2"]), write=False).summary
+    assert s["converged"]
+    np.testing.assert_allclose(s["stress"], -1e6, rtol=1.1e-3)
+    # N = 1: a bead touches its own images.  YADE's controller gain scales with the cell size and at N = 1
+    # it ends in a limit cycle within ~2 % of the goal instead of converging (docs/validation.md)
+    s = run(Config().with_overrides([f"packing.lattice='{lattice}'", "packing.cells=1",
+                                     "loading.max_steps=100000"]), write=False).summary
+    assert s["coordination"] == {"sc": 6, "bcc": 8}[lattice]
+    np.testing.assert_allclose(s["stress"], -1e6, rtol=0.03)  # seen: within 0.3 % (sc), 1.7 % (bcc)
+
+
+def test_sc_exact_lattice_stays_affine_and_matches_hertz():
+    s = run(Config().with_overrides(["packing.lattice='sc'", "packing.cells=3", "packing.perturbation=0.0"]),
+            write=False).summary
+    m = beadpress.contact.Hertz()
+    a = 2 * m.radius * np.exp(s["strain"][0])
+    delta = 2 * m.radius - a
+    assert s["energy_per_bead"] == pytest.approx(3 * m.energy(delta), rel=1e-9)
+    assert s["stress"][0] == pytest.approx(-m.force(delta) * a / a**3, rel=1e-9)
+    assert s["coordination"] == 6
+
+
+def test_blow_up_is_caught_with_a_clear_message():
+    sim = Simulation.from_config(Config().with_overrides(["packing.cells=2"]))
+    sim.state.velocity[3, 0] = np.nan
+    with pytest.raises(SimulationError, match="NaN.*dt_factor"):
+        sim.advance(10)
+    sim = Simulation.from_config(Config().with_overrides(["packing.cells=2"]))
+    sim.state.scaled[1] = sim.state.scaled[0] + 0.05  # two beads almost on top of each other
+    with pytest.raises(SimulationError, match="overlap exceeded 0.2 R"):
+        sim.advance(10)
