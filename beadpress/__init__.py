@@ -9,7 +9,16 @@ Quick use::
 
 __version__ = "0.1.0"
 
-from beadpress.config import Config, ConfigError  # noqa: E402
-from beadpress.simulate import Result, Simulation, SimulationError, run  # noqa: E402
+_LAZY = {"Config": "beadpress.config", "ConfigError": "beadpress.config", "Result": "beadpress.simulate",
+         "Simulation": "beadpress.simulate", "SimulationError": "beadpress.simulate", "run": "beadpress.simulate"}
+
+
+def __getattr__(name):
+    # lazy: `import beadpress.structure` must not load (and compile) the engine
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'beadpress' has no attribute {name!r}")
 
 __all__ = ["Config", "ConfigError", "Result", "Simulation", "SimulationError", "run", "__version__"]

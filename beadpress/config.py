@@ -60,6 +60,7 @@ class Output:
     sample_every: int = 100
     frame_every: int = 0
     checkpoint_every: int = 100_000
+    identify: bool = True
 
 
 @dataclass(frozen=True)
@@ -98,6 +99,7 @@ _RULES = {
     ("output", "sample_every"): ("int", lambda v: v >= 1, "an integer >= 1"),
     ("output", "frame_every"): ("int", lambda v: v >= 0, "an integer >= 0 (0: final frame only)"),
     ("output", "checkpoint_every"): ("int", lambda v: v >= 0, "an integer >= 0 (0: never)"),
+    ("output", "identify"): ("bool", None, "true or false"),
     ("engine", "skin"): ("float", lambda v: 0 < v <= 2, "a number in (0, 2] (units of R)"),
     ("engine", "threads"): ("int", lambda v: v >= 0, "an integer >= 0 (0: all cores)"),
 }

@@ -251,6 +251,10 @@ def run(config: Config | None = None, out=None, progress: bool = False, write: b
             traj.close()
     converged = status == _k.CONVERGED
     summary = _summary(sim, final, converged, wall)
+    if o.identify:
+        from beadpress.structure import phase_summary
+
+        summary["phase"], summary["phase_fractions"] = phase_summary(sim.state.lengths, sim.state.positions)
     if write:
         bio.atomic_write(outdir / "final.extxyz", _frame(sim))
         bio.write_json(outdir / "summary.json", summary)

@@ -68,23 +68,37 @@ def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc):
     P = pi.shape[0]
     K = s.shape[0]
     twoR = 2.0 * R
+    L0 = L[0]
+    L1 = L[1]
+    L2 = L[2]
     for t in prange(T):
         fb = fbuf[t]
         for i in range(K):
             fb[i, 0] = 0.0
             fb[i, 1] = 0.0
             fb[i, 2] = 0.0
-        a = acc[t]
-        for q in range(NACC):
-            a[q] = 0.0
+        # sums in local scalars (registers), written to acc[t] once at the end
+        energy = 0.0
+        ncont = 0.0
+        sumfc = 0.0
+        maxov = 0.0
+        wxx = 0.0
+        wyy = 0.0
+        wzz = 0.0
+        wyz = 0.0
+        wxz = 0.0
+        wxy = 0.0
+        k0 = 0.0
+        k1 = 0.0
+        k2 = 0.0
         p0 = (P * t) // T
         p1 = (P * (t + 1)) // T
         for p in range(p0, p1):
             i = pi[p]
             j = pj[p]
-            d0 = (s[j, 0] + ps[p, 0] - s[i, 0]) * L[0]
-            d1 = (s[j, 1] + ps[p, 1] - s[i, 1]) * L[1]
-            d2 = (s[j, 2] + ps[p, 2] - s[i, 2]) * L[2]
+            d0 = (s[j, 0] + ps[p, 0] - s[i, 0]) * L0
+            d1 = (s[j, 1] + ps[p, 1] - s[i, 1]) * L1
+            d2 = (s[j, 2] + ps[p, 2] - s[i, 2]) * L2
             r2 = d0 * d0 + d1 * d1 + d2 * d2
             if r2 >= twoR * twoR:
                 continue
@@ -102,24 +116,38 @@ def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc):
             fb[i, 0] -= f0
             fb[i, 1] -= f1
             fb[i, 2] -= f2
-            a[A_ENERGY] += e
-            a[A_NCONT] += 1.0
-            a[A_SUMFC] += f
-            if delta > a[A_MAXOV]:
-                a[A_MAXOV] = delta
-            a[A_VIR + 0] -= f0 * d0
-            a[A_VIR + 1] -= f1 * d1
-            a[A_VIR + 2] -= f2 * d2
-            a[A_VIR + 3] -= f1 * d2
-            a[A_VIR + 4] -= f0 * d2
-            a[A_VIR + 5] -= f0 * d1
+            energy += e
+            ncont += 1.0
+            sumfc += f
+            maxov = max(maxov, delta)
+            wxx -= f0 * d0
+            wyy -= f1 * d1
+            wzz -= f2 * d2
+            wyz -= f1 * d2
+            wxz -= f0 * d2
+            wxy -= f0 * d1
             # YADE PeriTriaxController stiffness: |n_i| kn + (1 - |n_i|) ks per contact
-            n0 = abs(d0) / r
-            n1 = abs(d1) / r
-            n2 = abs(d2) / r
-            a[A_STIFF + 0] += n0 * kn + (1.0 - n0) * ks
-            a[A_STIFF + 1] += n1 * kn + (1.0 - n1) * ks
-            a[A_STIFF + 2] += n2 * kn + (1.0 - n2) * ks
+            ir = 1.0 / r
+            dk = kn - ks
+            k0 += ks + abs(d0) * ir * dk
+            k1 += ks + abs(d1) * ir * dk
+            k2 += ks + abs(d2) * ir * dk
+        a = acc[t]
+        for q in range(NACC):
+            a[q] = 0.0
+        a[A_ENERGY] = energy
+        a[A_NCONT] = ncont
+        a[A_SUMFC] = sumfc
+        a[A_MAXOV] = maxov
+        a[A_VIR + 0] = wxx
+        a[A_VIR + 1] = wyy
+        a[A_VIR + 2] = wzz
+        a[A_VIR + 3] = wyz
+        a[A_VIR + 4] = wxz
+        a[A_VIR + 5] = wxy
+        a[A_STIFF + 0] = k0
+        a[A_STIFF + 1] = k1
+        a[A_STIFF + 2] = k2
 
 
 @njit(cache=True)
@@ -179,7 +207,7 @@ def kick_drift_py(s, u, f, sb, L, Ln, inv_m, dt, damping, mass, acc):
         for i in range(b0, b1):
             u2 = 0.0
             dd = 0.0
-            for c in range(3):
+            for c in range(3):  # noqa: B007
                 a = f[i, c] * inv_m
                 x = a * (u[i, c] + 0.5 * dt * a)
                 if x > 0.0:
