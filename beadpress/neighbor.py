@@ -13,7 +13,7 @@ from beadpress._kernels import neighbors as _nb
 class PairList:
     """Pairs (i, j, image shift n) within ``rlist`` of each other when built.
 
-    i, j: int32 (P,); shift: float64 (P, 3) integer image vectors; lengths: cell edges at build (3,), m;
+    i, j: int32 (P,); shift: int8 (P, 3) integer image vectors; lengths: cell edges at build (3,), m;
     scaled: scaled positions at build (K, 3); rlist: list radius, m.
     """
 

@@ -61,7 +61,7 @@ def test_parallel_variant_matches_serial(threads):
         f = np.zeros((len(s), 3))
         tot = np.zeros(_k.NACC)
         variant["force_pass"](s, box, pi, pj, ps, R, M.k, M.kso, fbuf, acc)
-        variant["sum_forces"](fbuf, f, acc)
+        variant["sum_forces"](fbuf, f)
         _k.reduce_acc(acc, tot)
         out.append((f, tot))
     np.testing.assert_allclose(out[0][0], out[1][0], atol=1e-9 * np.abs(out[0][0]).max())

@@ -10,10 +10,15 @@ Units: SI.  Arrays: s (K, 3) scaled positions; u (K, 3) fluctuating velocities [
 import math
 import types
 
+import numba
 import numpy as np
 from numba import njit, prange
 
 from beadpress.contact import hertz as contact_law
+
+# OpenMP first: its threads wait spinning between the three parallel regions of a step, which costs far less
+# than TBB's or workqueue's wake-ups at a few milliseconds per step (measured: docs/performance.md).
+numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
 
 # status codes returned by run_chunk
 CHUNK_DONE = 0
@@ -57,12 +62,22 @@ C_RATE = 13  # 3: strain rates (velGrad diagonal) now in force
 NCSTATE = 16
 
 
+#: Pairs per block of the force pass: gather branch vectors, evaluate the law on contiguous arrays (SIMD),
+#: scatter forces.  Small enough to stay in L1.
+BLOCK = 256
+
+#: Floating-point freedoms of the hot loops: reassociation lets LLVM vectorise the sums (energy, virial,
+#: stiffness) and contraction allows FMA.  NaN/inf semantics are kept (failure detection relies on them).
+FASTMATH = {"reassoc", "contract", "nsz"}
+
+
 def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc):
     """Forces into fbuf[t] (zeroed here), energy/virial/stiffness sums into acc[t] for T = fbuf.shape[0].
 
     Pair d = (s_j + n - s_i) * L, r = |d|, delta = 2R - r; for delta > 0 the law gives F, U, kn and
     j receives +F d/r, i receives -F d/r.  Virial W = -sum F/r d (x) d, so that the Love-Weber stress
-    sigma = W / V is negative in compression (YADE's convention, Shop::getStress).
+    sigma = W / V is negative in compression (YADE's convention, Shop::getStress).  Pairs of the list that
+    do not touch get delta = 0, for which the law returns zeros (branch-free, so the law vectorises).
     """
     T = fbuf.shape[0]
     P = pi.shape[0]
@@ -77,7 +92,11 @@ def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc):
             fb[i, 0] = 0.0
             fb[i, 1] = 0.0
             fb[i, 2] = 0.0
-        # sums in local scalars (registers), written to acc[t] once at the end
+        b0a = np.empty(BLOCK)
+        b1a = np.empty(BLOCK)
+        b2a = np.empty(BLOCK)
+        fra = np.empty(BLOCK)
+        dla = np.empty(BLOCK)
         energy = 0.0
         ncont = 0.0
         sumfc = 0.0
@@ -93,45 +112,72 @@ def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc):
         k2 = 0.0
         p0 = (P * t) // T
         p1 = (P * (t + 1)) // T
-        for p in range(p0, p1):
-            i = pi[p]
-            j = pj[p]
-            d0 = (s[j, 0] + ps[p, 0] - s[i, 0]) * L0
-            d1 = (s[j, 1] + ps[p, 1] - s[i, 1]) * L1
-            d2 = (s[j, 2] + ps[p, 2] - s[i, 2]) * L2
-            r2 = d0 * d0 + d1 * d1 + d2 * d2
-            if r2 >= twoR * twoR:
-                continue
-            r = math.sqrt(r2)
-            delta = twoR - r
-            f, e, kn = contact_law(delta, k)
-            ks = kso * math.sqrt(delta)
-            fr = f / r
-            f0 = fr * d0
-            f1 = fr * d1
-            f2 = fr * d2
-            fb[j, 0] += f0
-            fb[j, 1] += f1
-            fb[j, 2] += f2
-            fb[i, 0] -= f0
-            fb[i, 1] -= f1
-            fb[i, 2] -= f2
-            energy += e
-            ncont += 1.0
-            sumfc += f
-            maxov = max(maxov, delta)
-            wxx -= f0 * d0
-            wyy -= f1 * d1
-            wzz -= f2 * d2
-            wyz -= f1 * d2
-            wxz -= f0 * d2
-            wxy -= f0 * d1
-            # YADE PeriTriaxController stiffness: |n_i| kn + (1 - |n_i|) ks per contact
-            ir = 1.0 / r
-            dk = kn - ks
-            k0 += ks + abs(d0) * ir * dk
-            k1 += ks + abs(d1) * ir * dk
-            k2 += ks + abs(d2) * ir * dk
+        for start in range(p0, p1, BLOCK):
+            nb = min(BLOCK, p1 - start)
+            for q in range(nb):  # gather
+                p = start + q
+                i = pi[p]
+                j = pj[p]
+                b0a[q] = (s[j, 0] + ps[p, 0] - s[i, 0]) * L0
+                b1a[q] = (s[j, 1] + ps[p, 1] - s[i, 1]) * L1
+                b2a[q] = (s[j, 2] + ps[p, 2] - s[i, 2]) * L2
+            for q in range(nb):  # the law, on contiguous arrays
+                d0 = b0a[q]
+                d1 = b1a[q]
+                d2 = b2a[q]
+                r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+                delta = max(twoR - r, 0.0)
+                f, e, kn = contact_law(delta, k)
+                ks = kso * math.sqrt(delta)
+                ir = 1.0 / r
+                fr = f * ir
+                fra[q] = fr
+                dla[q] = delta
+                energy += e
+                ncont += 1.0 if delta > 0.0 else 0.0
+                sumfc += f
+                wxx -= fr * d0 * d0
+                wyy -= fr * d1 * d1
+                wzz -= fr * d2 * d2
+                wyz -= fr * d1 * d2
+                wxz -= fr * d0 * d2
+                wxy -= fr * d0 * d1
+                # YADE PeriTriaxController stiffness: |n_i| kn + (1 - |n_i|) ks per contact
+                dk = (kn - ks) * ir
+                k0 += ks + abs(d0) * dk
+                k1 += ks + abs(d1) * dk
+                k2 += ks + abs(d2) * dk
+            # scatter; pairs are sorted by i, so f_i is accumulated in registers and written when i changes
+            ic = pi[start]
+            fi0 = 0.0
+            fi1 = 0.0
+            fi2 = 0.0
+            for q in range(nb):
+                p = start + q
+                i = pi[p]
+                if i != ic:
+                    fb[ic, 0] -= fi0
+                    fb[ic, 1] -= fi1
+                    fb[ic, 2] -= fi2
+                    ic = i
+                    fi0 = 0.0
+                    fi1 = 0.0
+                    fi2 = 0.0
+                j = pj[p]
+                fr = fra[q]
+                f0 = fr * b0a[q]
+                f1 = fr * b1a[q]
+                f2 = fr * b2a[q]
+                fb[j, 0] += f0
+                fb[j, 1] += f1
+                fb[j, 2] += f2
+                fi0 += f0
+                fi1 += f1
+                fi2 += f2
+                maxov = max(maxov, dla[q])
+            fb[ic, 0] -= fi0
+            fb[ic, 1] -= fi1
+            fb[ic, 2] -= fi2
         a = acc[t]
         for q in range(NACC):
             a[q] = 0.0
@@ -163,14 +209,13 @@ def reduce_acc(acc, out):
                 out[q] += acc[t, q]
 
 
-def sum_forces_py(fbuf, f, acc):
-    """f = sum_t fbuf[t]; acc[t, A_SUMFI] = sum |f_i| over the beads of chunk t."""
+def sum_forces_py(fbuf, f):
+    """f = sum_t fbuf[t] (the per-thread force buffers of the pair pass), f (K, 3)."""
     T = fbuf.shape[0]
     K = f.shape[0]
     for t in prange(T):
         b0 = (K * t) // T
         b1 = (K * (t + 1)) // T
-        sfi = 0.0
         for i in range(b0, b1):
             x = 0.0
             y = 0.0
@@ -182,8 +227,15 @@ def sum_forces_py(fbuf, f, acc):
             f[i, 0] = x
             f[i, 1] = y
             f[i, 2] = z
-            sfi += math.sqrt(x * x + y * y + z * z)
-        acc[t, A_SUMFI] = sfi
+
+
+@njit(cache=True, fastmath={"reassoc"})
+def net_force_sum(f):
+    """sum_i |f_i| [N] over the beads, f (K, 3)."""
+    total = 0.0
+    for i in range(f.shape[0]):
+        total += math.sqrt(f[i, 0] * f[i, 0] + f[i, 1] * f[i, 1] + f[i, 2] * f[i, 2])
+    return total
 
 
 def kick_drift_py(s, u, f, sb, L, Ln, inv_m, dt, damping, mass, acc):
@@ -198,40 +250,51 @@ def kick_drift_py(s, u, f, sb, L, Ln, inv_m, dt, damping, mass, acc):
     """
     T = acc.shape[0]
     K = s.shape[0]
+    hdt = 0.5 * dt
+    i0 = dt / Ln[0]
+    i1 = dt / Ln[1]
+    i2 = dt / Ln[2]
     for t in prange(T):
         b0 = (K * t) // T
         b1 = (K * (t + 1)) // T
         kin = 0.0
         dmax2 = 0.0
-        bad = 0.0
         for i in range(b0, b1):
-            u2 = 0.0
-            dd = 0.0
-            for c in range(3):  # noqa: B007
-                a = f[i, c] * inv_m
-                x = a * (u[i, c] + 0.5 * dt * a)
-                if x > 0.0:
-                    a *= 1.0 - damping
-                elif x < 0.0:
-                    a *= 1.0 + damping
-                v = u[i, c] + dt * a
-                u[i, c] = v
-                s[i, c] += dt * v / Ln[c]
-                u2 += v * v
-                e = (s[i, c] - sb[i, c]) * Ln[c]
-                dd += e * e
-            if not (u2 < 1e300):  # NaN or inf
-                bad = 1.0
-            kin += u2
-            if dd > dmax2:
-                dmax2 = dd
+            a0 = f[i, 0] * inv_m
+            a1 = f[i, 1] * inv_m
+            a2 = f[i, 2] * inv_m
+            x0 = a0 * (u[i, 0] + hdt * a0)
+            x1 = a1 * (u[i, 1] + hdt * a1)
+            x2 = a2 * (u[i, 2] + hdt * a2)
+            # sign(x) in {-1, 0, 1} as float selects (bool arithmetic would stop vectorisation)
+            a0 *= 1.0 - damping * (1.0 if x0 > 0.0 else (-1.0 if x0 < 0.0 else 0.0))
+            a1 *= 1.0 - damping * (1.0 if x1 > 0.0 else (-1.0 if x1 < 0.0 else 0.0))
+            a2 *= 1.0 - damping * (1.0 if x2 > 0.0 else (-1.0 if x2 < 0.0 else 0.0))
+            v0 = u[i, 0] + dt * a0
+            v1 = u[i, 1] + dt * a1
+            v2 = u[i, 2] + dt * a2
+            u[i, 0] = v0
+            u[i, 1] = v1
+            u[i, 2] = v2
+            s0 = s[i, 0] + i0 * v0
+            s1 = s[i, 1] + i1 * v1
+            s2 = s[i, 2] + i2 * v2
+            s[i, 0] = s0
+            s[i, 1] = s1
+            s[i, 2] = s2
+            kin += v0 * v0 + v1 * v1 + v2 * v2
+            e0 = (s0 - sb[i, 0]) * Ln[0]
+            e1 = (s1 - sb[i, 1]) * Ln[1]
+            e2 = (s2 - sb[i, 2]) * Ln[2]
+            dmax2 = max(dmax2, e0 * e0 + e1 * e1 + e2 * e2)
         acc[t, A_KIN] = 0.5 * mass * kin
         acc[t, A_DISP] = math.sqrt(dmax2)
-        acc[t, A_BAD] = bad
+        # NaN/inf anywhere in u makes the kinetic sum NaN/inf
+        acc[t, A_BAD] = 0.0 if kin < 1e300 else 1.0
 
 
 @njit(cache=True)
-def controller_update(step, L, Lref, tot, cpar, cst, dt, K):
+def controller_update(step, L, Lref, tot, cpar, cst, dt, f):
     """One call of YADE's ``PeriTriaxController::action`` (pkg/dem/PeriIsoCompressor.cpp), diagonal cell.
 
     Followed line by line: every ``global_update`` steps (or while a stiffness is <= 0) the stress is the
@@ -288,7 +351,8 @@ def controller_update(step, L, Lref, tot, cpar, cst, dt, K):
     converged = False
     if allok:
         if do_update or cst[C_UNB] < 0.0:
-            cst[C_UNB] = unbalanced(tot, K)
+            tot[A_SUMFI] = net_force_sum(f)
+            cst[C_UNB] = unbalanced(tot, f.shape[0])
         if cst[C_UNB] < cpar[P_MAXUNB]:
             converged = True
     # As in YADE, currUnbalanced starts as NaN and is recomputed only on refresh steps with allOk (the
@@ -315,20 +379,23 @@ def run_chunk_py(s, u, f, fbuf, acc, tot, sb, pi, pj, ps, L, Lref, Lb, rlist, R,
     lambda = min(L / Lb)), FAIL_NAN, FAIL_OVERLAP (delta > max_overlap) or FAIL_CELL (an edge below
     ``min_cell``).  ``tot`` holds the accumulators of the last completed force pass.
     """
-    K = s.shape[0]
     inv_m = 1.0 / mass
     Ln = np.empty(3)
     twoR = 2.0 * R
+    T = fbuf.shape[0]
     for n in range(nsteps):
         step = step0 + n
         force_pass(s, L, pi, pj, ps, R, k, kso, fbuf, acc)
-        sum_forces(fbuf, f, acc)
+        if T > 1:
+            sum_forces(fbuf, f)
+        else:
+            f = fbuf[0]
         reduce_acc(acc, tot)
         if not (tot[A_ENERGY] < 1e300):
             return FAIL_NAN, n
         if tot[A_MAXOV] > max_overlap:
             return FAIL_OVERLAP, n
-        conv = controller_update(step, L, Lref, tot, cpar, cst, dt, K)
+        conv = controller_update(step, L, Lref, tot, cpar, cst, dt, f)
         if conv:
             # Stop at the state where convergence was verified (its force pass is the one YADE reports;
             # YADE's doneHook lets Newton move the beads once more, which changes nothing it records).
@@ -375,7 +442,11 @@ def _compile(parallel: bool) -> dict:
         clone.__qualname__ = name + suffix
         clone.__doc__ = tpl.__doc__
         clone.__module__ = tpl.__module__
-        out[name] = ns[name] = njit(cache=True, parallel=parallel and name != "run_chunk")(clone)
+        fm = FASTMATH if name in ("force_pass", "kick_drift") else set()
+        # error_model="numpy": x / 0 gives inf (caught as a failure) instead of a Python exception check,
+        # which would stop LLVM from vectorising the law
+        out[name] = ns[name] = njit(cache=True, parallel=parallel and name != "run_chunk", fastmath=fm,
+                                    error_model="numpy")(clone)
     return out
 
 
