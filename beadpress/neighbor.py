@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -13,16 +13,17 @@ from beadpress._kernels import neighbors as _nb
 class PairList:
     """Pairs (i, j, image shift n) within ``rlist`` of each other when built.
 
-    i, j: int32 (P,); shift: int8 (P, 3) integer image vectors; lengths: cell edges at build (3,), m;
-    scaled: scaled positions at build (K, 3); rlist: list radius, m.
+    i, j: uint32 (P,); shift: int8 (P, 3) integer image vectors; lengths: cell edges at build (3,), m;
+    rlist: list radius, m; drift: (1,) bound on any bead's displacement since the build (m), kept by the
+    kernel.
     """
 
     i: np.ndarray
     j: np.ndarray
     shift: np.ndarray
     lengths: np.ndarray
-    scaled: np.ndarray
     rlist: float
+    drift: np.ndarray = field(default_factory=lambda: np.zeros(1))
     builds: int = 0
 
     @classmethod
@@ -31,11 +32,12 @@ class PairList:
         np.subtract(scaled, np.floor(scaled), out=scaled)
         scaled[scaled >= 1.0] = 0.0  # floor rounding at 1 - ulp
         pi, pj, ps = _nb.build_pairs(scaled, lengths, rlist)
-        return cls(pi, pj, ps, lengths.copy(), scaled.copy(), float(rlist))
+        return cls(pi, pj, ps, lengths.copy(), float(rlist))
 
     def rebuild(self, scaled: np.ndarray, lengths: np.ndarray) -> None:
         new = PairList.build(scaled, lengths, self.rlist)
-        self.i, self.j, self.shift, self.lengths, self.scaled = new.i, new.j, new.shift, new.lengths, new.scaled
+        self.i, self.j, self.shift, self.lengths = new.i, new.j, new.shift, new.lengths
+        self.drift[0] = 0.0
         self.builds += 1
 
     def __len__(self) -> int:

@@ -74,7 +74,7 @@ def evaluate(box, scaled, radius, k, kso=0.0, pairs=None, threads: int = 1) -> F
     _k.force_pass(s_use, box, pi, pj, ps, radius, k, kso, fbuf, acc)
     _k.sum_forces(fbuf, f)
     _k.reduce_acc(acc, tot)
-    tot[_k.A_SUMFI] = _k.net_force_sum(f)
+    tot[_k.A_SUMFI] = _k.net_force_sum(fbuf)
     return ForcePass(forces=f, energy=float(tot[_k.A_ENERGY]), virial=_tensor(tot[_k.A_VIR:_k.A_VIR + 6]),
                      contacts=int(tot[_k.A_NCONT]), max_overlap=float(tot[_k.A_MAXOV]),
                      stiffness=tot[_k.A_STIFF:_k.A_STIFF + 3].copy(), sum_contact_force=float(tot[_k.A_SUMFC]),

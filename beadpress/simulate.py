@@ -95,7 +95,6 @@ class Simulation:
     def _alloc(self) -> None:
         K = self.state.scaled.shape[0]
         T = self.threads
-        self._f = np.zeros((K, 3))
         self._fbuf = np.zeros((T, K, 3))
         self._acc = np.zeros((T, _k.NACC))
         self._tot = np.zeros(_k.NACC)
@@ -134,8 +133,7 @@ class Simulation:
             t0 = time.perf_counter()
             kernel = (_k.PARALLEL if self.threads > 1 else _k.SERIAL)["run_chunk"]
             status, done = kernel(
-                st.scaled, st.velocity, self._f, self._fbuf, self._acc, self._tot, pl.scaled, pl.i, pl.j,
-                pl.shift, st.lengths, st.reference, pl.lengths, pl.rlist, m.radius, m.k, m.kso, m.mass, self.dt,
+                st.scaled, st.velocity, self._fbuf, self._acc, self._tot, pl.drift, pl.i, pl.j, pl.shift, st.lengths, st.reference, pl.lengths, pl.rlist, m.radius, m.k, m.kso, m.mass, self.dt,
                 self.config.loading.damping, self._cpar, st.controller, st.step, left,
                 MAX_OVERLAP_OVER_R * m.radius, self.min_cell)
             self.timers["steps"] += time.perf_counter() - t0

@@ -80,7 +80,12 @@ def test_blow_up_is_caught_with_a_clear_message():
     sim.state.velocity[3, 0] = np.nan
     with pytest.raises(SimulationError, match="NaN.*dt_factor"):
         sim.advance(10)
-    sim = Simulation.from_config(Config().with_overrides(["packing.cells=2"]))
-    sim.state.scaled[1] = sim.state.scaled[0] + 0.05  # two beads almost on top of each other
+    from beadpress.contact import Hertz
+    from beadpress.controller import PeriTriax
+    from beadpress.lattice import build
+
+    box, x = build("bcc", 2, 0.01)
+    x[1] = x[0] + 0.005  # two beads almost on top of each other
+    sim = Simulation.from_arrays(Config(), box, x, Hertz(), PeriTriax.triaxial(1e6))
     with pytest.raises(SimulationError, match="overlap exceeded 0.2 R"):
         sim.advance(10)

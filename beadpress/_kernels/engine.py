@@ -72,7 +72,7 @@ FASTMATH = {"reassoc", "contract", "nsz"}
 
 
 def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc):
-    """Forces into fbuf[t] (zeroed here), energy/virial/stiffness sums into acc[t] for T = fbuf.shape[0].
+    """Forces added into fbuf[t] (zero on entry), energy/virial/stiffness sums into acc[t], T = fbuf.shape[0].
 
     Pair d = (s_j + n - s_i) * L, r = |d|, delta = 2R - r; for delta > 0 the law gives F, U, kn and
     j receives +F d/r, i receives -F d/r.  Virial W = -sum F/r d (x) d, so that the Love-Weber stress
@@ -81,17 +81,12 @@ def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc):
     """
     T = fbuf.shape[0]
     P = pi.shape[0]
-    K = s.shape[0]
     twoR = 2.0 * R
     L0 = L[0]
     L1 = L[1]
     L2 = L[2]
     for t in prange(T):
         fb = fbuf[t]
-        for i in range(K):
-            fb[i, 0] = 0.0
-            fb[i, 1] = 0.0
-            fb[i, 2] = 0.0
         b0a = np.empty(BLOCK)
         b1a = np.empty(BLOCK)
         b2a = np.empty(BLOCK)
@@ -230,25 +225,34 @@ def sum_forces_py(fbuf, f):
 
 
 @njit(cache=True, fastmath={"reassoc"})
-def net_force_sum(f):
-    """sum_i |f_i| [N] over the beads, f (K, 3)."""
+def net_force_sum(fbuf):
+    """sum_i |f_i| [N] over the beads, with f_i = sum_t fbuf[t, i] (fbuf (T, K, 3))."""
     total = 0.0
-    for i in range(f.shape[0]):
-        total += math.sqrt(f[i, 0] * f[i, 0] + f[i, 1] * f[i, 1] + f[i, 2] * f[i, 2])
+    T = fbuf.shape[0]
+    for i in range(fbuf.shape[1]):
+        x = 0.0
+        y = 0.0
+        z = 0.0
+        for t in range(T):
+            x += fbuf[t, i, 0]
+            y += fbuf[t, i, 1]
+            z += fbuf[t, i, 2]
+        total += math.sqrt(x * x + y * y + z * z)
     return total
 
 
-def kick_drift_py(s, u, f, sb, L, Ln, inv_m, dt, damping, mass, acc):
-    """Damped leapfrog for one step.
+def kick_drift_py(s, u, fbuf, Ln, inv_m, dt, damping, mass, acc):
+    """Damped leapfrog for one step, consuming (and zeroing) the force buffers fbuf (T, K, 3).
 
     Cundall local damping exactly as YADE's ``NewtonIntegrator::cundallDamp2nd``, per component:
         a_i <- a_i * (1 - lambda * sign(a_i * (u_i + dt/2 * a_i))),  sign(0) = 0,
-    with u the fluctuating velocity; then u <- u + dt a and s <- s + dt u / L_new, so the beads move with
-    the cell homothetically (affine part) plus their own displacement.
-    Per thread: kinetic energy 1/2 m |u|^2, max |(s - sb) * L_new| (displacement since the pair list was
-    built) and a NaN flag.
+    with u the fluctuating velocity and a = sum_t fbuf[t] / M; then u <- u + dt a and s <- s + dt u / L_new,
+    so the beads move with the cell homothetically (affine part) plus their own displacement.
+    Per thread chunk: kinetic energy 1/2 M |u|^2, max |u| (for the pair-list displacement bound) and a
+    NaN flag.
     """
     T = acc.shape[0]
+    TB = fbuf.shape[0]
     K = s.shape[0]
     hdt = 0.5 * dt
     i0 = dt / Ln[0]
@@ -258,11 +262,21 @@ def kick_drift_py(s, u, f, sb, L, Ln, inv_m, dt, damping, mass, acc):
         b0 = (K * t) // T
         b1 = (K * (t + 1)) // T
         kin = 0.0
-        dmax2 = 0.0
+        umax2 = 0.0
         for i in range(b0, b1):
-            a0 = f[i, 0] * inv_m
-            a1 = f[i, 1] * inv_m
-            a2 = f[i, 2] * inv_m
+            f0 = 0.0
+            f1 = 0.0
+            f2 = 0.0
+            for q in range(TB):
+                f0 += fbuf[q, i, 0]
+                f1 += fbuf[q, i, 1]
+                f2 += fbuf[q, i, 2]
+                fbuf[q, i, 0] = 0.0
+                fbuf[q, i, 1] = 0.0
+                fbuf[q, i, 2] = 0.0
+            a0 = f0 * inv_m
+            a1 = f1 * inv_m
+            a2 = f2 * inv_m
             x0 = a0 * (u[i, 0] + hdt * a0)
             x1 = a1 * (u[i, 1] + hdt * a1)
             x2 = a2 * (u[i, 2] + hdt * a2)
@@ -276,25 +290,20 @@ def kick_drift_py(s, u, f, sb, L, Ln, inv_m, dt, damping, mass, acc):
             u[i, 0] = v0
             u[i, 1] = v1
             u[i, 2] = v2
-            s0 = s[i, 0] + i0 * v0
-            s1 = s[i, 1] + i1 * v1
-            s2 = s[i, 2] + i2 * v2
-            s[i, 0] = s0
-            s[i, 1] = s1
-            s[i, 2] = s2
-            kin += v0 * v0 + v1 * v1 + v2 * v2
-            e0 = (s0 - sb[i, 0]) * Ln[0]
-            e1 = (s1 - sb[i, 1]) * Ln[1]
-            e2 = (s2 - sb[i, 2]) * Ln[2]
-            dmax2 = max(dmax2, e0 * e0 + e1 * e1 + e2 * e2)
+            s[i, 0] += i0 * v0
+            s[i, 1] += i1 * v1
+            s[i, 2] += i2 * v2
+            v2sum = v0 * v0 + v1 * v1 + v2 * v2
+            kin += v2sum
+            umax2 = max(umax2, v2sum)
         acc[t, A_KIN] = 0.5 * mass * kin
-        acc[t, A_DISP] = math.sqrt(dmax2)
+        acc[t, A_DISP] = math.sqrt(umax2)
         # NaN/inf anywhere in u makes the kinetic sum NaN/inf
         acc[t, A_BAD] = 0.0 if kin < 1e300 else 1.0
 
 
 @njit(cache=True)
-def controller_update(step, L, Lref, tot, cpar, cst, dt, f):
+def controller_update(step, L, Lref, tot, cpar, cst, dt, fbuf):
     """One call of YADE's ``PeriTriaxController::action`` (pkg/dem/PeriIsoCompressor.cpp), diagonal cell.
 
     Followed line by line: every ``global_update`` steps (or while a stiffness is <= 0) the stress is the
@@ -351,8 +360,8 @@ def controller_update(step, L, Lref, tot, cpar, cst, dt, f):
     converged = False
     if allok:
         if do_update or cst[C_UNB] < 0.0:
-            tot[A_SUMFI] = net_force_sum(f)
-            cst[C_UNB] = unbalanced(tot, f.shape[0])
+            tot[A_SUMFI] = net_force_sum(fbuf)
+            cst[C_UNB] = unbalanced(tot, fbuf.shape[1])
         if cst[C_UNB] < cpar[P_MAXUNB]:
             converged = True
     # As in YADE, currUnbalanced starts as NaN and is recomputed only on refresh steps with allOk (the
@@ -368,59 +377,61 @@ def unbalanced(tot, K):
     return (tot[A_SUMFI] / K) / (tot[A_SUMFC] / tot[A_NCONT])
 
 
-def run_chunk_py(s, u, f, fbuf, acc, tot, sb, pi, pj, ps, L, Lref, Lb, rlist, R, k, kso, mass, dt, damping,
-              cpar, cst, step0, nsteps, max_overlap, min_cell):
+def run_chunk_py(s, u, fbuf, acc, tot, drift, pi, pj, ps, L, Lref, Lb, rlist, R, k, kso, mass, dt, damping,
+                 cpar, cst, step0, nsteps, max_overlap, min_cell):
     """Advance up to ``nsteps`` steps from step number ``step0``.
 
     Returns ``(status, steps_done)``.  A step is: forces at (s, L); controller sets strain rates; damped
     leapfrog; cell L <- L (1 + dt rate) (YADE's Cell::integrateAndUpdate, which YADE runs at the start of
     the next step).  Stops early on CONVERGED (right after the controller's check, leaving the beads where
-    convergence was verified; the step counts as done, as YADE counts the doneHook's step), REBUILD (the pair list may miss a contact next step: lambda rlist - 2 max|disp| <= 2R with
-    lambda = min(L / Lb)), FAIL_NAN, FAIL_OVERLAP (delta > max_overlap) or FAIL_CELL (an edge below
-    ``min_cell``).  ``tot`` holds the accumulators of the last completed force pass.
+    convergence was verified; the step counts as done, as YADE counts the doneHook's step), REBUILD, FAIL_NAN,
+    FAIL_OVERLAP (delta > max_overlap) or FAIL_CELL (an edge below ``min_cell``).  ``tot`` holds the sums of
+    the last force pass.
+
+    Pair-list validity: ``drift[0]`` accumulates sum over steps of max_i |u_i| dt, a bound on every bead's
+    displacement relative to the cell since the list was built; the list (built with radius rlist at cell
+    Lb) still holds every contact while lambda rlist - 2 drift (max L/Lb) / lambda > 2R, lambda = min(L/Lb).
     """
-    inv_m = 1.0 / mass
     Ln = np.empty(3)
     twoR = 2.0 * R
-    T = fbuf.shape[0]
+    inv_m = 1.0 / mass
+    for q in range(fbuf.shape[0]):  # the force pass adds into zeroed buffers
+        fbuf[q, :, :] = 0.0
     for n in range(nsteps):
         step = step0 + n
         force_pass(s, L, pi, pj, ps, R, k, kso, fbuf, acc)
-        if T > 1:
-            sum_forces(fbuf, f)
-        else:
-            f = fbuf[0]
         reduce_acc(acc, tot)
         if not (tot[A_ENERGY] < 1e300):
             return FAIL_NAN, n
         if tot[A_MAXOV] > max_overlap:
             return FAIL_OVERLAP, n
-        conv = controller_update(step, L, Lref, tot, cpar, cst, dt, f)
+        conv = controller_update(step, L, Lref, tot, cpar, cst, dt, fbuf)
         if conv:
             # Stop at the state where convergence was verified (its force pass is the one YADE reports;
             # YADE's doneHook lets Newton move the beads once more, which changes nothing it records).
             return CONVERGED, n + 1
         for a in range(3):
             Ln[a] = L[a] * (1.0 + dt * cst[C_RATE + a])
-        kick_drift(s, u, f, sb, L, Ln, inv_m, dt, damping, mass, acc)
+        kick_drift(s, u, fbuf, Ln, inv_m, dt, damping, mass, acc)
         bad = 0.0
-        dmax = 0.0
-        for t in range(acc.shape[0]):
-            bad = max(bad, acc[t, A_BAD])
-            dmax = max(dmax, acc[t, A_DISP])
+        umax = 0.0
         tot[A_KIN] = 0.0
         for t in range(acc.shape[0]):
+            bad = max(bad, acc[t, A_BAD])
+            umax = max(umax, acc[t, A_DISP])
             tot[A_KIN] += acc[t, A_KIN]
-        tot[A_DISP] = dmax
+        drift[0] += umax * dt
         lam = 1e300
+        big = 0.0
         for a in range(3):
             L[a] = Ln[a]
             lam = min(lam, L[a] / Lb[a])
+            big = max(big, L[a] / Lb[a])
         if bad != 0.0:
             return FAIL_NAN, n + 1
         if min(L[0], min(L[1], L[2])) < min_cell:
             return FAIL_CELL, n + 1
-        if lam * rlist - 2.0 * dmax <= twoR:
+        if lam * rlist - 2.0 * drift[0] * big / lam <= twoR:
             return REBUILD, n + 1
     return CHUNK_DONE, nsteps
 
@@ -436,7 +447,7 @@ def _compile(parallel: bool) -> dict:
     ns = dict(globals())
     suffix = "_parallel" if parallel else "_serial"
     out = {}
-    for name in ("force_pass", "sum_forces", "kick_drift", "run_chunk"):
+    for name in ("force_pass", "sum_forces", "kick_drift", "run_chunk"):  # sum_forces: for evaluate()
         tpl = globals()[name + "_py"]
         clone = types.FunctionType(tpl.__code__, ns, name + suffix, tpl.__defaults__)
         clone.__qualname__ = name + suffix

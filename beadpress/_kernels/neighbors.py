@@ -119,18 +119,18 @@ def _binned(s, L, rlist, nb, fill, pi, pj, ps, start, order):
 def build_pairs(s, L, rlist):
     """All (i, j, n) with |(s_j + n - s_i) * L| < rlist.  ``s`` (K, 3) must lie in [0, 1).
 
-    Returns ``(pi int32 (P,), pj int32 (P,), shift int8 (P, 3))``, sorted by i.
+    Returns ``(pi uint32 (P,), pj uint32 (P,), shift int8 (P, 3))``, sorted by i (unsigned: no negative-index wraparound code in the hot loops).
     """
     K = s.shape[0]
     nb = np.empty(3, np.int64)
     for a in range(3):
         nb[a] = int(L[a] / rlist)
-    pi0 = np.empty(0, np.int32)
+    pi0 = np.empty(0, np.uint32)
     ps0 = np.empty((0, 3), np.int8)
     if nb.min() < 3:
         n = _brute(s, L, rlist, False, pi0, pi0, ps0)
-        pi = np.empty(n, np.int32)
-        pj = np.empty(n, np.int32)
+        pi = np.empty(n, np.uint32)
+        pj = np.empty(n, np.uint32)
         ps = np.empty((n, 3), np.int8)
         _brute(s, L, rlist, True, pi, pj, ps)
         return pi, pj, ps
@@ -152,8 +152,8 @@ def build_pairs(s, L, rlist):
         order[fillp[b]] = i
         fillp[b] += 1
     n = _binned(s, L, rlist, nb, False, pi0, pi0, ps0, start, order)
-    pi = np.empty(n, np.int32)
-    pj = np.empty(n, np.int32)
+    pi = np.empty(n, np.uint32)
+    pj = np.empty(n, np.uint32)
     ps = np.empty((n, 3), np.int8)
     _binned(s, L, rlist, nb, True, pi, pj, ps, start, order)
     return pi, pj, ps
