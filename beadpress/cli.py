@@ -42,6 +42,12 @@ def _cmd_bench(args) -> int:
     return bench_main(args)
 
 
+#: subcommand -> module whose ``main(argv) -> int`` implements it
+_DELEGATED = {"sweep": "beadpress.sweep", "phases": "beadpress.phases", "status": "beadpress.status",
+              "figure": "beadpress.figures", "render": "beadpress.render", "movie": "beadpress.movie",
+              "reproduce": "beadpress.reproduce"}
+
+
 def main(argv=None) -> int:
     from beadpress.config import ConfigError
     from beadpress.simulate import SimulationError
@@ -49,6 +55,11 @@ def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "identify":
         return _cmd_identify(argv[1:])
+    if argv and argv[0] in _DELEGATED:
+        # subcommands with their own parser: module.main(argv) -> exit status
+        import importlib
+
+        return importlib.import_module(_DELEGATED[argv[0]]).main(argv[1:])
     p = _Parser(prog="beadpress", description="Compress periodic crystals of frictionless Hertzian beads.")
     sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
     r = sub.add_parser("run", help="run one compression (default: BCC 4x4x4, hydrostatic, 1e-3 Y)")
@@ -57,6 +68,13 @@ def main(argv=None) -> int:
     r.add_argument("--out", type=Path, help="run directory (default runs/<lattice>_<cells>_ds<dsigma>_seed<seed>)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     sub.add_parser("identify", help="identify the crystal structure of particle files (see identify --help)")
+    sub.add_parser("sweep", help="run a grid of runs on Dask (see sweep --help)")
+    sub.add_parser("phases", help="energy, enthalpy and density of the ideal reference crystals at sigma0")
+    sub.add_parser("status", help="state of a run or sweep directory")
+    sub.add_parser("figure", help="figures of a sweep or run (size-sweep, evolution, stress-sweep)")
+    sub.add_parser("render", help="picture of a packing coloured by structure or speed")
+    sub.add_parser("movie", help="movie of a run's trajectory")
+    sub.add_parser("reproduce", help="run the whole study and write figures and report.md")
     b = sub.add_parser("bench", help="bead-steps/s of the real run loop for BCC N x N x N")
     b.add_argument("--sizes", default="4,8,16,30", help="comma-separated N (default 4,8,16,30)")
     b.add_argument("--steps", type=int, default=0, help="steps per size (default: scaled to ~5 s per size)")
