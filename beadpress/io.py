@@ -1,8 +1,11 @@
-"""Files of a run directory: config.toml, timeseries.csv, final.extxyz, trajectory.extxyz, summary.json.
+"""Files of a run directory: config.toml, timeseries.csv, final.extxyz, trajectory.extxyz, summary.json,
+checkpoint.npz (while running), error.txt and last_good.extxyz (after a numerical failure).
 
 Extended XYZ follows the ASE/OVITO convention (``Lattice="..." Properties=species:S:1:pos:R:3:...``).
-``summary.json`` is written atomically (temporary file, fsync, rename) and last, so its presence means the
-run is complete.
+Whole files (config.toml, checkpoint.npz, final.extxyz, summary.json) are written atomically: temporary file
+in the same directory, fsync, rename, fsync of the directory; a failed write (e.g. a full disk) removes the
+temporary file, leaves the previous version intact and raises :class:`OutputError`.  ``summary.json`` is
+written last, so its presence means the run is complete.  See docs/reliability.md.
 """
 
 from __future__ import annotations
@@ -15,16 +18,63 @@ import numpy as np
 import tomli_w
 
 
+class OutputError(OSError):
+    """A run-directory file could not be written (disk full, permissions, ...); ``str()`` is one line that
+    names the file and the reason."""
+
+    def __str__(self) -> str:
+        return str(self.strerror)
+
+
+def _output_error(path, e: OSError, what: str = "cannot write") -> OutputError:
+    reason = e.strerror or str(e)
+    return OutputError(e.errno, f"{what} {str(path)!r}: {reason}")
+
+
 def atomic_write(path, data: bytes | str) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same directory, fsync and rename."""
+    """Write ``data`` to ``path`` via a temporary file in the same directory, fsync and rename.
+
+    Either the new content is complete at ``path`` or the previous file is untouched; on failure the
+    temporary file is removed and :class:`OutputError` is raised."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp")
     mode = "wb" if isinstance(data, bytes) else "w"
-    with open(tmp, mode) as fh:
-        fh.write(data)
+    try:
+        with open(tmp, mode) as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as e:
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+        raise _output_error(path, e) from None
+    fsync_dir(path.parent)
+
+
+def fsync_dir(directory) -> None:
+    """Make a rename in ``directory`` durable (best effort: some file systems refuse directory fsync)."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def sync(fh) -> None:
+    """Flush and fsync an open file (an appended log) so that what it holds survives a crash."""
+    try:
         fh.flush()
         os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    except OSError as e:
+        raise _output_error(getattr(fh, "name", "?"), e) from None
 
 
 def write_json(path, obj) -> None:
@@ -66,24 +116,59 @@ def extxyz_frame(box, positions, velocities=None, forces=None, radius=None, comm
 
 
 class TimeSeries:
-    """timeseries.csv: a header naming the columns, then one row per sample (flushed as written)."""
+    """timeseries.csv: a header naming the columns, then one row per sample (flushed as written).
 
-    def __init__(self, path, columns):
+    ``rows``: samples already taken (a resumed run): the file is first rewritten atomically with the header
+    and exactly these rows (dropping whatever a killed run appended after its checkpoint), then appended to.
+    """
+
+    def __init__(self, path, columns, rows=None):
         self.path = Path(path)
         self.columns = tuple(columns)
-        self._fh = open(self.path, "w")
-        self._fh.write(",".join(self.columns) + "\n")
-        self._fh.flush()
+        head = ",".join(self.columns) + "\n"
+        try:
+            if rows is None:
+                self._fh = open(self.path, "w")
+                self._fh.write(head)
+                self._fh.flush()
+            else:
+                atomic_write(self.path, head + "".join(self._line(r) for r in rows))
+                self._fh = open(self.path, "a")
+        except OutputError:
+            raise
+        except OSError as e:
+            raise _output_error(self.path, e) from None
+
+    def _line(self, row: dict) -> str:
+        return ",".join(_fmt(row[c]) for c in self.columns) + "\n"
 
     def write(self, row: dict) -> None:
-        self._fh.write(",".join(_fmt(row[c]) for c in self.columns) + "\n")
-        self._fh.flush()
+        try:
+            self._fh.write(self._line(row))
+            self._fh.flush()
+        except OSError as e:
+            raise _output_error(self.path, e) from None
+
+    def sync(self) -> None:
+        sync(self._fh)
 
     def close(self) -> None:
-        self._fh.close()
+        try:
+            self._fh.close()
+        except OSError:
+            pass
 
 
 def _fmt(v) -> str:
     if isinstance(v, (int, np.integer)):
         return str(int(v))
     return f"{float(v):.17g}"
+
+
+def append_text(fh, text: str) -> None:
+    """Append ``text`` to an open log file (trajectory frames) and flush; OSError becomes OutputError."""
+    try:
+        fh.write(text)
+        fh.flush()
+    except OSError as e:
+        raise _output_error(getattr(fh, "name", "?"), e) from None

@@ -7,6 +7,7 @@ updates the progress bar.  ``run(config, out=None) -> Result`` is the API behind
 from __future__ import annotations
 
 import os
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -151,6 +152,21 @@ class Simulation:
             return int(status)
         return _k.CHUNK_DONE
 
+    def snapshot(self):
+        """(State copy, (i, j, shift)) of now: the last good state kept while a chunk runs."""
+        pl = self.pairs
+        return self.state.copy(), (pl.i, pl.j, pl.shift)  # rebuilds replace, never mutate, i/j/shift
+
+    def restore(self, ck) -> None:
+        """Continue from a :class:`beadpress.checkpoint.Checkpoint` (state, pair list, rebuild count)."""
+        from beadpress.checkpoint import CheckpointError
+
+        if ck.state.scaled.shape != self.state.scaled.shape or ck.pairs.rlist != self.rlist:
+            raise CheckpointError("checkpoint does not match the run's packing (bead count or pair-list radius)")
+        self.state = ck.state
+        self.pairs = ck.pairs
+        self.rebuilds = ck.rebuilds
+
     @property
     def min_cell(self) -> float:
         """Smallest cell edge accepted: half the initial smallest edge (strains of -70 % mean a blow-up)."""
@@ -171,8 +187,30 @@ def default_outdir(config: Config) -> Path:
     return Path("runs") / f"{p.lattice}_{nx}x{ny}x{nz}_ds{config.loading.dsigma:g}_seed{p.seed}"
 
 
+#: Files a fresh run removes from its directory (a resume rewrites or removes them itself).
+_RUN_FILES = ("summary.json", "timeseries.csv", "final.extxyz", "trajectory.extxyz", "checkpoint.npz",
+              "error.txt", "last_good.extxyz")
+
+
+def _probe_writable(out: Path, created: bool) -> None:
+    try:
+        probe = out / ".write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as e:
+        if created:
+            try:
+                out.rmdir()
+            except OSError:
+                pass
+        raise ConfigError(f"output directory {str(out)!r} is not writable: {e.strerror}") from None
+
+
 def prepare_outdir(out: Path, config: Config) -> None:
-    """Create ``out``; refuse (ConfigError) a directory that holds a different run or cannot be written."""
+    """Create ``out``; refuse (ConfigError) a directory that holds a different run or cannot be written.
+
+    A directory holding the same config is reused: a fresh run starts from step 0 and removes the old
+    outputs and checkpoint (``resume`` continues from the checkpoint instead)."""
     out = Path(out)
     cfgfile = out / "config.toml"
     if cfgfile.exists():
@@ -185,22 +223,50 @@ def prepare_outdir(out: Path, config: Config) -> None:
                               "(its config.toml differs); choose another --out or remove it")
     elif out.exists() and not out.is_dir():
         raise ConfigError(f"output directory {str(out)!r} exists and is not a directory")
+    created = not out.exists()
     try:
         out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write-test"
-        probe.write_text("")
-        probe.unlink()
     except OSError as e:
         raise ConfigError(f"output directory {str(out)!r} is not writable: {e.strerror}") from None
-    for name in ("summary.json", "timeseries.csv", "final.extxyz", "trajectory.extxyz"):
+    _probe_writable(out, created)
+    for name in _RUN_FILES:
         (out / name).unlink(missing_ok=True)
+        (out / f".{name}.tmp").unlink(missing_ok=True)
+
+
+class AlreadyComplete(ConfigError):
+    """``resume`` on a run directory whose summary.json exists (nothing to do)."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT/SIGTERM stopped the run after writing a checkpoint; ``beadpress run --resume DIR`` continues."""
+
+    def __init__(self, signum: int, step: int, outdir: Path):
+        import signal as _signal
+
+        self.signum, self.step, self.outdir = signum, step, outdir
+        name = _signal.Signals(signum).name
+        super().__init__(f"stopped by {name} at step {step}; checkpoint written to {outdir / 'checkpoint.npz'}; "
+                         f"continue with: beadpress run --resume {outdir}")
+
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+
+def _load_run_config(outdir: Path) -> Config:
+    cfgfile = outdir / "config.toml"
+    if not outdir.is_dir() or not cfgfile.is_file():
+        raise ConfigError(f"--resume {str(outdir)!r}: not a run directory (no config.toml there)")
+    return Config.from_toml(cfgfile)
 
 
 def run(config: Config | None = None, out=None, progress: bool = False, write: bool = True) -> Result:
     """Run one compression to convergence (or ``loading.max_steps``).
 
     ``out``: run directory (default :func:`default_outdir`); ``write=False`` keeps everything in memory.
-    Returns a :class:`Result`; raises ConfigError on bad input and SimulationError on blow-up.
+    Returns a :class:`Result`; raises ConfigError on bad input, SimulationError on blow-up, OutputError
+    (an OSError) when a file cannot be written and :class:`Interrupted` after SIGINT/SIGTERM (checkpoint
+    written).  Writes ``checkpoint.npz`` every ``output.checkpoint_every`` steps (docs/reliability.md).
     """
     config = config or Config()
     outdir = Path(out) if out is not None else default_outdir(config)
@@ -208,11 +274,86 @@ def run(config: Config | None = None, out=None, progress: bool = False, write: b
         prepare_outdir(outdir, config)
         bio.write_toml(outdir / "config.toml", config.to_dict())
     sim = Simulation.from_config(config)
+    return _drive(sim, outdir, progress, write, None)
+
+
+def resume(out, progress: bool = False) -> Result:
+    """Continue the run in directory ``out`` from its checkpoint (from step 0 if it has none yet).
+
+    The final state equals, bit for bit, that of the same run never stopped (same ``engine.threads``
+    above :data:`PARALLEL_MIN_BEADS` beads).  ConfigError when ``out`` is not a run directory or its
+    checkpoint is unusable; :class:`AlreadyComplete` when its summary.json exists."""
+    from beadpress import checkpoint as bck
+
+    outdir = Path(out)
+    config = _load_run_config(outdir)
+    if (outdir / "summary.json").exists():
+        raise AlreadyComplete(f"run {str(outdir)!r} is already complete (summary.json exists); nothing to resume")
+    _probe_writable(outdir, False)
+    ckpath = outdir / bck.FILENAME
+    sim = Simulation.from_config(config)
+    ck = None
+    if ckpath.exists():
+        ck = bck.load(ckpath)
+        if ck.config != config.to_dict():
+            raise bck.CheckpointError(f"checkpoint {str(ckpath)!r} belongs to another config than "
+                                      f"{str(outdir / 'config.toml')!r}; remove it to restart the run")
+        sim.restore(ck)
+    return _drive(sim, outdir, progress, True, ck)
+
+
+def _install_signal_handlers(stop: list):
+    """SIGINT/SIGTERM set a flag the run loop checks between chunks (a second signal interrupts at once).
+    Only in the main thread (Dask workers and other threads keep the process's handlers)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+
+    def handler(signum, frame):
+        if stop:
+            raise KeyboardInterrupt
+        stop.append(signum)
+
+    old = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            old[sig] = signal.signal(sig, handler)
+        except (ValueError, OSError):
+            pass
+    return old
+
+
+def _restore_signal_handlers(old: dict) -> None:
+    import signal
+
+    for sig, h in old.items():
+        signal.signal(sig, h)
+
+
+def _drive(sim: Simulation, outdir: Path, progress: bool, write: bool, ck) -> Result:
+    """The run loop shared by :func:`run` and :func:`resume` (``ck``: the checkpoint resumed from)."""
+    from beadpress import checkpoint as bck
+
+    config = sim.config
     ld, o = config.loading, config.output
-    samples = []
-    ts = bio.TimeSeries(outdir / "timeseries.csv", COLUMNS) if write else None
-    traj = open(outdir / "trajectory.extxyz", "w") if (write and o.frame_every) else None
-    bar = _Progress(ld.max_steps, sim.beads) if progress else None
+    samples = list(ck.samples) if ck else []
+    wall_before = ck.wall_s if ck else 0.0
+    ts = traj = bar = None
+    trajpath = outdir / "trajectory.extxyz"
+    ckpath = outdir / bck.FILENAME
+    if write:
+        if ck is not None:
+            for name in ("final.extxyz", "error.txt", "last_good.extxyz"):
+                (outdir / name).unlink(missing_ok=True)
+            if ck.threads != sim.threads:
+                print(f"beadpress: warning: checkpoint written with {ck.threads} threads, resuming with "
+                      f"{sim.threads}: the result will not be bit-identical (set engine.threads)", file=sys.stderr)
+        ts = bio.TimeSeries(outdir / "timeseries.csv", COLUMNS, rows=samples if ck else None)
+        if o.frame_every:
+            traj = _open_trajectory(trajpath, ck.trajectory_bytes if ck else None)
+    last_ck = [ck.step if ck else None]
 
     def record():
         row = sim.sample()
@@ -223,24 +364,64 @@ def run(config: Config | None = None, out=None, progress: bool = False, write: b
             bar.update(row)
         return row
 
+    def checkpoint(wall_now: float):
+        if last_ck[0] == sim.state.step:
+            return
+        ts.sync()
+        nbytes = 0
+        if traj:
+            bio.sync(traj)
+            nbytes = os.fstat(traj.fileno()).st_size
+        data = bck.Checkpoint(state=sim.state, pairs=sim.pairs, rebuilds=sim.rebuilds, samples=samples,
+                              config=config.to_dict(), wall_s=wall_now, threads=sim.threads,
+                              trajectory_bytes=nbytes, version=_version())
+        try:
+            bck.save(ckpath, data)
+        except bio.OutputError as e:
+            prev = f"the previous checkpoint (step {last_ck[0]}) is intact" if last_ck[0] is not None else \
+                "no earlier checkpoint exists"
+            raise bio.OutputError(e.errno, f"{e}: checkpoint at step {sim.state.step} not written; {prev}; "
+                                  f"free space, then: beadpress run --resume {outdir}") from None
+        last_ck[0] = sim.state.step
+
+    stop: list = []
+    old_handlers = _install_signal_handlers(stop) if write else {}
     wall0 = time.perf_counter()
     status = _k.CHUNK_DONE
+    ce = o.checkpoint_every if write else 0
     try:
-        record()
+        if bar is None and progress:
+            bar = _Progress(ld.max_steps, sim.beads)
+        if not samples:
+            record()
+        elif bar:
+            bar.update(samples[-1])
         while sim.state.step < ld.max_steps and status != _k.CONVERGED:
+            if stop:
+                checkpoint(wall_before + time.perf_counter() - wall0)
+                raise Interrupted(stop[0], sim.state.step, outdir)
             step = sim.state.step
             nxt = min(ld.max_steps, (step // o.sample_every + 1) * o.sample_every)
             if o.frame_every:
                 nxt = min(nxt, (step // o.frame_every + 1) * o.frame_every)
-            status = sim.advance(nxt - step)
-            if sim.state.step % o.sample_every == 0 and status != _k.CONVERGED:
+            if ce:
+                nxt = min(nxt, (step // ce + 1) * ce)
+            good = sim.snapshot()
+            try:
+                status = sim.advance(nxt - step)
+            except SimulationError as e:
+                raise _failed(sim, e, good, outdir if write else None) from None
+            step = sim.state.step
+            if step % o.sample_every == 0 and status != _k.CONVERGED:
                 record()
-            if traj and sim.state.step % o.frame_every == 0:
-                traj.write(_frame(sim))
-                traj.flush()
-        wall = time.perf_counter() - wall0
+            if traj and step % o.frame_every == 0:
+                bio.append_text(traj, _frame(sim))
+            if ce and step % ce == 0 and status != _k.CONVERGED and step < ld.max_steps:
+                checkpoint(wall_before + time.perf_counter() - wall0)
+        wall = wall_before + time.perf_counter() - wall0
         final = samples[-1] if samples[-1]["step"] == sim.state.step else record()
     finally:
+        _restore_signal_handlers(old_handlers)
         if bar:
             bar.close()
         if ts:
@@ -255,9 +436,48 @@ def run(config: Config | None = None, out=None, progress: bool = False, write: b
         summary["phase"], summary["phase_fractions"] = phase_summary(sim.state.lengths, sim.state.positions)
     if write:
         bio.atomic_write(outdir / "final.extxyz", _frame(sim))
-        bio.write_json(outdir / "summary.json", summary)
+        bio.write_json(outdir / "summary.json", summary)  # last: its presence means "complete"
+        ckpath.unlink(missing_ok=True)
     return Result(summary=summary, samples=samples, state=sim.state, config=config,
                   outdir=outdir if write else None)
+
+
+def _open_trajectory(path: Path, nbytes):
+    """trajectory.extxyz for appending; on resume cut back to its length at the checkpoint."""
+    try:
+        if nbytes is None:
+            return open(path, "w")
+        size = path.stat().st_size if path.exists() else -1
+        if size < nbytes:
+            print(f"beadpress: warning: {path} is shorter than at the checkpoint ({max(size, 0)} < {nbytes} "
+                  "bytes): frames before the checkpoint are missing", file=sys.stderr)
+        else:
+            os.truncate(path, nbytes)
+        return open(path, "a")
+    except OSError as e:
+        raise bio.OutputError(e.errno, f"cannot write {str(path)!r}: {e.strerror}") from None
+
+
+def _failed(sim: Simulation, err: SimulationError, good, outdir):
+    """Numerical failure: attach (and, with a run directory, save) the last good state; error.txt."""
+    state, pairs = good
+    err.last_good = state
+    msg = str(err)
+    if outdir is not None:
+        path = outdir / "last_good.extxyz"
+        try:
+            bio.atomic_write(path, _frame_of(sim, state, pairs, comment=f"last good state before: {msg}"))
+            msg += f" Last good state (step {state.step}) saved to {path}."
+        except OSError as e:
+            msg += f" The last good state could not be saved ({e})."
+        try:
+            bio.atomic_write(outdir / "error.txt", msg + "\n")
+        except OSError:
+            pass
+    new = SimulationError(msg)
+    new.last_good = state
+    new.step = sim.state.step
+    return new
 
 
 def _frame(sim: Simulation) -> str:
@@ -266,6 +486,14 @@ def _frame(sim: Simulation) -> str:
     affine = st.strain_rate * st.positions
     return bio.extxyz_frame(st.lengths, st.positions, st.velocity + affine, fp.forces, sim.material.radius,
                             comment=f"step={st.step} time={st.time:.17g}")
+
+
+def _frame_of(sim: Simulation, st: State, pairs, comment: str = "") -> str:
+    m = sim.material
+    fp = evaluate(st.lengths, st.scaled, m.radius, m.k, m.kso, pairs=pairs)
+    affine = st.strain_rate * st.positions
+    return bio.extxyz_frame(st.lengths, st.positions, st.velocity + affine, fp.forces, m.radius,
+                            comment=f"step={st.step} time={st.time:.17g} " + repr(comment))
 
 
 def _summary(sim: Simulation, final: dict, converged: bool, wall: float) -> dict:

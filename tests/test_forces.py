@@ -60,7 +60,7 @@ def test_parallel_variant_matches_serial(threads):
         acc = np.zeros((T, _k.NACC))
         f = np.zeros((len(s), 3))
         tot = np.zeros(_k.NACC)
-        variant["force_pass"](s, box, pi, pj, ps, R, M.k, M.kso, fbuf, acc)
+        variant["force_pass"](s, box, pi, pj, ps, R, M.k, M.kso, fbuf, acc, True)
         variant["sum_forces"](fbuf, f)
         _k.reduce_acc(acc, tot)
         out.append((f, tot))

@@ -71,13 +71,15 @@ BLOCK = 256
 FASTMATH = {"reassoc", "contract", "nsz"}
 
 
-def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc):
+def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full):
     """Forces added into fbuf[t] (zero on entry), energy/virial/stiffness sums into acc[t], T = fbuf.shape[0].
 
     Pair d = (s_j + n - s_i) * L, r = |d|, delta = 2R - r; for delta > 0 the law gives F, U, kn and
     j receives +F d/r, i receives -F d/r.  Virial W = -sum F/r d (x) d, so that the Love-Weber stress
     sigma = W / V is negative in compression (YADE's convention, Shop::getStress).  Pairs of the list that
     do not touch get delta = 0, for which the law returns zeros (branch-free, so the law vectorises).
+    ``full``: also the sums (energy, contacts, virial, stiffness); otherwise only forces and the largest
+    overlap (the controller needs the sums only every ``global_update`` steps; YADE computes them as rarely).
     """
     T = fbuf.shape[0]
     P = pi.shape[0]
@@ -116,32 +118,43 @@ def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc):
                 b0a[q] = (s[j, 0] + ps[p, 0] - s[i, 0]) * L0
                 b1a[q] = (s[j, 1] + ps[p, 1] - s[i, 1]) * L1
                 b2a[q] = (s[j, 2] + ps[p, 2] - s[i, 2]) * L2
-            for q in range(nb):  # the law, on contiguous arrays
-                d0 = b0a[q]
-                d1 = b1a[q]
-                d2 = b2a[q]
-                r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-                delta = max(twoR - r, 0.0)
-                f, e, kn = contact_law(delta, k)
-                ks = kso * math.sqrt(delta)
-                ir = 1.0 / r
-                fr = f * ir
-                fra[q] = fr
-                dla[q] = delta
-                energy += e
-                ncont += 1.0 if delta > 0.0 else 0.0
-                sumfc += f
-                wxx -= fr * d0 * d0
-                wyy -= fr * d1 * d1
-                wzz -= fr * d2 * d2
-                wyz -= fr * d1 * d2
-                wxz -= fr * d0 * d2
-                wxy -= fr * d0 * d1
-                # YADE PeriTriaxController stiffness: |n_i| kn + (1 - |n_i|) ks per contact
-                dk = (kn - ks) * ir
-                k0 += ks + abs(d0) * dk
-                k1 += ks + abs(d1) * dk
-                k2 += ks + abs(d2) * dk
+            if full:
+                for q in range(nb):  # the law, on contiguous arrays, with energy, virial, stiffness sums
+                    d0 = b0a[q]
+                    d1 = b1a[q]
+                    d2 = b2a[q]
+                    r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+                    delta = max(twoR - r, 0.0)
+                    f, e, kn = contact_law(delta, k)
+                    ks = kso * math.sqrt(delta)
+                    ir = 1.0 / r
+                    fr = f * ir
+                    fra[q] = fr
+                    dla[q] = delta
+                    energy += e
+                    ncont += 1.0 if delta > 0.0 else 0.0
+                    sumfc += f
+                    wxx -= fr * d0 * d0
+                    wyy -= fr * d1 * d1
+                    wzz -= fr * d2 * d2
+                    wyz -= fr * d1 * d2
+                    wxz -= fr * d0 * d2
+                    wxy -= fr * d0 * d1
+                    # YADE PeriTriaxController stiffness: |n_i| kn + (1 - |n_i|) ks per contact
+                    dk = (kn - ks) * ir
+                    k0 += ks + abs(d0) * dk
+                    k1 += ks + abs(d1) * dk
+                    k2 += ks + abs(d2) * dk
+            else:
+                for q in range(nb):  # forces only (steps where the controller predicts the stress)
+                    d0 = b0a[q]
+                    d1 = b1a[q]
+                    d2 = b2a[q]
+                    r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+                    delta = max(twoR - r, 0.0)
+                    f, e, kn = contact_law(delta, k)
+                    fra[q] = f / r
+                    dla[q] = delta
             # scatter; pairs are sorted by i, so f_i is accumulated in registers and written when i changes
             ic = pi[start]
             fi0 = 0.0
@@ -303,6 +316,12 @@ def kick_drift_py(s, u, fbuf, Ln, inv_m, dt, damping, mass, acc):
 
 
 @njit(cache=True)
+def needs_sums(step, cpar, cst):
+    """Whether the controller reads this step's stress/stiffness sums (YADE's doUpdate condition)."""
+    return (step % int(cpar[P_GLOBUPD])) == 0 or min(cst[C_STIFF], min(cst[C_STIFF + 1], cst[C_STIFF + 2])) <= 0.0
+
+
+@njit(cache=True)
 def controller_update(step, L, Lref, tot, cpar, cst, dt, fbuf):
     """One call of YADE's ``PeriTriaxController::action`` (pkg/dem/PeriIsoCompressor.cpp), diagonal cell.
 
@@ -321,10 +340,9 @@ def controller_update(step, L, Lref, tot, cpar, cst, dt, fbuf):
     area1 = L[0] * L[2]
     area2 = L[0] * L[1]
     V = L[0] * L[1] * L[2]
-    gu = int(cpar[P_GLOBUPD])
-    do_update = (step % gu) == 0
+    do_update = (step % int(cpar[P_GLOBUPD])) == 0
     ncont = tot[A_NCONT]
-    if do_update or min(cst[C_STIFF], min(cst[C_STIFF + 1], cst[C_STIFF + 2])) <= 0.0:
+    if needs_sums(step, cpar, cst):
         for a in range(3):
             cst[C_STRAIN + a] = math.log(L[a] / Lref[a])
             cst[C_STRESS + a] = tot[A_VIR + a] / V
@@ -399,7 +417,8 @@ def run_chunk_py(s, u, fbuf, acc, tot, drift, pi, pj, ps, L, Lref, Lb, rlist, R,
         fbuf[q, :, :] = 0.0
     for n in range(nsteps):
         step = step0 + n
-        force_pass(s, L, pi, pj, ps, R, k, kso, fbuf, acc)
+        full = needs_sums(step, cpar, cst)
+        force_pass(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full)
         reduce_acc(acc, tot)
         if not (tot[A_ENERGY] < 1e300):
             return FAIL_NAN, n
