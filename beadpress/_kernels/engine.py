@@ -8,6 +8,7 @@ Units: SI.  Arrays: s (K, 3) scaled positions; u (K, 3) fluctuating velocities [
 """
 
 import math
+import os
 import types
 
 import numba
@@ -16,8 +17,11 @@ from numba import njit, prange
 
 from beadpress.contact import hertz as contact_law
 
-# OpenMP first: its threads wait spinning between the three parallel regions of a step, which costs far less
-# than TBB's or workqueue's wake-ups at a few milliseconds per step (measured: docs/performance.md).
+# OpenMP layer, with passive waiting unless the user chose otherwise: a step has two parallel regions, and
+# spinning (OpenMP's default, and TBB's) turns into a 10x slow-down as soon as another process wants the
+# cores, while passive waiting costs little on an idle machine (measured: docs/performance.md).  Must be set
+# before the OpenMP runtime loads, i.e. before the first parallel call.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
 
 # status codes returned by run_chunk
