@@ -107,8 +107,9 @@ def main(args) -> int:
                 pass
         except OSError as e:
             raise ConfigError(f"--json {str(args.json)!r}: cannot be written ({e.strerror})") from None
-    cold = cold_start_seconds()
-    print(f"cold start (compile, empty numba cache): {cold:.1f} s", file=sys.stderr)
+    cold = None if args.skip_cold_start else cold_start_seconds()
+    if cold is not None:
+        print(f"cold start (compile, empty numba cache): {cold:.1f} s", file=sys.stderr)
     rows = []
     hdr = (f"{'N':>4} {'beads':>9} {'steps':>7} {'wall s':>8} {'bead-steps/s':>13} {'peak MB':>8} {'B/bead':>7} "
            f"{'thr':>3} {'rebuild s':>9} {'forces s':>9} {'loop s':>8} {'rest s':>7}")

@@ -1,6 +1,7 @@
 """Command line: ``beadpress run``, ``beadpress identify``, ``beadpress bench``.
 
-Bad input exits with status 2 and a one-line message (no traceback); a numerical blow-up exits with 3.
+Bad input exits with status 2 and a one-line message (no traceback); a numerical blow-up exits with 3; a
+file that cannot be written (full disk) with 4; SIGINT/SIGTERM write a checkpoint and exit with 128 + signal.
 """
 
 from __future__ import annotations
@@ -19,11 +20,32 @@ class _Parser(argparse.ArgumentParser):
 
 def _cmd_run(args) -> int:
     from beadpress.config import Config
-    from beadpress.simulate import run
+    from beadpress.io import OutputError
+    from beadpress.simulate import AlreadyComplete, Interrupted, resume, run
 
-    cfg = Config.from_toml(args.config) if args.config else Config()
-    cfg = cfg.with_overrides(args.set or [])
-    res = run(cfg, out=args.out, progress=sys.stderr.isatty() and not args.quiet)
+    progress = sys.stderr.isatty() and not args.quiet
+    try:
+        if args.resume is not None:
+            if args.config or args.set or args.out:
+                print("beadpress: error: --resume DIR takes no CONFIG, --set or --out (the run directory's "
+                      "config.toml is used)", file=sys.stderr)
+                return 2
+            try:
+                res = resume(args.resume, progress=progress)
+            except AlreadyComplete as e:
+                print(f"beadpress: {e}", file=sys.stderr)
+                print((args.resume / "summary.json").read_text(), end="")
+                return 0
+        else:
+            cfg = Config.from_toml(args.config) if args.config else Config()
+            cfg = cfg.with_overrides(args.set or [])
+            res = run(cfg, out=args.out, progress=progress)
+    except Interrupted as e:
+        print(f"beadpress: {e}", file=sys.stderr)
+        return 128 + e.signum
+    except OutputError as e:
+        print(f"beadpress: error: {e}", file=sys.stderr)
+        return 4
     s = res.summary
     print(json.dumps(s, indent=2))
     print(f"wrote {res.outdir}/summary.json", file=sys.stderr)
@@ -67,6 +89,8 @@ def main(argv=None) -> int:
     r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a config key")
     r.add_argument("--out", type=Path, help="run directory (default runs/<lattice>_<cells>_ds<dsigma>_seed<seed>)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--resume", type=Path, metavar="DIR",
+                   help="continue the killed or interrupted run in DIR from its checkpoint")
     sub.add_parser("identify", help="identify the crystal structure of particle files (see identify --help)")
     sub.add_parser("sweep", help="run a grid of runs on Dask (see sweep --help)")
     sub.add_parser("phases", help="energy, enthalpy and density of the ideal reference crystals at sigma0")
@@ -80,6 +104,7 @@ def main(argv=None) -> int:
     b.add_argument("--steps", type=int, default=0, help="steps per size (default: scaled to ~5 s per size)")
     b.add_argument("--threads", type=int, default=0, help="threads (0: all cores)")
     b.add_argument("--json", type=Path, help="write the results as a JSON list")
+    b.add_argument("--skip-cold-start", action="store_true", help="do not measure the cold-start compile time")
     args = p.parse_args(argv)
     try:
         if args.cmd == "run":

@@ -1,0 +1,25 @@
+"""`beadpress bench` reports the documented fields (no timing assertions: speed lives in docs/performance.md)."""
+
+import json
+import subprocess
+import sys
+
+
+def test_bench_json(tmp_path):
+    out = tmp_path / "b.json"
+    p = subprocess.run([sys.executable, "-m", "beadpress.cli", "bench", "--sizes", "2,3", "--steps", "200",
+                        "--skip-cold-start", "--json", str(out)], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    rows = json.loads(out.read_text())
+    assert [r["cells"] for r in rows] == [2, 3]
+    for r in rows:
+        assert {"cells", "beads", "steps", "wall_s", "bead_steps_per_s", "peak_memory_mb", "threads"} <= set(r)
+        assert r["beads"] == 2 * r["cells"] ** 3 and r["steps"] == 200
+        assert r["bead_steps_per_s"] == r["beads"] * r["steps"] / r["wall_s"]
+        assert r["array_bytes_per_bead"] < 2048
+
+
+def test_bench_bad_sizes():
+    p = subprocess.run([sys.executable, "-m", "beadpress.cli", "bench", "--sizes", "4,x"], capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 2 and "--sizes" in p.stderr and "Traceback" not in p.stderr
