@@ -13,8 +13,8 @@ E0, H0, phi0 of a crystal are those of the *ideal* crystal (no perturbation) com
   factors from ``scipy.optimize.root`` on sigma_ii = goal_i, started from the hydrostatic solution;
 * positions stay affine when every bead is a centre of inversion of the crystal (sc, bcc, fcc, sh), so the
   net force on every bead vanishes for any orthorhombic scaling.  hcp (site symmetry -6m2) stays affine
-  only under a goal that is isotropic in the hexagonal plane... which the engine's x-reduced goal is not,
-  and cI16 (site symmetry 3) never is: for those the bead positions are relaxed too (``root`` on the net
+  only under a goal that is isotropic in its hexagonal (x, y) plane, which the engine's x-reduced goal is
+  not, and cI16 (site symmetry 3) never is: for those the bead positions are relaxed too (``root`` on the net
   forces of beads 1..K-1 and the three stresses, bead 0 fixed against the translation);
 * cI16 additionally has its Wyckoff parameter x relaxed: x minimises the enthalpy H(x) at the goal
   pressure (bounded scalar minimisation; at the minimum the symmetric internal force vanishes).
@@ -47,6 +47,14 @@ _FORCE_TOL = 1e-9  # residual |net force| / mean |contact force| accepted as bal
 
 class PhaseError(ValueError):
     """Bad input to the reference calculation (one-line message)."""
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse whose errors are one line on stderr (no usage block) and exit status 2."""
+
+    def error(self, message):
+        print(f"{self.prog}: error: {message}", file=sys.stderr)
+        raise SystemExit(2)
 
 
 @dataclass
@@ -202,10 +210,12 @@ def relax_ci16_x(mat: Hertz, sigma0: float) -> float:
 
 
 def reference(lattice: str, sigma0: float = 1e6, dsigma: float = 0.0, material: Hertz | None = None,
-              *, ci16_x: float | None = None) -> Reference:
+              *, ci16_x: float | None = None, goal=None) -> Reference:
     """E0, H0, phi0 (and stress, strain, coordination) of the ideal ``lattice`` at the goal stress.
 
-    ``ci16_x``: for cI16, None relaxes x (default); a number keeps it fixed.
+    ``ci16_x``: for cI16, None relaxes x (default); a number keeps it fixed.  ``goal``: three principal
+    stresses [Pa] to solve for instead of the engine's goal (e.g. the stress a run actually reached, which
+    is within ``loading.rel_stress_tol`` of its goal); H still uses ``sigma0``.
     """
     mat = material or Hertz()
     if lattice not in REFERENCE_LATTICES:
@@ -220,15 +230,20 @@ def reference(lattice: str, sigma0: float = 1e6, dsigma: float = 0.0, material: 
         x = relax_ci16_x(mat, sigma0) if ci16_x is None else float(ci16_x)
         notes.append("x relaxed at sigma0" if ci16_x is None else "x fixed")
     cell = _Cell(lattice, mat, x=0.05 if x is None else x)
-    goal = goal_stress(sigma0, dsigma)
-    s = _uniform_scale(cell, sigma0)
+    aniso = dsigma != 0.0
+    if goal is None:
+        goal = goal_stress(sigma0, dsigma)
+    else:
+        goal = np.asarray(goal, dtype=float).reshape(3)
+        aniso = bool(np.ptp(goal) > 0)
+    s = _uniform_scale(cell, float(-goal.mean()) if goal is not None else sigma0)
     scale = np.array([s, s, s])
     ds = None
-    if lattice == "sh" or dsigma != 0.0:
+    if lattice == "sh" or aniso:
         scale = _triaxial_scale(cell, goal, scale)
     relaxed = False
     st = cell.state(scale, sigma0)
-    if lattice not in AFFINE and dsigma != 0.0 and st["residual_force"] > _FORCE_TOL:
+    if lattice not in AFFINE and aniso and st["residual_force"] > _FORCE_TOL:
         scale, ds, r = _relax_positions(cell, goal, scale)
         relaxed = True
         notes.append("positions relaxed (not affine under this goal)")
@@ -275,7 +290,7 @@ def _material_from(args) -> tuple:
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    p = argparse.ArgumentParser(prog="beadpress phases",
+    p = OneLineParser(prog="beadpress phases",
                                 description="Energy E, enthalpy H = E + sigma0 V_p / phi and density phi per bead "
                                             "of the ideal reference crystals at the goal stress, most stable first.")
     p.add_argument("--sigma0", type=float, help="goal stress in Pa (default: the config's, 1e6 = 1e-3 Y)")

@@ -367,15 +367,15 @@ def _drive(sim: Simulation, outdir: Path, progress: bool, write: bool, ck) -> Re
     def checkpoint(wall_now: float):
         if last_ck[0] == sim.state.step:
             return
-        ts.sync()
-        nbytes = 0
-        if traj:
-            bio.sync(traj)
-            nbytes = os.fstat(traj.fileno()).st_size
-        data = bck.Checkpoint(state=sim.state, pairs=sim.pairs, rebuilds=sim.rebuilds, samples=samples,
-                              config=config.to_dict(), wall_s=wall_now, threads=sim.threads,
-                              trajectory_bytes=nbytes, version=_version())
         try:
+            ts.sync()  # the rows and frames a checkpoint counts are on disk before it is
+            nbytes = 0
+            if traj:
+                bio.sync(traj)
+                nbytes = os.fstat(traj.fileno()).st_size
+            data = bck.Checkpoint(state=sim.state, pairs=sim.pairs, rebuilds=sim.rebuilds, samples=samples,
+                                  config=config.to_dict(), wall_s=wall_now, threads=sim.threads,
+                                  trajectory_bytes=nbytes, version=_version())
             bck.save(ckpath, data)
         except bio.OutputError as e:
             prev = f"the previous checkpoint (step {last_ck[0]}) is intact" if last_ck[0] is not None else \

@@ -42,6 +42,16 @@ BAD = [
     (["--set", "output.sample_every=-3"], "output.sample_every", ">= 1"),
     (["--set", "nodot=3"], "nodot", "section.key=value"),
     (["/no/such/config.toml"], "/no/such/config.toml", "does not exist"),
+    (["--set", "engine.thread=2"], "engine.thread", "did you mean 'threads'"),
+    (["--set", "engine.threads=-1"], "engine.threads", ">= 0"),
+    (["--set", "engine.skin=0"], "engine.skin", "(0, 2]"),
+    (["--set", "output.checkpoint_every=-5"], "output.checkpoint_every", ">= 0"),
+    (["--set", "packing.perturbation=0.7"], "packing.perturbation", "[0, 0.5)"),
+    (["--set", "packing.seed=-1"], "packing.seed", ">= 0"),
+    (["--set", "loading.sigma0=-1e6"], "loading.sigma0", "> 0"),
+    (["--set", "material.radius=0"], "material.radius", "> 0"),
+    (["--set", "loading.dt_factor=-inf"], "loading.dt_factor", "(0, "),
+    (["--set", "packing.cells=[2,2,1.5]"], "packing.cells", "three integers"),
 ]
 
 
@@ -68,8 +78,86 @@ def test_bad_toml_file(tmp_path):
 
 def test_out_dir_holding_another_run_is_refused(tmp_path):
     out = tmp_path / "r"
-    assert _bp("run", "--set", "packing.cells=1", "--out", str(out)).returncode == 0
+    # N = 1 ends in a limit cycle (docs/validation.md): cap the steps, the test is about the directory
+    assert _bp("run", "--set", "packing.cells=1", "--set", "loading.max_steps=20000", "--out",
+               str(out)).returncode == 0
     before = (out / "summary.json").read_text()
     p = _bp("run", "--set", "packing.cells=2", "--out", str(out))
     assert p.returncode == 2 and "different run" in p.stderr
     assert (out / "summary.json").read_text() == before
+
+
+# Bad inputs that are not config keys: (name, setup(tmp) -> argv, text the one-line message must contain).
+# Each: exit 2, one line on stderr naming the problem, no traceback, nothing new or changed left behind.
+
+
+def _file_as_parent(t):
+    (t / "afile").write_text("x")
+    return ["run", "--set", "packing.cells=1", "--out", str(t / "afile" / "run")]
+
+
+def _out_is_a_file(t):
+    (t / "afile").write_text("x")
+    return ["run", "--set", "packing.cells=1", "--out", str(t / "afile")]
+
+
+def _resume_empty_dir(t):
+    (t / "empty").mkdir()
+    return ["run", "--resume", str(t / "empty")]
+
+
+def _resume_with_set(t):
+    (t / "r").mkdir()
+    (t / "r" / "config.toml").write_text("")
+    return ["run", "--resume", str(t / "r"), "--set", "packing.cells=2"]
+
+
+def _identify_truncated(t):
+    lines = ["4", 'Lattice="1 0 0 0 1 0 0 0 1" Properties=species:S:1:pos:R:3 pbc="T T T"', "X 0 0 0",
+             "X 0.5 0.5 0"]
+    (t / "cut.extxyz").write_text("\n".join(lines) + "\n")
+    return ["identify", str(t / "cut.extxyz")]
+
+
+def _identify_not_particles(t):
+    (t / "notes.xyz").write_text("this is a shopping list\nmilk\n")
+    return ["identify", str(t / "notes.xyz")]
+
+
+def _sweep_empty_list(t):
+    pytest.importorskip("beadpress.sweep")
+    (t / "s.toml").write_text('[base.packing]\nlattice = "sc"\n[grid]\n"packing.cells" = []\n')
+    return ["sweep", str(t / "s.toml"), "--out", str(t / "sweep_out"), "--workers", "0", "--quiet"]
+
+
+BAD_OTHER = [
+    ("unwritable output directory", _file_as_parent, "not writable"),
+    ("output path is a file", _out_is_a_file, "not a directory"),
+    ("--resume on a directory that is not a run", _resume_empty_dir, "not a run directory"),
+    ("--resume on a missing directory", lambda t: ["run", "--resume", str(t / "nothere")], "not a run directory"),
+    ("--resume with --set", _resume_with_set, "--resume DIR takes no CONFIG"),
+    ("identify a missing file", lambda t: ["identify", str(t / "missing.extxyz")], "missing.extxyz"),
+    ("identify a truncated file", _identify_truncated, "cut.extxyz"),
+    ("identify a non-particle file", _identify_not_particles, "notes.xyz"),
+    ("sweep with an empty list", _sweep_empty_list, "packing.cells"),
+]
+
+
+def _tree(t):
+    return sorted((str(p.relative_to(t)), p.stat().st_mtime_ns if p.is_file() else 0) for p in t.rglob("*"))
+
+
+@pytest.mark.parametrize("name,setup,text", BAD_OTHER, ids=[b[0] for b in BAD_OTHER])
+def test_bad_input_other_exit_2(tmp_path, name, setup, text):
+    argv = setup(tmp_path)
+    before = _tree(tmp_path)
+    p = _bp(*argv, cwd=tmp_path)
+    assert p.returncode == 2, (p.stdout, p.stderr)
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
+    assert text in lines[0]
+    assert _tree(tmp_path) == before  # no misleading files left behind
+
+
+def test_bad_input_table_has_at_least_25_cases():
+    assert len(BAD) + len(BAD_OTHER) + 2 >= 25  # + test_bad_toml_file, test_out_dir_holding_another_run_is_refused

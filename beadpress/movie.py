@@ -1,0 +1,137 @@
+"""Movie of a run: ``beadpress movie RUN -o OUT.mp4 [--colour class|speed] [--fps 12] [--max-frames 300]``.
+
+Frames are the run's ``trajectory.extxyz`` (written every ``output.frame_every`` steps; set it > 0 in the
+run's config) followed by ``final.extxyz``, each drawn as by ``beadpress render`` (side projection, beads at
+50 % of their radius) with fixed axes and, for ``speed``, a fixed colour scale; H.264 through the ffmpeg
+that imageio-ffmpeg ships (also .gif through imageio).  The output is written to a temporary file and
+renamed, so a failure leaves no partial movie.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from beadpress.render import RenderError, _guess_radius, classify, draw, read_frames
+
+
+def load_frames(run, max_frames: int = 300):
+    rd = Path(run)
+    if not rd.exists():
+        raise RenderError(f"run directory {str(run)!r} does not exist")
+    traj = rd / "trajectory.extxyz" if rd.is_dir() else rd
+    if rd.is_dir() and not traj.exists():
+        raise RenderError(f"{str(run)!r} has no trajectory.extxyz (run it with output.frame_every > 0)")
+    frames = read_frames(traj)
+    final = rd / "final.extxyz" if rd.is_dir() else None
+    if final is not None and final.exists():
+        last = read_frames(final, index="-1")[-1]
+        if last[4].get("step") != frames[-1][4].get("step"):
+            frames.append(last)
+    if len(frames) > max_frames:
+        keep = np.unique(np.linspace(0, len(frames) - 1, max_frames).round().astype(int))
+        frames = [frames[i] for i in keep]
+    return frames
+
+
+def make_movie(run, out, *, colour="class", fps: int = 12, max_frames: int = 300, view="y", progress=False) -> int:
+    """Write the movie; returns the number of frames."""
+    import imageio.v2 as imageio
+
+    from beadpress.figures import _plt
+
+    out = Path(out)
+    if out.suffix.lower() not in (".mp4", ".gif", ".mkv", ".avi", ".mov"):
+        raise RenderError(f"-o {str(out)!r}: the file must end in .mp4 (or .gif, .mkv, .avi, .mov)")
+    frames = load_frames(run, max_frames)
+    plt = _plt()
+    r0 = frames[0][3] or _guess_radius(frames[0][0], frames[0][1])
+    vmax = None
+    if colour == "speed":
+        if any(f[2] is None for f in frames):
+            raise RenderError("the trajectory has no velocities; use --colour class")
+        vmax = float(np.percentile([np.linalg.norm(f[2], axis=1).max() for f in frames], 99)) or 1e-300
+    # fixed limits: the largest projected cell over the frames
+    from beadpress.render import _AXES
+
+    h, v, _ = _AXES[view]
+    ext = np.array([[np.abs(np.asarray(f[0])[:, k]).sum() for k in (h, v)] for f in frames]).max(0)
+    fig = plt.figure(figsize=(8.0, 6.0), dpi=100)
+    ax = fig.add_axes([0.1, 0.1, 0.62, 0.8])
+    cax = fig.add_axes([0.76, 0.1, 0.03, 0.8]) if colour == "speed" else None
+    tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    kw = dict(fps=fps)
+    if out.suffix.lower() != ".gif":
+        kw.update(codec="libx264", macro_block_size=8, quality=7, pixelformat="yuv420p")
+    bar = None
+    if progress:
+        from rich.progress import Progress
+
+        bar = Progress()
+        bar.start()
+        task = bar.add_task("movie", total=len(frames))
+    try:
+        with imageio.get_writer(str(tmp), **kw) as w:
+            for box, pos, vel, r, info in frames:
+                ax.clear()
+                labels = fractions = None
+                if colour == "class":
+                    labels, fractions = classify(box, pos)
+                mp = draw(ax, box, pos, r or r0, colour=colour, velocities=vel, labels=labels, fractions=fractions,
+                          view=view, vmax=vmax, legend=colour == "class")
+                if cax is not None:
+                    cax.clear()
+                    fig.colorbar(mp, cax=cax, label="speed |v| [m/s]")
+                pad = r0
+                ax.set_xlim(-pad, ext[0] + pad)
+                ax.set_ylim(-pad, ext[1] + pad)
+                t = info.get("time")
+                ax.set_title(f"step {info.get('step', '?')}" + (f", t = {float(t):.4g} s" if t is not None else ""),
+                             fontsize=10)
+                fig.canvas.draw()
+                w.append_data(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy())
+                if bar:
+                    bar.update(task, advance=1)
+        tmp.replace(out)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    finally:
+        if bar:
+            bar.stop()
+        plt.close(fig)
+    return len(frames)
+
+
+def main(argv=None) -> int:
+    from beadpress.phases import OneLineParser
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    p = OneLineParser(prog="beadpress movie", description="Movie of a run's trajectory frames.")
+    p.add_argument("run", help="run directory with trajectory.extxyz (or a trajectory file)")
+    p.add_argument("-o", "--out", default="movie.mp4", help="output .mp4 (or .gif) (default movie.mp4)")
+    p.add_argument("--colour", "--color", dest="colour", default="class", choices=["class", "speed"])
+    p.add_argument("--fps", type=int, default=12)
+    p.add_argument("--max-frames", type=int, default=300, help="subsample to at most this many frames")
+    p.add_argument("--view", default="y", choices=["x", "y", "z"])
+    try:
+        args = p.parse_args(argv)
+    except SystemExit as e:
+        return int(e.code) if isinstance(e.code, int) else 2
+    try:
+        if args.fps < 1 or args.max_frames < 1:
+            raise RenderError("--fps and --max-frames must be >= 1")
+        n = make_movie(args.run, args.out, colour=args.colour, fps=args.fps, max_frames=args.max_frames,
+                       view=args.view, progress=sys.stderr.isatty())
+    except RenderError as e:
+        print(f"beadpress movie: error: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {args.out} ({n} frames)", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

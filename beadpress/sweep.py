@@ -1,0 +1,496 @@
+"""Grids of runs on Dask: ``beadpress sweep SWEEP.toml [--out DIR] [--workers N] [--scheduler ADDRESS]``.
+
+A sweep file holds a ``[base]`` run config (``[base.packing]``, ``[base.loading]``, ... as in a
+``beadpress run`` config) and a ``[grid]`` table of dotted config keys -> lists, whose product is run::
+
+    [base.loading]
+    sigma0 = 1e6
+    [grid]
+    "packing.lattice" = ["sc", "bcc"]
+    "packing.cells" = [2, 3, 4]
+    "packing.seed" = [0, 1]
+
+An optional ``[sweep]`` table may give ``name`` (default: the file's stem, used for the default output
+directory ``sweeps/<name>``).
+
+Sweep directory (``beadpress status DIR`` reads it; keep it stable)::
+
+    SWEEP_DIR/sweep.toml            copy of the sweep file
+    SWEEP_DIR/runs/<name>/          one run directory per grid point, <name> from the grid parameters,
+                                    e.g. lattice=bcc_cells=4_dsigma=0_seed=0
+    SWEEP_DIR/runs/<name>/summary.json   a finished run (written last, atomically, by beadpress.run)
+    SWEEP_DIR/runs/<name>/error.txt      a failed run (one line: the error), no summary.json
+    SWEEP_DIR/results.parquet, results.csv   one row per grid point (see :func:`results_table`)
+
+A rerun skips every run whose summary.json exists (so a killed sweep resumes), retries failed and
+incomplete ones and rewrites the table, with each run exactly once.
+
+Execution: every run is one Dask task calling :func:`beadpress.run` in a worker process with
+``engine.threads = 1`` (unless the sweep sets it), on a ``distributed.LocalCluster(n_workers=N,
+threads_per_worker=1, processes=True)`` by default or on the cluster at ``--scheduler ADDRESS``.  Larger runs
+(more beads) are submitted first.  numba's compiled kernels are cached on disk, so only the first run in each
+worker pays the (cached-load) start-up of a few seconds.  ``--workers 0`` runs serially in this process.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import os
+import sys
+import time
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+RESULTS_PARQUET = "results.parquet"
+RESULTS_CSV = "results.csv"
+_BEADS_PER_CELL = {"sc": 1, "bcc": 2, "fcc": 4, "hcp": 4, "sh": 2, "ci16": 16}
+
+
+class SweepError(ValueError):
+    """Bad sweep input (one-line message)."""
+
+
+@dataclass
+class Point:
+    """One grid point: its parameters (dotted key -> value), run name and resolved config dict."""
+
+    params: dict
+    name: str
+    config: dict
+
+    @property
+    def beads(self) -> int:
+        p = self.config["packing"]
+        return _BEADS_PER_CELL.get(p["lattice"], 1) * math.prod(p["cells"])
+
+
+def _fmt_value(v) -> str:
+    if isinstance(v, bool):
+        return str(v).lower()
+    if isinstance(v, (list, tuple)):
+        return "x".join(_fmt_value(x) for x in v)
+    if isinstance(v, float):
+        return f"{v:g}"
+    return str(v)
+
+
+def run_name(params: dict) -> str:
+    """``key=value`` parts joined by ``_``, key the last part of the dotted key (the full dotted key where
+    two grid keys share a last part), e.g. ``lattice=bcc_cells=4_dsigma=0_seed=0``."""
+    shorts = [k.split(".")[-1] for k in params]
+    parts = []
+    for k, short in zip(params, shorts):
+        label = short if shorts.count(short) == 1 else k
+        parts.append(f"{label}={_fmt_value(params[k])}")
+    name = "_".join(parts) or "run"
+    bad = set(name) & set('/\\:*?"<>| \t\n')
+    for c in bad:
+        name = name.replace(c, "-")
+    return name
+
+
+def load_sweep(path) -> dict:
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except FileNotFoundError:
+        raise SweepError(f"sweep file {str(p)!r} does not exist") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise SweepError(f"sweep file {str(p)!r} cannot be read: {e}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise SweepError(f"sweep file {str(p)!r} is not valid TOML: {e}") from None
+    data["_text"] = text
+    data["_stem"] = p.stem
+    return data
+
+
+def expand(data: dict) -> list:
+    """Validated grid points of a parsed sweep file (all configs checked before anything runs)."""
+    from beadpress.config import SECTIONS, Config, ConfigError
+
+    unknown = set(data) - {"base", "grid", "sweep", "_text", "_stem"}
+    if unknown:
+        raise SweepError(f"unknown table [{sorted(unknown)[0]}] in the sweep file; allowed: [base], [grid], [sweep]")
+    base = data.get("base", {})
+    grid = data.get("grid", {})
+    if not isinstance(base, dict) or not isinstance(grid, dict):
+        raise SweepError("[base] and [grid] must be tables")
+    try:
+        base_cfg = Config.from_dict(base)
+    except ConfigError as e:
+        raise SweepError(f"[base]: {e}") from None
+    keys = list(grid)
+    for k in keys:
+        if k.count(".") != 1:
+            raise SweepError(f"[grid] key {k!r}: must be a dotted config key section.key, e.g. \"packing.cells\"")
+        sec, key = k.split(".")
+        if sec not in SECTIONS or key not in getattr(base_cfg, sec).__dataclass_fields__:
+            raise SweepError(f"[grid] key {k!r}: no such config key")
+        vals = grid[k]
+        if not isinstance(vals, list) or not vals:
+            raise SweepError(f"[grid] {k!r} = {vals!r}: must be a non-empty list of values")
+    threads_set = "threads" in base.get("engine", {}) or "engine.threads" in grid
+    points = []
+    seen = set()
+    for combo in itertools.product(*(grid[k] for k in keys)):
+        params = dict(zip(keys, combo))
+        d = base_cfg.to_dict()
+        if not threads_set:
+            d["engine"]["threads"] = 1
+        for k, v in params.items():
+            sec, key = k.split(".")
+            d[sec][key] = v
+        try:
+            cfg = Config.from_dict(d)
+        except ConfigError as e:
+            raise SweepError(f"[grid] point {run_name(params)}: {e}") from None
+        name = run_name(params)
+        if name in seen:
+            raise SweepError(f"[grid]: two grid points are both named {name!r}; remove duplicate values")
+        seen.add(name)
+        points.append(Point(params=params, name=name, config=cfg.to_dict()))
+    return points
+
+
+# ----------------------------------------------------------------------------------------------- worker
+def run_point(config: dict, rundir: str) -> dict:
+    """Dask task: one run into ``rundir``.  Returns {"name", "ok", "error", "wall_s"}; never raises."""
+    t0 = time.perf_counter()
+    rd = Path(rundir)
+    out = {"name": rd.name, "ok": False, "error": "", "wall_s": 0.0}
+    try:
+        if (rd / "summary.json").exists():
+            out.update(ok=True, skipped=True)
+            return out
+        rd.mkdir(parents=True, exist_ok=True)
+        (rd / "error.txt").unlink(missing_ok=True)
+        (rd / "config.toml").unlink(missing_ok=True)  # an incomplete earlier attempt: start afresh
+        from beadpress.config import Config
+        from beadpress.simulate import run
+
+        run(Config.from_dict(config), out=rd, progress=False)
+        out["ok"] = True
+    except BaseException as e:  # noqa: BLE001 -- one failed run must not stop the sweep
+        msg = " ".join(str(e).split()) or type(e).__name__
+        out["error"] = f"{type(e).__name__}: {msg}"
+        try:
+            (rd / "summary.json").unlink(missing_ok=True)
+            (rd / "error.txt").write_text(out["error"] + "\n")
+        except OSError:
+            pass
+        if isinstance(e, KeyboardInterrupt):
+            raise
+    out["wall_s"] = time.perf_counter() - t0
+    return out
+
+
+# ----------------------------------------------------------------------------------------------- driver
+def prepare_dir(out: Path, points: list, text: str) -> list:
+    """Create the sweep directory, copy the sweep file, and return the points still to run.
+
+    Refuses (SweepError) a directory whose finished runs used a different config than this sweep file
+    gives them (mixing them would make a misleading table)."""
+    from beadpress.config import Config, ConfigError
+
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise SweepError(f"output directory {str(out)!r} exists and is not a directory")
+    todo = []
+    for pt in points:
+        rd = out / "runs" / pt.name
+        if (rd / "summary.json").exists():
+            try:
+                old = Config.from_toml(rd / "config.toml").to_dict()
+            except ConfigError:
+                old = None
+            if old != pt.config:
+                raise SweepError(f"{str(rd)!r} holds a finished run with a different config than this sweep "
+                                 "file gives it; use another --out or remove that run")
+            continue
+        todo.append(pt)
+    try:
+        (out / "runs").mkdir(parents=True, exist_ok=True)
+        old = out / "sweep.toml"
+        if not old.exists() or old.read_text() != text:
+            from beadpress import io as bio
+
+            bio.atomic_write(old, text)
+    except OSError as e:
+        raise SweepError(f"output directory {str(out)!r} is not writable: {e.strerror}") from None
+    return todo
+
+
+class _Bar:
+    def __init__(self, total: int, done: int, enabled: bool):
+        self.enabled = enabled
+        self.total, self.done, self.failed = total, done, 0
+        if enabled:
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self.p = Progress(TextColumn("sweep"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+                              TimeElapsedColumn())
+            self.p.start()
+            self.task = self.p.add_task("sweep", total=total, completed=done, info=self._info())
+
+    def _info(self) -> str:
+        return f"done {self.done - self.failed}  failed {self.failed}  remaining {self.total - self.done}"
+
+    def update(self, ok: bool) -> None:
+        self.done += 1
+        self.failed += 0 if ok else 1
+        if self.enabled:
+            self.p.update(self.task, completed=self.done, info=self._info())
+
+    def close(self) -> None:
+        if self.enabled:
+            self.p.stop()
+
+
+def _execute(todo: list, out: Path, workers: int, scheduler: str | None, bar: _Bar, log) -> list:
+    todo = sorted(todo, key=lambda pt: -pt.beads)  # larger runs first
+    results = []
+    if not todo:
+        return results
+    if workers == 0 and not scheduler:
+        for pt in todo:
+            r = run_point(pt.config, str(out / "runs" / pt.name))
+            results.append(r)
+            bar.update(r["ok"])
+        return results
+    import logging
+
+    from distributed import Client, LocalCluster, as_completed
+
+    cluster = None
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout="20s")
+        except (OSError, TimeoutError, ValueError) as e:
+            raise SweepError(f"--scheduler {scheduler!r}: cannot connect ({' '.join(str(e).split())})") from None
+    else:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+                               silence_logs=logging.ERROR)
+        client = Client(cluster)
+    try:
+        futs = []
+        for i, pt in enumerate(todo):
+            # priority keeps the larger-first order on the scheduler too
+            futs.append(client.submit(run_point, pt.config, str((out / "runs" / pt.name).resolve()),
+                                      key=f"beadpress-run-{pt.name}-{os.getpid()}-{i}",
+                                      priority=len(todo) - i, pure=False))
+        for fut in as_completed(futs):
+            try:
+                r = fut.result()
+            except Exception as e:  # worker died (e.g. killed, out of memory)
+                name = fut.key.split("beadpress-run-", 1)[-1].rsplit("-", 2)[0]
+                r = {"name": name, "ok": False, "error": f"{type(e).__name__}: {' '.join(str(e).split())}"}
+                try:
+                    rd = out / "runs" / name
+                    if not (rd / "summary.json").exists():
+                        (rd / "error.txt").write_text(r["error"] + "\n")
+                except OSError:
+                    pass
+            results.append(r)
+            if not r["ok"]:
+                log(f"run {r['name']} failed: {r['error']}")
+            bar.update(r["ok"])
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    return results
+
+
+def run_sweep(sweep_file, out=None, workers: int | None = None, scheduler: str | None = None,
+              progress: bool = False, log=None) -> dict:
+    """Run (or resume) a sweep; returns {"out", "points", "ran", "failed", "wall_s", "table"}."""
+    log = log or (lambda msg: None)
+    data = load_sweep(sweep_file)
+    points = expand(data)
+    meta = data.get("sweep", {})
+    name = meta.get("name", data["_stem"]) if isinstance(meta, dict) else data["_stem"]
+    out = Path(out) if out is not None else Path("sweeps") / str(name)
+    if workers is None:
+        workers = max(1, min(os.cpu_count() or 1, len(points)))
+    if workers < 0:
+        raise SweepError(f"--workers {workers}: must be >= 0")
+    todo = prepare_dir(out, points, data["_text"])
+    t0 = time.perf_counter()
+    bar = _Bar(len(points), len(points) - len(todo), progress)
+    try:
+        res = _execute(todo, out, workers, scheduler, bar, log)
+    finally:
+        bar.close()
+    wall = time.perf_counter() - t0
+    df = results_table(out, points)
+    write_table(out, df)
+    failed = [r["name"] for r in res if not r["ok"]]
+    return {"out": out, "points": len(points), "ran": len(todo), "failed": failed, "wall_s": wall, "table": df}
+
+
+# ----------------------------------------------------------------------------------------------- table
+_REF_CACHE: dict = {}
+
+
+def _reference(cfg: dict):
+    from beadpress.contact import Hertz
+    from beadpress.phases import reference
+
+    m, ld, p = cfg["material"], cfg["loading"], cfg["packing"]
+    key = (p["lattice"], ld["sigma0"], ld["dsigma"], m["radius"], m["young"], m["poisson"], m["density"],
+           p["ci16_x"] if p["lattice"] == "ci16" else None)
+    if key not in _REF_CACHE:
+        try:
+            _REF_CACHE[key] = reference(p["lattice"], ld["sigma0"], ld["dsigma"],
+                                        Hertz(m["radius"], m["young"], m["poisson"], m["density"]))
+        except Exception:  # noqa: BLE001 -- a missing reference must not lose the table
+            _REF_CACHE[key] = None
+    return _REF_CACHE[key]
+
+
+def _grid_column(values):
+    if any(isinstance(v, (list, tuple)) for v in values):
+        return [_fmt_value(v) for v in values]
+    return list(values)
+
+
+def results_table(out, points: list | None = None):
+    """pandas DataFrame, one row per grid point, in grid order.
+
+    Columns: the grid keys (dotted), ``name``, ``status`` (done / failed / missing), ``error``, ``lattice``,
+    ``N`` (cells per edge when cubic), ``beads``, ``steps``, ``converged``, ``phi``, ``E``, ``H`` (J/bead),
+    ``phi0``, ``E0``, ``H0`` (exact ideal reference, :mod:`beadpress.phases`), ``E/E0``, ``H/H0``,
+    ``phi/phi0``, ``ex ey ez`` (log strains), ``sxx syy szz`` (Pa), ``unbalanced``, ``coordination``,
+    ``phase`` and ``frac_<class>`` (structure identification), ``wall_s``, ``bead_steps_per_s``.
+    """
+    import numpy as np
+    import pandas as pd
+
+    out = Path(out)
+    if points is None:
+        points = expand(load_sweep(out / "sweep.toml"))
+    from beadpress.structure import CLASSES
+
+    rows = []
+    for pt in points:
+        rd = out / "runs" / pt.name
+        row = dict(pt.params)
+        row["name"] = pt.name
+        cfg = pt.config
+        cells = cfg["packing"]["cells"]
+        row.update(lattice=cfg["packing"]["lattice"], N=cells[0] if len(set(cells)) == 1 else np.nan,
+                   beads=pt.beads, sigma0=cfg["loading"]["sigma0"], dsigma=cfg["loading"]["dsigma"])
+        s = None
+        if (rd / "summary.json").exists():
+            try:
+                s = json.loads((rd / "summary.json").read_text())
+            except (OSError, ValueError):
+                s = None
+        if s is not None:
+            row.update(status="done", error="")
+        elif (rd / "error.txt").exists():
+            lines = (rd / "error.txt").read_text(errors="replace").strip().splitlines()
+            row.update(status="failed", error=lines[0] if lines else "")
+        else:
+            row.update(status="missing", error="")
+        ref = _reference(cfg)
+        row.update(phi0=ref.phi if ref else np.nan, E0=ref.energy_per_bead if ref else np.nan,
+                   H0=ref.enthalpy_per_bead if ref else np.nan)
+        g = (lambda k, d=np.nan: s.get(k, d)) if s else (lambda k, d=np.nan: d)
+        stress = g("stress", [np.nan] * 3)
+        strain = g("strain", [np.nan] * 3)
+        row.update(steps=g("steps", -1), converged=bool(g("converged", False)), phi=g("phi"),
+                   E=g("energy_per_bead"), H=g("enthalpy_per_bead"))
+        row["E/E0"] = row["E"] / row["E0"]
+        row["H/H0"] = row["H"] / row["H0"]
+        row["phi/phi0"] = row["phi"] / row["phi0"]
+        row.update(ex=strain[0], ey=strain[1], ez=strain[2], sxx=stress[0], syy=stress[1], szz=stress[2],
+                   unbalanced=g("unbalanced"), coordination=g("coordination"), phase=g("phase", "") or "")
+        fr = g("phase_fractions", {}) or {}
+        for c in CLASSES:
+            row[f"frac_{c}"] = float(fr.get(c, np.nan))
+        row.update(wall_s=g("wall_s"), bead_steps_per_s=g("bead_steps_per_s"))
+        rows.append(row)
+    df = pd.DataFrame(rows)
+    for k in (points[0].params if points else {}):
+        df[k] = _grid_column(df[k].tolist())
+    for c in ("steps", "beads"):
+        if c in df:
+            df[c] = df[c].astype("int64")
+    return df
+
+
+def write_table(out, df) -> None:
+    """results.parquet and results.csv, each written to a temporary name and renamed."""
+    out = Path(out)
+    tmp = out / f".{RESULTS_PARQUET}.tmp"
+    df.to_parquet(tmp, index=False)
+    os.replace(tmp, out / RESULTS_PARQUET)
+    tmp = out / f".{RESULTS_CSV}.tmp"
+    df.to_csv(tmp, index=False)
+    os.replace(tmp, out / RESULTS_CSV)
+
+
+def read_results(path):
+    """DataFrame of a sweep directory or of its results.parquet / results.csv file."""
+    import pandas as pd
+
+    p = Path(path)
+    if p.is_dir():
+        if (p / RESULTS_PARQUET).exists():
+            p = p / RESULTS_PARQUET
+        elif (p / RESULTS_CSV).exists():
+            p = p / RESULTS_CSV
+        else:
+            raise SweepError(f"{str(path)!r} has no {RESULTS_PARQUET} or {RESULTS_CSV} (not a finished sweep?)")
+    if not p.exists():
+        raise SweepError(f"results {str(path)!r} do not exist")
+    try:
+        return pd.read_parquet(p) if p.suffix == ".parquet" else pd.read_csv(p)
+    except Exception as e:  # noqa: BLE001
+        raise SweepError(f"{str(p)!r} is not a results table ({' '.join(str(e).split())[:120]})") from None
+
+
+# ----------------------------------------------------------------------------------------------- CLI
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    from beadpress.phases import OneLineParser
+
+    p = OneLineParser(prog="beadpress sweep",
+                                description="Run the product of a [grid] of config values on Dask; resumes.")
+    p.add_argument("sweep", help="sweep file (TOML with [base] and [grid])")
+    p.add_argument("--out", type=Path, help="sweep directory (default sweeps/<name>)")
+    p.add_argument("--workers", type=int, help="local worker processes (default: cores; 0: serial, no Dask)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="use the Dask cluster at ADDRESS (e.g. tcp://host:8786)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    try:
+        args = p.parse_args(argv)
+    except SystemExit as e:
+        return int(e.code) if isinstance(e.code, int) else 2
+
+    def log(msg):
+        print(f"beadpress sweep: {msg}", file=sys.stderr)
+
+    try:
+        r = run_sweep(args.sweep, out=args.out, workers=args.workers, scheduler=args.scheduler,
+                      progress=sys.stderr.isatty() and not args.quiet, log=log)
+    except SweepError as e:
+        print(f"beadpress sweep: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("beadpress sweep: interrupted; rerun the same command to resume", file=sys.stderr)
+        return 130
+    df = r["table"]
+    done = int((df["status"] == "done").sum())
+    print(f"{r['out']}: {done}/{r['points']} runs done ({r['ran']} run now, {len(r['failed'])} failed) "
+          f"in {r['wall_s']:.1f} s; table {r['out'] / RESULTS_PARQUET}")
+    return 1 if r["failed"] else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
