@@ -525,12 +525,14 @@ class _Progress:
     """Rich progress bar on a terminal: steps, phi, stresses, unbalanced force, bead-steps/s."""
 
     def __init__(self, total: int, beads: int):
+        from rich.console import Console
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
         self.beads = beads
         self.t0 = time.perf_counter()
+        # on stderr: stdout carries the summary JSON and is often redirected
         self.p = Progress(TextColumn("step {task.completed}"), BarColumn(), TextColumn("{task.fields[info]}"),
-                          TimeElapsedColumn(), transient=False)
+                          TimeElapsedColumn(), transient=False, console=Console(stderr=True))
         self.p.start()
         self.task = self.p.add_task("run", total=total, info="")
 

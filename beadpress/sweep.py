@@ -169,12 +169,23 @@ def run_point(config: dict, rundir: str) -> dict:
             return out
         rd.mkdir(parents=True, exist_ok=True)
         (rd / "error.txt").unlink(missing_ok=True)
-        (rd / "config.toml").unlink(missing_ok=True)  # an incomplete earlier attempt: start afresh
+        from beadpress.checkpoint import CheckpointError
         from beadpress.config import Config
-        from beadpress.simulate import run
+        from beadpress.simulate import resume, run
 
-        run(Config.from_dict(config), out=rd, progress=False)
-        out["ok"] = True
+        cfg = Config.from_dict(config)
+        resumed = False
+        if (rd / "config.toml").exists() and (rd / "checkpoint.npz").exists():
+            try:  # an interrupted earlier attempt: continue it from its last checkpoint
+                if Config.from_toml(rd / "config.toml") == cfg:
+                    resume(rd, progress=False)
+                    resumed = True
+            except CheckpointError:
+                resumed = False
+        if not resumed:
+            (rd / "config.toml").unlink(missing_ok=True)  # an incomplete attempt without checkpoint: afresh
+            run(cfg, out=rd, progress=False)
+        out.update(ok=True, resumed=resumed)
     except BaseException as e:  # noqa: BLE001 -- one failed run must not stop the sweep
         msg = " ".join(str(e).split()) or type(e).__name__
         out["error"] = f"{type(e).__name__}: {msg}"
