@@ -98,3 +98,17 @@ def test_cli_bad_input(args, word):
     assert p.returncode == 2
     lines = p.stderr.strip().splitlines()
     assert len(lines) <= 2 and word in p.stderr and "Traceback" not in p.stderr
+
+
+@pytest.mark.parametrize("lattice", ["sc", "bcc"])
+def test_exact_reference_matches_a_tightly_converged_run(lattice):
+    # With the stress evaluated every step (global_update = 1) YADE's controller converges far inside its
+    # default tolerance (its between-update stress prediction is what stalls it ~8e-4 short of the goal),
+    # so E0, H0 and phi0 can be compared with a run directly at 1e-4.
+    s = _ideal_run(lattice, **{"loading.global_update": 1, "loading.rel_stress_tol": 1e-5,
+                               "loading.abs_stress_tol": 10.0, "output.identify": "false"})
+    assert s["converged"]
+    r0 = reference(lattice, 1e6)
+    assert s["energy_per_bead"] == pytest.approx(r0.energy_per_bead, rel=1e-4)
+    assert s["enthalpy_per_bead"] == pytest.approx(r0.enthalpy_per_bead, rel=1e-4)
+    assert s["phi"] == pytest.approx(r0.phi, rel=1e-4)
