@@ -33,9 +33,9 @@ from beadpress.neighbor import PairList
 from beadpress.state import State
 
 FILENAME = "checkpoint.npz"
-FORMAT = 1
+FORMAT = 2
 
-_ARRAYS = ("scaled", "velocity", "lengths", "reference", "controller", "pair_i", "pair_j", "pair_shift",
+_ARRAYS = ("scaled", "velocity", "ids", "lengths", "reference", "controller", "pair_i", "pair_j", "pair_shift",
            "pair_lengths", "pair_drift")
 
 
@@ -54,6 +54,7 @@ class Checkpoint:
     threads: int
     trajectory_bytes: int
     version: str = ""
+    index_spread: float = 0.0  # the run loop's reference for re-sorting beads (part of the state)
 
     @property
     def step(self) -> int:
@@ -65,10 +66,10 @@ def encode(ck: Checkpoint) -> bytes:
     meta = dict(format=FORMAT, step=int(st.step), time=float(st.time), rlist=float(pl.rlist),
                 builds=int(pl.builds), rebuilds=int(ck.rebuilds), samples=ck.samples, config=ck.config,
                 wall_s=float(ck.wall_s), threads=int(ck.threads), trajectory_bytes=int(ck.trajectory_bytes),
-                version=ck.version)
+                version=ck.version, index_spread=float(ck.index_spread))
     buf = _io.BytesIO()
     np.savez(buf, meta=np.array(json.dumps(meta, default=bio._jsonable)), scaled=st.scaled,
-             velocity=st.velocity, lengths=st.lengths, reference=st.reference, controller=st.controller,
+             velocity=st.velocity, ids=st.ids, lengths=st.lengths, reference=st.reference, controller=st.controller,
              pair_i=pl.i, pair_j=pl.j, pair_shift=pl.shift, pair_lengths=pl.lengths, pair_drift=pl.drift)
     return buf.getvalue()
 
@@ -102,19 +103,21 @@ def load(path) -> Checkpoint:
             a = {k: np.array(z[k]) for k in _ARRAYS}
         K = a["scaled"].shape[0]
         ok = (a["scaled"].shape == (K, 3) and a["velocity"].shape == (K, 3) and a["controller"].ndim == 1
+              and a["ids"].shape == (K,)
               and a["lengths"].shape == (3,) and a["reference"].shape == (3,) and a["pair_drift"].shape == (1,)
               and a["pair_i"].shape == a["pair_j"].shape and a["pair_shift"].shape == (a["pair_i"].shape[0], 3))
         if not ok:
             raise ValueError("arrays of inconsistent shapes")
         state = State(scaled=np.ascontiguousarray(a["scaled"]), velocity=np.ascontiguousarray(a["velocity"]),
                       lengths=a["lengths"], reference=a["reference"], step=int(meta["step"]),
-                      time=float(meta["time"]), controller=a["controller"])
+                      time=float(meta["time"]), controller=a["controller"], ids=a["ids"])
         pairs = PairList(i=a["pair_i"], j=a["pair_j"], shift=np.ascontiguousarray(a["pair_shift"]),
                          lengths=a["pair_lengths"], rlist=float(meta["rlist"]), drift=a["pair_drift"],
                          builds=int(meta["builds"]))
         return Checkpoint(state=state, pairs=pairs, rebuilds=int(meta["rebuilds"]), samples=list(meta["samples"]),
                           config=meta["config"], wall_s=float(meta["wall_s"]), threads=int(meta["threads"]),
-                          trajectory_bytes=int(meta["trajectory_bytes"]), version=str(meta.get("version", "")))
+                          trajectory_bytes=int(meta["trajectory_bytes"]), version=str(meta.get("version", "")),
+                          index_spread=float(meta["index_spread"]))
     except CheckpointError:
         raise
     except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile, EOFError) as e:

@@ -22,12 +22,17 @@ from beadpress.config import Config, ConfigError
 from beadpress.contact import Hertz
 from beadpress.controller import PeriTriax
 from beadpress.integrator import time_step
-from beadpress.neighbor import PairList
+from beadpress.neighbor import PairList, spatial_sort
 from beadpress.observables import COLUMNS, evaluate, sample
 from beadpress.state import State
 
 #: Below this many beads one thread chunk is used (the parallel split costs more than it gains).
 PARALLEL_MIN_BEADS = 4000
+#: From this many beads on, beads are re-sorted by spatial bin at a pair-list rebuild once the mean index
+#: distance of paired beads has doubled since the order was last good (measured: a random order makes the
+#: pair pass 1.6x slower, re-sorting recovers most of it; the initial lattice order is better than bin order,
+#: so it is kept until the beads have wandered).
+SORT_MIN_BEADS = 4000
 #: Numerical-failure thresholds: overlap above this fraction of R is a blow-up.
 MAX_OVERLAP_OVER_R = 0.2
 
@@ -104,6 +109,7 @@ class Simulation:
         self.rlist = 2.0 * R + self.config.engine.skin * R
         t0 = time.perf_counter()
         self.pairs = PairList.build(self.state.scaled, self.state.lengths, self.rlist)
+        self._spread = _index_spread(self.pairs)
         self.timers["rebuild"] += time.perf_counter() - t0
 
     @property
@@ -144,6 +150,11 @@ class Simulation:
             if status == _k.REBUILD:
                 t0 = time.perf_counter()
                 pl.rebuild(st.scaled, st.lengths)
+                if self.beads >= SORT_MIN_BEADS and _index_spread(pl) > 2.0 * self._spread:
+                    # beads have wandered far from a cache-friendly order: re-sort them spatially
+                    self._sort_beads()
+                    pl.rebuild(st.scaled, st.lengths)
+                    self._spread = _index_spread(pl)
                 self.rebuilds += 1
                 self.timers["rebuild"] += time.perf_counter() - t0
                 continue
@@ -151,6 +162,14 @@ class Simulation:
                 raise SimulationError(self._failure_message(status))
             return int(status)
         return _k.CHUNK_DONE
+
+    def _sort_beads(self) -> None:
+        """Reorder beads by spatial bin (cache locality of the pair pass); ``state.ids`` keeps who is who."""
+        st = self.state
+        perm = spatial_sort(st.scaled, self.rlist / float(st.lengths.min()))
+        st.scaled[:] = st.scaled[perm]
+        st.velocity[:] = st.velocity[perm]
+        st.ids[:] = st.ids[perm]
 
     def snapshot(self):
         """(State copy, (i, j, shift)) of now: the last good state kept while a chunk runs."""
@@ -166,6 +185,7 @@ class Simulation:
         self.state = ck.state
         self.pairs = ck.pairs
         self.rebuilds = ck.rebuilds
+        self._spread = ck.index_spread
 
     @property
     def min_cell(self) -> float:
@@ -179,6 +199,13 @@ class Simulation:
         return (f"numerical failure at step {self.state.step}: {what}. Likely cause: the time step is too "
                 f"large for the contact stiffness (dt_factor = {self.config.loading.dt_factor:g}) or the "
                 "stress is too high; fix: lower loading.dt_factor (e.g. 0.25) or loading.max_strain_rate.")
+
+
+def _index_spread(pl: PairList) -> float:
+    """Mean |i - j| over the pair list: how far apart in memory paired beads are."""
+    if len(pl) == 0:
+        return 0.0
+    return float(np.abs(pl.i.astype(np.int64) - pl.j.astype(np.int64)).mean())
 
 
 def default_outdir(config: Config) -> Path:
@@ -374,6 +401,7 @@ def _drive(sim: Simulation, outdir: Path, progress: bool, write: bool, ck) -> Re
                 bio.sync(traj)
                 nbytes = os.fstat(traj.fileno()).st_size
             data = bck.Checkpoint(state=sim.state, pairs=sim.pairs, rebuilds=sim.rebuilds, samples=samples,
+                                  index_spread=sim._spread,
                                   config=config.to_dict(), wall_s=wall_now, threads=sim.threads,
                                   trajectory_bytes=nbytes, version=_version())
             bck.save(ckpath, data)
@@ -481,19 +509,19 @@ def _failed(sim: Simulation, err: SimulationError, good, outdir):
 
 
 def _frame(sim: Simulation) -> str:
-    st = sim.state
-    fp = sim.forces()
-    affine = st.strain_rate * st.positions
-    return bio.extxyz_frame(st.lengths, st.positions, st.velocity + affine, fp.forces, sim.material.radius,
-                            comment=f"step={st.step} time={st.time:.17g}")
+    pl = sim.pairs
+    return _frame_of(sim, sim.state, (pl.i, pl.j, pl.shift))
 
 
 def _frame_of(sim: Simulation, st: State, pairs, comment: str = "") -> str:
+    """Extended-XYZ frame of ``st``, beads in their original order (``st.ids``), absolute velocities."""
     m = sim.material
     fp = evaluate(st.lengths, st.scaled, m.radius, m.k, m.kso, pairs=pairs)
-    affine = st.strain_rate * st.positions
-    return bio.extxyz_frame(st.lengths, st.positions, st.velocity + affine, fp.forces, m.radius,
-                            comment=f"step={st.step} time={st.time:.17g} " + repr(comment))
+    o = np.argsort(st.ids, kind="stable")
+    pos = st.positions[o]
+    vel = st.velocity[o] + st.strain_rate * pos
+    head = f"step={st.step} time={st.time:.17g}" + (f" note={comment!r}" if comment else "")
+    return bio.extxyz_frame(st.lengths, pos, vel, fp.forces[o], m.radius, comment=head)
 
 
 def _summary(sim: Simulation, final: dict, converged: bool, wall: float) -> dict:

@@ -19,6 +19,8 @@ class State:
     step: steps done.  time: simulated time, s.
     controller: controller memory (YADE PeriTriaxController's stress, stiff, prevGrow, strain,
         currUnbalanced and the current strain rates), shape (16,), see ``_kernels.engine.C_*``.
+    ids: original index of the bead in each row, int64 (K,) (the engine re-sorts beads spatially; files
+        are written in the original order).
     """
 
     scaled: np.ndarray
@@ -28,6 +30,11 @@ class State:
     step: int = 0
     time: float = 0.0
     controller: np.ndarray = field(default_factory=lambda: _initial_controller())
+    ids: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.ids is None:
+            self.ids = np.arange(self.scaled.shape[0], dtype=np.int64)
 
     @classmethod
     def from_positions(cls, box, positions) -> "State":
@@ -53,7 +60,7 @@ class State:
 
     def copy(self) -> "State":
         return State(self.scaled.copy(), self.velocity.copy(), self.lengths.copy(), self.reference.copy(),
-                     self.step, self.time, self.controller.copy())
+                     self.step, self.time, self.controller.copy(), self.ids.copy())
 
 
 def _initial_controller() -> np.ndarray:

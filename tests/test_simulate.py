@@ -89,3 +89,30 @@ def test_blow_up_is_caught_with_a_clear_message():
     sim = Simulation.from_arrays(Config(), box, x, Hertz(), PeriTriax.triaxial(1e6))
     with pytest.raises(SimulationError, match="overlap exceeded 0.2 R"):
         sim.advance(10)
+
+
+def test_spatial_sort_keeps_identities_and_physics():
+    from beadpress.simulate import SORT_MIN_BEADS, _frame
+
+    cfg = Config().with_overrides(["packing.cells=13", "packing.perturbation=1e-2", "output.identify=false"])
+    sim = Simulation.from_config(cfg)
+    assert sim.beads >= SORT_MIN_BEADS
+    x0 = sim.state.positions.copy()
+    e0 = sim.forces().energy
+    frame0 = _frame(sim)
+    sim.state.scaled[:] = sim.state.scaled[::-1]  # scramble, as if beads had wandered
+    sim.state.velocity[:] = sim.state.velocity[::-1]
+    sim.state.ids[:] = sim.state.ids[::-1]
+    sim._sort_beads()
+    sim.pairs.rebuild(sim.state.scaled, sim.state.lengths)
+    ids = sim.state.ids
+    assert sorted(ids.tolist()) == list(range(sim.beads)) and not np.array_equal(ids, np.arange(sim.beads)[::-1])
+    np.testing.assert_array_equal(sim.state.positions, x0[ids])
+    assert sim.forces().energy == pytest.approx(e0, rel=1e-12)
+    # files are written in the original bead order (forces equal up to the changed summation order)
+    rows0 = [ln.split() for ln in frame0.splitlines()[2:]]
+    rows1 = [ln.split() for ln in _frame(sim).splitlines()[2:]]
+    assert [r[:7] for r in rows0] == [r[:7] for r in rows1]
+    f0 = np.array([r[7:10] for r in rows0], float)
+    np.testing.assert_allclose(np.array([r[7:10] for r in rows1], float), f0, atol=1e-9 * np.abs(f0).max())
+    sim.advance(200)  # and the engine runs on the re-sorted arrays
