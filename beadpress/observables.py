@@ -84,8 +84,7 @@ def evaluate(box, scaled, radius, k, kso=0.0, pairs=None, threads: int = 1) -> F
 def sample(state, fp: ForcePass, radius: float, sigma0: float, mass: float) -> dict:
     """One row of observables (keys = COLUMNS) for ``state`` and its force pass ``fp``."""
     K = state.scaled.shape[0]
-    L = state.lengths
-    V = float(np.prod(L))
+    V = state.cell.volume
     vp = 4.0 / 3.0 * np.pi * radius**3
     sig = fp.virial / V
     eps = state.strain

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from beadpress._kernels import engine as _k
+from beadpress.cell import Cell
 
 
 @dataclass
@@ -46,12 +47,17 @@ class State:
     @property
     def positions(self) -> np.ndarray:
         """Positions wrapped into the cell, (K, 3), m."""
-        return np.mod(self.scaled, 1.0) * self.lengths
+        return self.cell.wrap(self.scaled * self.lengths)
+
+    @property
+    def cell(self) -> Cell:
+        """The periodic cell (a view on ``lengths`` and ``reference``)."""
+        return Cell(lengths=self.lengths, reference=self.reference)
 
     @property
     def strain(self) -> np.ndarray:
         """ln(L / L0), shape (3,)."""
-        return np.log(self.lengths / self.reference)
+        return self.cell.strain
 
     @property
     def strain_rate(self) -> np.ndarray:
