@@ -139,6 +139,22 @@ def _coerce(section: str, key: str, value):
     return value
 
 
+def read_toml(path, what: str = "config file", error=None):
+    """(text, table) of a TOML file; ``error`` (default ConfigError) with a one-line message otherwise."""
+    error = error or ConfigError
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except FileNotFoundError:
+        raise error(f"{what} {str(p)!r} does not exist") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise error(f"{what} {str(p)!r} cannot be read: {e}") from None
+    try:
+        return text, tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise error(f"{what} {str(p)!r} is not valid TOML: {e}") from None
+
+
 def _suggest(word: str, options) -> str:
     m = difflib.get_close_matches(word, list(options), n=1)
     return f" (did you mean {m[0]!r}?)" if m else ""
@@ -177,18 +193,7 @@ class Config:
 
     @classmethod
     def from_toml(cls, path) -> "Config":
-        p = Path(path)
-        try:
-            text = p.read_text()
-        except FileNotFoundError:
-            raise ConfigError(f"config file {str(p)!r} does not exist") from None
-        except (OSError, UnicodeDecodeError) as e:
-            raise ConfigError(f"config file {str(p)!r} cannot be read: {e}") from None
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"config file {str(p)!r} is not valid TOML: {e}") from None
-        return cls.from_dict(data)
+        return cls.from_dict(read_toml(path)[1])
 
     def to_dict(self) -> dict:
         out = {}

@@ -40,7 +40,6 @@ import math
 import os
 import sys
 import time
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -93,17 +92,10 @@ def run_name(params: dict) -> str:
 
 
 def load_sweep(path) -> dict:
+    from beadpress.config import read_toml
+
     p = Path(path)
-    try:
-        text = p.read_text()
-    except FileNotFoundError:
-        raise SweepError(f"sweep file {str(p)!r} does not exist") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise SweepError(f"sweep file {str(p)!r} cannot be read: {e}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise SweepError(f"sweep file {str(p)!r} is not valid TOML: {e}") from None
+    text, data = read_toml(p, "sweep file", SweepError)
     data["_text"] = text
     data["_stem"] = p.stem
     return data

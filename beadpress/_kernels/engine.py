@@ -435,7 +435,7 @@ def run_chunk_py(s, u, fbuf, acc, tot, drift, pi, pj, ps, L, Lref, Lb, rlist, R,
             return CONVERGED, n + 1
         for a in range(3):
             Ln[a] = L[a] * (1.0 + dt * cst[C_RATE + a])
-        kick_drift(s, u, fbuf, Ln, inv_m, dt, damping, mass, acc)
+        kick_drift(s, u, fbuf, Ln, inv_m, dt, damping, mass, acc)  # noqa: F821 (bound by _compile)
         bad = 0.0
         umax = 0.0
         tot[A_KIN] = 0.0
