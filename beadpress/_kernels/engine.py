@@ -221,6 +221,19 @@ def reduce_acc(acc, out):
                 out[q] += acc[t, q]
 
 
+@njit(cache=True, inline="always")
+def _bead_force(fbuf, i):
+    """(fx, fy, fz) of bead i: the sum over the per-thread force buffers fbuf (T, K, 3)."""
+    x = 0.0
+    y = 0.0
+    z = 0.0
+    for t in range(fbuf.shape[0]):
+        x += fbuf[t, i, 0]
+        y += fbuf[t, i, 1]
+        z += fbuf[t, i, 2]
+    return x, y, z
+
+
 def sum_forces_py(fbuf, f):
     """f = sum_t fbuf[t] (the per-thread force buffers of the pair pass), f (K, 3)."""
     T = fbuf.shape[0]
@@ -229,31 +242,15 @@ def sum_forces_py(fbuf, f):
         b0 = (K * t) // T
         b1 = (K * (t + 1)) // T
         for i in range(b0, b1):
-            x = 0.0
-            y = 0.0
-            z = 0.0
-            for q in range(T):
-                x += fbuf[q, i, 0]
-                y += fbuf[q, i, 1]
-                z += fbuf[q, i, 2]
-            f[i, 0] = x
-            f[i, 1] = y
-            f[i, 2] = z
+            f[i, 0], f[i, 1], f[i, 2] = _bead_force(fbuf, i)
 
 
 @njit(cache=True, fastmath={"reassoc"})
 def net_force_sum(fbuf):
     """sum_i |f_i| [N] over the beads, with f_i = sum_t fbuf[t, i] (fbuf (T, K, 3))."""
     total = 0.0
-    T = fbuf.shape[0]
     for i in range(fbuf.shape[1]):
-        x = 0.0
-        y = 0.0
-        z = 0.0
-        for t in range(T):
-            x += fbuf[t, i, 0]
-            y += fbuf[t, i, 1]
-            z += fbuf[t, i, 2]
+        x, y, z = _bead_force(fbuf, i)
         total += math.sqrt(x * x + y * y + z * z)
     return total
 
@@ -281,13 +278,8 @@ def kick_drift_py(s, u, fbuf, Ln, inv_m, dt, damping, mass, acc):
         kin = 0.0
         umax2 = 0.0
         for i in range(b0, b1):
-            f0 = 0.0
-            f1 = 0.0
-            f2 = 0.0
-            for q in range(TB):
-                f0 += fbuf[q, i, 0]
-                f1 += fbuf[q, i, 1]
-                f2 += fbuf[q, i, 2]
+            f0, f1, f2 = _bead_force(fbuf, i)
+            for q in range(TB):  # consumed: the next force pass adds into zeroed buffers
                 fbuf[q, i, 0] = 0.0
                 fbuf[q, i, 1] = 0.0
                 fbuf[q, i, 2] = 0.0
