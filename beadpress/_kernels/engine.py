@@ -115,13 +115,21 @@ def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full):
         p1 = (P * (t + 1)) // T
         for start in range(p0, p1, BLOCK):
             nb = min(BLOCK, p1 - start)
-            for q in range(nb):  # gather
+            i = pi[start]
+            si0 = s[i, 0]
+            si1 = s[i, 1]
+            si2 = s[i, 2]
+            for q in range(nb):  # gather (pairs sorted by i: s_i is reloaded only when i changes)
                 p = start + q
-                i = pi[p]
+                if pi[p] != i:
+                    i = pi[p]
+                    si0 = s[i, 0]
+                    si1 = s[i, 1]
+                    si2 = s[i, 2]
                 j = pj[p]
-                b0a[q] = (s[j, 0] + ps[p, 0] - s[i, 0]) * L0
-                b1a[q] = (s[j, 1] + ps[p, 1] - s[i, 1]) * L1
-                b2a[q] = (s[j, 2] + ps[p, 2] - s[i, 2]) * L2
+                b0a[q] = (s[j, 0] + ps[p, 0] - si0) * L0
+                b1a[q] = (s[j, 1] + ps[p, 1] - si1) * L1
+                b2a[q] = (s[j, 2] + ps[p, 2] - si2) * L2
             if full:
                 for q in range(nb):  # the law, on contiguous arrays, with energy, virial, stiffness sums
                     d0 = b0a[q]
