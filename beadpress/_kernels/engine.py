@@ -75,6 +75,15 @@ BLOCK = 256
 FASTMATH = {"reassoc", "contract", "nsz"}
 
 
+@njit(cache=True, inline="always")
+def _pair_law(d0, d1, d2, twoR, k):
+    """(r, delta, F, U, kn) of a pair with branch vector d; delta = 0 (law gives zeros) when apart."""
+    r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    delta = max(twoR - r, 0.0)
+    f, e, kn = contact_law(delta, k)
+    return r, delta, f, e, kn
+
+
 def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full):
     """Forces added into fbuf[t] (zero on entry), energy/virial/stiffness sums into acc[t], T = fbuf.shape[0].
 
@@ -135,9 +144,7 @@ def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full):
                     d0 = b0a[q]
                     d1 = b1a[q]
                     d2 = b2a[q]
-                    r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-                    delta = max(twoR - r, 0.0)
-                    f, e, kn = contact_law(delta, k)
+                    r, delta, f, e, kn = _pair_law(d0, d1, d2, twoR, k)
                     ks = kso * math.sqrt(delta)
                     ir = 1.0 / r
                     fr = f * ir
@@ -159,12 +166,7 @@ def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full):
                     k2 += ks + abs(d2) * dk
             else:
                 for q in range(nb):  # forces only (steps where the controller predicts the stress)
-                    d0 = b0a[q]
-                    d1 = b1a[q]
-                    d2 = b2a[q]
-                    r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-                    delta = max(twoR - r, 0.0)
-                    f, e, kn = contact_law(delta, k)
+                    r, delta, f, e, kn = _pair_law(b0a[q], b1a[q], b2a[q], twoR, k)
                     fra[q] = f / r
                     dla[q] = delta
             # scatter; pairs are sorted by i, so f_i is accumulated in registers and written when i changes
