@@ -79,7 +79,7 @@ def bench_size(n: int, steps: int = 0, threads: int = 0) -> dict:
     reps = max(3, min(50, steps // 10))
     tf = time.perf_counter()
     for _ in range(reps):
-        kern(st.scaled, st.lengths, pl.i, pl.j, pl.shift, m.radius, m.k, m.kso, fb, sim._acc, False)
+        kern(st.scaled, st.lengths, pl.i, pl.j, pl.shift, m.radius, m.k, m.kso, fb, sim._acc, False, pl.minimum_image)
     force_s = (time.perf_counter() - tf) / reps * steps
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return dict(cells=n, beads=K, steps=steps, wall_s=wall, bead_steps_per_s=K * steps / wall,

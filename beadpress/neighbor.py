@@ -40,6 +40,15 @@ class PairList:
         self.drift[0] = 0.0
         self.builds += 1
 
+    @property
+    def minimum_image(self) -> bool:
+        """Whether every listed pair uses its nearest image, so that kernels may take the minimum image
+        instead of loading the shifts: true when each cell edge at build is at least 3 list radii (the
+        binned build).  It stays true until the next rebuild, which the kernel calls by the time the cell
+        has shrunk by 2R/rlist (> 0.9): an edge then still exceeds 2.7 rlist, more than twice any listed
+        pair's span (at most rlist L/Lb plus twice the drift bound)."""
+        return bool(self.lengths.min() >= 3.0 * self.rlist)
+
     def __len__(self) -> int:
         return int(self.i.shape[0])
 

@@ -71,7 +71,7 @@ def evaluate(box, scaled, radius, k, kso=0.0, pairs=None, threads: int = 1) -> F
     acc = np.zeros((threads, _k.NACC))
     f = np.zeros((K, 3))
     tot = np.zeros(_k.NACC)
-    _k.force_pass(s_use, box, pi, pj, ps, radius, k, kso, fbuf, acc, True)
+    _k.force_pass(s_use, box, pi, pj, ps, radius, k, kso, fbuf, acc, True, False)
     _k.sum_forces(fbuf, f)
     _k.reduce_acc(acc, tot)
     tot[_k.A_SUMFI] = _k.net_force_sum(fbuf)

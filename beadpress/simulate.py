@@ -142,7 +142,7 @@ class Simulation:
             status, done = kernel(
                 st.scaled, st.velocity, self._fbuf, self._acc, self._tot, pl.drift, pl.i, pl.j, pl.shift, st.lengths, st.reference, pl.lengths, pl.rlist, m.radius, m.k, m.kso, m.mass, self.dt,
                 self.config.loading.damping, self._cpar, st.controller, st.step, left,
-                MAX_OVERLAP_OVER_R * m.radius, self.min_cell)
+                MAX_OVERLAP_OVER_R * m.radius, self.min_cell, pl.minimum_image)
             self.timers["steps"] += time.perf_counter() - t0
             st.step += int(done)
             st.time += int(done) * self.dt

@@ -8,6 +8,7 @@ from beadpress._kernels import engine as _k
 from beadpress._kernels import neighbors as _nb
 from beadpress.contact import Hertz
 from beadpress.lattice import build
+from beadpress.neighbor import PairList
 from beadpress.observables import evaluate
 
 M = Hertz()
@@ -60,12 +61,54 @@ def test_parallel_variant_matches_serial(threads):
         acc = np.zeros((T, _k.NACC))
         f = np.zeros((len(s), 3))
         tot = np.zeros(_k.NACC)
-        variant["force_pass"](s, box, pi, pj, ps, R, M.k, M.kso, fbuf, acc, True)
+        variant["force_pass"](s, box, pi, pj, ps, R, M.k, M.kso, fbuf, acc, True, False)
         variant["sum_forces"](fbuf, f)
         _k.reduce_acc(acc, tot)
         out.append((f, tot))
     np.testing.assert_allclose(out[0][0], out[1][0], atol=1e-9 * np.abs(out[0][0]).max())
     np.testing.assert_allclose(out[0][1], out[1][1], rtol=1e-12)
+
+
+def _pass(variant, T, s, box, pi, pj, ps, full, mic):
+    fbuf = np.zeros((T, len(s), 3))
+    acc = np.zeros((T, _k.NACC))
+    f = np.zeros((len(s), 3))
+    tot = np.zeros(_k.NACC)
+    variant["force_pass"](s, box, pi, pj, ps, R, M.k, M.kso, fbuf, acc, full, mic)
+    variant["sum_forces"](fbuf, f)
+    _k.reduce_acc(acc, tot)
+    return f, tot
+
+
+@pytest.mark.parametrize("full", [True, False])
+@pytest.mark.parametrize("variant,T", [(_k.SERIAL, 1), (_k.PARALLEL, 2)])
+def test_minimum_image_pass_matches_reference_and_shift_pass(variant, T, full):
+    box, x = _random_packing("bcc", 6, 0.02, 0.05, seed=5)
+    s = np.mod(x / box, 1.0)
+    rl = 2.2 * R
+    pl = PairList.build(s, box, rl)
+    assert pl.minimum_image  # 6 BCC cells: every edge > 3 rlist
+    f_ref, e_ref, w_ref, n_ref = forces_energy_virial(box, s * box, R, M.k)
+    f_sh, t_sh = _pass(variant, T, s, box, pl.i, pl.j, pl.shift, full, False)
+    # unwrapped positions (beads moved by whole cells): the minimum image does not care, shifts would
+    rng = np.random.default_rng(0)
+    s_unw = s + rng.integers(-2, 3, size=s.shape)
+    f_mi, t_mi = _pass(variant, T, s_unw, box, pl.i, pl.j, pl.shift, full, True)
+    scale = np.abs(f_ref).max()
+    np.testing.assert_allclose(f_mi, f_ref, atol=1e-9 * scale)
+    np.testing.assert_allclose(f_mi, f_sh, atol=1e-9 * scale)
+    assert t_mi[_k.A_MAXOV] == pytest.approx(t_sh[_k.A_MAXOV], rel=1e-6)
+    if full:
+        assert t_mi[_k.A_NCONT] == n_ref
+        assert t_mi[_k.A_ENERGY] == pytest.approx(e_ref, rel=1e-9)
+        assert t_mi[_k.A_VIR] == pytest.approx(w_ref[0, 0], rel=1e-9)
+
+
+def test_minimum_image_only_for_large_cells():
+    for cells, want in ((2, False), (6, True)):
+        box, x = _random_packing("bcc", cells, 0.0, 0.0, seed=1)
+        pl = PairList.build(np.mod(x / box, 1.0), box, 2.2 * R)
+        assert pl.minimum_image is want
 
 
 def test_pair_list_has_every_pair_within_range_once():

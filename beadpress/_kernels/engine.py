@@ -84,7 +84,27 @@ def _pair_law(d0, d1, d2, twoR, k):
     return r, delta, f, e, kn
 
 
-def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full):
+@njit(cache=True, inline="always")
+def _branch(b0a, b1a, b2a, q, L0, L1, L2, mic):
+    """Branch vector [m] of block entry q from its scaled difference (nearest image when ``mic``); stored back
+    for the scatter."""
+    x = b0a[q]
+    y = b1a[q]
+    z = b2a[q]
+    if mic:
+        x -= np.rint(x)
+        y -= np.rint(y)
+        z -= np.rint(z)
+    d0 = x * L0
+    d1 = y * L1
+    d2 = z * L2
+    b0a[q] = d0
+    b1a[q] = d1
+    b2a[q] = d2
+    return d0, d1, d2
+
+
+def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full, mic):
     """Forces added into fbuf[t] (zero on entry), energy/virial/stiffness sums into acc[t], T = fbuf.shape[0].
 
     Pair d = (s_j + n - s_i) * L, r = |d|, delta = 2R - r; for delta > 0 the law gives F, U, kn and
@@ -93,6 +113,9 @@ def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full):
     do not touch get delta = 0, for which the law returns zeros (branch-free, so the law vectorises).
     ``full``: also the sums (energy, contacts, virial, stiffness); otherwise only forces and the largest
     overlap (the controller needs the sums only every ``global_update`` steps; YADE computes them as rarely).
+    ``mic``: the listed image of every pair is its nearest one (true while every cell edge exceeds twice any
+    listed pair's span, see PairList.minimum_image), so d = (b - rint(b)) L with b = s_j - s_i, computed in
+    the vectorised law loop, replaces the image-shift loads of the gather; otherwise n = ps[p] is used.
     """
     T = fbuf.shape[0]
     P = pi.shape[0]
@@ -128,22 +151,33 @@ def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full):
             si0 = s[i, 0]
             si1 = s[i, 1]
             si2 = s[i, 2]
-            for q in range(nb):  # gather (pairs sorted by i: s_i is reloaded only when i changes)
-                p = start + q
-                if pi[p] != i:
-                    i = pi[p]
-                    si0 = s[i, 0]
-                    si1 = s[i, 1]
-                    si2 = s[i, 2]
-                j = pj[p]
-                b0a[q] = (s[j, 0] + ps[p, 0] - si0) * L0
-                b1a[q] = (s[j, 1] + ps[p, 1] - si1) * L1
-                b2a[q] = (s[j, 2] + ps[p, 2] - si2) * L2
+            if mic:
+                for q in range(nb):  # gather (pairs sorted by i: s_i is reloaded only when i changes)
+                    p = start + q
+                    if pi[p] != i:
+                        i = pi[p]
+                        si0 = s[i, 0]
+                        si1 = s[i, 1]
+                        si2 = s[i, 2]
+                    j = pj[p]
+                    b0a[q] = s[j, 0] - si0
+                    b1a[q] = s[j, 1] - si1
+                    b2a[q] = s[j, 2] - si2
+            else:
+                for q in range(nb):  # the same with the listed image shift n
+                    p = start + q
+                    if pi[p] != i:
+                        i = pi[p]
+                        si0 = s[i, 0]
+                        si1 = s[i, 1]
+                        si2 = s[i, 2]
+                    j = pj[p]
+                    b0a[q] = s[j, 0] + ps[p, 0] - si0
+                    b1a[q] = s[j, 1] + ps[p, 1] - si1
+                    b2a[q] = s[j, 2] + ps[p, 2] - si2
             if full:
                 for q in range(nb):  # the law, on contiguous arrays, with energy, virial, stiffness sums
-                    d0 = b0a[q]
-                    d1 = b1a[q]
-                    d2 = b2a[q]
+                    d0, d1, d2 = _branch(b0a, b1a, b2a, q, L0, L1, L2, mic)
                     r, delta, f, e, kn = _pair_law(d0, d1, d2, twoR, k)
                     ks = kso * math.sqrt(delta)
                     ir = 1.0 / r
@@ -166,7 +200,8 @@ def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full):
                     k2 += ks + abs(d2) * dk
             else:
                 for q in range(nb):  # forces only (steps where the controller predicts the stress)
-                    r, delta, f, e, kn = _pair_law(b0a[q], b1a[q], b2a[q], twoR, k)
+                    d0, d1, d2 = _branch(b0a, b1a, b2a, q, L0, L1, L2, mic)
+                    r, delta, f, e, kn = _pair_law(d0, d1, d2, twoR, k)
                     fra[q] = f / r
                     dla[q] = delta
             # scatter; pairs are sorted by i, so f_i is accumulated in registers and written when i changes
@@ -265,6 +300,20 @@ def net_force_sum(fbuf):
     return total
 
 
+@njit(cache=True, inline="always")
+def _kick_component(s, u, i, c, f, inv_m, dt, hdt, damping, sc):
+    """Component c of bead i: Cundall-damped kick under force f [N], then drift (sc = dt / L_new[c]);
+    returns u_ic^2 after the kick (see kick_drift)."""
+    a = f * inv_m
+    x = a * (u[i, c] + hdt * a)
+    # sign(x) in {-1, 0, 1} as float selects (bool arithmetic would stop vectorisation)
+    a *= 1.0 - damping * (1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0))
+    v = u[i, c] + dt * a
+    u[i, c] = v
+    s[i, c] += sc * v
+    return v * v
+
+
 def kick_drift_py(s, u, fbuf, Ln, inv_m, dt, damping, mass, acc):
     """Damped leapfrog for one step, consuming (and zeroing) the force buffers fbuf (T, K, 3).
 
@@ -279,42 +328,43 @@ def kick_drift_py(s, u, fbuf, Ln, inv_m, dt, damping, mass, acc):
     TB = fbuf.shape[0]
     K = s.shape[0]
     hdt = 0.5 * dt
-    i0 = dt / Ln[0]
-    i1 = dt / Ln[1]
-    i2 = dt / Ln[2]
+    sc0 = dt / Ln[0]
+    sc1 = dt / Ln[1]
+    sc2 = dt / Ln[2]
+    fa = fbuf[0]
+    fz = fbuf[TB - 1]
     for t in prange(T):
         b0 = (K * t) // T
         b1 = (K * (t + 1)) // T
         kin = 0.0
         umax2 = 0.0
-        for i in range(b0, b1):
-            f0, f1, f2 = _bead_force(fbuf, i)
-            for q in range(TB):  # consumed: the next force pass adds into zeroed buffers
-                fbuf[q, i, 0] = 0.0
-                fbuf[q, i, 1] = 0.0
-                fbuf[q, i, 2] = 0.0
-            a0 = f0 * inv_m
-            a1 = f1 * inv_m
-            a2 = f2 * inv_m
-            x0 = a0 * (u[i, 0] + hdt * a0)
-            x1 = a1 * (u[i, 1] + hdt * a1)
-            x2 = a2 * (u[i, 2] + hdt * a2)
-            # sign(x) in {-1, 0, 1} as float selects (bool arithmetic would stop vectorisation)
-            a0 *= 1.0 - damping * (1.0 if x0 > 0.0 else (-1.0 if x0 < 0.0 else 0.0))
-            a1 *= 1.0 - damping * (1.0 if x1 > 0.0 else (-1.0 if x1 < 0.0 else 0.0))
-            a2 *= 1.0 - damping * (1.0 if x2 > 0.0 else (-1.0 if x2 < 0.0 else 0.0))
-            v0 = u[i, 0] + dt * a0
-            v1 = u[i, 1] + dt * a1
-            v2 = u[i, 2] + dt * a2
-            u[i, 0] = v0
-            u[i, 1] = v1
-            u[i, 2] = v2
-            s[i, 0] += i0 * v0
-            s[i, 1] += i1 * v1
-            s[i, 2] += i2 * v2
-            v2sum = v0 * v0 + v1 * v1 + v2 * v2
-            kin += v2sum
-            umax2 = max(umax2, v2sum)
+        if TB <= 2:
+            # one or two force buffers (1 or 2 threads) as plain 2-d views: LLVM then keeps the bead's three
+            # components in registers (1.75x faster than the general loop below, same numbers)
+            for i in range(b0, b1):
+                v2 = 0.0
+                for c in range(3):
+                    f = fa[i, c]
+                    fa[i, c] = 0.0  # consumed: the next force pass adds into zeroed buffers
+                    if TB == 2:
+                        f += fz[i, c]
+                        fz[i, c] = 0.0
+                    sc = sc0 if c == 0 else (sc1 if c == 1 else sc2)
+                    v2 += _kick_component(s, u, i, c, f, inv_m, dt, hdt, damping, sc)
+                kin += v2
+                umax2 = max(umax2, v2)
+        else:
+            for i in range(b0, b1):
+                v2 = 0.0
+                for c in range(3):
+                    f = 0.0
+                    for q in range(TB):
+                        f += fbuf[q, i, c]
+                        fbuf[q, i, c] = 0.0
+                    sc = sc0 if c == 0 else (sc1 if c == 1 else sc2)
+                    v2 += _kick_component(s, u, i, c, f, inv_m, dt, hdt, damping, sc)
+                kin += v2
+                umax2 = max(umax2, v2)
         acc[t, A_KIN] = 0.5 * mass * kin
         acc[t, A_DISP] = math.sqrt(umax2)
         # NaN/inf anywhere in u makes the kinetic sum NaN/inf
@@ -402,7 +452,7 @@ def unbalanced(tot, K):
 
 
 def run_chunk_py(s, u, fbuf, acc, tot, drift, pi, pj, ps, L, Lref, Lb, rlist, R, k, kso, mass, dt, damping,
-                 cpar, cst, step0, nsteps, max_overlap, min_cell):
+                 cpar, cst, step0, nsteps, max_overlap, min_cell, mic):
     """Advance up to ``nsteps`` steps from step number ``step0``.
 
     Returns ``(status, steps_done)``.  A step is: forces at (s, L); controller sets strain rates; damped
@@ -410,7 +460,7 @@ def run_chunk_py(s, u, fbuf, acc, tot, drift, pi, pj, ps, L, Lref, Lb, rlist, R,
     the next step).  Stops early on CONVERGED (right after the controller's check, leaving the beads where
     convergence was verified; the step counts as done, as YADE counts the doneHook's step), REBUILD, FAIL_NAN,
     FAIL_OVERLAP (delta > max_overlap) or FAIL_CELL (an edge below ``min_cell``).  ``tot`` holds the sums of
-    the last force pass.
+    the last force pass; ``mic``: see force_pass.
 
     Pair-list validity: ``drift[0]`` accumulates sum over steps of max_i |u_i| dt, a bound on every bead's
     displacement relative to the cell since the list was built; the list (built with radius rlist at cell
@@ -424,7 +474,7 @@ def run_chunk_py(s, u, fbuf, acc, tot, drift, pi, pj, ps, L, Lref, Lb, rlist, R,
     for n in range(nsteps):
         step = step0 + n
         full = needs_sums(step, cpar, cst)
-        force_pass(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full)
+        force_pass(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full, mic)
         reduce_acc(acc, tot)
         if not (tot[A_ENERGY] < 1e300):
             return FAIL_NAN, n
