@@ -50,26 +50,8 @@ def test_kernel_matches_reference(lattice, cells, squeeze, noise):
     np.testing.assert_allclose(fp.virial, w_ref, atol=1e-11 * np.abs(w_ref).max())
 
 
-@pytest.mark.parametrize("threads", [1, 2, 3])
-def test_parallel_variant_matches_serial(threads):
-    box, x = _random_packing("bcc", 6, 0.02, 0.05, seed=3)
-    s = np.mod(x / box, 1.0)
-    pi, pj, ps = _nb.build_pairs(s, box, 2.2 * R)
-    out = []
-    for variant, T in ((_k.SERIAL, 1), (_k.PARALLEL, threads)):
-        fbuf = np.zeros((T, len(s), 3))
-        acc = np.zeros((T, _k.NACC))
-        f = np.zeros((len(s), 3))
-        tot = np.zeros(_k.NACC)
-        variant["force_pass"](s, box, pi, pj, ps, R, M.k, M.kso, fbuf, acc, True, False)
-        variant["sum_forces"](fbuf, f)
-        _k.reduce_acc(acc, tot)
-        out.append((f, tot))
-    np.testing.assert_allclose(out[0][0], out[1][0], atol=1e-9 * np.abs(out[0][0]).max())
-    np.testing.assert_allclose(out[0][1], out[1][1], rtol=1e-12)
-
-
 def _pass(variant, T, s, box, pi, pj, ps, full, mic):
+    """(forces (K, 3), summed accumulator) of one force pass of a compiled variant with T thread buffers."""
     fbuf = np.zeros((T, len(s), 3))
     acc = np.zeros((T, _k.NACC))
     f = np.zeros((len(s), 3))
@@ -78,6 +60,17 @@ def _pass(variant, T, s, box, pi, pj, ps, full, mic):
     variant["sum_forces"](fbuf, f)
     _k.reduce_acc(acc, tot)
     return f, tot
+
+
+@pytest.mark.parametrize("threads", [1, 2, 3])
+def test_parallel_variant_matches_serial(threads):
+    box, x = _random_packing("bcc", 6, 0.02, 0.05, seed=3)
+    s = np.mod(x / box, 1.0)
+    pi, pj, ps = _nb.build_pairs(s, box, 2.2 * R)
+    out = [_pass(variant, T, s, box, pi, pj, ps, True, False)
+           for variant, T in ((_k.SERIAL, 1), (_k.PARALLEL, threads))]
+    np.testing.assert_allclose(out[0][0], out[1][0], atol=1e-9 * np.abs(out[0][0]).max())
+    np.testing.assert_allclose(out[0][1], out[1][1], rtol=1e-12)
 
 
 @pytest.mark.parametrize("full", [True, False])

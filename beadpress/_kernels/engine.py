@@ -164,7 +164,9 @@ def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full, mic):
                     b1a[q] = s[j, 1] - si1
                     b2a[q] = s[j, 2] - si2
             else:
-                for q in range(nb):  # the same with the listed image shift n
+                # the same with the listed image shift n: a loop of its own, since one loop with the
+                # test inside was slower and rounds (s_j + n) - s_i differently under fastmath
+                for q in range(nb):
                     p = start + q
                     if pi[p] != i:
                         i = pi[p]
