@@ -9,8 +9,8 @@ Quick use::
 
 __version__ = "0.1.0"
 
-_LAZY = {"Config": "beadpress.config", "ConfigError": "beadpress.config", "Result": "beadpress.simulate",
-         "Simulation": "beadpress.simulate", "SimulationError": "beadpress.simulate", "run": "beadpress.simulate"}
+_LAZY = {"Config": "beadpress.engine.config", "ConfigError": "beadpress.engine.config", "Result": "beadpress.engine.simulate",
+         "Simulation": "beadpress.engine.simulate", "SimulationError": "beadpress.engine.simulate", "run": "beadpress.engine.simulate"}
 
 
 def __getattr__(name):

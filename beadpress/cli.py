@@ -19,9 +19,9 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _cmd_run(args) -> int:
-    from beadpress.config import Config
-    from beadpress.io import OutputError
-    from beadpress.simulate import AlreadyComplete, Interrupted, resume, run
+    from beadpress.engine.config import Config
+    from beadpress.engine.io import OutputError
+    from beadpress.engine.simulate import AlreadyComplete, Interrupted, resume, run
 
     progress = sys.stderr.isatty() and not args.quiet
     try:
@@ -59,20 +59,20 @@ def _cmd_identify(argv) -> int:
 
 
 def _cmd_bench(args) -> int:
-    from beadpress.bench import main as bench_main
+    from beadpress.study.bench import main as bench_main
 
     return bench_main(args)
 
 
 #: subcommand -> module whose ``main(argv) -> int`` implements it
-_DELEGATED = {"sweep": "beadpress.sweep", "phases": "beadpress.phases", "status": "beadpress.status",
-              "figure": "beadpress.figures", "render": "beadpress.render", "movie": "beadpress.movie",
-              "reproduce": "beadpress.reproduce"}
+_DELEGATED = {"sweep": "beadpress.study.sweep", "phases": "beadpress.study.phases", "status": "beadpress.study.status",
+              "figure": "beadpress.study.figures", "render": "beadpress.study.render", "movie": "beadpress.study.movie",
+              "reproduce": "beadpress.study.reproduce"}
 
 
 def main(argv=None) -> int:
-    from beadpress.config import ConfigError
-    from beadpress.simulate import SimulationError
+    from beadpress.engine.config import ConfigError
+    from beadpress.engine.simulate import SimulationError
 
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "identify":

@@ -40,7 +40,7 @@ def main(argv=None) -> int:
     if not (shutil.which("lmp") or shutil.which("lmp_serial")):
         print("LAMMPS is not installed: apt-get install lammps openmpi-bin", file=sys.stderr)
         return 2
-    from beadpress.bench import bench_size
+    from beadpress.study.bench import bench_size
 
     l1 = lammps(args.n, 1)
     l2 = lammps(args.n, 2)

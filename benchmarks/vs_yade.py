@@ -37,8 +37,8 @@ def yade(lattice, n, max_steps=None):
 
 
 def beadpress(lattice, n, max_steps=None, threads=1):
-    from beadpress.config import Config
-    from beadpress.simulate import run
+    from beadpress.engine.config import Config
+    from beadpress.engine.simulate import run
 
     ov = [f"packing.lattice='{lattice}'", f"packing.cells={n}", f"engine.threads={threads}", "output.identify=false"]
     if max_steps:

@@ -125,7 +125,7 @@ def _identify_not_particles(t):
 
 
 def _sweep_empty_list(t):
-    pytest.importorskip("beadpress.sweep")
+    pytest.importorskip("beadpress.study.sweep")
     (t / "s.toml").write_text('[base.packing]\nlattice = "sc"\n[grid]\n"packing.cells" = []\n')
     return ["sweep", str(t / "s.toml"), "--out", str(t / "sweep_out"), "--workers", "0", "--quiet"]
 

@@ -3,8 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from beadpress.contact import Hertz, hertz
-from beadpress.observables import evaluate
+from beadpress.engine.contact import Hertz, hertz
+from beadpress.engine.observables import evaluate
 
 
 def test_constants_match_formulas():

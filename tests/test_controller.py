@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from beadpress.config import Config
-from beadpress.contact import Hertz
-from beadpress.simulate import run
+from beadpress.engine.config import Config
+from beadpress.engine.contact import Hertz
+from beadpress.engine.simulate import run
 
 
 def _fcc_spacing_at(sigma0, m):

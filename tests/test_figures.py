@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from beadpress import figures, movie, render
+from beadpress.study import figures, movie, render
 
 SIZE = '[grid]\n"packing.lattice" = ["sc", "bcc"]\n"packing.cells" = [2]\n'
 STRESS = '[base.packing]\nlattice = "bcc"\ncells = 2\n[grid]\n"loading.dsigma" = [0.0, 0.3]\n'
@@ -22,7 +22,7 @@ def _bp(*args, cwd=None):
 
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
-    from beadpress.reproduce import reproduce
+    from beadpress.study.reproduce import reproduce
 
     root = tmp_path_factory.mktemp("study")
     sw = root / "sweeps-in"

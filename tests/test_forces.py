@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 from reference import forces_energy_virial
 
-from beadpress._kernels import engine as _k
-from beadpress._kernels import neighbors as _nb
-from beadpress.contact import Hertz
-from beadpress.lattice import build
-from beadpress.neighbor import PairList
-from beadpress.observables import evaluate
+from beadpress.engine._kernels import engine as _k
+from beadpress.engine._kernels import neighbors as _nb
+from beadpress.engine.contact import Hertz
+from beadpress.engine.lattice import build
+from beadpress.engine.neighbours import PairList
+from beadpress.engine.observables import evaluate
 
 M = Hertz()
 R = M.radius
@@ -50,16 +50,10 @@ def test_kernel_matches_reference(lattice, cells, squeeze, noise):
     np.testing.assert_allclose(fp.virial, w_ref, atol=1e-11 * np.abs(w_ref).max())
 
 
-def _pass(variant, T, s, box, pi, pj, ps, full, mic):
-    """(forces (K, 3), summed accumulator) of one force pass of a compiled variant with T thread buffers."""
-    fbuf = np.zeros((T, len(s), 3))
-    acc = np.zeros((T, _k.NACC))
-    f = np.zeros((len(s), 3))
-    tot = np.zeros(_k.NACC)
-    variant["force_pass"](s, box, pi, pj, ps, R, M.k, M.kso, fbuf, acc, full, mic)
-    variant["sum_forces"](fbuf, f)
-    _k.reduce_acc(acc, tot)
-    return f, tot
+def _pass(parallel, T, s, box, pi, pj, ps, full, mic):
+    """(forces (K, 3), sums) of one force pass of a compiled variant with T thread buffers."""
+    r = _k.force_sums(s, box, (pi, pj, ps), R, M.k, M.kso, threads=T, full=full, mic=mic, parallel=parallel)
+    return r["forces"], r
 
 
 @pytest.mark.parametrize("threads", [1, 2, 3])
@@ -67,34 +61,35 @@ def test_parallel_variant_matches_serial(threads):
     box, x = _random_packing("bcc", 6, 0.02, 0.05, seed=3)
     s = np.mod(x / box, 1.0)
     pi, pj, ps = _nb.build_pairs(s, box, 2.2 * R)
-    out = [_pass(variant, T, s, box, pi, pj, ps, True, False)
-           for variant, T in ((_k.SERIAL, 1), (_k.PARALLEL, threads))]
+    out = [_pass(parallel, T, s, box, pi, pj, ps, True, False)
+           for parallel, T in ((False, 1), (True, threads))]
     np.testing.assert_allclose(out[0][0], out[1][0], atol=1e-9 * np.abs(out[0][0]).max())
-    np.testing.assert_allclose(out[0][1], out[1][1], rtol=1e-12)
+    for key in ("energy", "virial", "contacts", "max_overlap", "stiffness", "sum_contact_force"):
+        np.testing.assert_allclose(out[0][1][key], out[1][1][key], rtol=1e-12)
 
 
 @pytest.mark.parametrize("full", [True, False])
-@pytest.mark.parametrize("variant,T", [(_k.SERIAL, 1), (_k.PARALLEL, 2)])
-def test_minimum_image_pass_matches_reference_and_shift_pass(variant, T, full):
+@pytest.mark.parametrize("parallel,T", [(False, 1), (True, 2)])
+def test_minimum_image_pass_matches_reference_and_shift_pass(parallel, T, full):
     box, x = _random_packing("bcc", 6, 0.02, 0.05, seed=5)
     s = np.mod(x / box, 1.0)
     rl = 2.2 * R
     pl = PairList.build(s, box, rl)
     assert pl.minimum_image  # 6 BCC cells: every edge > 3 rlist
     f_ref, e_ref, w_ref, n_ref = forces_energy_virial(box, s * box, R, M.k)
-    f_sh, t_sh = _pass(variant, T, s, box, pl.i, pl.j, pl.shift, full, False)
+    f_sh, t_sh = _pass(parallel, T, s, box, pl.i, pl.j, pl.shift, full, False)
     # unwrapped positions (beads moved by whole cells): the minimum image does not care, shifts would
     rng = np.random.default_rng(0)
     s_unw = s + rng.integers(-2, 3, size=s.shape)
-    f_mi, t_mi = _pass(variant, T, s_unw, box, pl.i, pl.j, pl.shift, full, True)
+    f_mi, t_mi = _pass(parallel, T, s_unw, box, pl.i, pl.j, pl.shift, full, True)
     scale = np.abs(f_ref).max()
     np.testing.assert_allclose(f_mi, f_ref, atol=1e-9 * scale)
     np.testing.assert_allclose(f_mi, f_sh, atol=1e-9 * scale)
-    assert t_mi[_k.A_MAXOV] == pytest.approx(t_sh[_k.A_MAXOV], rel=1e-6)
+    assert t_mi["max_overlap"] == pytest.approx(t_sh["max_overlap"], rel=1e-6)
     if full:
-        assert t_mi[_k.A_NCONT] == n_ref
-        assert t_mi[_k.A_ENERGY] == pytest.approx(e_ref, rel=1e-9)
-        assert t_mi[_k.A_VIR] == pytest.approx(w_ref[0, 0], rel=1e-9)
+        assert t_mi["contacts"] == n_ref
+        assert t_mi["energy"] == pytest.approx(e_ref, rel=1e-9)
+        assert t_mi["virial"][0] == pytest.approx(w_ref[0, 0], rel=1e-9)
 
 
 def test_minimum_image_only_for_large_cells():

@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from beadpress.config import Config
-from beadpress.contact import Hertz
-from beadpress.controller import PeriTriax
-from beadpress.integrator import time_step
-from beadpress.lattice import build
-from beadpress.simulate import Simulation
+from beadpress.engine.config import Config
+from beadpress.engine.contact import Hertz
+from beadpress.engine.controller import PeriTriax
+from beadpress.engine.integrator import time_step
+from beadpress.engine.lattice import build
+from beadpress.engine.simulate import Simulation
 
 
 def _sim(box, x, controller, damping=0.0, dt_factor=0.2, overrides=()):

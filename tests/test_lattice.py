@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from beadpress.lattice import LATTICES, build, unit_cell
+from beadpress.engine.lattice import LATTICES, build, unit_cell
 
 
 def _distances(box, x):

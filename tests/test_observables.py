@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from beadpress.contact import Hertz
-from beadpress.lattice import build
-from beadpress.observables import evaluate, sample
-from beadpress.state import State
+from beadpress.engine.contact import Hertz
+from beadpress.engine.lattice import build
+from beadpress.engine.observables import evaluate, sample
+from beadpress.engine.state import State
 
 M = Hertz()
 R = M.radius

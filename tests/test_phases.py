@@ -1,4 +1,4 @@
-"""Exact reference crystals (beadpress.phases) against runs that do not collapse, and `beadpress phases`."""
+"""Exact reference crystals (beadpress.study.phases) against runs that do not collapse, and `beadpress phases`."""
 
 import json
 import subprocess
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import beadpress
-from beadpress.config import Config
-from beadpress.phases import goal_stress, reference, table
+from beadpress.engine.config import Config
+from beadpress.study.phases import goal_stress, reference, table
 
 
 def _ideal_run(lattice, **extra):

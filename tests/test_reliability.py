@@ -12,10 +12,10 @@ import time
 import numpy as np
 import pytest
 
-from beadpress import checkpoint as bck
-from beadpress import io as bio
-from beadpress.config import Config
-from beadpress.simulate import Interrupted, Simulation, SimulationError, resume, run
+from beadpress.engine import checkpoint as bck
+from beadpress.engine import io as bio
+from beadpress.engine.config import Config
+from beadpress.engine.simulate import Interrupted, Simulation, SimulationError, resume, run
 
 # ~1.5 s of stepping, ~32000 steps: long enough to be killed mid-run
 KILL_SETS = ["packing.cells=6", "output.frame_every=5000", "output.identify=false", "output.checkpoint_every=2000"]
@@ -244,7 +244,7 @@ def test_nan_is_caught_and_the_last_good_state_saved(tmp_path, monkeypatch):
     frame = ase.io.read(d / "last_good.extxyz")
     assert len(frame) == 16 and np.isfinite(frame.positions).all()
     assert np.allclose(frame.get_scaled_positions(), np.mod(good.scaled, 1.0), atol=1e-12)
-    from beadpress.status import run_status
+    from beadpress.study.status import run_status
 
     assert run_status(d)["state"] == "failed"
 

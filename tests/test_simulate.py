@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import beadpress
-from beadpress.config import Config
-from beadpress.simulate import Simulation, SimulationError, run
+from beadpress.engine.config import Config
+from beadpress.engine.simulate import Simulation, SimulationError, run
 
 SUMMARY_KEYS = {"lattice", "cells", "beads", "steps", "converged", "phi", "energy_per_bead", "enthalpy_per_bead",
                 "stress", "strain", "unbalanced", "wall_s", "bead_steps_per_s"}
@@ -29,7 +29,8 @@ def test_default_run_writes_a_complete_directory(tmp_path):
     assert len(final) == 16 and np.allclose(final.cell.lengths(), np.exp(summary["strain"]) * 4 * 0.02 / 3**0.5)
     assert {"velo", "forces", "radius"} <= set(final.arrays) | set(final.calc.results if final.calc else {})
     frames = ase.io.read(d / "trajectory.extxyz", index=":")
-    assert len(frames) == summary["steps"] // 5000
+    assert len(frames) == summary["steps"] // 5000 + 1  # a frame at step 0, then every 5000 steps
+    assert frames[0].info["step"] == 0
     lines = (d / "timeseries.csv").read_text().splitlines()
     header = lines[0].split(",")
     for col in ("step", "sxx", "syy", "szz", "ex", "volume", "energy_per_bead", "phi", "enthalpy_per_bead",
@@ -67,7 +68,7 @@ def test_smallest_cells_run(lattice):
 def test_sc_exact_lattice_stays_affine_and_matches_hertz():
     s = run(Config().with_overrides(["packing.lattice='sc'", "packing.cells=3", "packing.perturbation=0.0"]),
             write=False).summary
-    m = beadpress.contact.Hertz()
+    m = beadpress.engine.contact.Hertz()
     a = 2 * m.radius * np.exp(s["strain"][0])
     delta = 2 * m.radius - a
     assert s["energy_per_bead"] == pytest.approx(3 * m.energy(delta), rel=1e-9)
@@ -80,9 +81,9 @@ def test_blow_up_is_caught_with_a_clear_message():
     sim.state.velocity[3, 0] = np.nan
     with pytest.raises(SimulationError, match="NaN.*dt_factor"):
         sim.advance(10)
-    from beadpress.contact import Hertz
-    from beadpress.controller import PeriTriax
-    from beadpress.lattice import build
+    from beadpress.engine.contact import Hertz
+    from beadpress.engine.controller import PeriTriax
+    from beadpress.engine.lattice import build
 
     box, x = build("bcc", 2, 0.01)
     x[1] = x[0] + 0.005  # two beads almost on top of each other
@@ -92,14 +93,14 @@ def test_blow_up_is_caught_with_a_clear_message():
 
 
 def test_spatial_sort_keeps_identities_and_physics():
-    from beadpress.simulate import SORT_MIN_BEADS, _frame
+    from beadpress.engine.simulate import SORT_MIN_BEADS
 
     cfg = Config().with_overrides(["packing.cells=13", "packing.perturbation=1e-2", "output.identify=false"])
     sim = Simulation.from_config(cfg)
     assert sim.beads >= SORT_MIN_BEADS
     x0 = sim.state.positions.copy()
     e0 = sim.forces().energy
-    frame0 = _frame(sim)
+    frame0 = sim.frame()
     sim.state.scaled[:] = sim.state.scaled[::-1]  # scramble, as if beads had wandered
     sim.state.velocity[:] = sim.state.velocity[::-1]
     sim.state.ids[:] = sim.state.ids[::-1]
@@ -111,7 +112,7 @@ def test_spatial_sort_keeps_identities_and_physics():
     assert sim.forces().energy == pytest.approx(e0, rel=1e-12)
     # files are written in the original bead order (forces equal up to the changed summation order)
     rows0 = [ln.split() for ln in frame0.splitlines()[2:]]
-    rows1 = [ln.split() for ln in _frame(sim).splitlines()[2:]]
+    rows1 = [ln.split() for ln in sim.frame().splitlines()[2:]]
     assert [r[:7] for r in rows0] == [r[:7] for r in rows1]
     f0 = np.array([r[7:10] for r in rows0], float)
     np.testing.assert_allclose(np.array([r[7:10] for r in rows1], float), f0, atol=1e-9 * np.abs(f0).max())

@@ -6,11 +6,11 @@ import sys
 
 import pytest
 
-from beadpress import checkpoint as bck
-from beadpress import io as bio
-from beadpress.config import Config
-from beadpress.simulate import Simulation
-from beadpress.status import main, run_status, sweep_status
+from beadpress.engine import checkpoint as bck
+from beadpress.engine import io as bio
+from beadpress.engine.config import Config
+from beadpress.engine.simulate import Simulation
+from beadpress.study.status import main, run_status, sweep_status
 
 
 def _run_dir(d, state, step=None):

@@ -10,7 +10,7 @@ import time
 import pandas as pd
 import pytest
 
-from beadpress.sweep import expand, load_sweep, run_name, run_sweep
+from beadpress.study.sweep import expand, load_sweep, run_name, run_sweep
 
 TINY = """
 [base.packing]

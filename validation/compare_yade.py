@@ -40,8 +40,8 @@ def yade_result(lattice: str, n: int, dsigma: float, rerun: bool) -> dict | None
 
 
 def beadpress_result(lattice: str, n: int, dsigma: float) -> dict:
-    from beadpress.config import Config
-    from beadpress.simulate import run
+    from beadpress.engine.config import Config
+    from beadpress.engine.simulate import run
 
     pert = 1e-6 if lattice == "bcc" else 0.0
     cfg = Config().with_overrides([f"packing.lattice='{lattice}'", f"packing.cells={n}",

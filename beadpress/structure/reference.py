@@ -1,6 +1,6 @@
 """Ideal reference crystals used to calibrate the classifier (and handy for tests).
 
-All builders return ``(box, positions)`` like :func:`beadpress.lattice.build`: box (3,) orthorhombic edge
+All builders return ``(box, positions)`` like :func:`beadpress.engine.lattice.build`: box (3,) orthorhombic edge
 lengths in m, positions (K, 3) in m wrapped into [0, L), nearest-neighbour distance ``d`` (m) unless noted.
 
 * :func:`ci16` -- cI16 (space group I-43d, No. 220, Wyckoff 16c (x, x, x)).  The 16c orbit is generated from

@@ -8,16 +8,16 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from beadpress import lattice
+from beadpress.engine import lattice
 from beadpress.structure import reference as R
 
 RADIUS = 0.01
-D = 2 * RADIUS  # contact distance of beadpress.lattice crystals
+D = 2 * RADIUS  # contact distance of beadpress.engine.lattice crystals
 
 
 def crystal(name: str, cells, x: float = 0.05):
     """(box, positions, expected class).  cI16 comes from beadpress.structure.reference, built independently of
-    beadpress.lattice from moyopy's operations of I-43d (test_lattice_ci16_* checks that the two agree)."""
+    beadpress.engine.lattice from moyopy's operations of I-43d (test_lattice_ci16_* checks that the two agree)."""
     if name == "ci16":
         box, pos = R.ci16(cells, x=x, d=D)
         return box, pos, "ci16"

@@ -1,6 +1,6 @@
 """Final frames of beadpress's own runs (``beadpress run``, BCC under hydrostatic compression).
 
-Both files were written by ``beadpress.simulate.run`` with the default configuration (sigma0 = 1 MPa,
+Both files were written by ``beadpress.engine.simulate.run`` with the default configuration (sigma0 = 1 MPa,
 E = 1 GPa, R = 1 cm, perturbation 1e-6 R) for BCC 2x2x2 and 4x4x4; both runs converged at a volumetric
 strain of about -2.6 % per axis.  A crystallographer's verdict: the perturbed BCC has relaxed into cI16
 (I-43d, x = 0.031) -- the Li/Na high-pressure phase the study reports.

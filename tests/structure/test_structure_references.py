@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from beadpress import lattice
+from beadpress.engine import lattice
 from beadpress.structure import reference as R
 from beadpress.structure import space_group
 from beadpress.structure._references import compute_tables, tables
@@ -23,7 +23,7 @@ def test_reference_ci16_is_i43d_with_one_orbit(x):
 
 @pytest.mark.parametrize("x", [0.02, 0.0366, 0.05])
 def test_lattice_ci16_is_i43d_and_classified_ci16(x):
-    """beadpress.lattice's cI16 agrees with the reference builder here (an early version had space group 146)."""
+    """beadpress.engine.lattice's cI16 agrees with the reference builder here (an early version had space group 146)."""
     from beadpress.structure import identify
 
     box, pos = lattice.build("ci16", 1, 0.01, x=x)

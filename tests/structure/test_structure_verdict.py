@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from beadpress import lattice
+from beadpress.engine import lattice
 from beadpress.structure import EXPECTED_GROUPS, identify, phase_summary, space_group
 from beadpress.structure import reference as R
 from structure_helpers import D, add_noise, crystal, fcc_bcc_slab

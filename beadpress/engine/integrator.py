@@ -5,7 +5,7 @@ Time step (YADE's ``PWaveTimeStep`` times a factor):  dt = dt_factor * R * sqrt(
 Per step and per Cartesian component, with u the fluctuating velocity (velocity minus the affine field):
     a = F / M;   a <- a (1 - lambda sign(a (u + dt a / 2)))   (sign(0) = 0);   u <- u + dt a;
     x <- x + dt (u + edot x)      (in scaled coordinates: s <- s + dt u / L_new).
-The compiled implementation is ``beadpress._kernels.engine._kick_drift``.
+The compiled implementation is ``beadpress.engine._kernels.engine._kick_drift``.
 
 Deliberate differences from YADE (documented in docs/validation.md): YADE integrates absolute velocities
 and adds the convective term dt * prevVelGrad * v and the velocity jump (velGrad - prevVelGrad) x; written

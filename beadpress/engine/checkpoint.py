@@ -2,9 +2,9 @@
 
 A checkpoint holds everything the run loop needs to continue *bit for bit* as if never stopped:
 
-- the :class:`~beadpress.state.State` (scaled positions, fluctuating velocities, cell lengths, reference
+- the :class:`~beadpress.engine.state.State` (scaled positions, fluctuating velocities, cell lengths, reference
   lengths, step, time, the 16 floats of controller memory, NaNs included);
-- the Verlet :class:`~beadpress.neighbor.PairList` (i, j, image shifts, cell at build, list radius, drift
+- the Verlet :class:`~beadpress.engine.neighbours.PairList` (i, j, image shifts, cell at build, list radius, drift
   bound, build count).  Forces are summed in pair-list order, so rebuilding the list on resume would change
   the last bits of every force; saving it means checkpointing never changes a run (a run with checkpoints
   equals one without, at any ``checkpoint_every``);
@@ -27,10 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-from beadpress import io as bio
-from beadpress.config import ConfigError
-from beadpress.neighbor import PairList
-from beadpress.state import State
+from beadpress.engine import io as bio
+from beadpress.engine.config import ConfigError
+from beadpress.engine.neighbours import PairList
+from beadpress.engine.state import State
 
 FILENAME = "checkpoint.npz"
 FORMAT = 2

@@ -1,6 +1,6 @@
 """The step kernel: fused force/energy/virial pass, Cundall-damped leapfrog, PeriTriaxController.
 
-Everything runs many steps per call; the Python run loop (``beadpress.simulate``) only rebuilds pair
+Everything runs many steps per call; the Python run loop (``beadpress.engine.simulate``) only rebuilds pair
 lists, samples and writes files between calls.  Work is split over ``T`` thread chunks (``prange``): the pair
 pass accumulates forces into per-thread buffers ``fbuf[t]`` (no races), which the bead pass then sums.
 
@@ -15,7 +15,8 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from beadpress.contact import hertz as contact_law
+from beadpress.engine._kernels.layout import Control, Pairs, System, Work
+from beadpress.engine.contact import hertz
 
 # OpenMP layer, with passive waiting unless the user chose otherwise: a step has two parallel regions, and
 # spinning (OpenMP's default, and TBB's) turns into a 10x slow-down as soon as another process wants the
@@ -45,27 +46,6 @@ A_DISP = 15
 A_BAD = 16
 NACC = 17
 
-# controller parameter vector cpar
-P_GOAL = 0  # 3
-P_MASK = 3  # 3 (1.0 = stress-controlled axis, 0.0 = strain-controlled)
-P_MAXRATE = 6  # 3
-P_RELTOL = 9
-P_ABSTOL = 10
-P_MAXUNB = 11
-P_GROWDAMP = 12
-P_GLOBUPD = 13
-NCPAR = 14
-
-# controller memory cstate
-C_STRESS = 0  # 3: stress as YADE keeps it (recomputed every global_update steps, predicted between)
-C_STIFF = 3  # 3: mean contact stiffness per axis
-C_PREV = 6  # 3: previous strain rates (prevGrow)
-C_STRAIN = 9  # 3
-C_UNB = 12  # current unbalanced force (NaN until first computed, as YADE's currUnbalanced)
-C_RATE = 13  # 3: strain rates (velGrad diagonal) now in force
-NCSTATE = 16
-
-
 #: Pairs per block of the force pass: gather branch vectors, evaluate the law on contiguous arrays (SIMD),
 #: scatter forces.  Small enough to stay in L1.
 BLOCK = 256
@@ -75,12 +55,11 @@ BLOCK = 256
 FASTMATH = {"reassoc", "contract", "nsz"}
 
 
-@njit(cache=True, inline="always")
-def _pair_law(d0, d1, d2, twoR, k):
+def _pair_law_py(d0, d1, d2, twoR, k):
     """(r, delta, F, U, kn) of a pair with branch vector d; delta = 0 (law gives zeros) when apart."""
     r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
     delta = max(twoR - r, 0.0)
-    f, e, kn = contact_law(delta, k)
+    f, e, kn = contact_law(delta, k)  # noqa: F821 (bound by _compile)
     return r, delta, f, e, kn
 
 
@@ -180,7 +159,7 @@ def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full, mic):
             if full:
                 for q in range(nb):  # the law, on contiguous arrays, with energy, virial, stiffness sums
                     d0, d1, d2 = _branch(b0a, b1a, b2a, q, L0, L1, L2, mic)
-                    r, delta, f, e, kn = _pair_law(d0, d1, d2, twoR, k)
+                    r, delta, f, e, kn = _pair_law(d0, d1, d2, twoR, k)  # noqa: F821 (bound by _compile)
                     ks = kso * math.sqrt(delta)
                     ir = 1.0 / r
                     fr = f * ir
@@ -203,7 +182,7 @@ def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full, mic):
             else:
                 for q in range(nb):  # forces only (steps where the controller predicts the stress)
                     d0, d1, d2 = _branch(b0a, b1a, b2a, q, L0, L1, L2, mic)
-                    r, delta, f, e, kn = _pair_law(d0, d1, d2, twoR, k)
+                    r, delta, f, e, kn = _pair_law(d0, d1, d2, twoR, k)  # noqa: F821 (bound by _compile)
                     fra[q] = f / r
                     dla[q] = delta
             # scatter; pairs are sorted by i, so f_i is accumulated in registers and written when i changes
@@ -374,13 +353,14 @@ def kick_drift_py(s, u, fbuf, Ln, inv_m, dt, damping, mass, acc):
 
 
 @njit(cache=True)
-def needs_sums(step, cpar, cst):
+def needs_sums(step, ctl):
     """Whether the controller reads this step's stress/stiffness sums (YADE's doUpdate condition)."""
-    return (step % int(cpar[P_GLOBUPD])) == 0 or min(cst[C_STIFF], min(cst[C_STIFF + 1], cst[C_STIFF + 2])) <= 0.0
+    st = ctl.memory.stiffness
+    return (step % ctl.global_update) == 0 or min(st[0], min(st[1], st[2])) <= 0.0
 
 
 @njit(cache=True)
-def controller_update(step, L, Lref, tot, cpar, cst, dt, fbuf):
+def controller_update(step, ctl, L, Lref, tot, dt, fbuf):
     """One call of YADE's ``PeriTriaxController::action`` (pkg/dem/PeriIsoCompressor.cpp), diagonal cell.
 
     Followed line by line: every ``global_update`` steps (or while a stiffness is <= 0) the stress is the
@@ -392,53 +372,54 @@ def controller_update(step, L, Lref, tot, cpar, cst, dt, fbuf):
     (mean |net force| / mean |contact force|) below max_unbalanced.
     Deliberate difference: YADE clamps shrinking at 2.1 x the bead span (a collider limit beadpress does
     not have); beadpress does not.
-    Writes the new strain rates into cst[C_RATE:C_RATE+3]; returns True when converged.
+    Writes the new strain rates into ``ctl.memory.rate``; returns True when converged.
     """
     area0 = L[1] * L[2]
     area1 = L[0] * L[2]
     area2 = L[0] * L[1]
     V = L[0] * L[1] * L[2]
-    do_update = (step % int(cpar[P_GLOBUPD])) == 0
+    mem = ctl.memory
+    do_update = (step % ctl.global_update) == 0
     ncont = tot[A_NCONT]
-    if needs_sums(step, cpar, cst):
+    if needs_sums(step, ctl):
         for a in range(3):
-            cst[C_STRAIN + a] = math.log(L[a] / Lref[a])
-            cst[C_STRESS + a] = tot[A_VIR + a] / V
-            cst[C_STIFF + a] = tot[A_STIFF + a] / ncont if ncont > 0 else 0.0
+            mem.strain[a] = math.log(L[a] / Lref[a])
+            mem.stress[a] = tot[A_VIR + a] / V
+            mem.stiffness[a] = tot[A_STIFF + a] / ncont if ncont > 0 else 0.0
     allok = True
     for a in range(3):
         area = area0 if a == 0 else (area1 if a == 1 else area2)
-        goal = cpar[P_GOAL + a]
-        if cpar[P_MASK + a] != 0.0:
-            st = cst[C_STIFF + a]
-            rate = (goal - cst[C_STRESS + a]) * area / (st if st > 0.0 else 1.0) / dt
+        goal = ctl.goal[a]
+        if ctl.mask[a] != 0.0:
+            st = mem.stiffness[a]
+            rate = (goal - mem.stress[a]) * area / (st if st > 0.0 else 1.0) / dt
         else:
-            rate = (math.exp(goal - cst[C_STRAIN + a]) - 1.0) / dt
-        rate = (1.0 - cpar[P_GROWDAMP]) * rate + 0.8 * cst[C_PREV + a]
-        mr = cpar[P_MAXRATE + a]
+            rate = (math.exp(goal - mem.strain[a]) - 1.0) / dt
+        rate = (1.0 - ctl.grow_damping) * rate + 0.8 * mem.prev_rate[a]
+        mr = ctl.max_rate[a]
         if abs(rate) > mr:
             rate = mr if rate > 0 else -mr
-        cst[C_STRAIN + a] += rate * dt
-        if cpar[P_MASK + a] != 0.0:
-            cur = cst[C_STRESS + a]
-            if (goal != 0.0 and abs((cur - goal) / goal) > cpar[P_RELTOL]) or abs(cur - goal) > cpar[P_ABSTOL]:
+        mem.strain[a] += rate * dt
+        if ctl.mask[a] != 0.0:
+            cur = mem.stress[a]
+            if (goal != 0.0 and abs((cur - goal) / goal) > ctl.rel_tol) or abs(cur - goal) > ctl.abs_tol:
                 allok = False
         else:
-            cur = cst[C_STRAIN + a]
+            cur = mem.strain[a]
             if (goal != 0.0 and abs((cur - goal) / goal) > 1e-6) or abs(cur - goal) > 1e-6:
                 allok = False
-        cst[C_RATE + a] = rate
+        mem.rate[a] = rate
     for a in range(3):
         area = area0 if a == 0 else (area1 if a == 1 else area2)
-        if cst[C_STIFF + a] > 0.0:
-            cst[C_STRESS + a] += (cst[C_RATE + a] * dt / L[a]) * (cst[C_STIFF + a] / area)
-        cst[C_PREV + a] = cst[C_RATE + a]
+        if mem.stiffness[a] > 0.0:
+            mem.stress[a] += (mem.rate[a] * dt / L[a]) * (mem.stiffness[a] / area)
+        mem.prev_rate[a] = mem.rate[a]
     converged = False
     if allok:
-        if do_update or cst[C_UNB] < 0.0:
+        if do_update or mem.unbalanced[0] < 0.0:
             tot[A_SUMFI] = net_force_sum(fbuf)
-            cst[C_UNB] = unbalanced(tot, fbuf.shape[1])
-        if cst[C_UNB] < cpar[P_MAXUNB]:
+            mem.unbalanced[0] = unbalanced(tot, fbuf.shape[1])
+        if mem.unbalanced[0] < ctl.max_unbalanced:
             converged = True
     # As in YADE, currUnbalanced starts as NaN and is recomputed only on refresh steps with allOk (the
     # "< 0" branch never fires after that), so a non-refresh step may use a stale value.
@@ -453,21 +434,41 @@ def unbalanced(tot, K):
     return (tot[A_SUMFI] / K) / (tot[A_SUMFC] / tot[A_NCONT])
 
 
-def run_chunk_py(s, u, fbuf, acc, tot, drift, pi, pj, ps, L, Lref, Lb, rlist, R, k, kso, mass, dt, damping,
-                 cpar, cst, step0, nsteps, max_overlap, min_cell, mic):
+def run_chunk_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps):
     """Advance up to ``nsteps`` steps from step number ``step0``.
 
     Returns ``(status, steps_done)``.  A step is: forces at (s, L); controller sets strain rates; damped
     leapfrog; cell L <- L (1 + dt rate) (YADE's Cell::integrateAndUpdate, which YADE runs at the start of
     the next step).  Stops early on CONVERGED (right after the controller's check, leaving the beads where
     convergence was verified; the step counts as done, as YADE counts the doneHook's step), REBUILD, FAIL_NAN,
-    FAIL_OVERLAP (delta > max_overlap) or FAIL_CELL (an edge below ``min_cell``).  ``tot`` holds the sums of
-    the last force pass; ``mic``: see force_pass.
+    FAIL_OVERLAP (delta > sy.max_overlap) or FAIL_CELL (an edge below ``sy.min_cell``).  ``wk.tot`` holds the
+    sums of the last force pass; ``pr.minimum_image``: see force_pass.
 
-    Pair-list validity: ``drift[0]`` accumulates sum over steps of max_i |u_i| dt, a bound on every bead's
+    Pair-list validity: ``pr.drift[0]`` accumulates sum over steps of max_i |u_i| dt, a bound on every bead's
     displacement relative to the cell since the list was built; the list (built with radius rlist at cell
     Lb) still holds every contact while lambda rlist - 2 drift (max L/Lb) / lambda > 2R, lambda = min(L/Lb).
     """
+    s = sy.s
+    u = sy.u
+    L = sy.L
+    Lref = sy.Lref
+    R = sy.radius
+    k = sy.k
+    kso = sy.kso
+    mass = sy.mass
+    dt = sy.dt
+    damping = sy.damping
+    pi = pr.i
+    pj = pr.j
+    ps = pr.shift
+    drift = pr.drift
+    Lb = pr.lengths
+    rlist = pr.rlist
+    mic = pr.minimum_image
+    fbuf = wk.fbuf
+    acc = wk.acc
+    tot = wk.tot
+    rate = ctl.memory.rate
     Ln = np.empty(3)
     twoR = 2.0 * R
     inv_m = 1.0 / mass
@@ -475,20 +476,20 @@ def run_chunk_py(s, u, fbuf, acc, tot, drift, pi, pj, ps, L, Lref, Lb, rlist, R,
         fbuf[q, :, :] = 0.0
     for n in range(nsteps):
         step = step0 + n
-        full = needs_sums(step, cpar, cst)
+        full = needs_sums(step, ctl)
         force_pass(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full, mic)
         reduce_acc(acc, tot)
         if not (tot[A_ENERGY] < 1e300):
             return FAIL_NAN, n
-        if tot[A_MAXOV] > max_overlap:
+        if tot[A_MAXOV] > sy.max_overlap:
             return FAIL_OVERLAP, n
-        conv = controller_update(step, L, Lref, tot, cpar, cst, dt, fbuf)
+        conv = controller_update(step, ctl, L, Lref, tot, dt, fbuf)
         if conv:
             # Stop at the state where convergence was verified (its force pass is the one YADE reports;
             # YADE's doneHook lets Newton move the beads once more, which changes nothing it records).
             return CONVERGED, n + 1
         for a in range(3):
-            Ln[a] = L[a] * (1.0 + dt * cst[C_RATE + a])
+            Ln[a] = L[a] * (1.0 + dt * rate[a])
         kick_drift(s, u, fbuf, Ln, inv_m, dt, damping, mass, acc)  # noqa: F821 (bound by _compile)
         bad = 0.0
         umax = 0.0
@@ -506,39 +507,85 @@ def run_chunk_py(s, u, fbuf, acc, tot, drift, pi, pj, ps, L, Lref, Lb, rlist, R,
             big = max(big, L[a] / Lb[a])
         if bad != 0.0:
             return FAIL_NAN, n + 1
-        if min(L[0], min(L[1], L[2])) < min_cell:
+        if min(L[0], min(L[1], L[2])) < sy.min_cell:
             return FAIL_CELL, n + 1
         if lam * rlist - 2.0 * drift[0] * big / lam <= twoR:
             return REBUILD, n + 1
     return CHUNK_DONE, nsteps
 
 
-def _compile(parallel: bool) -> dict:
-    """Compile the templates ``*_py`` into serial or parallel (prange) variants.
+def _compile(parallel: bool, law) -> dict:
+    """Compile the templates ``*_py`` into serial or parallel (prange) variants, for the contact law ``law``.
 
-    Each variant is a clone of the template with its own name (so numba's on-disk cache keeps both) and its
-    own globals, in which the names ``force_pass``, ``sum_forces``, ``kick_drift`` resolve to the same
-    variant.  Serial variants avoid the fixed cost of launching parallel regions (~100 us per step), which
-    dominates below a few thousand beads.
+    ``law(delta, k) -> (force, energy, kn)`` is a numba function (e.g. :func:`beadpress.engine.contact.hertz`)
+    inlined into the pair loop.  Each variant is a clone of the template with its own name (so numba's
+    on-disk cache keeps every variant) and its own globals, in which ``contact_law`` is ``law`` and the
+    names ``_pair_law``, ``force_pass``, ``sum_forces``, ``kick_drift`` resolve to the same variant.  Serial
+    variants avoid the fixed cost of launching parallel regions (~100 us per step), which dominates below a
+    few thousand beads.
     """
     ns = dict(globals())
-    suffix = "_parallel" if parallel else "_serial"
+    ns["contact_law"] = law
+    suffix = ("_parallel" if parallel else "_serial") + ("" if law is hertz else "_" + law.__name__)
     out = {}
+
+    def clone(tpl, name):
+        c = types.FunctionType(tpl.__code__, ns, name, tpl.__defaults__)
+        c.__qualname__ = name
+        c.__doc__ = tpl.__doc__
+        c.__module__ = tpl.__module__
+        return c
+
+    ns["_pair_law"] = njit(cache=True, inline="always")(clone(_pair_law_py, "_pair_law" + suffix))
     for name in ("force_pass", "sum_forces", "kick_drift", "run_chunk"):  # sum_forces: for evaluate()
-        tpl = globals()[name + "_py"]
-        clone = types.FunctionType(tpl.__code__, ns, name + suffix, tpl.__defaults__)
-        clone.__qualname__ = name + suffix
-        clone.__doc__ = tpl.__doc__
-        clone.__module__ = tpl.__module__
         fm = FASTMATH if name in ("force_pass", "kick_drift") else set()
         # error_model="numpy": x / 0 gives inf (caught as a failure) instead of a Python exception check,
         # which would stop LLVM from vectorising the law
         out[name] = ns[name] = njit(cache=True, parallel=parallel and name != "run_chunk", fastmath=fm,
-                                    error_model="numpy")(clone)
+                                    error_model="numpy")(clone(globals()[name + "_py"], name + suffix))
     return out
 
 
-SERIAL = _compile(False)
-PARALLEL = _compile(True)
+_VARIANTS: dict = {}
+
+
+def variants(law=hertz, parallel: bool = False) -> dict:
+    """The compiled kernels {force_pass, sum_forces, kick_drift, run_chunk} for ``law``, serial or parallel
+    (compiled once per process, cached on disk)."""
+    key = (law, parallel)
+    if key not in _VARIANTS:
+        _VARIANTS[key] = _compile(parallel, law)
+    return _VARIANTS[key]
+
+
+SERIAL = variants(hertz, False)
+PARALLEL = variants(hertz, True)
 force_pass = SERIAL["force_pass"]
 sum_forces = SERIAL["sum_forces"]
+
+
+def new_work(threads: int, beads: int) -> Work:
+    """Zeroed scratch for ``threads`` force buffers and ``beads`` beads."""
+    return Work(np.zeros((threads, beads, 3)), np.zeros((threads, NACC)), np.zeros(NACC))
+
+
+def force_sums(s, box, pairs, radius, k, kso, *, law=hertz, threads: int = 1, full: bool = True,
+               mic: bool = False, parallel: bool = False) -> dict:
+    """One force pass at scaled positions ``s`` (K, 3) in the cell ``box`` (3,) over ``pairs`` = (i, j, shift).
+
+    Returns ``forces`` (K, 3) [N], ``energy`` [J, total], ``virial`` (6,) xx yy zz yz xz xy [N m],
+    ``contacts``, ``max_overlap`` [m], ``stiffness`` (3,) [N/m], ``sum_contact_force`` and
+    ``sum_net_force`` [N] (the sums only when ``full``; forces and max_overlap always).
+    """
+    pi, pj, ps = pairs
+    kern = variants(law, parallel)
+    wk = new_work(threads, s.shape[0])
+    f = np.zeros((s.shape[0], 3))
+    kern["force_pass"](s, box, pi, pj, ps, radius, k, kso, wk.fbuf, wk.acc, full, mic)
+    kern["sum_forces"](wk.fbuf, f)
+    reduce_acc(wk.acc, wk.tot)
+    tot = wk.tot
+    return dict(forces=f, energy=float(tot[A_ENERGY]), virial=tot[A_VIR:A_VIR + 6].copy(),
+                contacts=int(tot[A_NCONT]), max_overlap=float(tot[A_MAXOV]),
+                stiffness=tot[A_STIFF:A_STIFF + 3].copy(), sum_contact_force=float(tot[A_SUMFC]),
+                sum_net_force=float(net_force_sum(wk.fbuf)))

@@ -24,34 +24,10 @@ from pathlib import Path
 
 
 def run_status(d: Path) -> dict:
-    """State of one run directory: {"state": done|failed|incomplete|not a run, ...details}."""
-    d = Path(d)
-    if not (d / "config.toml").is_file():
-        return {"state": "not a run"}
-    sf = d / "summary.json"
-    if sf.exists():
-        try:
-            s = json.loads(sf.read_text())
-        except (OSError, ValueError) as e:
-            return {"state": "corrupt", "error": f"summary.json unreadable ({e})"}
-        return {"state": "done", "phase": s.get("phase"), "steps": s.get("steps"), "converged": s.get("converged")}
-    ef = d / "error.txt"
-    if ef.exists():
-        try:
-            lines = ef.read_text().strip().splitlines()
-        except OSError as e:
-            lines = [f"error.txt unreadable ({e.strerror})"]
-        return {"state": "failed", "error": lines[0] if lines else "(empty error.txt)"}
-    ck = d / "checkpoint.npz"
-    if ck.exists():
-        from beadpress.checkpoint import CheckpointError, read_meta
+    """State of one run directory (:func:`beadpress.engine.rundir.status`)."""
+    from beadpress.engine import rundir
 
-        try:
-            step = int(read_meta(ck)["step"])
-        except (CheckpointError, KeyError, TypeError, ValueError) as e:
-            return {"state": "incomplete", "checkpoint_step": None, "error": str(e)}
-        return {"state": "incomplete", "checkpoint_step": step}
-    return {"state": "incomplete", "checkpoint_step": None}
+    return rundir.status(d)
 
 
 def _describe(st: dict) -> str:

@@ -3,10 +3,10 @@
 E0, H0, phi0 of a crystal are those of the *ideal* crystal (no perturbation) compressed to the goal stress
 (-sigma0 + dsigma*sigma0, -sigma0, -sigma0) without collapsing.  They are solved for, not simulated:
 
-* the crystal is built by :func:`beadpress.lattice.build` with touching beads (the same start as a run, so
+* the crystal is built by :func:`beadpress.engine.lattice.build` with touching beads (the same start as a run, so
   the strains below are the strains a non-collapsing run would reach), as a small periodic cell;
 * the cell edges are scaled by factors (s_x, s_y, s_z) and the Love-Weber stress sigma = W / V is taken
-  from one force pass (:func:`beadpress.observables.evaluate`);
+  from one force pass (:func:`beadpress.engine.observables.evaluate`);
 * hydrostatic goal on a crystal whose stress is isotropic under uniform scaling (sc, bcc, fcc, ideal hcp,
   cI16): one scale factor s, found with ``brentq`` on -tr(sigma)/3 = sigma0 (to 1e-15);
 * otherwise (simple hexagonal, whose axial and in-plane contacts differ; any deviatoric goal): the three
@@ -33,8 +33,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from beadpress import lattice as blat
-from beadpress.contact import Hertz
+from beadpress.engine import lattice as blat
+from beadpress.engine.contact import Hertz
 
 #: reference crystals of ``beadpress phases`` (the engine's lattices)
 REFERENCE_LATTICES = ("sc", "bcc", "fcc", "hcp", "sh", "ci16")
@@ -103,7 +103,7 @@ class _Cell:
         self.K = len(pos)
 
     def evaluate(self, scale, ds=None):
-        from beadpress.observables import evaluate
+        from beadpress.engine.observables import evaluate
 
         box = self.box0 * np.asarray(scale, dtype=float)
         s = self.s0 if ds is None else self.s0 + ds
@@ -277,7 +277,7 @@ def format_table(refs) -> str:
 
 
 def _material_from(args) -> tuple:
-    from beadpress.config import Config, ConfigError
+    from beadpress.engine.config import Config, ConfigError
 
     try:
         cfg = Config.from_toml(args.config) if args.config else Config()

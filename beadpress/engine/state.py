@@ -6,8 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from beadpress._kernels import engine as _k
-from beadpress.cell import Cell
+from beadpress.engine._kernels import layout
+from beadpress.engine.cell import Cell
 
 
 @dataclass
@@ -19,7 +19,7 @@ class State:
     lengths: cell edges (3,), m.  reference: cell edges at zero strain (3,), m.
     step: steps done.  time: simulated time, s.
     controller: controller memory (YADE PeriTriaxController's stress, stiff, prevGrow, strain,
-        currUnbalanced and the current strain rates), shape (16,), see ``_kernels.engine.C_*``.
+        currUnbalanced and the current strain rates), flat float64 (16,); named views: :attr:`memory`.
     ids: original index of the bead in each row, int64 (K,) (the engine re-sorts beads spatially; files
         are written in the original order).
     """
@@ -30,7 +30,7 @@ class State:
     reference: np.ndarray
     step: int = 0
     time: float = 0.0
-    controller: np.ndarray = field(default_factory=lambda: _initial_controller())
+    controller: np.ndarray = field(default_factory=layout.new_memory)
     ids: np.ndarray | None = None
 
     def __post_init__(self):
@@ -62,14 +62,14 @@ class State:
     @property
     def strain_rate(self) -> np.ndarray:
         """Current strain rates (diagonal of the velocity gradient), 1/s, shape (3,)."""
-        return self.controller[_k.C_RATE:_k.C_RATE + 3].copy()
+        return self.memory.rate.copy()
+
+    @property
+    def memory(self) -> layout.Memory:
+        """Named views (stress, stiffness, prev_rate, strain, unbalanced, rate) into ``controller``."""
+        return layout.memory(self.controller)
 
     def copy(self) -> "State":
         return State(self.scaled.copy(), self.velocity.copy(), self.lengths.copy(), self.reference.copy(),
                      self.step, self.time, self.controller.copy(), self.ids.copy())
 
-
-def _initial_controller() -> np.ndarray:
-    c = np.zeros(_k.NCSTATE)
-    c[_k.C_UNB] = np.nan
-    return c

@@ -2,7 +2,7 @@
 
 Stress set-points are a vector ``goal`` (3,) with a ``mask`` (3,) of booleans: True = the axis is
 stress-controlled (goal in Pa, compression negative), False = strain-controlled (goal = ln(L/L0)).  The
-algorithm itself (compiled) is ``beadpress._kernels.engine.controller_update``; its docstring states the
+algorithm itself (compiled) is ``beadpress.engine._kernels.engine.controller_update``; its docstring states the
 equations and where it follows YADE (pkg/dem/PeriIsoCompressor.cpp, 2023.02a) and where it differs.
 """
 
@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from beadpress._kernels import engine as _k
+from beadpress.engine._kernels import layout
 
 
 @dataclass(frozen=True)
@@ -44,15 +44,8 @@ class PeriTriax:
         """All axes strain-controlled at their current strain: the cell never moves."""
         return cls(goal=(0.0, 0.0, 0.0), mask=(False, False, False), max_unbalanced=-1.0)
 
-    def parameters(self) -> np.ndarray:
-        """The parameter vector the kernel reads, shape (NCPAR,)."""
-        p = np.zeros(_k.NCPAR)
-        p[_k.P_GOAL:_k.P_GOAL + 3] = self.goal
-        p[_k.P_MASK:_k.P_MASK + 3] = [1.0 if m else 0.0 for m in self.mask]
-        p[_k.P_MAXRATE:_k.P_MAXRATE + 3] = self.max_strain_rate
-        p[_k.P_RELTOL] = self.rel_stress_tol
-        p[_k.P_ABSTOL] = self.abs_stress_tol
-        p[_k.P_MAXUNB] = self.max_unbalanced
-        p[_k.P_GROWDAMP] = self.grow_damping
-        p[_k.P_GLOBUPD] = self.global_update
-        return p
+    def kernel_control(self, memory: np.ndarray) -> layout.Control:
+        """The kernel's view of this controller acting on the flat memory ``memory`` (State.controller)."""
+        return layout.control(self.goal, self.mask, self.max_strain_rate, self.rel_stress_tol,
+                              self.abs_stress_tol, self.max_unbalanced, self.grow_damping, self.global_update,
+                              memory)

@@ -155,7 +155,7 @@ def draw(ax, box, pos, radius, *, colour="class", velocities=None, labels=None, 
 
 def render(path, *, colour="class", view="y", radius=None, title=None):
     """Figure of the last frame of ``path``."""
-    from beadpress.figures import _plt
+    from beadpress.study.figures import _plt
 
     plt = _plt()
     box, pos, vel, r, info = read_frames(path, index="-1")[-1]
@@ -170,8 +170,8 @@ def render(path, *, colour="class", view="y", radius=None, title=None):
 
 
 def main(argv=None) -> int:
-    from beadpress.figures import FigureError, save
-    from beadpress.phases import OneLineParser
+    from beadpress.study.figures import FigureError, save
+    from beadpress.study.phases import OneLineParser
 
     argv = list(sys.argv[1:] if argv is None else argv)
     p = OneLineParser(prog="beadpress render", description="Side projection of a packing, beads at 50 % radius, "

@@ -14,8 +14,8 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from beadpress.integrator import MAX_DT_FACTOR
-from beadpress.lattice import LATTICES
+from beadpress.engine.integrator import MAX_DT_FACTOR
+from beadpress.engine.lattice import LATTICES
 
 
 class ConfigError(ValueError):

@@ -17,8 +17,9 @@ For two identical spheres of radius R, Young's modulus Y and Poisson ratio nu (Y
 Source: K. L. Johnson, *Contact Mechanics* (1985), ch. 4; YADE ``pkg/dem/HertzMindlin.cpp``.
 
 The law is a small scalar function (:func:`hertz`) that the generic neighbour loop in
-``beadpress._kernels.forces`` calls for every pair; a new law is a new function of the same signature
-``law(delta, k) -> (force, energy, kn)``.
+``beadpress.engine._kernels.engine`` is compiled with (``variants(law)``) and calls for every pair; a new law
+is a new numba function of the same signature ``law(delta, k) -> (force, energy, kn)`` and a material
+whose ``law`` property returns it.
 """
 
 from __future__ import annotations
@@ -48,6 +49,11 @@ class Hertz:
     young: float = 1e9
     poisson: float = 0.3
     density: float = 2600.0
+
+    @property
+    def law(self):
+        """The scalar contact law the step kernel is compiled with: :func:`hertz`."""
+        return hertz
 
     @property
     def effective_modulus(self) -> float:

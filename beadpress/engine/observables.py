@@ -16,8 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from beadpress._kernels import engine as _k
-from beadpress._kernels import neighbors as _nb
+from beadpress.engine._kernels import engine as _k
+from beadpress.engine._kernels import neighbors as _nb
+from beadpress.engine.contact import hertz
 
 #: Column order of timeseries.csv.
 COLUMNS = ("step", "time", "sxx", "syy", "szz", "syz", "sxz", "sxy", "ex", "ey", "ez", "volume",
@@ -53,10 +54,11 @@ def _tensor(v) -> np.ndarray:
     return np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
 
 
-def evaluate(box, scaled, radius, k, kso=0.0, pairs=None, threads: int = 1) -> ForcePass:
+def evaluate(box, scaled, radius, k, kso=0.0, pairs=None, threads: int = 1, law=hertz) -> ForcePass:
     """Forces, energy and virial of beads at scaled positions ``scaled`` (K, 3) in the cell ``box`` (3,).
 
-    ``pairs`` = (i, j, shift) may be given; otherwise all pairs within 2R are listed afresh.
+    ``pairs`` = (i, j, shift) may be given; otherwise all pairs within 2R are listed afresh.  ``law``: the
+    contact law (:mod:`beadpress.engine.contact`) the force pass is compiled with.
     """
     box = np.asarray(box, dtype=np.float64)
     s = np.ascontiguousarray(np.mod(scaled, 1.0), dtype=np.float64)
@@ -65,20 +67,10 @@ def evaluate(box, scaled, radius, k, kso=0.0, pairs=None, threads: int = 1) -> F
         s_use = s
     else:
         s_use = np.ascontiguousarray(scaled, dtype=np.float64)
-    pi, pj, ps = pairs
-    K = s.shape[0]
-    fbuf = np.zeros((threads, K, 3))
-    acc = np.zeros((threads, _k.NACC))
-    f = np.zeros((K, 3))
-    tot = np.zeros(_k.NACC)
-    _k.force_pass(s_use, box, pi, pj, ps, radius, k, kso, fbuf, acc, True, False)
-    _k.sum_forces(fbuf, f)
-    _k.reduce_acc(acc, tot)
-    tot[_k.A_SUMFI] = _k.net_force_sum(fbuf)
-    return ForcePass(forces=f, energy=float(tot[_k.A_ENERGY]), virial=_tensor(tot[_k.A_VIR:_k.A_VIR + 6]),
-                     contacts=int(tot[_k.A_NCONT]), max_overlap=float(tot[_k.A_MAXOV]),
-                     stiffness=tot[_k.A_STIFF:_k.A_STIFF + 3].copy(), sum_contact_force=float(tot[_k.A_SUMFC]),
-                     sum_net_force=float(tot[_k.A_SUMFI]))
+    r = _k.force_sums(s_use, box, pairs, radius, k, kso, law=law, threads=threads)
+    return ForcePass(forces=r["forces"], energy=r["energy"], virial=_tensor(r["virial"]), contacts=r["contacts"],
+                     max_overlap=r["max_overlap"], stiffness=r["stiffness"], sum_contact_force=r["sum_contact_force"],
+                     sum_net_force=r["sum_net_force"])
 
 
 def sample(state, fp: ForcePass, radius: float, sigma0: float, mass: float) -> dict:

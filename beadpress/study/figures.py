@@ -72,7 +72,7 @@ def _phase_label(p) -> str:
 
 
 def _results(source):
-    from beadpress.sweep import SweepError, read_results
+    from beadpress.study.sweep import SweepError, read_results
 
     try:
         df = read_results(source)
@@ -276,7 +276,7 @@ KINDS = {"size-sweep": size_sweep, "evolution": evolution, "stress-sweep": stres
 
 
 def main(argv=None) -> int:
-    from beadpress.phases import OneLineParser
+    from beadpress.study.phases import OneLineParser
 
     argv = list(sys.argv[1:] if argv is None else argv)
     p = OneLineParser(prog="beadpress figure", description="Figures of a sweep (results) or of one run.")

@@ -19,13 +19,11 @@ import sys
 import tempfile
 import time
 
-import numpy as np
-
 _COLD = """
 import time
 t0 = time.perf_counter()
-from beadpress.config import Config
-from beadpress.simulate import Simulation
+from beadpress.engine.config import Config
+from beadpress.engine.simulate import Simulation
 sim = Simulation.from_config(Config().with_overrides(["packing.cells=2"]))
 sim.advance(2)
 sim.sample()
@@ -43,14 +41,13 @@ def cold_start_seconds() -> float:
 
 def _array_bytes(sim) -> int:
     st, pl = sim.state, sim.pairs
-    arrays = [st.scaled, st.velocity, pl.i, pl.j, pl.shift, sim._fbuf, sim._acc]
+    arrays = [st.scaled, st.velocity, pl.i, pl.j, pl.shift, *sim.work_arrays]
     return int(sum(a.nbytes for a in arrays))
 
 
 def bench_size(n: int, steps: int = 0, threads: int = 0) -> dict:
-    from beadpress._kernels import engine as _k
-    from beadpress.config import Config
-    from beadpress.simulate import Simulation
+    from beadpress.engine.config import Config
+    from beadpress.engine.simulate import Simulation
 
     cfg = Config().with_overrides([f"packing.cells={n}", f"engine.threads={threads}"])
     sim = Simulation.from_config(cfg)
@@ -73,13 +70,12 @@ def bench_size(n: int, steps: int = 0, threads: int = 0) -> dict:
             sim.sample()
     wall = time.perf_counter() - t0
     # force pass alone, to split the compiled loop
-    kern = (_k.PARALLEL if sim.threads > 1 else _k.SERIAL)["force_pass"]
-    st, pl, m = sim.state, sim.pairs, sim.material
-    fb = np.zeros_like(sim._fbuf)
+    pl = sim.pairs
     reps = max(3, min(50, steps // 10))
+    lean = sim.lean_force_pass()
     tf = time.perf_counter()
     for _ in range(reps):
-        kern(st.scaled, st.lengths, pl.i, pl.j, pl.shift, m.radius, m.k, m.kso, fb, sim._acc, False, pl.minimum_image)
+        lean()
     force_s = (time.perf_counter() - tf) / reps * steps
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return dict(cells=n, beads=K, steps=steps, wall_s=wall, bead_steps_per_s=K * steps / wall,
@@ -91,7 +87,7 @@ def bench_size(n: int, steps: int = 0, threads: int = 0) -> dict:
 
 
 def main(args) -> int:
-    from beadpress.config import ConfigError
+    from beadpress.engine.config import ConfigError
 
     try:
         sizes = [int(v) for v in str(args.sizes).split(",") if v.strip()]

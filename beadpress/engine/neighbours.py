@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from beadpress._kernels import neighbors as _nb
+from beadpress.engine._kernels import neighbors as _nb
 
 
 @dataclass

@@ -31,7 +31,7 @@ class ReproduceError(ValueError):
 
 
 def default_sweeps(quick: bool) -> Path:
-    root = Path(__file__).resolve().parent.parent / "examples" / "paper"
+    root = Path(__file__).resolve().parents[2] / "examples" / "paper"
     return root / "quick" if quick else root
 
 
@@ -95,9 +95,9 @@ def seeds_table(df) -> str:
 
 def reproduce(out, quick=False, sweeps=None, workers=None, scheduler=None, progress=False, log=print) -> dict:
     """Run everything; returns {"report": Path, "wall_s": float, "steps": {name: seconds}}."""
-    from beadpress import figures, movie, render
-    from beadpress import phases as bph
-    from beadpress import sweep as bsw
+    from beadpress.study import figures, movie, render
+    from beadpress.study import phases as bph
+    from beadpress.study import sweep as bsw
 
     src = Path(sweeps) if sweeps else default_sweeps(quick)
     files = {n: src / f"{n}.toml" for n in SWEEPS if (src / f"{n}.toml").exists()}
@@ -180,7 +180,7 @@ def reproduce(out, quick=False, sweeps=None, workers=None, scheduler=None, progr
         step("renders", renders)
         step("movie", lambda: movie.make_movie(ev_run, figdir / "evolution.mp4", colour="class"))
     t0 = time.perf_counter()
-    from beadpress.config import Config
+    from beadpress.engine.config import Config
 
     base = Config()
     refs = bph.table(base.loading.sigma0)
@@ -233,7 +233,7 @@ def _report(out, quick, src, results, timing, info, phases_txt, wall, ev_run) ->
 
 
 def main(argv=None) -> int:
-    from beadpress.phases import OneLineParser
+    from beadpress.study.phases import OneLineParser
 
     argv = list(sys.argv[1:] if argv is None else argv)
     p = OneLineParser(prog="beadpress reproduce", description="Run the study's sweeps; write figures, renders, "
@@ -252,7 +252,7 @@ def main(argv=None) -> int:
     def log(msg):
         print(f"beadpress reproduce: {msg}", file=sys.stderr)
 
-    from beadpress.sweep import SweepError
+    from beadpress.study.sweep import SweepError
 
     try:
         if args.workers is not None and args.workers < 0:

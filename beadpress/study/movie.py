@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from beadpress.render import RenderError, _guess_radius, classify, draw, read_frames
+from beadpress.study.render import RenderError, _guess_radius, classify, draw, read_frames
 
 
 def load_frames(run, max_frames: int = 300):
@@ -40,7 +40,7 @@ def make_movie(run, out, *, colour="class", fps: int = 12, max_frames: int = 300
     """Write the movie; returns the number of frames."""
     import imageio.v2 as imageio
 
-    from beadpress.figures import _plt
+    from beadpress.study.figures import _plt
 
     out = Path(out)
     if out.suffix.lower() not in (".mp4", ".gif", ".mkv", ".avi", ".mov"):
@@ -54,7 +54,7 @@ def make_movie(run, out, *, colour="class", fps: int = 12, max_frames: int = 300
             raise RenderError("the trajectory has no velocities; use --colour class")
         vmax = float(np.percentile([np.linalg.norm(f[2], axis=1).max() for f in frames], 99)) or 1e-300
     # fixed limits: the largest projected cell over the frames
-    from beadpress.render import _AXES
+    from beadpress.study.render import _AXES
 
     h, v, _ = _AXES[view]
     ext = np.array([[np.abs(np.asarray(f[0])[:, k]).sum() for k in (h, v)] for f in frames]).max(0)
@@ -107,7 +107,7 @@ def make_movie(run, out, *, colour="class", fps: int = 12, max_frames: int = 300
 
 
 def main(argv=None) -> int:
-    from beadpress.phases import OneLineParser
+    from beadpress.study.phases import OneLineParser
 
     argv = list(sys.argv[1:] if argv is None else argv)
     p = OneLineParser(prog="beadpress movie", description="Movie of a run's trajectory frames.")

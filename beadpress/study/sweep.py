@@ -92,7 +92,7 @@ def run_name(params: dict) -> str:
 
 
 def load_sweep(path) -> dict:
-    from beadpress.config import read_toml
+    from beadpress.engine.config import read_toml
 
     p = Path(path)
     text, data = read_toml(p, "sweep file", SweepError)
@@ -103,7 +103,7 @@ def load_sweep(path) -> dict:
 
 def expand(data: dict) -> list:
     """Validated grid points of a parsed sweep file (all configs checked before anything runs)."""
-    from beadpress.config import SECTIONS, Config, ConfigError
+    from beadpress.engine.config import SECTIONS, Config, ConfigError
 
     unknown = set(data) - {"base", "grid", "sweep", "_text", "_stem"}
     if unknown:
@@ -161,9 +161,9 @@ def run_point(config: dict, rundir: str) -> dict:
             return out
         rd.mkdir(parents=True, exist_ok=True)
         (rd / "error.txt").unlink(missing_ok=True)
-        from beadpress.checkpoint import CheckpointError
-        from beadpress.config import Config
-        from beadpress.simulate import resume, run
+        from beadpress.engine.checkpoint import CheckpointError
+        from beadpress.engine.config import Config
+        from beadpress.engine.simulate import resume, run
 
         cfg = Config.from_dict(config)
         resumed = False
@@ -198,7 +198,7 @@ def prepare_dir(out: Path, points: list, text: str) -> list:
 
     Refuses (SweepError) a directory whose finished runs used a different config than this sweep file
     gives them (mixing them would make a misleading table)."""
-    from beadpress.config import Config, ConfigError
+    from beadpress.engine.config import Config, ConfigError
 
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -220,7 +220,7 @@ def prepare_dir(out: Path, points: list, text: str) -> list:
         (out / "runs").mkdir(parents=True, exist_ok=True)
         old = out / "sweep.toml"
         if not old.exists() or old.read_text() != text:
-            from beadpress import io as bio
+            from beadpress.engine import io as bio
 
             bio.atomic_write(old, text)
     except OSError as e:
@@ -341,8 +341,8 @@ _REF_CACHE: dict = {}
 
 
 def _reference(cfg: dict):
-    from beadpress.contact import Hertz
-    from beadpress.phases import reference
+    from beadpress.engine.contact import Hertz
+    from beadpress.study.phases import reference
 
     m, ld, p = cfg["material"], cfg["loading"], cfg["packing"]
     key = (p["lattice"], ld["sigma0"], ld["dsigma"], m["radius"], m["young"], m["poisson"], m["density"],
@@ -367,7 +367,7 @@ def results_table(out, points: list | None = None):
 
     Columns: the grid keys (dotted), ``name``, ``status`` (done / failed / missing), ``error``, ``lattice``,
     ``N`` (cells per edge when cubic), ``beads``, ``steps``, ``converged``, ``phi``, ``E``, ``H`` (J/bead),
-    ``phi0``, ``E0``, ``H0`` (exact ideal reference, :mod:`beadpress.phases`), ``E/E0``, ``H/H0``,
+    ``phi0``, ``E0``, ``H0`` (exact ideal reference, :mod:`beadpress.study.phases`), ``E/E0``, ``H/H0``,
     ``phi/phi0``, ``ex ey ez`` (log strains), ``sxx syy szz`` (Pa), ``unbalanced``, ``coordination``,
     ``phase`` and ``frac_<class>`` (structure identification), ``wall_s``, ``bead_steps_per_s``.
     """
@@ -462,7 +462,7 @@ def read_results(path):
 # ----------------------------------------------------------------------------------------------- CLI
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    from beadpress.phases import OneLineParser
+    from beadpress.study.phases import OneLineParser
 
     p = OneLineParser(prog="beadpress sweep",
                                 description="Run the product of a [grid] of config values on Dask; resumes.")

@@ -1,0 +1,10 @@
+"""The simulation engine: one module per physical concept.
+
+``lattice`` (starting crystals), ``contact`` (the pair law), ``cell`` (the periodic box), ``state`` (what
+a step changes), ``neighbours`` (the Verlet list), ``integrator`` (time step, damped leapfrog),
+``controller`` (PeriTriax stress control), ``observables`` (force pass, stress, energy), ``simulate``
+(the run loop), ``writers`` (outputs applied by the loop on triggers), ``checkpoint`` (exact resume),
+``config`` (validated run configuration), ``io`` (extended XYZ, time series).  The compiled kernels are
+private (``_kernels``).  The engine never imports ``beadpress.study`` or ``beadpress.structure``
+except to identify the final structure when asked (``output.identify``).
+"""

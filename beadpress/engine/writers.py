@@ -1,0 +1,314 @@
+"""Outputs of a run, applied by the run loop on triggers (as HOOMD-blue's writers, YADE's PyRunner).
+
+The loop in :mod:`beadpress.engine.simulate` knows nothing about files: it advances the simulation to the
+next step at which a trigger fires, takes a sample when the sampling trigger fires, and calls every writer
+whose trigger fires.  A new output is a new :class:`Writer`; ``write=False`` means a run with no writers.
+
+Hooks of a writer (all optional):
+
+* ``start(run)``      before the first step (a resumed run: ``run.resumed`` is the checkpoint);
+* ``write(run)``      at every step where ``trigger`` fires (after that step's sample, if any);
+* ``sync(run)``       before a checkpoint: flush to disk, return metadata the checkpoint keeps;
+* ``interrupted(run)`` SIGINT/SIGTERM arrived (between chunks);
+* ``failed(run, err, good)`` a numerical failure (``good``: the last good state); returns a sentence
+  to append to the error message, or "";
+* ``finish(run)``     after the last step, in list order (``run.summary`` is complete);
+* ``close()``         always, last.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from beadpress.engine import io as bio
+from beadpress.engine import rundir
+
+
+@dataclass(frozen=True)
+class Periodic:
+    """Fires at every step that is a multiple of ``period`` (> 0)."""
+
+    period: int
+
+    def fires(self, step: int) -> bool:
+        return step % self.period == 0
+
+    def next_after(self, step: int) -> int:
+        return (step // self.period + 1) * self.period
+
+
+@dataclass
+class Run:
+    """What writers see: the simulation, the samples so far, the directory, the checkpoint resumed from,
+    and, at the end, whether it converged and the summary."""
+
+    sim: object  # beadpress.engine.simulate.Simulation
+    outdir: Path | None
+    samples: list
+    resumed: object = None  # beadpress.engine.checkpoint.Checkpoint or None
+    writers: list = field(default_factory=list)
+    wall_before: float = 0.0
+    t0: float = field(default_factory=time.perf_counter)
+    done: bool = False
+    converged: bool = False
+    summary: dict | None = None
+
+    @property
+    def step(self) -> int:
+        return int(self.sim.state.step)
+
+    def wall(self) -> float:
+        """Wall time of the run so far, s (including the time before a resume)."""
+        return self.wall_before + time.perf_counter() - self.t0
+
+
+class Writer:
+    """Base class: every hook does nothing; ``trigger`` None means the writer acts only at start/end."""
+
+    trigger: Periodic | None = None
+
+    def start(self, run: Run) -> None:
+        pass
+
+    def write(self, run: Run) -> None:
+        pass
+
+    def sync(self, run: Run) -> dict:
+        return {}
+
+    def interrupted(self, run: Run) -> None:
+        pass
+
+    def failed(self, run: Run, err: Exception, good) -> str:
+        return ""
+
+    def finish(self, run: Run) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+class TimeSeriesWriter(Writer):
+    """timeseries.csv: one row per sample (every sample, written when the trigger fires and at the end)."""
+
+    def __init__(self, path: Path, columns, period: int):
+        self.path, self.columns, self.trigger = Path(path), tuple(columns), Periodic(period)
+        self._ts = None
+        self._n = 0
+
+    def start(self, run: Run) -> None:
+        rows = run.samples if run.resumed is not None else None
+        self._ts = bio.TimeSeries(self.path, self.columns, rows=rows)
+        self._n = len(run.samples) if rows is not None else 0
+
+    def write(self, run: Run) -> None:
+        for row in run.samples[self._n:]:
+            self._ts.write(row)
+        self._n = len(run.samples)
+
+    def sync(self, run: Run) -> dict:
+        self.write(run)
+        self._ts.sync()  # the rows a checkpoint counts are on disk before it is
+        return {}
+
+    finish = write
+
+    def close(self) -> None:
+        if self._ts:
+            self._ts.close()
+
+
+class TrajectoryWriter(Writer):
+    """trajectory.extxyz: a frame every ``period`` steps, the first at the start of a fresh run; on resume
+    the file is cut back to its length at the checkpoint."""
+
+    def __init__(self, path: Path, period: int):
+        self.path, self.trigger = Path(path), Periodic(period)
+        self._fh = None
+        self._last = None
+
+    def start(self, run: Run) -> None:
+        nbytes = run.resumed.trajectory_bytes if run.resumed is not None else None
+        try:
+            if nbytes is None:
+                self._fh = open(self.path, "w")  # noqa: SIM115 (kept open for appending through the run)
+            else:
+                size = self.path.stat().st_size if self.path.exists() else -1
+                if size < nbytes:
+                    print(f"beadpress: warning: {self.path} is shorter than at the checkpoint ({max(size, 0)} < "
+                          f"{nbytes} bytes): frames before the checkpoint are missing", file=sys.stderr)
+                else:
+                    os.truncate(self.path, nbytes)
+                self._fh = open(self.path, "a")  # noqa: SIM115
+                self._last = run.step  # that frame is in the file already
+        except OSError as e:
+            raise bio.OutputError(e.errno, f"cannot write {str(self.path)!r}: {e.strerror}") from None
+
+    def write(self, run: Run) -> None:
+        if self._last == run.step:
+            return
+        bio.append_text(self._fh, run.sim.frame())
+        self._last = run.step
+
+    def sync(self, run: Run) -> dict:
+        bio.sync(self._fh)
+        return {"trajectory_bytes": os.fstat(self._fh.fileno()).st_size}
+
+    def close(self) -> None:
+        if self._fh:
+            self._fh.close()
+
+
+class CheckpointWriter(Writer):
+    """checkpoint.npz every ``period`` steps (not at the last step) and on SIGINT/SIGTERM; removed once the
+    summary is written (place it after :class:`SummaryWriter`)."""
+
+    def __init__(self, path: Path, period: int | None):
+        self.path = Path(path)
+        self.trigger = Periodic(period) if period else None
+        self._last = None
+
+    def start(self, run: Run) -> None:
+        self._last = run.resumed.step if run.resumed is not None else None
+
+    def write(self, run: Run) -> None:
+        if not run.done and run.step > 0:
+            self.save(run)
+
+    def save(self, run: Run) -> None:
+        from beadpress.engine import checkpoint as bck
+
+        if self._last == run.step:
+            return
+        sim = run.sim
+        try:
+            meta = {"trajectory_bytes": 0}
+            for w in run.writers:
+                if w is not self:
+                    meta.update(w.sync(run))
+            data = bck.Checkpoint(state=sim.state, pairs=sim.pairs, rebuilds=sim.rebuilds, samples=run.samples,
+                                  index_spread=sim.index_spread, config=sim.config.to_dict(), wall_s=run.wall(),
+                                  threads=sim.threads, trajectory_bytes=meta["trajectory_bytes"],
+                                  version=_version())
+            bck.save(self.path, data)
+        except bio.OutputError as e:
+            prev = f"the previous checkpoint (step {self._last}) is intact" if self._last is not None else \
+                "no earlier checkpoint exists"
+            raise bio.OutputError(e.errno, f"{e}: checkpoint at step {run.step} not written; {prev}; "
+                                  f"free space, then: beadpress run --resume {run.outdir}") from None
+        self._last = run.step
+
+    interrupted = save
+
+    def finish(self, run: Run) -> None:
+        self.path.unlink(missing_ok=True)
+
+
+class FinalFrameWriter(Writer):
+    """final.extxyz, written atomically after the last step."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+
+    def start(self, run: Run) -> None:
+        self.path.unlink(missing_ok=True)
+
+    def finish(self, run: Run) -> None:
+        bio.atomic_write(self.path, run.sim.frame())
+
+
+class SummaryWriter(Writer):
+    """summary.json, written last and atomically: its presence means the run is complete."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+
+    def finish(self, run: Run) -> None:
+        bio.write_json(self.path, run.summary)
+
+
+class FailureWriter(Writer):
+    """After a numerical failure: last_good.extxyz (the state before the failing chunk) and error.txt."""
+
+    def __init__(self, outdir: Path):
+        self.outdir = Path(outdir)
+
+    def start(self, run: Run) -> None:
+        for name in (rundir.ERROR, rundir.LAST_GOOD):
+            (self.outdir / name).unlink(missing_ok=True)
+
+    def failed(self, run: Run, err: Exception, good) -> str:
+        state, pairs = good
+        path = self.outdir / rundir.LAST_GOOD
+        try:
+            bio.atomic_write(path, run.sim.frame(state, pairs, comment=f"last good state before: {err}"))
+            extra = f" Last good state (step {state.step}) saved to {path}."
+        except OSError as e:
+            extra = f" The last good state could not be saved ({e})."
+        try:
+            bio.atomic_write(self.outdir / rundir.ERROR, f"{err}{extra}\n")
+        except OSError:
+            pass
+        return extra
+
+
+class ProgressWriter(Writer):
+    """A rich progress bar on stderr (stdout carries the summary), updated at every sample."""
+
+    def __init__(self, period: int, total: int, beads: int):
+        self.trigger = Periodic(period)
+        self.total, self.beads = total, beads
+        self._p = None
+
+    def start(self, run: Run) -> None:
+        from rich.console import Console
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+        self.t0 = time.perf_counter()
+        self._p = Progress(TextColumn("step {task.completed}"), BarColumn(), TextColumn("{task.fields[info]}"),
+                           TimeElapsedColumn(), transient=False, console=Console(stderr=True))
+        self._p.start()
+        self.task = self._p.add_task("run", total=self.total, info="")
+        if run.samples:
+            self._show(run.samples[-1])
+
+    def _show(self, row: dict) -> None:
+        el = max(time.perf_counter() - self.t0, 1e-9)
+        info = (f"phi={row['phi']:.5f} s=({row['sxx']:.3g},{row['syy']:.3g},{row['szz']:.3g}) Pa "
+                f"unb={row['unbalanced']:.2g} {self.beads * row['step'] / el:.3g} bead-steps/s")
+        self._p.update(self.task, completed=row["step"], info=info)
+
+    def write(self, run: Run) -> None:
+        if run.samples:
+            self._show(run.samples[-1])
+
+    finish = write
+
+    def close(self) -> None:
+        if self._p:
+            self._p.stop()
+
+
+def default_writers(config, outdir: Path, beads: int, progress: bool) -> list:
+    """The writers of ``beadpress run``, in the order their ``finish`` must run."""
+    from beadpress.engine.observables import COLUMNS
+
+    o, outdir = config.output, Path(outdir)
+    ws: list = [TimeSeriesWriter(outdir / rundir.TIMESERIES, COLUMNS, o.sample_every)]
+    if progress:
+        ws.append(ProgressWriter(o.sample_every, config.loading.max_steps, beads))
+    if o.frame_every:
+        ws.append(TrajectoryWriter(outdir / rundir.TRAJECTORY, o.frame_every))
+    ws += [FailureWriter(outdir), FinalFrameWriter(outdir / rundir.FINAL), SummaryWriter(outdir / rundir.SUMMARY),
+           CheckpointWriter(outdir / rundir.CHECKPOINT, o.checkpoint_every)]
+    return ws
+
+
+def _version() -> str:
+    from beadpress import __version__
+    return __version__
