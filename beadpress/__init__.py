@@ -9,8 +9,10 @@ Quick use::
 
 __version__ = "0.1.0"
 
-_LAZY = {"Config": "beadpress.engine.config", "ConfigError": "beadpress.engine.config", "Result": "beadpress.engine.simulate",
-         "Simulation": "beadpress.engine.simulate", "SimulationError": "beadpress.engine.simulate", "run": "beadpress.engine.simulate"}
+_LAZY = {"Config": "beadpress.engine.config", "ConfigError": "beadpress.engine.config",
+         "Result": "beadpress.engine.simulate", "Simulation": "beadpress.engine.simulate",
+         "SimulationError": "beadpress.engine.simulate", "run": "beadpress.engine.simulate",
+         "resume": "beadpress.engine.simulate", "BeadpressError": "beadpress.errors"}
 
 
 def __getattr__(name):
@@ -21,4 +23,5 @@ def __getattr__(name):
         return getattr(importlib.import_module(_LAZY[name]), name)
     raise AttributeError(f"module 'beadpress' has no attribute {name!r}")
 
-__all__ = ["Config", "ConfigError", "Result", "Simulation", "SimulationError", "run", "__version__"]
+__all__ = ["BeadpressError", "Config", "ConfigError", "Result", "Simulation", "SimulationError", "__version__",
+           "resume", "run"]

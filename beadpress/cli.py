@@ -12,16 +12,28 @@ import sys
 from pathlib import Path
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, exit 2
-        print(f"beadpress: error: {message}", file=sys.stderr)
+class OneLineParser(argparse.ArgumentParser):
+    """argparse whose errors are one line on stderr (no usage block) and exit status 2: every subcommand's
+    parser."""
+
+    def error(self, message):
+        print(f"{self.prog}: error: {message}", file=sys.stderr)
         raise SystemExit(2)
+
+
+def parse(parser: argparse.ArgumentParser, argv):
+    """``(args, None)``, or ``(None, status)`` when argparse stopped (``--help``: 0, bad arguments: 2), so that
+    a subcommand's ``main(argv)`` returns its exit status instead of raising."""
+    try:
+        return parser.parse_args(argv), None
+    except SystemExit as e:
+        return None, (int(e.code) if isinstance(e.code, int) else 2)
 
 
 def _cmd_run(args) -> int:
     from beadpress.engine.config import Config
-    from beadpress.engine.io import OutputError
     from beadpress.engine.simulate import AlreadyComplete, Interrupted, resume, run
+    from beadpress.files import OutputError
 
     progress = sys.stderr.isatty() and not args.quiet
     try:
@@ -82,8 +94,8 @@ def main(argv=None) -> int:
         import importlib
 
         return importlib.import_module(_DELEGATED[argv[0]]).main(argv[1:])
-    p = _Parser(prog="beadpress", description="Compress periodic crystals of frictionless Hertzian beads.")
-    sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
+    p = OneLineParser(prog="beadpress", description="Compress periodic crystals of frictionless Hertzian beads.")
+    sub = p.add_subparsers(dest="cmd", required=True, parser_class=OneLineParser)
     r = sub.add_parser("run", help="run one compression (default: BCC 4x4x4, hydrostatic, 1e-3 Y)")
     r.add_argument("config", nargs="?", help="TOML config file ([packing] [material] [loading] [output] [engine])")
     r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a config key")

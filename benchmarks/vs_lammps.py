@@ -2,7 +2,7 @@
 
     python benchmarks/vs_lammps.py [--n 30]        # needs `apt-get install lammps openmpi-bin`
 
-LAMMPS runs ../shared/peers/lammps/hertz_bcc.in (granular pair style, frictionless Hertz, BCC compressed 1 %,
+LAMMPS runs benchmarks/lammps/hertz_bcc.in (granular pair style, frictionless Hertz, BCC compressed 1 %,
 no cell control, no damping) on 1 core and on 2 MPI ranks; beadpress runs `beadpress bench --sizes N`
 (controller, stress/energy, pair-list upkeep and sampling all on).  Bead-steps/s of LAMMPS are taken from its
 "Loop time of T on P procs for S steps with A atoms" line of the timed (second) run.
@@ -18,7 +18,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-INPUT = Path(__file__).resolve().parents[2] / "shared" / "peers" / "lammps" / "hertz_bcc.in"
+INPUT = Path(__file__).resolve().parent / "lammps" / "hertz_bcc.in"
 
 
 def lammps(n: int, ranks: int) -> float:

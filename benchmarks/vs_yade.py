@@ -3,7 +3,7 @@
     python benchmarks/vs_yade.py [--speed-n 16] [--speed-steps 3000] [--repeat 1] [--full-n 8]
 
 1. Speed: BCC N x N x N (default 16) under the default hydrostatic loading for a fixed number of steps, in
-   YADE (one thread, ../shared/peers/yade/collapse.py with MAX_STEPS) and in beadpress (one thread, and all
+   YADE (one thread, validation/yade/collapse.py with MAX_STEPS) and in beadpress (one thread, and all
    cores); prints bead-steps/s and the ratio.  ``--repeat R`` alternates R rounds (YADE, beadpress 1 thread,
    beadpress all cores) and prints every round, the ratio of the best of each code and the median of the
    per-round ratios: on a shared machine a neighbour's load slows either code at random, and alternating
@@ -23,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-SCRIPT = Path(__file__).resolve().parents[2] / "shared" / "peers" / "yade" / "collapse.py"
+SCRIPT = Path(__file__).resolve().parents[1] / "validation" / "yade" / "collapse.py"
 
 
 def yade(lattice, n, max_steps=None):
@@ -77,7 +77,8 @@ def main(argv=None) -> int:
     print(f"  YADE (1 thread)       {y['bead_steps_per_s']:.3e} bead-steps/s  wall {y['wall_s']:.2f} s")
     print(f"  beadpress (1 thread)  {b1['bead_steps_per_s']:.3e} bead-steps/s  wall {b1['wall_s']:.2f} s  "
           f"ratio {b1['bead_steps_per_s'] / y['bead_steps_per_s']:.1f}x")
-    print(f"  beadpress ({b2['threads']} threads) {b2['bead_steps_per_s']:.3e} bead-steps/s  wall {b2['wall_s']:.2f} s  "
+    print(f"  beadpress ({b2['threads']} threads) {b2['bead_steps_per_s']:.3e} bead-steps/s  "
+          f"wall {b2['wall_s']:.2f} s  "
           f"ratio {b2['bead_steps_per_s'] / y['bead_steps_per_s']:.1f}x")
     if len(rounds) > 1:
         med = statistics.median(r[1]["bead_steps_per_s"] / r[0]["bead_steps_per_s"] for r in rounds)

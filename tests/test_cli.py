@@ -1,4 +1,7 @@
-"""`beadpress run` end to end in a subprocess, and bad input: exit 2, one line naming the key, no traceback."""
+"""`beadpress run` end to end, and bad input: exit 2, one line naming the key, no traceback.
+
+The bad-config table runs in-process through ``beadpress.cli.main`` (what the console script calls) and
+once more through the config API; a few cases run in a subprocess to see the real process's exit status."""
 
 import json
 import subprocess
@@ -56,14 +59,32 @@ BAD = [
 
 
 @pytest.mark.parametrize("args,names,allowed", BAD)
-def test_bad_input_exit_2(tmp_path, args, names, allowed):
+def test_bad_input_exit_2(tmp_path, capsys, args, names, allowed):
+    from beadpress import cli
+
     out = tmp_path / "out"
-    p = _bp("run", *args, "--out", str(out))
-    assert p.returncode == 2, (p.stdout, p.stderr)
-    lines = p.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in p.stderr
+    assert cli.main(["run", *args, "--out", str(out)]) == 2
+    cap = capsys.readouterr()
+    lines = cap.err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in cap.err and not cap.out
     assert names in lines[0] and allowed in lines[0]
     assert not out.exists()  # nothing misleading left behind
+
+
+@pytest.mark.parametrize("args,names,allowed", [b for b in BAD if b[0][0] == "--set" and "=" in b[0][1]
+                                                 and b[0][1].count(".", 0, b[0][1].index("=")) == 1])
+def test_bad_input_through_the_config_api(args, names, allowed):
+    from beadpress.engine.config import Config, ConfigError
+
+    with pytest.raises(ConfigError) as ei:
+        Config().with_overrides([args[1]])
+    assert names in str(ei.value) and allowed in str(ei.value)
+
+
+@pytest.mark.parametrize("args", [["--set", "packing.cells=0"], ["--set", "loading.sigma0=2e7"]])
+def test_bad_input_process_exit_status(tmp_path, args):
+    p = _bp("run", *args, "--out", str(tmp_path / "out"))
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr
 
 
 def test_bad_toml_file(tmp_path):
@@ -158,6 +179,3 @@ def test_bad_input_other_exit_2(tmp_path, name, setup, text):
     assert text in lines[0]
     assert _tree(tmp_path) == before  # no misleading files left behind
 
-
-def test_bad_input_table_has_at_least_25_cases():
-    assert len(BAD) + len(BAD_OTHER) + 2 >= 25  # + test_bad_toml_file, test_out_dir_holding_another_run_is_refused

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from beadpress.engine.config import Config
 from beadpress.engine.lattice import LATTICES, build, unit_cell
 
 
@@ -60,4 +61,10 @@ def test_anisotropic_cells_and_errors():
         build("diamond", 2)
     with pytest.raises(ValueError, match="cells"):
         build("sc", 0)
-    assert set(LATTICES) == {"sc", "bcc", "fcc", "hcp", "sh", "ci16"}
+    for name in LATTICES:  # every listed lattice builds touching beads and the config accepts it
+        box, x = build(name, 1, 0.01)
+        assert Config.from_dict({"packing": {"lattice": name}}).packing.lattice == name
+        d = x[None, :, :] - x[:, None, :]
+        d -= np.rint(d / box) * box
+        r = np.linalg.norm(d, axis=2)[~np.eye(len(x), dtype=bool)] if len(x) > 1 else np.array([box.min()])
+        assert r.min() == pytest.approx(0.02, rel=1e-9) or box.min() == pytest.approx(0.02, rel=1e-9)

@@ -12,8 +12,8 @@ import time
 import numpy as np
 import pytest
 
+from beadpress import files
 from beadpress.engine import checkpoint as bck
-from beadpress.engine import io as bio
 from beadpress.engine.config import Config
 from beadpress.engine.simulate import Interrupted, Simulation, SimulationError, resume, run
 
@@ -186,8 +186,8 @@ def test_full_disk_keeps_the_previous_checkpoint(tmp_path, monkeypatch, small_re
                 return FullDisk(fh)
         return fh
 
-    monkeypatch.setattr(bio, "open", fake_open, raising=False)
-    with pytest.raises(bio.OutputError) as ei:
+    monkeypatch.setattr(files, "open", fake_open, raising=False)
+    with pytest.raises(files.OutputError) as ei:
         run(Config().with_overrides(SMALL), out=d)
     monkeypatch.undo()
     msg = str(ei.value)
@@ -207,7 +207,7 @@ def test_full_disk_on_the_command_line_exits_4(tmp_path, monkeypatch, capsys):
     def no_space(fd):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-    monkeypatch.setattr(bio.os, "fsync", no_space)
+    monkeypatch.setattr(files.os, "fsync", no_space)
     d = tmp_path / "run"
     rc = cli.main(["run", "--set", "packing.cells=1", "--set", "output.checkpoint_every=500", "--out", str(d),
                    "--quiet"])
@@ -299,7 +299,7 @@ def test_resume_refuses_unusable_checkpoints(tmp_path):
     d = tmp_path / "run"
     sim = Simulation.from_config(Config().with_overrides(["packing.cells=1"]))
     d.mkdir()
-    bio.write_toml(d / "config.toml", Config().with_overrides(["packing.cells=1"]).to_dict())
+    files.write_toml(d / "config.toml", Config().with_overrides(["packing.cells=1"]).to_dict())
     ck = bck.Checkpoint(state=sim.state, pairs=sim.pairs, rebuilds=0, samples=[],
                         config=Config().with_overrides(["packing.cells=2"]).to_dict(), wall_s=0.0, threads=1,
                         trajectory_bytes=0)
@@ -319,7 +319,7 @@ def test_resume_without_checkpoint_restarts_and_completed_run_is_left_alone(tmp_
     d = tmp_path / "run"
     cfg = Config().with_overrides(["packing.cells=2", "output.identify=false"])
     d.mkdir()
-    bio.write_toml(d / "config.toml", cfg.to_dict())  # killed before its first checkpoint
+    files.write_toml(d / "config.toml", cfg.to_dict())  # killed before its first checkpoint
     res = resume(d)
     mem = run(cfg, write=False)
     assert {k: v for k, v in res.summary.items() if k not in VOLATILE} == \

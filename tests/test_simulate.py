@@ -18,7 +18,7 @@ def test_default_run_writes_a_complete_directory(tmp_path):
     res = beadpress.run(cfg, out=tmp_path / "r")
     d = tmp_path / "r"
     summary = json.loads((d / "summary.json").read_text())
-    assert SUMMARY_KEYS <= set(summary)
+    assert set(summary) >= SUMMARY_KEYS
     assert summary["converged"] and summary["beads"] == 16
     assert summary["phase"] == "defect-free cI16"  # BCC N=2 at 1e-3 Y collapses to cI16 (as in YADE)
     assert summary["phase_fractions"]["ci16"] > 0.99

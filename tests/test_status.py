@@ -6,8 +6,8 @@ import sys
 
 import pytest
 
+from beadpress import files
 from beadpress.engine import checkpoint as bck
-from beadpress.engine import io as bio
 from beadpress.engine.config import Config
 from beadpress.engine.simulate import Simulation
 from beadpress.study.status import main, run_status, sweep_status
@@ -17,9 +17,9 @@ def _run_dir(d, state, step=None):
     """A run directory in the given state, built by hand (the files the run loop writes)."""
     d.mkdir(parents=True)
     cfg = Config().with_overrides(["packing.cells=1"])
-    bio.write_toml(d / "config.toml", cfg.to_dict())
+    files.write_toml(d / "config.toml", cfg.to_dict())
     if state == "done":
-        bio.write_json(d / "summary.json", {"phase": "defect-free cI16", "steps": 32311, "converged": True})
+        files.write_json(d / "summary.json", {"phase": "defect-free cI16", "steps": 32311, "converged": True})
     elif state == "failed":
         (d / "error.txt").write_text("numerical failure at step 7: a position or velocity became NaN/inf.\n")
     elif state == "incomplete" and step is not None:
@@ -54,7 +54,7 @@ def test_summary_wins_over_error_and_checkpoint(tmp_path):
     d = _run_dir(tmp_path / "r", "incomplete", 100)
     (d / "error.txt").write_text("old failure\n")
     assert run_status(d)["state"] == "failed"
-    bio.write_json(d / "summary.json", {"steps": 5, "converged": False})
+    files.write_json(d / "summary.json", {"steps": 5, "converged": False})
     assert run_status(d) == {"state": "done", "phase": None, "steps": 5, "converged": False}
 
 

@@ -4,7 +4,8 @@
     python validation/compare_yade.py --rerun         # run YADE now too (needs `apt-get install yade`)
     python validation/compare_yade.py bcc:2 bcc:4 sc:4 bcc:8
 
-Set-up: the same defaults on both sides (../shared/peers/yade/collapse.py).  YADE starts from the exact
+Set-up: the same defaults on both sides (validation/yade/collapse.py, a copy of the study's reference
+script).  YADE starts from the exact
 lattice and breaks the BCC symmetry by round-off of its absolute coordinates; beadpress keeps scaled
 coordinates in which an exact lattice stays exact, so beadpress runs BCC with its default 1e-6 R
 perturbation and SC (which YADE keeps affine) with none.  Prints relative differences of phi, E, strains.
@@ -22,7 +23,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 REF = HERE / "yade_reference"
-SCRIPT = HERE.parent.parent / "shared" / "peers" / "yade" / "collapse.py"
+SCRIPT = HERE / "yade" / "collapse.py"
 
 
 def yade_result(lattice: str, n: int, dsigma: float, rerun: bool) -> dict | None:

@@ -25,7 +25,7 @@ class Cell:
     reference: np.ndarray
 
     @classmethod
-    def from_lengths(cls, lengths) -> "Cell":
+    def from_lengths(cls, lengths) -> Cell:
         L = np.asarray(lengths, dtype=np.float64).copy()
         return cls(lengths=L, reference=L.copy())
 

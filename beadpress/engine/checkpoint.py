@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from beadpress.engine import io as bio
+from beadpress import files
 from beadpress.engine.config import ConfigError
 from beadpress.engine.neighbours import PairList
 from beadpress.engine.state import State
@@ -68,7 +68,7 @@ def encode(ck: Checkpoint) -> bytes:
                 wall_s=float(ck.wall_s), threads=int(ck.threads), trajectory_bytes=int(ck.trajectory_bytes),
                 version=ck.version, index_spread=float(ck.index_spread))
     buf = _io.BytesIO()
-    np.savez(buf, meta=np.array(json.dumps(meta, default=bio._jsonable)), scaled=st.scaled,
+    np.savez(buf, meta=np.array(json.dumps(meta, default=files.jsonable)), scaled=st.scaled,
              velocity=st.velocity, ids=st.ids, lengths=st.lengths, reference=st.reference, controller=st.controller,
              pair_i=pl.i, pair_j=pl.j, pair_shift=pl.shift, pair_lengths=pl.lengths, pair_drift=pl.drift)
     return buf.getvalue()
@@ -76,7 +76,7 @@ def encode(ck: Checkpoint) -> bytes:
 
 def save(path, ck: Checkpoint) -> None:
     """Write ``ck`` atomically to ``path`` (the previous checkpoint survives any failure: OutputError)."""
-    bio.atomic_write(path, encode(ck))
+    files.atomic_write(path, encode(ck))
 
 
 def read_meta(path) -> dict:
@@ -89,8 +89,8 @@ def read_meta(path) -> dict:
     except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as e:
         raise CheckpointError(f"checkpoint {str(path)!r} is unreadable ({type(e).__name__}: {e})") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise CheckpointError(f"checkpoint {str(path)!r} has format {meta.get('format') if isinstance(meta, dict) else '?'}"
-                              f", this beadpress reads format {FORMAT}")
+        got = meta.get("format") if isinstance(meta, dict) else "?"
+        raise CheckpointError(f"checkpoint {str(path)!r} has format {got}, this beadpress reads format {FORMAT}")
     return meta
 
 

@@ -14,11 +14,14 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from beadpress.engine.contact import Hertz
+from beadpress.engine.controller import PeriTriax
 from beadpress.engine.integrator import MAX_DT_FACTOR
 from beadpress.engine.lattice import LATTICES
+from beadpress.errors import BeadpressError
 
 
-class ConfigError(ValueError):
+class ConfigError(BeadpressError, ValueError):
     """Bad input: the message names the key, the value and what is allowed."""
 
 
@@ -31,28 +34,32 @@ class Packing:
     ci16_x: float = 0.05
 
 
-@dataclass(frozen=True)
-class Material:
-    radius: float = 0.01
-    young: float = 1e9
-    poisson: float = 0.3
-    density: float = 2600.0
+#: [material] is the Hertz material itself: its fields and defaults are those of ``contact.Hertz``.
+Material = Hertz
 
 
 @dataclass(frozen=True)
 class Loading:
     sigma0: float = 1e6
     dsigma: float = 0.0
-    max_strain_rate: float = 0.1
-    max_unbalanced: float = 1e-3
-    rel_stress_tol: float = 1e-3
-    abs_stress_tol: float = 1e3
+    # the controller's parameters default to PeriTriax's own (one set of defaults)
+    max_strain_rate: float = PeriTriax.max_strain_rate
+    max_unbalanced: float = PeriTriax.max_unbalanced
+    rel_stress_tol: float = PeriTriax.rel_stress_tol
+    abs_stress_tol: float = PeriTriax.abs_stress_tol
     damping: float = 0.9
     dt_factor: float = 0.5
-    global_update: int = 5
-    grow_damping: float = 0.25
+    global_update: int = PeriTriax.global_update
+    grow_damping: float = PeriTriax.grow_damping
     max_steps: int = 2_000_000
     allow_high_stress: bool = False
+
+    def controller(self) -> PeriTriax:
+        """The PeriTriax controller of this loading: goal (-sigma0 + dsigma sigma0, -sigma0, -sigma0)."""
+        return PeriTriax.triaxial(self.sigma0, self.dsigma, max_strain_rate=self.max_strain_rate,
+                                  rel_stress_tol=self.rel_stress_tol, abs_stress_tol=self.abs_stress_tol,
+                                  max_unbalanced=self.max_unbalanced, grow_damping=self.grow_damping,
+                                  global_update=self.global_update)
 
 
 @dataclass(frozen=True)
@@ -169,7 +176,7 @@ class Config:
     engine: Engine = field(default_factory=Engine)
 
     @classmethod
-    def from_dict(cls, data: dict) -> "Config":
+    def from_dict(cls, data: dict) -> Config:
         if not isinstance(data, dict):
             raise ConfigError(f"config must be a table of sections, got {type(data).__name__}")
         parts = {}
@@ -192,7 +199,7 @@ class Config:
         return cfg
 
     @classmethod
-    def from_toml(cls, path) -> "Config":
+    def from_toml(cls, path) -> Config:
         return cls.from_dict(read_toml(path)[1])
 
     def to_dict(self) -> dict:
@@ -202,7 +209,7 @@ class Config:
             out[sec] = {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
         return out
 
-    def with_overrides(self, assignments) -> "Config":
+    def with_overrides(self, assignments) -> Config:
         """Apply ``section.key=value`` strings (value parsed as TOML, else taken as a string)."""
         data = self.to_dict()
         for a in assignments:

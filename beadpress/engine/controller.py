@@ -35,12 +35,12 @@ class PeriTriax:
     global_update: int = 5
 
     @classmethod
-    def triaxial(cls, sigma0: float, dsigma: float = 0.0, **kw) -> "PeriTriax":
+    def triaxial(cls, sigma0: float, dsigma: float = 0.0, **kw) -> PeriTriax:
         """Goal (-sigma0 + dsigma sigma0, -sigma0, -sigma0): dsigma > 0 reduces the x compression."""
         return cls(goal=(-sigma0 + dsigma * sigma0, -sigma0, -sigma0), mask=(True, True, True), **kw)
 
     @classmethod
-    def fixed_cell(cls) -> "PeriTriax":
+    def fixed_cell(cls) -> PeriTriax:
         """All axes strain-controlled at their current strain: the cell never moves."""
         return cls(goal=(0.0, 0.0, 0.0), mask=(False, False, False), max_unbalanced=-1.0)
 

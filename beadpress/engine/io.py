@@ -2,95 +2,20 @@
 checkpoint.npz (while running), error.txt and last_good.extxyz (after a numerical failure).
 
 Extended XYZ follows the ASE/OVITO convention (``Lattice="..." Properties=species:S:1:pos:R:3:...``).
-Whole files (config.toml, checkpoint.npz, final.extxyz, summary.json) are written atomically: temporary file
-in the same directory, fsync, rename, fsync of the directory; a failed write (e.g. a full disk) removes the
-temporary file, leaves the previous version intact and raises :class:`OutputError`.  ``summary.json`` is
-written last, so its presence means the run is complete.  See docs/reliability.md.
+Whole files (config.toml, checkpoint.npz, final.extxyz, summary.json) are written atomically with
+:mod:`beadpress.files`; ``summary.json`` is written last, so its presence means the run is complete.  See
+docs/reliability.md.
 """
 
 from __future__ import annotations
 
-import json
-import os
 from pathlib import Path
 
 import numpy as np
-import tomli_w
 
+from beadpress.files import OutputError, atomic_write, output_error, sync
 
-class OutputError(OSError):
-    """A run-directory file could not be written (disk full, permissions, ...); ``str()`` is one line that
-    names the file and the reason."""
-
-    def __str__(self) -> str:
-        return str(self.strerror)
-
-
-def _output_error(path, e: OSError, what: str = "cannot write") -> OutputError:
-    reason = e.strerror or str(e)
-    return OutputError(e.errno, f"{what} {str(path)!r}: {reason}")
-
-
-def atomic_write(path, data: bytes | str) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same directory, fsync and rename.
-
-    Either the new content is complete at ``path`` or the previous file is untouched; on failure the
-    temporary file is removed and :class:`OutputError` is raised."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    mode = "wb" if isinstance(data, bytes) else "w"
-    try:
-        with open(tmp, mode) as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except OSError as e:
-        try:
-            tmp.unlink(missing_ok=True)
-        except OSError:
-            pass
-        raise _output_error(path, e) from None
-    fsync_dir(path.parent)
-
-
-def fsync_dir(directory) -> None:
-    """Make a rename in ``directory`` durable (best effort: some file systems refuse directory fsync)."""
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def sync(fh) -> None:
-    """Flush and fsync an open file (an appended log) so that what it holds survives a crash."""
-    try:
-        fh.flush()
-        os.fsync(fh.fileno())
-    except OSError as e:
-        raise _output_error(getattr(fh, "name", "?"), e) from None
-
-
-def write_json(path, obj) -> None:
-    atomic_write(path, json.dumps(obj, indent=2, default=_jsonable) + "\n")
-
-
-def _jsonable(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer, np.bool_)):
-        return o.item()
-    raise TypeError(type(o))
-
-
-def write_toml(path, data: dict) -> None:
-    atomic_write(path, tomli_w.dumps(data))
+__all__ = ["OutputError", "TimeSeries", "append_text", "extxyz_frame", "sync"]
 
 
 def extxyz_frame(box, positions, velocities=None, forces=None, radius=None, comment: str = "") -> str:
@@ -128,16 +53,16 @@ class TimeSeries:
         head = ",".join(self.columns) + "\n"
         try:
             if rows is None:
-                self._fh = open(self.path, "w")
+                self._fh = open(self.path, "w")  # noqa: SIM115 (appended to through the run)
                 self._fh.write(head)
                 self._fh.flush()
             else:
                 atomic_write(self.path, head + "".join(self._line(r) for r in rows))
-                self._fh = open(self.path, "a")
+                self._fh = open(self.path, "a")  # noqa: SIM115
         except OutputError:
             raise
         except OSError as e:
-            raise _output_error(self.path, e) from None
+            raise output_error(self.path, e) from None
 
     def _line(self, row: dict) -> str:
         return ",".join(_fmt(row[c]) for c in self.columns) + "\n"
@@ -147,7 +72,7 @@ class TimeSeries:
             self._fh.write(self._line(row))
             self._fh.flush()
         except OSError as e:
-            raise _output_error(self.path, e) from None
+            raise output_error(self.path, e) from None
 
     def sync(self) -> None:
         sync(self._fh)
@@ -171,4 +96,4 @@ def append_text(fh, text: str) -> None:
         fh.write(text)
         fh.flush()
     except OSError as e:
-        raise _output_error(getattr(fh, "name", "?"), e) from None
+        raise output_error(getattr(fh, "name", "?"), e) from None

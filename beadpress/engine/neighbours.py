@@ -27,7 +27,7 @@ class PairList:
     builds: int = 0
 
     @classmethod
-    def build(cls, scaled: np.ndarray, lengths: np.ndarray, rlist: float) -> "PairList":
+    def build(cls, scaled: np.ndarray, lengths: np.ndarray, rlist: float) -> PairList:
         """Wraps ``scaled`` into [0, 1) in place and lists every pair within ``rlist`` (m)."""
         np.subtract(scaled, np.floor(scaled), out=scaled)
         scaled[scaled >= 1.0] = 0.0  # floor rounding at 1 - ulp

@@ -14,9 +14,10 @@ from pathlib import Path
 import numba
 import numpy as np
 
+from beadpress import files
 from beadpress.engine import io as bio
-from beadpress.engine import rundir
 from beadpress.engine import lattice as blat
+from beadpress.engine import rundir
 from beadpress.engine._kernels import engine as _k
 from beadpress.engine._kernels import layout as _layout
 from beadpress.engine.config import Config, ConfigError
@@ -27,6 +28,7 @@ from beadpress.engine.neighbours import PairList, spatial_sort
 from beadpress.engine.observables import evaluate, sample
 from beadpress.engine.state import State
 from beadpress.engine.writers import Periodic, ProgressWriter, Run, default_writers
+from beadpress.errors import BeadpressError
 
 #: Below this many beads one thread chunk is used (the parallel split costs more than it gains).
 PARALLEL_MIN_BEADS = 4000
@@ -39,7 +41,7 @@ SORT_MIN_BEADS = 4000
 MAX_OVERLAP_OVER_R = 0.2
 
 
-class SimulationError(RuntimeError):
+class SimulationError(BeadpressError, RuntimeError):
     """The run blew up (NaN, overlap > 0.2 R, collapsed cell); the message says how to fix it."""
 
 
@@ -77,18 +79,13 @@ class Simulation:
     timers: dict = field(default_factory=lambda: {"rebuild": 0.0, "steps": 0.0, "sample": 0.0})
 
     @classmethod
-    def from_config(cls, config: Config) -> "Simulation":
+    def from_config(cls, config: Config) -> Simulation:
         p, m, ld = config.packing, config.material, config.loading
         box, pos = blat.build(p.lattice, p.cells, m.radius, perturbation=p.perturbation, seed=p.seed, x=p.ci16_x)
-        mat = Hertz(m.radius, m.young, m.poisson, m.density)
-        ctrl = PeriTriax.triaxial(ld.sigma0, ld.dsigma, max_strain_rate=ld.max_strain_rate,
-                                  rel_stress_tol=ld.rel_stress_tol, abs_stress_tol=ld.abs_stress_tol,
-                                  max_unbalanced=ld.max_unbalanced, grow_damping=ld.grow_damping,
-                                  global_update=ld.global_update)
-        return cls.from_arrays(config, box, pos, mat, ctrl)
+        return cls.from_arrays(config, box, pos, m, ld.controller())
 
     @classmethod
-    def from_arrays(cls, config: Config, box, positions, material: Hertz, controller: PeriTriax) -> "Simulation":
+    def from_arrays(cls, config: Config, box, positions, material: Hertz, controller: PeriTriax) -> Simulation:
         state = State.from_positions(box, positions)
         dt = time_step(material.radius, material.young, material.density, config.loading.dt_factor)
         K = state.scaled.shape[0]
@@ -287,7 +284,7 @@ def run(config: Config | None = None, out=None, progress: bool = False, write: b
     outdir = Path(out) if out is not None else rundir.default_outdir(config)
     if write:
         rundir.prepare(outdir, config)
-        bio.write_toml(outdir / rundir.CONFIG, config.to_dict())
+        files.write_toml(outdir / rundir.CONFIG, config.to_dict())
     sim = Simulation.from_config(config)
     return _drive(sim, outdir if write else None, _writers(sim, outdir, progress, write, writers), None)
 
@@ -320,7 +317,7 @@ def resume(out, progress: bool = False) -> Result:
     return _drive(sim, outdir, _writers(sim, outdir, progress, True, None), ck)
 
 
-def _writers(sim: "Simulation", outdir: Path, progress: bool, write: bool, writers) -> list:
+def _writers(sim: Simulation, outdir: Path, progress: bool, write: bool, writers) -> list:
     if writers is not None:
         return list(writers)
     if write:

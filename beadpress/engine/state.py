@@ -38,7 +38,7 @@ class State:
             self.ids = np.arange(self.scaled.shape[0], dtype=np.int64)
 
     @classmethod
-    def from_positions(cls, box, positions) -> "State":
+    def from_positions(cls, box, positions) -> State:
         box = np.asarray(box, dtype=np.float64)
         s = np.mod(np.asarray(positions, dtype=np.float64) / box, 1.0)
         return cls(scaled=np.ascontiguousarray(s), velocity=np.zeros_like(s), lengths=box.copy(),
@@ -69,7 +69,7 @@ class State:
         """Named views (stress, stiffness, prev_rate, strain, unbalanced, rate) into ``controller``."""
         return layout.memory(self.controller)
 
-    def copy(self) -> "State":
+    def copy(self) -> State:
         return State(self.scaled.copy(), self.velocity.copy(), self.lengths.copy(), self.reference.copy(),
                      self.step, self.time, self.controller.copy(), self.ids.copy())
 

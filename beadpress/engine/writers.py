@@ -24,6 +24,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from beadpress import files
 from beadpress.engine import io as bio
 from beadpress.engine import rundir
 
@@ -147,7 +148,7 @@ class TrajectoryWriter(Writer):
                 self._fh = open(self.path, "a")  # noqa: SIM115
                 self._last = run.step  # that frame is in the file already
         except OSError as e:
-            raise bio.OutputError(e.errno, f"cannot write {str(self.path)!r}: {e.strerror}") from None
+            raise files.OutputError(e.errno, f"cannot write {str(self.path)!r}: {e.strerror}") from None
 
     def write(self, run: Run) -> None:
         if self._last == run.step:
@@ -156,7 +157,7 @@ class TrajectoryWriter(Writer):
         self._last = run.step
 
     def sync(self, run: Run) -> dict:
-        bio.sync(self._fh)
+        files.sync(self._fh)
         return {"trajectory_bytes": os.fstat(self._fh.fileno()).st_size}
 
     def close(self) -> None:
@@ -196,10 +197,10 @@ class CheckpointWriter(Writer):
                                   threads=sim.threads, trajectory_bytes=meta["trajectory_bytes"],
                                   version=_version())
             bck.save(self.path, data)
-        except bio.OutputError as e:
+        except files.OutputError as e:
             prev = f"the previous checkpoint (step {self._last}) is intact" if self._last is not None else \
                 "no earlier checkpoint exists"
-            raise bio.OutputError(e.errno, f"{e}: checkpoint at step {run.step} not written; {prev}; "
+            raise files.OutputError(e.errno, f"{e}: checkpoint at step {run.step} not written; {prev}; "
                                   f"free space, then: beadpress run --resume {run.outdir}") from None
         self._last = run.step
 
@@ -219,7 +220,7 @@ class FinalFrameWriter(Writer):
         self.path.unlink(missing_ok=True)
 
     def finish(self, run: Run) -> None:
-        bio.atomic_write(self.path, run.sim.frame())
+        files.atomic_write(self.path, run.sim.frame())
 
 
 class SummaryWriter(Writer):
@@ -229,7 +230,7 @@ class SummaryWriter(Writer):
         self.path = Path(path)
 
     def finish(self, run: Run) -> None:
-        bio.write_json(self.path, run.summary)
+        files.write_json(self.path, run.summary)
 
 
 class FailureWriter(Writer):
@@ -246,12 +247,12 @@ class FailureWriter(Writer):
         state, pairs = good
         path = self.outdir / rundir.LAST_GOOD
         try:
-            bio.atomic_write(path, run.sim.frame(state, pairs, comment=f"last good state before: {err}"))
+            files.atomic_write(path, run.sim.frame(state, pairs, comment=f"last good state before: {err}"))
             extra = f" Last good state (step {state.step}) saved to {path}."
         except OSError as e:
             extra = f" The last good state could not be saved ({e})."
         try:
-            bio.atomic_write(self.outdir / rundir.ERROR, f"{err}{extra}\n")
+            files.atomic_write(self.outdir / rundir.ERROR, f"{err}{extra}\n")
         except OSError:
             pass
         return extra

@@ -1,12 +1,12 @@
 """``beadpress bench``: bead-steps per second of the real run loop for BCC N x N x N.
 
-For each size: build the default hydrostatic run (BCC, sigma0 = 1e-3 Y), warm up (numba compilation and a
-few steps, excluded), then time a fixed number of steps of the run loop with everything on: controller,
-stress/energy every step, pair-list upkeep, a sample every ``output.sample_every`` steps.  Reports beads,
-steps, wall time, bead-steps/s, peak memory (process RSS and array bytes per bead), threads, and the split
-of the time between pair-list rebuilds, the compiled step loop (of which the force pass is estimated by
-timing it alone) and the rest (samples, Python).  A cold-start compile time is measured once in a
-subprocess with an empty numba cache.
+For each size: build the default hydrostatic run (BCC, sigma0 = 1e-3 Y), warm up (numba compilation and a few
+steps, excluded), then time a fixed number of steps of the run loop with everything on: controller (stress and
+stiffness sums every ``global_update`` steps, as in a run), pair-list upkeep, a sample every
+``output.sample_every`` steps. Reports beads, steps, wall time, bead-steps/s, peak memory (process RSS and
+array bytes per bead), threads, and the split of the time between pair-list rebuilds, the compiled step loop
+(of which the force pass is estimated by timing it alone) and the rest (samples, Python). A cold-start compile
+time is measured once in a subprocess with an empty numba cache.
 """
 
 from __future__ import annotations

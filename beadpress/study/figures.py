@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from beadpress.errors import BeadpressError
+
 BAIN_ALONG = math.sqrt(6.0) / 2.0 - 1.0   # +0.2247: cell edge along the reduced stress, rigid beads
 BAIN_ACROSS = math.sqrt(3.0) / 2.0 - 1.0  # -0.1340: the two edges across it
 LATTICE_COLOURS = {"sc": "tab:blue", "bcc": "tab:red", "fcc": "tab:green", "hcp": "tab:purple", "sh": "tab:brown",
@@ -32,7 +34,7 @@ _PHASE_ORDER = ["defect-free sc", "defective sc", "defect-free bcc", "defective 
                 "defect-free sh", "defective sh", "other crystal", "amorphous"]
 
 
-class FigureError(ValueError):
+class FigureError(BeadpressError, ValueError):
     """Unusable input for a figure (one-line message)."""
 
 
@@ -52,9 +54,10 @@ def save(fig, out) -> Path:
     if out.suffix.lower() not in (".png", ".pdf"):
         raise FigureError(f"-o {str(out)!r}: the file must end in .png or .pdf")
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
-    fig.savefig(tmp, dpi=200, bbox_inches="tight")
-    tmp.replace(out)
+    from beadpress import files
+
+    with files.atomic_path(out, keep_suffix=True) as tmp:
+        fig.savefig(tmp, dpi=200, bbox_inches="tight")
     return out
 
 
@@ -144,7 +147,7 @@ def _read_run(run):
         raise FigureError(f"{str(run)!r} has no timeseries.csv (not a run directory?)")
     try:
         df = pd.read_csv(ts)
-    except Exception as e:  # noqa: BLE001
+    except Exception as e:
         raise FigureError(f"{str(ts)!r} cannot be read ({' '.join(str(e).split())[:100]})") from None
     need = {"time", "sxx", "syy", "szz", "ex", "ey", "ez", "phi", "energy_per_bead"}
     if df.empty or not need <= set(df.columns):
@@ -186,7 +189,8 @@ def evolution(run):
     axes[2].plot(t, df["phi"], color="k")
     axes[2].set_ylabel(r"packing fraction $\varphi$")
     for ax_name, c in zip(["ex", "ey", "ez"], ["tab:blue", "tab:orange", "tab:green"]):
-        axes[3].plot(t, np.expm1(df[ax_name]), color=c, label=rf"$\varepsilon_{ax_name[1]}$ = $L_{ax_name[1]}/L_{{{ax_name[1]}0}} - 1$")
+        a = ax_name[1]
+        axes[3].plot(t, np.expm1(df[ax_name]), color=c, label=rf"$\varepsilon_{a}$ = $L_{a}/L_{{{a}0}} - 1$")
     axes[3].set_ylabel("principal strains")
     axes[3].set_xlabel("time $t$ [s]")
     axes[3].legend(loc="best")
@@ -231,7 +235,8 @@ def stress_sweep(source):
         for ph, g in df.groupby("phase"):
             ax.plot(g["dsigma"], np.expm1(g[col].astype(float)), ls="", marker=markers[ph], color=c, mfc="none")
         ax.plot([], [], color=c, label=lab)
-    ax.axhline(BAIN_ALONG, color="tab:blue", ls="--", lw=1, label=rf"Bain path along: $\sqrt{{6}}/2-1$ = {BAIN_ALONG:+.4f}")
+    ax.axhline(BAIN_ALONG, color="tab:blue", ls="--", lw=1,
+               label=rf"Bain path along: $\sqrt{{6}}/2-1$ = {BAIN_ALONG:+.4f}")
     ax.axhline(BAIN_ACROSS, color="tab:orange", ls="--", lw=1,
                label=rf"Bain path across: $\sqrt{{3}}/2-1$ = {BAIN_ACROSS:+.4f}")
     ax.set_ylabel(r"principal strains $L/L_0 - 1$")
@@ -276,18 +281,18 @@ KINDS = {"size-sweep": size_sweep, "evolution": evolution, "stress-sweep": stres
 
 
 def main(argv=None) -> int:
-    from beadpress.study.phases import OneLineParser
+    from beadpress.cli import OneLineParser, parse
 
     argv = list(sys.argv[1:] if argv is None else argv)
     p = OneLineParser(prog="beadpress figure", description="Figures of a sweep (results) or of one run.")
     p.add_argument("kind", choices=list(KINDS), help="size-sweep RESULTS | evolution RUN | stress-sweep RESULTS")
-    p.add_argument("source", help="sweep directory or results file (size-sweep, stress-sweep); run directory (evolution)")
+    p.add_argument("source", help="sweep directory or results file (size-sweep, stress-sweep); "
+                                  "run directory (evolution)")
     p.add_argument("-o", "--out", action="append", help="output file, .png or .pdf (repeat for both; "
                                                        "default KIND.png)")
-    try:
-        args = p.parse_args(argv)
-    except SystemExit as e:
-        return int(e.code) if isinstance(e.code, int) else 2
+    args, rc = parse(p, argv)
+    if args is None:
+        return rc
     outs = args.out or [f"{args.kind}.png"]
     try:
         for o in outs:

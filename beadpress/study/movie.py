@@ -14,7 +14,14 @@ from pathlib import Path
 
 import numpy as np
 
-from beadpress.study.render import RenderError, _guess_radius, classify, draw, read_frames
+from beadpress import files
+from beadpress.study.render import (
+    RenderError,
+    _guess_radius,
+    classify,
+    draw,
+    read_frames,
+)
 
 
 def load_frames(run, max_frames: int = 300):
@@ -61,7 +68,6 @@ def make_movie(run, out, *, colour="class", fps: int = 12, max_frames: int = 300
     fig = plt.figure(figsize=(8.0, 6.0), dpi=100)
     ax = fig.add_axes([0.1, 0.1, 0.62, 0.8])
     cax = fig.add_axes([0.76, 0.1, 0.03, 0.8]) if colour == "speed" else None
-    tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
     out.parent.mkdir(parents=True, exist_ok=True)
     kw = dict(fps=fps)
     if out.suffix.lower() != ".gif":
@@ -74,7 +80,7 @@ def make_movie(run, out, *, colour="class", fps: int = 12, max_frames: int = 300
         bar.start()
         task = bar.add_task("movie", total=len(frames))
     try:
-        with imageio.get_writer(str(tmp), **kw) as w:
+        with files.atomic_path(out, keep_suffix=True) as tmp, imageio.get_writer(str(tmp), **kw) as w:
             for box, pos, vel, r, info in frames:
                 ax.clear()
                 labels = fractions = None
@@ -95,10 +101,6 @@ def make_movie(run, out, *, colour="class", fps: int = 12, max_frames: int = 300
                 w.append_data(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy())
                 if bar:
                     bar.update(task, advance=1)
-        tmp.replace(out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     finally:
         if bar:
             bar.stop()
@@ -107,7 +109,7 @@ def make_movie(run, out, *, colour="class", fps: int = 12, max_frames: int = 300
 
 
 def main(argv=None) -> int:
-    from beadpress.study.phases import OneLineParser
+    from beadpress.cli import OneLineParser, parse
 
     argv = list(sys.argv[1:] if argv is None else argv)
     p = OneLineParser(prog="beadpress movie", description="Movie of a run's trajectory frames.")
@@ -117,10 +119,9 @@ def main(argv=None) -> int:
     p.add_argument("--fps", type=int, default=12)
     p.add_argument("--max-frames", type=int, default=300, help="subsample to at most this many frames")
     p.add_argument("--view", default="y", choices=["x", "y", "z"])
-    try:
-        args = p.parse_args(argv)
-    except SystemExit as e:
-        return int(e.code) if isinstance(e.code, int) else 2
+    args, rc = parse(p, argv)
+    if args is None:
+        return rc
     try:
         if args.fps < 1 or args.max_frames < 1:
             raise RenderError("--fps and --max-frames must be >= 1")

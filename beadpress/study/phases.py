@@ -25,7 +25,6 @@ with the lowest H is the stable one at that stress (frictionless Hertz beads at 
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
@@ -35,9 +34,10 @@ import numpy as np
 
 from beadpress.engine import lattice as blat
 from beadpress.engine.contact import Hertz
+from beadpress.errors import BeadpressError
 
 #: reference crystals of ``beadpress phases`` (the engine's lattices)
-REFERENCE_LATTICES = ("sc", "bcc", "fcc", "hcp", "sh", "ci16")
+REFERENCE_LATTICES = blat.LATTICES
 #: lattices whose every bead is an inversion centre: affine under any orthorhombic strain
 AFFINE = {"sc", "bcc", "fcc", "sh"}
 #: supercell (conventional cells per edge) used for the force passes; small but no self-image trouble
@@ -45,16 +45,8 @@ _CELLS = {"sc": 2, "bcc": 2, "fcc": 2, "hcp": 2, "sh": 2, "ci16": 1}
 _FORCE_TOL = 1e-9  # residual |net force| / mean |contact force| accepted as balanced
 
 
-class PhaseError(ValueError):
+class PhaseError(BeadpressError, ValueError):
     """Bad input to the reference calculation (one-line message)."""
-
-
-class OneLineParser(argparse.ArgumentParser):
-    """argparse whose errors are one line on stderr (no usage block) and exit status 2."""
-
-    def error(self, message):
-        print(f"{self.prog}: error: {message}", file=sys.stderr)
-        raise SystemExit(2)
 
 
 @dataclass
@@ -236,7 +228,7 @@ def reference(lattice: str, sigma0: float = 1e6, dsigma: float = 0.0, material: 
     else:
         goal = np.asarray(goal, dtype=float).reshape(3)
         aniso = bool(np.ptp(goal) > 0)
-    s = _uniform_scale(cell, float(-goal.mean()) if goal is not None else sigma0)
+    s = _uniform_scale(cell, float(-goal.mean()))
     scale = np.array([s, s, s])
     ds = None
     if lattice == "sh" or aniso:
@@ -290,6 +282,8 @@ def _material_from(args) -> tuple:
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    from beadpress.cli import OneLineParser, parse
+
     p = OneLineParser(prog="beadpress phases",
                                 description="Energy E, enthalpy H = E + sigma0 V_p / phi and density phi per bead "
                                             "of the ideal reference crystals at the goal stress, most stable first.")
@@ -300,10 +294,9 @@ def main(argv=None) -> int:
     p.add_argument("--config", help="take the material (and sigma0, dsigma) from this run config")
     p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a config key")
     p.add_argument("--json", action="store_true", help="print a JSON list instead of the table")
-    try:
-        args = p.parse_args(argv)
-    except SystemExit as e:
-        return int(e.code) if isinstance(e.code, int) else 2
+    args, rc = parse(p, argv)
+    if args is None:
+        return rc
     try:
         mat, cfg = _material_from(args)
         sigma0 = cfg.loading.sigma0 if args.sigma0 is None else args.sigma0

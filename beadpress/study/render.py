@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from beadpress.errors import BeadpressError
+
 CLASS_COLOURS = {"sc": "#1f77b4", "bcc": "#d62728", "fcc": "#2ca02c", "hcp": "#9467bd", "sh": "#8c564b",
                  "ci16": "#ff7f0e", "other": "#b0b0b0"}
 CLASS_NAMES = {"sc": "SC", "bcc": "BCC", "fcc": "FCC", "hcp": "HCP", "sh": "SH", "ci16": "cI16", "other": "other"}
@@ -27,7 +29,7 @@ _AXES = {"x": (1, 2, 0), "y": (0, 2, 1), "z": (0, 1, 2)}  # view axis -> (horizo
 _AXNAME = "xyz"
 
 
-class RenderError(ValueError):
+class RenderError(BeadpressError, ValueError):
     """Unusable input for a render (one-line message)."""
 
 
@@ -43,7 +45,7 @@ def read_frames(path, index=":"):
 
         try:
             frames = ase.io.read(str(p), index=index, format="extxyz")
-        except Exception as e:  # noqa: BLE001
+        except Exception as e:
             msg = " ".join(str(e).split())[:120] or type(e).__name__
             raise RenderError(f"{str(path)!r}: cannot read as extended XYZ ({msg})") from None
         if not isinstance(frames, list):
@@ -170,8 +172,8 @@ def render(path, *, colour="class", view="y", radius=None, title=None):
 
 
 def main(argv=None) -> int:
+    from beadpress.cli import OneLineParser, parse
     from beadpress.study.figures import FigureError, save
-    from beadpress.study.phases import OneLineParser
 
     argv = list(sys.argv[1:] if argv is None else argv)
     p = OneLineParser(prog="beadpress render", description="Side projection of a packing, beads at 50 % radius, "
@@ -181,10 +183,9 @@ def main(argv=None) -> int:
     p.add_argument("--colour", "--color", dest="colour", default="class", choices=["class", "speed"])
     p.add_argument("--view", default="y", choices=["x", "y", "z"], help="projection axis (default y)")
     p.add_argument("--radius", type=float, help="bead radius [m] if the file has none")
-    try:
-        args = p.parse_args(argv)
-    except SystemExit as e:
-        return int(e.code) if isinstance(e.code, int) else 2
+    args, rc = parse(p, argv)
+    if args is None:
+        return rc
     outs = args.out or [str(Path(args.file).with_suffix(".png").name)]
     try:
         for o in outs:

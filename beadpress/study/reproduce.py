@@ -17,16 +17,19 @@ Sweep files: ``size.toml`` (SC and BCC against N), ``stress.toml`` (BCC against 
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import time
 from pathlib import Path
 
+from beadpress.errors import BeadpressError
+
 SWEEPS = ("size", "stress", "seeds", "evolution")
 REQUIRED = ("size", "stress", "evolution")
 
 
-class ReproduceError(ValueError):
+class ReproduceError(BeadpressError, ValueError):
     """Unusable input (one-line message)."""
 
 
@@ -104,7 +107,7 @@ def reproduce(out, quick=False, sweeps=None, workers=None, scheduler=None, progr
     missing = [n for n in REQUIRED if n not in files]
     if missing:
         raise ReproduceError(f"sweep directory {str(src)!r} lacks {', '.join(m + '.toml' for m in missing)}")
-    for n, f in files.items():  # validate every sweep file before running anything
+    for f in files.values():  # validate every sweep file before running anything
         try:
             bsw.expand(bsw.load_sweep(f))
         except bsw.SweepError as e:
@@ -116,17 +119,12 @@ def reproduce(out, quick=False, sweeps=None, workers=None, scheduler=None, progr
     figdir.mkdir(parents=True, exist_ok=True)
     t_all = time.perf_counter()
     timing, info = {}, {}
-    cluster = client = None
+    stack = contextlib.ExitStack()
     if scheduler is None and workers != 0:
-        import logging
-
-        from distributed import Client, LocalCluster
-
+        # one cluster for all the sweeps (each sweep connects to it by address)
         nw = workers or max(1, os.cpu_count() or 1)
-        cluster = LocalCluster(n_workers=nw, threads_per_worker=1, processes=True, dashboard_address=":0",
-                               silence_logs=logging.ERROR)
-        client = Client(cluster)
-        scheduler = cluster.scheduler_address
+        client = stack.enter_context(bsw.dask_client(nw))
+        scheduler = client.scheduler_info()["address"]
         info["workers"] = nw
     try:
         results = {}
@@ -139,9 +137,7 @@ def reproduce(out, quick=False, sweeps=None, workers=None, scheduler=None, progr
                        "run_wall_s": float(r["table"]["wall_s"].fillna(0).sum())}
             results[n] = r["table"]
     finally:
-        if client is not None:
-            client.close()
-            cluster.close()
+        stack.close()
     written = []
 
     def step(name, fn):
@@ -201,7 +197,8 @@ def _report(out, quick, src, results, timing, info, phases_txt, wall, ev_run) ->
     lines += [f"Sweep files: `{src}`.  Machine: {platform.node()} ({os.cpu_count()} cores), "
               f"{info.get('workers', 'given scheduler / serial')} Dask workers.  Total wall time: "
               f"**{wall:.0f} s** ({wall / 60:.1f} min).", ""]
-    lines += ["| step | wall time [s] | runs (run now / total, failed) | summed run wall time [s] |", "|---|---|---|---|"]
+    lines += ["| step | wall time [s] | runs (run now / total, failed) | summed run wall time [s] |",
+              "|---|---|---|---|"]
     for k, v in timing.items():
         n = k.split(" ", 1)[-1]
         extra = ""
@@ -233,7 +230,7 @@ def _report(out, quick, src, results, timing, info, phases_txt, wall, ev_run) ->
 
 
 def main(argv=None) -> int:
-    from beadpress.study.phases import OneLineParser
+    from beadpress.cli import OneLineParser, parse
 
     argv = list(sys.argv[1:] if argv is None else argv)
     p = OneLineParser(prog="beadpress reproduce", description="Run the study's sweeps; write figures, renders, "
@@ -243,10 +240,9 @@ def main(argv=None) -> int:
     p.add_argument("--sweeps", type=Path, help="directory of size/stress/seeds/evolution.toml (default examples/paper)")
     p.add_argument("--workers", type=int, help="local Dask workers (default: cores; 0: serial)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="existing Dask scheduler")
-    try:
-        args = p.parse_args(argv)
-    except SystemExit as e:
-        return int(e.code) if isinstance(e.code, int) else 2
+    args, rc = parse(p, argv)
+    if args is None:
+        return rc
     out = args.out or Path("reproduce-quick" if args.quick else "reproduce")
 
     def log(msg):

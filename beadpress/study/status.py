@@ -15,7 +15,6 @@ a sweep (one-line message).
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
@@ -85,14 +84,15 @@ def sweep_status(d: Path) -> dict:
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    p = argparse.ArgumentParser(prog="beadpress status",
+    from beadpress.cli import OneLineParser, parse
+
+    p = OneLineParser(prog="beadpress status",
                                 description="State of a run directory or a sweep directory.")
     p.add_argument("dir", type=Path, metavar="DIR")
     p.add_argument("--json", action="store_true", help="print the state as JSON")
-    try:
-        args = p.parse_args(argv)
-    except SystemExit as e:
-        return int(e.code) if isinstance(e.code, int) else 2
+    args, rc = parse(p, argv)
+    if args is None:
+        return rc
     d = args.dir
     if not d.is_dir():
         print(f"beadpress status: error: {str(d)!r} is not a directory", file=sys.stderr)

@@ -34,6 +34,7 @@ worker pays the (cached-load) start-up of a few seconds.  ``--workers 0`` runs s
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import math
@@ -43,12 +44,14 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from beadpress.errors import BeadpressError
+
 RESULTS_PARQUET = "results.parquet"
 RESULTS_CSV = "results.csv"
 _BEADS_PER_CELL = {"sc": 1, "bcc": 2, "fcc": 4, "hcp": 4, "sh": 2, "ci16": 16}
 
 
-class SweepError(ValueError):
+class SweepError(BeadpressError, ValueError):
     """Bad sweep input (one-line message)."""
 
 
@@ -178,7 +181,7 @@ def run_point(config: dict, rundir: str) -> dict:
             (rd / "config.toml").unlink(missing_ok=True)  # an incomplete attempt without checkpoint: afresh
             run(cfg, out=rd, progress=False)
         out.update(ok=True, resumed=resumed)
-    except BaseException as e:  # noqa: BLE001 -- one failed run must not stop the sweep
+    except BaseException as e:
         msg = " ".join(str(e).split()) or type(e).__name__
         out["error"] = f"{type(e).__name__}: {msg}"
         try:
@@ -220,9 +223,9 @@ def prepare_dir(out: Path, points: list, text: str) -> list:
         (out / "runs").mkdir(parents=True, exist_ok=True)
         old = out / "sweep.toml"
         if not old.exists() or old.read_text() != text:
-            from beadpress.engine import io as bio
+            from beadpress import files
 
-            bio.atomic_write(old, text)
+            files.atomic_write(old, text)
     except OSError as e:
         raise SweepError(f"output directory {str(out)!r} is not writable: {e.strerror}") from None
     return todo
@@ -233,7 +236,13 @@ class _Bar:
         self.enabled = enabled
         self.total, self.done, self.failed = total, done, 0
         if enabled:
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+            )
 
             self.p = Progress(TextColumn("sweep"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                               TimeElapsedColumn())
@@ -265,21 +274,9 @@ def _execute(todo: list, out: Path, workers: int, scheduler: str | None, bar: _B
             results.append(r)
             bar.update(r["ok"])
         return results
-    import logging
+    from distributed import as_completed
 
-    from distributed import Client, LocalCluster, as_completed
-
-    cluster = None
-    if scheduler:
-        try:
-            client = Client(scheduler, timeout="20s")
-        except (OSError, TimeoutError, ValueError) as e:
-            raise SweepError(f"--scheduler {scheduler!r}: cannot connect ({' '.join(str(e).split())})") from None
-    else:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
-                               silence_logs=logging.ERROR)
-        client = Client(cluster)
-    try:
+    with dask_client(workers, scheduler) as client:
         futs = []
         for i, pt in enumerate(todo):
             # priority keeps the larger-first order on the scheduler too
@@ -302,11 +299,34 @@ def _execute(todo: list, out: Path, workers: int, scheduler: str | None, bar: _B
             if not r["ok"]:
                 log(f"run {r['name']} failed: {r['error']}")
             bar.update(r["ok"])
+    return results
+
+
+@contextlib.contextmanager
+def dask_client(workers: int, scheduler: str | None = None):
+    """A ``distributed.Client``: connected to ``scheduler`` (an address) if given, else to a new
+    ``LocalCluster`` of ``workers`` single-threaded worker processes on this machine; both closed on exit.
+    SweepError (one line) when the scheduler cannot be reached."""
+    import logging
+
+    from distributed import Client, LocalCluster
+
+    cluster = None
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout="20s")
+        except (OSError, TimeoutError, ValueError) as e:
+            raise SweepError(f"--scheduler {scheduler!r}: cannot connect ({' '.join(str(e).split())})") from None
+    else:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+                               silence_logs=logging.ERROR)
+        client = Client(cluster)
+    try:
+        yield client
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
-    return results
 
 
 def run_sweep(sweep_file, out=None, workers: int | None = None, scheduler: str | None = None,
@@ -351,7 +371,7 @@ def _reference(cfg: dict):
         try:
             _REF_CACHE[key] = reference(p["lattice"], ld["sigma0"], ld["dsigma"],
                                         Hertz(m["radius"], m["young"], m["poisson"], m["density"]))
-        except Exception:  # noqa: BLE001 -- a missing reference must not lose the table
+        except Exception:
             _REF_CACHE[key] = None
     return _REF_CACHE[key]
 
@@ -404,7 +424,7 @@ def results_table(out, points: list | None = None):
         ref = _reference(cfg)
         row.update(phi0=ref.phi if ref else np.nan, E0=ref.energy_per_bead if ref else np.nan,
                    H0=ref.enthalpy_per_bead if ref else np.nan)
-        g = (lambda k, d=np.nan: s.get(k, d)) if s else (lambda k, d=np.nan: d)
+        g = (lambda k, d=np.nan, s=s: s.get(k, d)) if s else (lambda k, d=np.nan: d)
         stress = g("stress", [np.nan] * 3)
         strain = g("strain", [np.nan] * 3)
         row.update(steps=g("steps", -1), converged=bool(g("converged", False)), phi=g("phi"),
@@ -431,12 +451,12 @@ def results_table(out, points: list | None = None):
 def write_table(out, df) -> None:
     """results.parquet and results.csv, each written to a temporary name and renamed."""
     out = Path(out)
-    tmp = out / f".{RESULTS_PARQUET}.tmp"
-    df.to_parquet(tmp, index=False)
-    os.replace(tmp, out / RESULTS_PARQUET)
-    tmp = out / f".{RESULTS_CSV}.tmp"
-    df.to_csv(tmp, index=False)
-    os.replace(tmp, out / RESULTS_CSV)
+    from beadpress import files
+
+    with files.atomic_path(out / RESULTS_PARQUET) as tmp:
+        df.to_parquet(tmp, index=False)
+    with files.atomic_path(out / RESULTS_CSV) as tmp:
+        df.to_csv(tmp, index=False)
 
 
 def read_results(path):
@@ -455,14 +475,14 @@ def read_results(path):
         raise SweepError(f"results {str(path)!r} do not exist")
     try:
         return pd.read_parquet(p) if p.suffix == ".parquet" else pd.read_csv(p)
-    except Exception as e:  # noqa: BLE001
+    except Exception as e:
         raise SweepError(f"{str(p)!r} is not a results table ({' '.join(str(e).split())[:120]})") from None
 
 
 # ----------------------------------------------------------------------------------------------- CLI
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    from beadpress.study.phases import OneLineParser
+    from beadpress.cli import OneLineParser, parse
 
     p = OneLineParser(prog="beadpress sweep",
                                 description="Run the product of a [grid] of config values on Dask; resumes.")
@@ -471,10 +491,9 @@ def main(argv=None) -> int:
     p.add_argument("--workers", type=int, help="local worker processes (default: cores; 0: serial, no Dask)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="use the Dask cluster at ADDRESS (e.g. tcp://host:8786)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    try:
-        args = p.parse_args(argv)
-    except SystemExit as e:
-        return int(e.code) if isinstance(e.code, int) else 2
+    args, rc = parse(p, argv)
+    if args is None:
+        return rc
 
     def log(msg):
         print(f"beadpress sweep: {msg}", file=sys.stderr)

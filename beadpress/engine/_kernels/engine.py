@@ -370,8 +370,9 @@ def controller_update(step, ctl, L, Lref, tot, dt, fbuf):
     0.8 prev_rate, capped at +-max_rate; predicted stress += (rate dt / L_i) * stiff_i / A_i.  Convergence:
     every stress-controlled axis within rel_tol (and abs_tol) of its goal and the unbalanced force
     (mean |net force| / mean |contact force|) below max_unbalanced.
-    Deliberate difference: YADE clamps shrinking at 2.1 x the bead span (a collider limit beadpress does
-    not have); beadpress does not.
+    Deliberate difference: YADE also caps the shrinking rate so that no cell edge falls below 2.1 bead
+    spans (a limit of its periodic collider, pkg/dem/PeriIsoCompressor.cpp); beadpress's pair list has no
+    such limit, so the cap is left out (it never binds in the study's runs, whose edges are >= 2 spans).
     Writes the new strain rates into ``ctl.memory.rate``; returns True when converged.
     """
     area0 = L[1] * L[2]

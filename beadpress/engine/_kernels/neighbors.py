@@ -119,7 +119,8 @@ def _binned(s, L, rlist, nb, fill, pi, pj, ps, start, order):
 def build_pairs(s, L, rlist):
     """All (i, j, n) with |(s_j + n - s_i) * L| < rlist.  ``s`` (K, 3) must lie in [0, 1).
 
-    Returns ``(pi uint32 (P,), pj uint32 (P,), shift int8 (P, 3))``, sorted by i (unsigned: no negative-index wraparound code in the hot loops).
+    Returns ``(pi uint32 (P,), pj uint32 (P,), shift int8 (P, 3))``, sorted by i (unsigned: no negative-index
+    wraparound code in the hot loops).
     """
     K = s.shape[0]
     nb = np.empty(3, np.int64)

@@ -1,5 +1,0 @@
-exec(open('probe.py').read().split("O.subStepping = True")[0])
-O.run(1, True)
-print("MAXBODYSPAN", triax.maxBodySpan, "bound0", O.bodies[0].bound.min, O.bodies[0].bound.max, "collider verletDist", O.engines[1].verletDist)
-O.run(20, True)
-print("MAXBODYSPAN after 21", triax.maxBodySpan, "cell size", O.cell.size, "2.1*span", 2.1*triax.maxBodySpan[0])
