@@ -12,7 +12,8 @@ __version__ = "0.1.0"
 _LAZY = {"Config": "beadpress.engine.config", "ConfigError": "beadpress.engine.config",
          "Result": "beadpress.engine.simulate", "Simulation": "beadpress.engine.simulate",
          "SimulationError": "beadpress.engine.simulate", "run": "beadpress.engine.simulate",
-         "resume": "beadpress.engine.simulate", "BeadpressError": "beadpress.errors"}
+         "resume": "beadpress.engine.simulate", "load": "beadpress.engine.simulate",
+         "BeadpressError": "beadpress.errors"}
 
 
 def __getattr__(name):
@@ -24,4 +25,4 @@ def __getattr__(name):
     raise AttributeError(f"module 'beadpress' has no attribute {name!r}")
 
 __all__ = ["BeadpressError", "Config", "ConfigError", "Result", "Simulation", "SimulationError", "__version__",
-           "resume", "run"]
+           "load", "resume", "run"]

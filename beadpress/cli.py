@@ -46,7 +46,8 @@ def _cmd_run(args) -> int:
                 res = resume(args.resume, progress=progress)
             except AlreadyComplete as e:
                 print(f"beadpress: {e}", file=sys.stderr)
-                print((args.resume / "summary.json").read_text(), end="")
+                text = (args.resume / "summary.json").read_text()
+                print(text, end="") if args.json else print(human_summary(json.loads(text), args.resume))
                 return 0
         else:
             cfg = Config.from_toml(args.config) if args.config else Config()
@@ -59,9 +60,38 @@ def _cmd_run(args) -> int:
         print(f"beadpress: error: {e}", file=sys.stderr)
         return 4
     s = res.summary
-    print(json.dumps(s, indent=2))
-    print(f"wrote {res.outdir}/summary.json", file=sys.stderr)
+    if args.json:
+        print(json.dumps(s, indent=2))
+    else:
+        print(human_summary(s, res.outdir))
     return 0
+
+
+def human_summary(s: dict, outdir) -> str:
+    """A one-screen summary of a run's summary.json dict (``beadpress run`` without ``--json``)."""
+    nx, ny, nz = s["cells"]
+    st = s.get("stability") or {}
+    lines = [
+        f"{s['lattice'].upper()} {nx}x{ny}x{nz} ({s['beads']} beads), dsigma/sigma0 = {s['dsigma']:g}, "
+        f"seed {s['seed']}",
+        f"  status       {s['status']} after {s['steps']} steps",
+        f"  wall time    {s['wall_s']:.1f} s ({s['bead_steps_per_s']:.3g} bead-steps/s, {s['threads']} threads)",
+        f"  structure    {s.get('phase') or 'not identified'}",
+        f"  phi          {s['phi']:.6f}      coordination {s['coordination']:.3f}",
+        f"  E per bead   {s['energy_per_bead']:.6g} J   H per bead {s['enthalpy_per_bead']:.6g} J",
+        "  stress [Pa]  " + "  ".join(f"{v:.5g}" for v in s["stress"]),
+        "  strain ln    " + "  ".join(f"{v:+.6f}" for v in s["strain"]),
+        f"  unbalanced   {s['unbalanced']:.3g}",
+    ]
+    if st:
+        lines.append(f"  stability    {st.get('verdict', st)}")
+    fr = s.get("phase_fractions") or {}
+    if fr:
+        lines.append("  classes      " + "  ".join(f"{k} {v:.1%}" for k, v in sorted(fr.items(), key=lambda kv: -kv[1])
+                                                if v > 0))
+    if outdir is not None:
+        lines.append(f"  wrote        {outdir}/ (summary.json has every number; --json prints it)")
+    return "\n".join(lines)
 
 
 def _cmd_identify(argv) -> int:
@@ -83,10 +113,12 @@ _DELEGATED = {"sweep": "beadpress.study.sweep", "phases": "beadpress.study.phase
 
 
 def main(argv=None) -> int:
-    from beadpress.engine.config import ConfigError
-    from beadpress.engine.simulate import SimulationError
-
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] in (["--version"], ["-V"]):
+        from beadpress import __version__
+
+        print(f"beadpress {__version__}")
+        return 0
     if argv and argv[0] == "identify":
         return _cmd_identify(argv[1:])
     if argv and argv[0] in _DELEGATED:
@@ -95,12 +127,14 @@ def main(argv=None) -> int:
 
         return importlib.import_module(_DELEGATED[argv[0]]).main(argv[1:])
     p = OneLineParser(prog="beadpress", description="Compress periodic crystals of frictionless Hertzian beads.")
+    p.add_argument("-V", "--version", action="store_true", help="print the version and exit")
     sub = p.add_subparsers(dest="cmd", required=True, parser_class=OneLineParser)
     r = sub.add_parser("run", help="run one compression (default: BCC 4x4x4, hydrostatic, 1e-3 Y)")
     r.add_argument("config", nargs="?", help="TOML config file ([packing] [material] [loading] [output] [engine])")
     r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a config key")
     r.add_argument("--out", type=Path, help="run directory (default runs/<lattice>_<cells>_ds<dsigma>_seed<seed>)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--json", action="store_true", help="print summary.json instead of the human summary")
     r.add_argument("--resume", type=Path, metavar="DIR",
                    help="continue the killed or interrupted run in DIR from its checkpoint")
     sub.add_parser("identify", help="identify the crystal structure of particle files (see identify --help)")
@@ -117,7 +151,13 @@ def main(argv=None) -> int:
     b.add_argument("--threads", type=int, default=0, help="threads (0: all cores)")
     b.add_argument("--json", type=Path, help="write the results as a JSON list")
     b.add_argument("--skip-cold-start", action="store_true", help="do not measure the cold-start compile time")
-    args = p.parse_args(argv)
+    args, rc = parse(p, argv)
+    if args is None:
+        return rc
+    # imported only now: --help and usage errors answer without loading numba
+    from beadpress.engine.config import ConfigError
+    from beadpress.engine.simulate import SimulationError
+
     try:
         if args.cmd == "run":
             return _cmd_run(args)

@@ -16,10 +16,31 @@ def _bp(*args, cwd=None):
 
 
 def test_run_prints_summary(tmp_path):
-    p = _bp("run", "--set", "packing.cells=2", "--out", str(tmp_path / "r"))
+    p = _bp("run", "--set", "packing.cells=2", "--out", str(tmp_path / "r"), "--json")
     assert p.returncode == 0, p.stderr
     s = json.loads(p.stdout)
-    assert s["converged"] and (tmp_path / "r" / "summary.json").exists()
+    assert s["converged"] and s == json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert {"beadpress", "commit", "numba", "numpy", "python", "cpu", "threads", "date"} <= set(s["provenance"])
+
+
+def test_run_prints_a_human_summary_by_default(tmp_path, capsys):
+    from beadpress import cli
+
+    assert cli.main(["run", "--set", "packing.cells=2", "--out", str(tmp_path / "r"), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    s = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert len(out.splitlines()) <= 15 and "BCC 2x2x2 (16 beads)" in out
+    assert f"{s['phi']:.6f}" in out and s["phase"] in out
+
+
+def test_version_and_fast_help():
+    from beadpress import __version__
+
+    p = _bp("--version")
+    assert p.returncode == 0 and p.stdout.strip() == f"beadpress {__version__}"
+    p = subprocess.run([sys.executable, "-c", "import sys, beadpress.cli as c\ntry:\n    c.main(['--help'])\n"
+                        "except SystemExit:\n    pass\nprint('numba' in sys.modules)"], capture_output=True, text=True)
+    assert p.stdout.strip().endswith("False"), p.stdout  # --help never loads numba (the slow import)
 
 
 BAD = [

@@ -19,7 +19,7 @@ from beadpress.engine.simulate import Interrupted, Simulation, SimulationError, 
 
 # ~1.5 s of stepping, ~32000 steps: long enough to be killed mid-run
 KILL_SETS = ["packing.cells=6", "output.frame_every=5000", "output.identify=false", "output.checkpoint_every=2000"]
-VOLATILE = {"wall_s", "bead_steps_per_s"}
+VOLATILE = {"wall_s", "bead_steps_per_s", "provenance"}
 
 
 def _bp(*args):
@@ -78,7 +78,8 @@ def test_kill9_then_resume_is_bit_identical(tmp_path, reference):
     assert step > 0 and step % 2000 == 0
     st = subprocess.run(_bp("status", str(d)), capture_output=True, text=True, timeout=60)
     assert st.returncode == 0 and f"incomplete: resumable from the checkpoint at step {step}" in st.stdout
-    p = subprocess.run(_bp("run", "--resume", str(d), "--quiet"), capture_output=True, text=True, timeout=300)
+    p = subprocess.run(_bp("run", "--resume", str(d), "--quiet", "--json"), capture_output=True, text=True,
+                       timeout=300)
     assert p.returncode == 0, p.stderr
     assert json.loads(p.stdout)["steps"] == json.loads((reference / "summary.json").read_text())["steps"]
     _assert_same_run(d, reference)  # no duplicate timeseries rows or trajectory frames either
@@ -100,7 +101,8 @@ def test_sigterm_writes_a_checkpoint_and_resume_is_bit_identical(tmp_path, refer
     assert step >= 2900
     # the resumed run takes config.toml as it is: set checkpoint_every back to compare with the reference
     assert not (d / "summary.json").exists()
-    p = subprocess.run(_bp("run", "--resume", str(d), "--quiet"), capture_output=True, text=True, timeout=300)
+    p = subprocess.run(_bp("run", "--resume", str(d), "--quiet", "--json"), capture_output=True, text=True,
+                       timeout=300)
     assert p.returncode == 0, p.stderr
     a, b = _numbers(d / "summary.json"), _numbers(reference / "summary.json")
     assert a == b
@@ -292,7 +294,8 @@ def test_fresh_run_in_an_old_directory_clears_stale_state(tmp_path, monkeypatch)
 
 
 def _resume_cli(d):
-    return subprocess.run(_bp("run", "--resume", str(d), "--quiet"), capture_output=True, text=True, timeout=120)
+    return subprocess.run(_bp("run", "--resume", str(d), "--quiet", "--json"), capture_output=True, text=True,
+                          timeout=120)
 
 
 def test_resume_refuses_unusable_checkpoints(tmp_path):

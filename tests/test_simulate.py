@@ -7,6 +7,7 @@ import pytest
 
 import beadpress
 from beadpress.engine.config import Config
+from beadpress.engine.contact import Hertz
 from beadpress.engine.simulate import Simulation, SimulationError, run
 
 SUMMARY_KEYS = {"lattice", "cells", "beads", "steps", "converged", "phi", "energy_per_bead", "enthalpy_per_bead",
@@ -46,7 +47,7 @@ def test_same_seed_same_result_other_seed_differs():
     a = run(cfg, write=False).summary
     b = run(cfg, write=False).summary
     c = run(cfg.with_overrides(["packing.seed=5"]), write=False).summary
-    drop = {"wall_s", "bead_steps_per_s"}
+    drop = {"wall_s", "bead_steps_per_s", "provenance"}  # provenance holds the date
     assert {k: v for k, v in a.items() if k not in drop} == {k: v for k, v in b.items() if k not in drop}
     assert a["energy_per_bead"] != c["energy_per_bead"]
 
@@ -117,3 +118,98 @@ def test_spatial_sort_keeps_identities_and_physics():
     f0 = np.array([r[7:10] for r in rows0], float)
     np.testing.assert_allclose(np.array([r[7:10] for r in rows1], float), f0, atol=1e-9 * np.abs(f0).max())
     sim.advance(200)  # and the engine runs on the re-sorted arrays
+
+
+def test_files_hold_non_affine_velocities_that_ase_reads(tmp_path):
+    """final.extxyz: ASE's velocities (momenta / masses) give summary.json's kinetic energy, and carry no
+    affine gradient across the cell (the cell's homothetic motion is in the header's strain_rate)."""
+    import ase.io
+
+    s = run(Config().with_overrides(["packing.cells=2", "output.identify=false"]), out=tmp_path / "r").summary
+    a = ase.io.read(tmp_path / "r" / "final.extxyz")
+    v, m = a.get_velocities(), a.get_masses()
+    assert np.allclose(m, Hertz().mass)
+    ke = 0.5 * (m[:, None] * v**2).sum() / len(a)
+    assert ke == pytest.approx(s["kinetic_per_bead"], rel=0.01)
+    x = a.get_positions()
+    rate = np.array([float(w) for w in str(a.info["strain_rate"]).split()]) if isinstance(a.info["strain_rate"], str) \
+        else np.asarray(a.info["strain_rate"], float)
+    L = a.cell.lengths()
+    for ax in range(3):
+        slope = np.polyfit(x[:, ax], v[:, ax], 1)[0]
+        affine = abs(rate[ax]) * L[ax]  # what an absolute velocity would change by across the cell
+        assert abs(slope) * L[ax] < max(0.1 * affine, 10 * np.abs(v[:, ax]).max())
+        assert affine > 100 * np.abs(v).max()  # so the test can tell the two apart
+
+
+def test_python_api_result_dataframe_atoms_and_load(tmp_path):
+    from beadpress.engine.config import Loading, Packing
+
+    res = beadpress.run(beadpress.Config(packing=Packing(cells=2), loading=Loading(max_steps=40000)),
+                        out=tmp_path / "r")
+    df = res.timeseries
+    assert list(df["step"]) == [r["step"] for r in res.samples] and df["phi"].iloc[-1] == res["phi"]
+    a = res.atoms()
+    assert len(a) == 16 and np.allclose(a.cell.lengths(), res.state.lengths)
+    back = beadpress.load(tmp_path / "r")
+    assert back.summary == res.summary and len(back.samples) == len(res.samples)
+    assert back.timeseries["sxx"].tolist() == df["sxx"].tolist()
+    np.testing.assert_allclose(np.sort(back.state.positions, axis=0), np.sort(res.state.positions, axis=0),
+                               rtol=0, atol=1e-15)
+    np.testing.assert_allclose(back.state.strain, res.state.strain, atol=1e-12)
+    with pytest.raises(beadpress.ConfigError):
+        beadpress.load(tmp_path)
+
+
+class _SigintAt:
+    """A writer that sends this process SIGINT once, at ``step`` (the run then checkpoints and stops)."""
+
+    def __init__(self, step):
+        from beadpress.engine.writers import Periodic
+
+        self.trigger, self.step_at = Periodic(step), step
+
+    def start(self, run): pass
+    def sync(self, run): return {}
+    def interrupted(self, run): pass
+    def failed(self, run, err, good): return ""
+    def finish(self, run): pass
+    def close(self): pass
+
+    def write(self, run):
+        import signal
+
+        if run.step == self.step_at:
+            signal.raise_signal(signal.SIGINT)
+
+
+@pytest.mark.parametrize("fmt", ["gsd", "lammps-dump", "extxyz"])
+def test_trajectory_formats_and_their_resume(tmp_path, fmt):
+    import gsd.hoomd
+
+    from beadpress.engine.simulate import Interrupted, resume
+    from beadpress.engine.writers import TRAJECTORY_FORMATS, default_writers
+
+    cfg = Config().with_overrides(["packing.cells=2", "output.frame_every=3000", f"output.trajectory_format='{fmt}'",
+                                   "output.identify=false"])
+    name = "trajectory" + TRAJECTORY_FORMATS[fmt]
+
+    def frames(path):
+        if fmt == "gsd":
+            with gsd.hoomd.open(str(path), "r") as t:
+                return [(int(f.configuration.step), f.particles.position.tobytes()) for f in t]
+        text = path.read_text()
+        key = "ITEM: TIMESTEP\n" if fmt == "lammps-dump" else "step="
+        return [blk.split()[0] for blk in text.split(key)[1:]], text
+
+    ref = run(cfg, out=tmp_path / "ref").summary
+    want = frames(tmp_path / "ref" / name)
+    n = len(want) if fmt == "gsd" else len(want[0])
+    assert n == ref["steps"] // 3000 + 1
+    d = tmp_path / "cut"
+    w = default_writers(cfg, d, 16, False)
+    w.insert(0, _SigintAt(9000))
+    with pytest.raises(Interrupted):
+        run(cfg, out=d, writers=w)
+    resume(d)
+    assert frames(d / name) == want

@@ -7,6 +7,7 @@ validated config; ``Config.to_dict`` gives the fully resolved one written as ``c
 
 from __future__ import annotations
 
+import contextvars
 import dataclasses
 import difflib
 import math
@@ -33,9 +34,17 @@ class Packing:
     seed: int = 0
     ci16_x: float = 0.05
 
+    def __post_init__(self):
+        _validate(self, "packing")
 
-#: [material] is the Hertz material itself: its fields and defaults are those of ``contact.Hertz``.
-Material = Hertz
+
+@dataclass(frozen=True)
+class Material(Hertz):
+    """[material]: the Hertz material (fields and defaults of :class:`~beadpress.engine.contact.Hertz`),
+    validated on construction."""
+
+    def __post_init__(self):
+        _validate(self, "material")
 
 
 @dataclass(frozen=True)
@@ -54,6 +63,13 @@ class Loading:
     max_steps: int = 2_000_000
     allow_high_stress: bool = False
 
+    def __post_init__(self):
+        _validate(self, "loading")
+        # built alone (Python API), a loading is checked against the default material; Config.from_dict,
+        # which knows the material, and Config itself check it against the config's own material
+        if not _MATERIAL_KNOWN.get():
+            _check_stress(self, Hertz.young)
+
     def controller(self) -> PeriTriax:
         """The PeriTriax controller of this loading: goal (-sigma0 + dsigma sigma0, -sigma0, -sigma0)."""
         return PeriTriax.triaxial(self.sigma0, self.dsigma, max_strain_rate=self.max_strain_rate,
@@ -68,12 +84,19 @@ class Output:
     frame_every: int = 0
     checkpoint_every: int = 100_000
     identify: bool = True
+    trajectory_format: str = "extxyz"
+
+    def __post_init__(self):
+        _validate(self, "output")
 
 
 @dataclass(frozen=True)
 class Engine:
     skin: float = 0.15
     threads: int = 0
+
+    def __post_init__(self):
+        _validate(self, "engine")
 
 
 SECTIONS = {"packing": Packing, "material": Material, "loading": Loading, "output": Output, "engine": Engine}
@@ -107,6 +130,8 @@ _RULES = {
     ("output", "frame_every"): ("int", lambda v: v >= 0, "an integer >= 0 (0: final frame only)"),
     ("output", "checkpoint_every"): ("int", lambda v: v >= 0, "an integer >= 0 (0: never)"),
     ("output", "identify"): ("bool", None, "true or false"),
+    ("output", "trajectory_format"): ("str", lambda v: v in ("extxyz", "gsd", "lammps-dump"),
+                                      "one of extxyz, gsd, lammps-dump"),
     ("engine", "skin"): ("float", lambda v: 0 < v <= 2, "a number in (0, 2] (units of R)"),
     ("engine", "threads"): ("int", lambda v: v >= 0, "an integer >= 0 (0: all cores)"),
 }
@@ -115,15 +140,19 @@ _RULES = {
 def _coerce(section: str, key: str, value):
     kind, check, allowed = _RULES[(section, key)]
     name = f"{section}.{key}"
-    bad = ConfigError(f"{name} = {value!r}: must be {allowed}")
+    bad = ConfigError(f"{name} = {_short(value)}: must be {allowed}")
     if kind == "bool":
         if not isinstance(value, bool):
             raise bad
         return value
     if kind == "str":
-        if not isinstance(value, str) or not check(value.lower()):
+        if not isinstance(value, str):
             raise bad
-        return value.lower()
+        if not check(value):
+            # a case variant ("FCC") is not silently taken for the name it resembles
+            hint = f" (did you mean {value.lower()!r}?)" if check(value.lower()) else ""
+            raise ConfigError(f"{name} = {_short(value)}: must be {allowed}{hint}")
+        return value
     if kind == "cells":
         if isinstance(value, bool):
             raise bad
@@ -146,6 +175,34 @@ def _coerce(section: str, key: str, value):
     return value
 
 
+#: set while Config.from_dict builds the sections (the material is then checked with the loading)
+_MATERIAL_KNOWN = contextvars.ContextVar("beadpress_material_known", default=False)
+
+
+def _validate(section_obj, section: str) -> None:
+    """Coerce and check every field of a config section in place (frozen dataclass): ConfigError naming
+    ``section.key``, the value and what is allowed."""
+    for f in dataclasses.fields(section_obj):
+        object.__setattr__(section_obj, f.name, _coerce(section, f.name, getattr(section_obj, f.name)))
+
+
+def _check_stress(ld, young: float) -> None:
+    """sigma0 within Hertz theory's range for a material of Young's modulus ``young``."""
+    if ld.sigma0 > 1e-2 * young and not ld.allow_high_stress:
+        raise ConfigError(f"loading.sigma0 = {ld.sigma0:g}: must be <= 1e-2 * material.young = "
+                          f"{1e-2 * young:g} Pa (Hertz theory stops being valid); "
+                          "set loading.allow_high_stress = true to override")
+    if ld.sigma0 > 0.1 * young:
+        raise ConfigError(f"loading.sigma0 = {ld.sigma0:g}: must be <= 0.1 * material.young = {0.1 * young:g} Pa "
+                          "even with allow_high_stress (overlaps would exceed 0.2 R)")
+
+
+def _short(value, limit: int = 60) -> str:
+    """repr of a bad value for a message, cut to ``limit`` characters (a 2 MB string is not echoed)."""
+    r = repr(value)
+    return r if len(r) <= limit else f"{r[:limit - 15]}... ({len(r)} chars)"
+
+
 def read_toml(path, what: str = "config file", error=None):
     """(text, table) of a TOML file; ``error`` (default ConfigError) with a one-line message otherwise."""
     error = error or ConfigError
@@ -160,6 +217,20 @@ def read_toml(path, what: str = "config file", error=None):
         return text, tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise error(f"{what} {str(p)!r} is not valid TOML: {e}") from None
+
+
+def _parse_value(text: str):
+    """A ``--set`` value as people type it: TOML (``4``, ``[4, 4, 8]``, ``'sc'``, ``true``), a bare comma list
+    (``4,4,8``), or else the text itself as a string."""
+    def one(s):
+        try:
+            return tomllib.loads(f"v = {s}")["v"]
+        except tomllib.TOMLDecodeError:
+            return s
+    v = one(text)
+    if isinstance(v, str) and "," in text and not text.startswith(("'", '"')):
+        return [one(s.strip()) for s in text.split(",")]
+    return v
 
 
 def _suggest(word: str, options) -> str:
@@ -180,6 +251,15 @@ class Config:
         if not isinstance(data, dict):
             raise ConfigError(f"config must be a table of sections, got {type(data).__name__}")
         parts = {}
+        token = _MATERIAL_KNOWN.set(True)
+        try:
+            cls._sections_from(data, parts)
+        finally:
+            _MATERIAL_KNOWN.reset(token)
+        return cls(**parts)
+
+    @staticmethod
+    def _sections_from(data: dict, parts: dict) -> None:
         for sec, body in data.items():
             if sec not in SECTIONS:
                 raise ConfigError(f"unknown section [{sec}]{_suggest(sec, SECTIONS)}; "
@@ -194,9 +274,6 @@ class Config:
                                       f"allowed in [{sec}]: {', '.join(sorted(keys))}")
                 vals[key] = _coerce(sec, key, value)
             parts[sec] = SECTIONS[sec](**vals)
-        cfg = cls(**parts)
-        cfg._check_combined()
-        return cfg
 
     @classmethod
     def from_toml(cls, path) -> Config:
@@ -219,19 +296,13 @@ class Config:
             if lhs.count(".") != 1:
                 raise ConfigError(f"--set {a!r}: expected section.key=value with one dot in the key")
             sec, key = lhs.strip().split(".")
-            try:
-                value = tomllib.loads(f"v = {rhs.strip()}")["v"]
-            except tomllib.TOMLDecodeError:
-                value = rhs.strip()
+            value = _parse_value(rhs.strip())
             data.setdefault(sec, {})[key] = value
         return Config.from_dict(data)
 
-    def _check_combined(self) -> None:
-        ld, m = self.loading, self.material
-        if ld.sigma0 > 1e-2 * m.young and not ld.allow_high_stress:
-            raise ConfigError(f"loading.sigma0 = {ld.sigma0:g}: must be <= 1e-2 * material.young = "
-                              f"{1e-2 * m.young:g} Pa (Hertz theory stops being valid); "
-                              "set loading.allow_high_stress = true to override")
-        if ld.sigma0 > 0.1 * m.young:
-            raise ConfigError(f"loading.sigma0 = {ld.sigma0:g}: must be <= 0.1 * material.young even with "
-                              "allow_high_stress (overlaps would exceed 0.2 R)")
+    def __post_init__(self):
+        for sec, cls in SECTIONS.items():
+            if not isinstance(getattr(self, sec), cls):
+                got = type(getattr(self, sec)).__name__
+                raise ConfigError(f"Config({sec}=...) must be a {cls.__name__}, got {got}")
+        _check_stress(self.loading, self.material.young)

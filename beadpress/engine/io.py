@@ -9,35 +9,114 @@ docs/reliability.md.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from beadpress.files import OutputError, atomic_write, output_error, sync
 
-__all__ = ["OutputError", "TimeSeries", "append_text", "extxyz_frame", "sync"]
+__all__ = ["Frame", "OutputError", "TimeSeries", "append_text", "extxyz_frame", "gsd_append", "lammps_dump_frame",
+           "sync"]
 
 
-def extxyz_frame(box, positions, velocities=None, forces=None, radius=None, comment: str = "") -> str:
-    """One extended-XYZ frame: box (3,) [m], positions/velocities/forces (K, 3), radius scalar [m]."""
-    K = len(positions)
+@dataclass
+class Frame:
+    """One snapshot as files store it (SI): box (3,) [m]; positions (K, 3) [m] wrapped into the cell;
+    velocities (K, 3) [m/s] *non-affine* (the bead's velocity minus the cell's homothetic field
+    strain_rate * x); forces (K, 3) [N]; radius and mass of every bead; step, time [s]; strain_rate (3,) [1/s]
+    (the absolute velocity is velocities + strain_rate * positions)."""
+
+    box: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray | None = None
+    forces: np.ndarray | None = None
+    radius: float | None = None
+    mass: float | None = None
+    step: int = 0
+    time: float = 0.0
+    strain_rate: np.ndarray | None = None
+    note: str = ""
+
+
+def extxyz_frame(fr: Frame) -> str:
+    """One extended-XYZ frame of ``fr`` (ASE/OVITO convention).
+
+    Columns: species X, pos, velo (non-affine velocity: OVITO's Velocity), momenta and masses (ASE's
+    ``get_velocities()`` = momenta / masses gives the same velocity), forces, radius.  The comment line holds
+    step, time and strain_rate (3 values, 1/s): absolute velocity = velo + strain_rate * pos."""
+    K = len(fr.positions)
     props = "species:S:1:pos:R:3"
-    cols = [np.asarray(positions)]
-    if velocities is not None:
+    cols = [np.asarray(fr.positions)]
+    if fr.velocities is not None:
+        v = np.asarray(fr.velocities)
         props += ":velo:R:3"
-        cols.append(np.asarray(velocities))
-    if forces is not None:
+        cols.append(v)
+        if fr.mass is not None:
+            props += ":momenta:R:3:masses:R:1"
+            cols += [fr.mass * v, np.full((K, 1), fr.mass)]
+    if fr.forces is not None:
         props += ":forces:R:3"
-        cols.append(np.asarray(forces))
-    if radius is not None:
+        cols.append(np.asarray(fr.forces))
+    if fr.radius is not None:
         props += ":radius:R:1"
-        cols.append(np.full((K, 1), radius))
+        cols.append(np.full((K, 1), fr.radius))
     data = np.hstack(cols)
-    lx, ly, lz = box
-    head = (f'{K}\nLattice="{lx:.17g} 0 0 0 {ly:.17g} 0 0 0 {lz:.17g}" Properties={props} pbc="T T T"'
-            + (f" {comment}" if comment else "") + "\n")
+    lx, ly, lz = fr.box
+    info = f"step={fr.step} time={fr.time:.17g}"
+    if fr.strain_rate is not None:
+        info += ' strain_rate="' + " ".join(f"{v:.17g}" for v in fr.strain_rate) + '"'
+    if fr.note:
+        info += f" note={fr.note!r}"
+    head = f'{K}\nLattice="{lx:.17g} 0 0 0 {ly:.17g} 0 0 0 {lz:.17g}" Properties={props} pbc="T T T" {info}\n'
     body = "\n".join("X " + " ".join(f"{v:.17g}" for v in row) for row in data)
     return head + body + "\n"
+
+
+def lammps_dump_frame(fr: Frame) -> str:
+    """One LAMMPS text dump frame (``ITEM: ATOMS id type x y z vx vy vz fx fy fz radius``), orthogonal
+    periodic box [0, L); velocities non-affine as in :func:`extxyz_frame`."""
+    K = len(fr.positions)
+    cols = ["id", "type", "x", "y", "z"]
+    data = [np.arange(1, K + 1)[:, None], np.ones((K, 1)), np.asarray(fr.positions)]
+    if fr.velocities is not None:
+        cols += ["vx", "vy", "vz"]
+        data.append(np.asarray(fr.velocities))
+    if fr.forces is not None:
+        cols += ["fx", "fy", "fz"]
+        data.append(np.asarray(fr.forces))
+    if fr.radius is not None:
+        cols.append("radius")
+        data.append(np.full((K, 1), fr.radius))
+    arr = np.hstack(data)
+    head = [f"ITEM: TIMESTEP\n{fr.step}", f"ITEM: NUMBER OF ATOMS\n{K}", "ITEM: BOX BOUNDS pp pp pp"]
+    head += [f"0 {L:.17g}" for L in fr.box]
+    head.append("ITEM: ATOMS " + " ".join(cols))
+    body = "\n".join(f"{int(r[0])} {int(r[1])} " + " ".join(f"{v:.17g}" for v in r[2:]) for r in arr)
+    return "\n".join(head) + "\n" + body + "\n"
+
+
+def gsd_append(path, fr: Frame, mode: str = "a") -> None:
+    """Append ``fr`` to the GSD (HOOMD) file ``path`` (``mode`` "w" starts it): particles.position centred in
+    the box [-L/2, L/2), velocity (non-affine), diameter; configuration.step; the box."""
+    import gsd.hoomd
+
+    f = gsd.hoomd.Frame()
+    f.configuration.step = int(fr.step)
+    f.configuration.box = [float(fr.box[0]), float(fr.box[1]), float(fr.box[2]), 0.0, 0.0, 0.0]
+    K = len(fr.positions)
+    f.particles.N = K
+    f.particles.types = ["X"]
+    f.particles.typeid = np.zeros(K, dtype=np.uint32)
+    f.particles.position = (np.asarray(fr.positions) - 0.5 * np.asarray(fr.box)).astype(np.float32)
+    if fr.velocities is not None:
+        f.particles.velocity = np.asarray(fr.velocities, dtype=np.float32)
+    if fr.radius is not None:
+        f.particles.diameter = np.full(K, 2.0 * fr.radius, dtype=np.float32)
+    if fr.mass is not None:
+        f.particles.mass = np.full(K, fr.mass, dtype=np.float32)
+    with gsd.hoomd.open(str(path), mode) as t:
+        t.append(f)
 
 
 class TimeSeries:

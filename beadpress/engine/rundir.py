@@ -23,7 +23,8 @@ ERROR = "error.txt"
 LAST_GOOD = "last_good.extxyz"
 
 #: Files a fresh run removes from its directory (a resume rewrites or removes them itself).
-RUN_FILES = (SUMMARY, TIMESERIES, FINAL, TRAJECTORY, CHECKPOINT, ERROR, LAST_GOOD)
+RUN_FILES = (SUMMARY, TIMESERIES, FINAL, TRAJECTORY, "trajectory.gsd", "trajectory.dump", CHECKPOINT, ERROR,
+             LAST_GOOD)
 
 
 def default_outdir(config: Config) -> Path:

@@ -29,6 +29,7 @@ from beadpress.engine.observables import evaluate, sample
 from beadpress.engine.state import State
 from beadpress.engine.writers import Periodic, ProgressWriter, Run, default_writers
 from beadpress.errors import BeadpressError
+from beadpress.provenance import provenance
 
 #: Below this many beads one thread chunk is used (the parallel split costs more than it gains).
 PARALLEL_MIN_BEADS = 4000
@@ -59,6 +60,30 @@ class Result:
     @property
     def converged(self) -> bool:
         return bool(self.summary["converged"])
+
+    @property
+    def timeseries(self):
+        """The samples as a pandas DataFrame, one row per sample, columns as timeseries.csv."""
+        import pandas as pd
+
+        from beadpress.engine.observables import COLUMNS
+
+        return pd.DataFrame(self.samples, columns=list(COLUMNS))
+
+    def atoms(self):
+        """The final state as ASE ``Atoms``: positions [m] in the periodic cell, non-affine velocities (as
+        momenta with the bead mass), ``info`` with step, time and strain_rate, per-bead radius array."""
+        import ase
+
+        m = self.config.material
+        st = self.state
+        o = np.argsort(st.ids, kind="stable")
+        a = ase.Atoms(symbols=["X"] * len(o), positions=st.positions[o], cell=np.diag(st.lengths), pbc=True)
+        a.set_masses(np.full(len(o), m.mass))
+        a.set_velocities(st.velocity[o])
+        a.new_array("radius", np.full(len(o), m.radius))
+        a.info.update(step=st.step, time=st.time, strain_rate=st.strain_rate.tolist())
+        return a
 
     def __getitem__(self, key):
         return self.summary[key]
@@ -199,9 +224,9 @@ class Simulation:
         """Mean |i - j| of the pair list when the bead order was last good (decides re-sorting; checkpointed)."""
         return self._spread
 
-    def frame(self, state: State | None = None, pairs=None, comment: str = "") -> str:
-        """Extended-XYZ frame of ``state`` (default: now) with pair list ``pairs`` = (i, j, shift), beads in
-        their original order (``state.ids``), absolute velocities, forces."""
+    def frame_data(self, state: State | None = None, pairs=None, note: str = "") -> bio.Frame:
+        """The :class:`~beadpress.engine.io.Frame` of ``state`` (default: now) with pair list ``pairs`` =
+        (i, j, shift): beads in their original order (``state.ids``), non-affine velocities, forces."""
         st = self.state if state is None else state
         if pairs is None:
             pl = self.pairs
@@ -209,10 +234,13 @@ class Simulation:
         m = self.material
         fp = evaluate(st.lengths, st.scaled, m.radius, m.k, m.kso, pairs=pairs, law=m.law)
         o = np.argsort(st.ids, kind="stable")
-        pos = st.positions[o]
-        vel = st.velocity[o] + st.strain_rate * pos
-        head = f"step={st.step} time={st.time:.17g}" + (f" note={comment!r}" if comment else "")
-        return bio.extxyz_frame(st.lengths, pos, vel, fp.forces[o], m.radius, comment=head)
+        return bio.Frame(box=st.lengths.copy(), positions=st.positions[o], velocities=st.velocity[o],
+                         forces=fp.forces[o], radius=m.radius, mass=m.mass, step=st.step, time=st.time,
+                         strain_rate=st.strain_rate, note=note)
+
+    def frame(self, state: State | None = None, pairs=None, comment: str = "") -> str:
+        """Extended-XYZ text of :meth:`frame_data`."""
+        return bio.extxyz_frame(self.frame_data(state, pairs, comment))
 
     def snapshot(self):
         """(State copy, (i, j, shift)) of now: the last good state kept while a chunk runs."""
@@ -249,6 +277,39 @@ def _index_spread(pl: PairList) -> float:
     if len(pl) == 0:
         return 0.0
     return float(np.abs(pl.i.astype(np.int64) - pl.j.astype(np.int64)).mean())
+
+
+def load(run_dir) -> Result:
+    """The :class:`Result` of a finished run directory (summary.json, timeseries.csv, final.extxyz).
+
+    The state is rebuilt from final.extxyz (positions, non-affine velocities, cell; the reference cell from
+    the summary's strain); bead order is the file's.  ConfigError when ``run_dir`` is not a finished run."""
+    import json
+
+    import ase.io
+
+    d = Path(run_dir)
+    config = rundir.load_config(d)
+    try:
+        summary = json.loads((d / rundir.SUMMARY).read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{str(d)!r} is not a finished run (no summary.json)") from None
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"{str(d)!r}: summary.json unreadable ({e})") from None
+    samples = []
+    with open(d / rundir.TIMESERIES) as fh:
+        cols = fh.readline().strip().split(",")
+        for line in fh:
+            vals = line.strip().split(",")
+            if len(vals) == len(cols):
+                samples.append({c: (int(v) if c == "step" else float(v)) for c, v in zip(cols, vals)})
+    a = ase.io.read(d / rundir.FINAL)
+    box = a.cell.lengths()
+    state = State.from_positions(box, a.get_positions())
+    state.velocity[:] = a.get_velocities()
+    state.reference = box / np.exp(np.asarray(summary["strain"]))
+    state.step, state.time = int(summary["steps"]), float(summary["time"])
+    return Result(summary=summary, samples=samples, state=state, config=config, outdir=d)
 
 
 class AlreadyComplete(ConfigError):
@@ -323,7 +384,7 @@ def _writers(sim: Simulation, outdir: Path, progress: bool, write: bool, writers
     if write:
         return default_writers(sim.config, outdir, sim.beads, progress)
     o = sim.config.output
-    return [ProgressWriter(o.sample_every, sim.config.loading.max_steps, sim.beads)] if progress else []
+    return [ProgressWriter(o.sample_every, sim.config, sim.beads)] if progress else []
 
 
 def _install_signal_handlers(stop: list):
@@ -443,7 +504,7 @@ def _summary(sim: Simulation, final: dict, converged: bool, wall: float) -> dict
         coordination=final["coordination"], max_overlap_over_R=final["max_overlap_over_R"],
         kinetic_per_bead=final["kinetic_per_bead"], dt=sim.dt, time=st.time, wall_s=wall,
         bead_steps_per_s=sim.beads * steps / wall if wall > 0 else 0.0, threads=sim.threads,
-        pair_list_builds=sim.rebuilds + 1, version=_version(),
+        pair_list_builds=sim.rebuilds + 1, version=_version(), provenance=provenance(sim.threads),
     )
 
 

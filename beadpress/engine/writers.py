@@ -125,44 +125,91 @@ class TimeSeriesWriter(Writer):
 
 
 class TrajectoryWriter(Writer):
-    """trajectory.extxyz: a frame every ``period`` steps, the first at the start of a fresh run; on resume
-    the file is cut back to its length at the checkpoint."""
+    """The trajectory: a frame every ``period`` steps, the first at the start of a fresh run, in ``fmt``:
 
-    def __init__(self, path: Path, period: int):
-        self.path, self.trigger = Path(path), Periodic(period)
+    * ``extxyz`` (ASE/OVITO) and ``lammps-dump`` (LAMMPS text dump): appended text; on resume the file is cut
+      back to its length at the checkpoint;
+    * ``gsd`` (HOOMD-blue, OVITO, freud): appended frames; on resume the frames after the checkpoint are
+      dropped (the checkpoint keeps the frame count in ``trajectory_bytes``).
+    """
+
+    def __init__(self, path: Path, period: int, fmt: str = "extxyz"):
+        self.path, self.trigger, self.fmt = Path(path), Periodic(period), fmt
         self._fh = None
         self._last = None
+        self._frames = 0
 
     def start(self, run: Run) -> None:
-        nbytes = run.resumed.trajectory_bytes if run.resumed is not None else None
+        mark = run.resumed.trajectory_bytes if run.resumed is not None else None
+        if mark is not None:
+            self._last = run.step  # that frame is in the file already
+        if self.fmt == "gsd":
+            self._start_gsd(mark)
+            return
         try:
-            if nbytes is None:
+            if mark is None:
                 self._fh = open(self.path, "w")  # noqa: SIM115 (kept open for appending through the run)
             else:
                 size = self.path.stat().st_size if self.path.exists() else -1
-                if size < nbytes:
-                    print(f"beadpress: warning: {self.path} is shorter than at the checkpoint ({max(size, 0)} < "
-                          f"{nbytes} bytes): frames before the checkpoint are missing", file=sys.stderr)
+                if size < mark:
+                    _warn_short(self.path, f"{max(size, 0)} < {mark} bytes")
                 else:
-                    os.truncate(self.path, nbytes)
+                    os.truncate(self.path, mark)
                 self._fh = open(self.path, "a")  # noqa: SIM115
-                self._last = run.step  # that frame is in the file already
         except OSError as e:
-            raise files.OutputError(e.errno, f"cannot write {str(self.path)!r}: {e.strerror}") from None
+            raise files.output_error(self.path, e) from None
+
+    def _start_gsd(self, mark) -> None:
+        import gsd.hoomd
+
+        if mark is None:
+            self.path.unlink(missing_ok=True)
+            return
+        try:
+            with gsd.hoomd.open(str(self.path), "r") as t:
+                keep = [t[i] for i in range(min(len(t), mark))]
+        except (OSError, RuntimeError, ValueError):
+            keep = []
+        if len(keep) < mark:
+            _warn_short(self.path, f"{len(keep)} < {mark} frames")
+        with gsd.hoomd.open(str(self.path), "w") as t:
+            for f in keep:
+                t.append(f)
+        self._frames = len(keep)
 
     def write(self, run: Run) -> None:
         if self._last == run.step:
             return
-        bio.append_text(self._fh, run.sim.frame())
+        fr = run.sim.frame_data()
+        if self.fmt == "gsd":
+            try:
+                bio.gsd_append(self.path, fr)
+            except OSError as e:
+                raise files.output_error(self.path, e) from None
+            self._frames += 1
+        else:
+            text = bio.lammps_dump_frame(fr) if self.fmt == "lammps-dump" else bio.extxyz_frame(fr)
+            bio.append_text(self._fh, text)
         self._last = run.step
 
     def sync(self, run: Run) -> dict:
+        if self.fmt == "gsd":
+            return {"trajectory_bytes": self._frames}  # gsd_append closes (and flushes) the file each frame
         files.sync(self._fh)
         return {"trajectory_bytes": os.fstat(self._fh.fileno()).st_size}
 
     def close(self) -> None:
         if self._fh:
             self._fh.close()
+
+
+def _warn_short(path: Path, what: str) -> None:
+    print(f"beadpress: warning: {path} is shorter than at the checkpoint ({what}): frames before the checkpoint "
+          "are missing", file=sys.stderr)
+
+
+#: trajectory formats: output.trajectory_format -> file suffix
+TRAJECTORY_FORMATS = {"extxyz": ".extxyz", "gsd": ".gsd", "lammps-dump": ".dump"}
 
 
 class CheckpointWriter(Writer):
@@ -259,30 +306,59 @@ class FailureWriter(Writer):
 
 
 class ProgressWriter(Writer):
-    """A rich progress bar on stderr (stdout carries the summary), updated at every sample."""
+    """A rich progress bar on stderr (stdout carries the summary), updated at every sample; fits 80 columns.
 
-    def __init__(self, period: int, total: int, beads: int):
+    Shows the step, elapsed time, an ETA, the stress error max_a |sigma_a - goal_a| / sigma0 against
+    ``rel_stress_tol`` and the unbalanced force against ``max_unbalanced``.  The bar is the progress towards
+    convergence: for each criterion the fraction log(e0 / e) / log(e0 / tol) of the way, in orders of
+    magnitude, from its first value e0 to its tolerance (the smaller of the two); the ETA extrapolates it.
+    """
+
+    def __init__(self, period: int, config, beads: int):
         self.trigger = Periodic(period)
-        self.total, self.beads = total, beads
+        ld = config.loading
+        self.goal = (-ld.sigma0 + ld.dsigma * ld.sigma0, -ld.sigma0, -ld.sigma0)
+        self.sigma0, self.stol, self.utol = ld.sigma0, ld.rel_stress_tol, ld.max_unbalanced
+        self.beads = beads
         self._p = None
+        self._e0 = None
 
     def start(self, run: Run) -> None:
         from rich.console import Console
-        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-        self.t0 = time.perf_counter()
-        self._p = Progress(TextColumn("step {task.completed}"), BarColumn(), TextColumn("{task.fields[info]}"),
-                           TimeElapsedColumn(), transient=False, console=Console(stderr=True))
+        self._p = Progress(TextColumn("{task.fields[step]:>9}"), BarColumn(bar_width=10), TimeElapsedColumn(),
+                           TextColumn("ETA"), TimeRemainingColumn(), TextColumn("{task.fields[info]}"),
+                           transient=False, console=Console(stderr=True))
         self._p.start()
-        self.task = self._p.add_task("run", total=self.total, info="")
+        self.task = self._p.add_task("run", total=1000, step="", info="")
         if run.samples:
             self._show(run.samples[-1])
 
+    def errors(self, row: dict) -> tuple:
+        """(stress error / sigma0, unbalanced force) of a sample."""
+        es = max(abs(row[k] - g) for k, g in zip(("sxx", "syy", "szz"), self.goal)) / self.sigma0
+        eu = row["unbalanced"]
+        return es, (eu if eu == eu else float("inf"))  # NaN (not yet computed) counts as far away
+
+    def progress(self, row: dict) -> float:
+        """Fraction of the way to convergence, in [0, 1] (see the class docstring)."""
+        es, eu = self.errors(row)
+        if self._e0 is None or not all(map(_finite, self._e0)):
+            self._e0 = (max(es, 10 * self.stol), max(eu, 10 * self.utol) if _finite(eu) else eu)
+
+        def frac(e, e0, tol):
+            if not _finite(e) or not _finite(e0):
+                return 0.0
+            import math
+
+            return min(1.0, max(0.0, math.log(e0 / max(e, 1e-300)) / math.log(e0 / tol)))
+        return min(frac(es, self._e0[0], self.stol), frac(eu, self._e0[1], self.utol))
+
     def _show(self, row: dict) -> None:
-        el = max(time.perf_counter() - self.t0, 1e-9)
-        info = (f"phi={row['phi']:.5f} s=({row['sxx']:.3g},{row['syy']:.3g},{row['szz']:.3g}) Pa "
-                f"unb={row['unbalanced']:.2g} {self.beads * row['step'] / el:.3g} bead-steps/s")
-        self._p.update(self.task, completed=row["step"], info=info)
+        es, eu = self.errors(row)
+        info = f"dsig {es:.1e}/{self.stol:.0e} unb {eu:.1e}/{self.utol:.0e}"
+        self._p.update(self.task, completed=1000 * self.progress(row), step=f"{row['step']:,}", info=info)
 
     def write(self, run: Run) -> None:
         if run.samples:
@@ -295,6 +371,10 @@ class ProgressWriter(Writer):
             self._p.stop()
 
 
+def _finite(x) -> bool:
+    return x == x and x not in (float("inf"), float("-inf"))
+
+
 def default_writers(config, outdir: Path, beads: int, progress: bool) -> list:
     """The writers of ``beadpress run``, in the order their ``finish`` must run."""
     from beadpress.engine.observables import COLUMNS
@@ -302,9 +382,10 @@ def default_writers(config, outdir: Path, beads: int, progress: bool) -> list:
     o, outdir = config.output, Path(outdir)
     ws: list = [TimeSeriesWriter(outdir / rundir.TIMESERIES, COLUMNS, o.sample_every)]
     if progress:
-        ws.append(ProgressWriter(o.sample_every, config.loading.max_steps, beads))
+        ws.append(ProgressWriter(o.sample_every, config, beads))
     if o.frame_every:
-        ws.append(TrajectoryWriter(outdir / rundir.TRAJECTORY, o.frame_every))
+        fmt = o.trajectory_format
+        ws.append(TrajectoryWriter(outdir / ("trajectory" + TRAJECTORY_FORMATS[fmt]), o.frame_every, fmt))
     ws += [FailureWriter(outdir), FinalFrameWriter(outdir / rundir.FINAL), SummaryWriter(outdir / rundir.SUMMARY),
            CheckpointWriter(outdir / rundir.CHECKPOINT, o.checkpoint_every)]
     return ws
