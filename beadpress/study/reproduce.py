@@ -1,6 +1,6 @@
 """The whole study in one command: ``beadpress reproduce [--quick] [--out DIR] [--workers N] [--scheduler ADDR]``.
 
-Runs the sweeps of ``examples/paper/`` (``--quick``: ``examples/paper/quick/``, a subset that finishes in a
+Runs the sweeps of ``beadpress/study/paper/`` (``--quick``: its ``quick/``, a subset that finishes in a
 few minutes on two cores; ``--sweeps DIR`` any directory with the same files), then writes
 
 * ``DIR/sweeps/<size|stress|seeds|evolution>/`` -- the sweep directories (resumable: rerunning the command
@@ -34,7 +34,7 @@ class ReproduceError(BeadpressError, ValueError):
 
 
 def default_sweeps(quick: bool) -> Path:
-    root = Path(__file__).resolve().parents[2] / "examples" / "paper"
+    root = Path(__file__).resolve().parent / "paper"  # package data: a wheel has it too
     return root / "quick" if quick else root
 
 
@@ -237,7 +237,8 @@ def main(argv=None) -> int:
                                                               "a movie and report.md.")
     p.add_argument("--quick", action="store_true", help="the quick subset (a few minutes on two cores)")
     p.add_argument("--out", type=Path, help="output directory (default reproduce-quick or reproduce)")
-    p.add_argument("--sweeps", type=Path, help="directory of size/stress/seeds/evolution.toml (default examples/paper)")
+    p.add_argument("--sweeps", type=Path, help="directory of size/stress/seeds/evolution.toml (default: the packaged "
+                                                "beadpress/study/paper)")
     p.add_argument("--workers", type=int, help="local Dask workers (default: cores; 0: serial)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="existing Dask scheduler")
     args, rc = parse(p, argv)
