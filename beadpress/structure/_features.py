@@ -21,7 +21,15 @@ the second BCC shell (BCC 8+6 = 14, cI16 3+2+6+3 = 14).  For each window the des
                                               k runs over all 20 listed neighbours, k != j; 0 in
                                               every Bravais lattice, > 0 in HCP and cI16)
 
-giving 14 numbers per bead.  Everything is invariant to rotation and to uniform scaling (compression).
+giving 14 numbers per bead, plus two measures of how coherent the bead's orientation is with its neighbours'
+(ten Wolde, Ruiz-Montero & Frenkel, J. Chem. Phys. 104, 9932 (1996), "solid bonds"):
+
+    c_l    = sum_j w_ij Re(qhat_l(i) . conj(qhat_l(j))) / W_i,   l = 4, 6, window 1,
+
+with qhat_l(i) the normalised (2l+1)-vector q_lm(i).  c_l = 1 in every Bravais lattice and in HCP, stays high
+in a noisy crystal (neighbours share the orientation) and is low in a glass or liquid, where the local
+environments are as distorted as in a strongly noisy crystal but not aligned.  16 numbers per bead.
+Everything is invariant to rotation and to uniform scaling (compression).
 """
 
 from __future__ import annotations
@@ -35,7 +43,9 @@ K_NN = 20
 WINDOWS = (1.09, 1.30)
 DELTA = 0.03
 W_MIN = 1e-3
-NAMES = tuple(f"{n}@{rho}" for rho in WINDOWS for n in ("n", "q4", "q6", "w4", "w6", "m", "csp"))
+NAMES = tuple(f"{n}@{rho}" for rho in WINDOWS for n in ("n", "q4", "q6", "w4", "w6", "m", "csp")) + (
+    f"c4@{WINDOWS[0]}", f"c6@{WINDOWS[0]}")
+_CHUNK = 32768
 
 
 def neighbour_data(box, positions, k: int = K_NN):
@@ -85,8 +95,37 @@ def smooth(f: np.ndarray, idx: np.ndarray, wts: np.ndarray) -> np.ndarray:
     return (f + np.einsum("ij,ijf->if", w, f[idx])) / (1.0 + w.sum(1))[:, None]
 
 
+def coherence(q: np.ndarray, idx: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """c_i = sum_j w_ij Re(qhat_i . conj(qhat_j)) / sum_j w_ij for q (K, 2l+1) complex, idx/w (K, k)."""
+    qh = q / np.maximum(np.linalg.norm(q, axis=1), 1e-300)[:, None]
+    dots = np.real(np.einsum("im,ikm->ik", qh, np.conj(qh[idx])))
+    return (w * dots).sum(1) / np.maximum(w.sum(1), 1e-12)
+
+
+def all_features(box, positions):
+    """Every descriptor of every bead: returns (raw (K, F), smoothed (K, F), neighbour data, q4 window 1 (K, 9)).
+
+    neighbour data = (dist, idx, vec, d_loc, wts) of :func:`neighbour_data`.  Memory is bounded by working
+    in chunks of 32768 beads for the per-bead part.
+    """
+    nd = neighbour_data(box, positions)
+    dist, idx, vec, d_loc, wts = nd
+    k = len(dist)
+    raw = np.empty((k, len(NAMES)))
+    q4 = np.empty((k, 9), dtype=np.complex128)
+    q6 = np.empty((k, 13), dtype=np.complex128)
+    nbase = len(NAMES) - 2
+    for a in range(0, k, _CHUNK):
+        sl = slice(a, a + _CHUNK)
+        raw[sl, :nbase], qs = features_from(dist[sl], vec[sl], d_loc[sl], wts[:, sl])
+        q4[sl] = qs[4][0]
+        q6[sl] = qs[6][0]
+    raw[:, nbase] = coherence(q4, idx, wts[0])
+    raw[:, nbase + 1] = coherence(q6, idx, wts[0])
+    return raw, smooth(raw, idx, wts), nd, q4
+
+
 def features(box, positions):
     """(raw (K, F), smoothed (K, F)) descriptors of every bead."""
-    dist, idx, vec, d_loc, wts = neighbour_data(box, positions)
-    f, _ = features_from(dist, vec, d_loc, wts)
-    return f, smooth(f, idx, wts)
+    raw, smo, _, _ = all_features(box, positions)
+    return raw, smo

@@ -24,13 +24,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._features import NAMES, features_from, neighbour_data, smooth
-from ._references import CLASSES, CRYSTAL_CLASSES, tables
+from ._features import NAMES, all_features
+from ._order import has_long_range_order
+from ._references import CLASSES, CRYSTAL_CLASSES, NOISY_REFERENCE_LEVELS, tables
+from ._templates import close_packed_rmsd
 
 __all__ = ["Classifier", "CLASSES"]
 
 _CLASS_INDEX = {c: i for i, c in enumerate(CLASSES)}
-_CHUNK = 32768
 
 
 def _nearest(f: np.ndarray, refs: np.ndarray, scale_ref: np.ndarray, chunk: int = 8192):
@@ -58,8 +59,8 @@ class Classifier:
 
         cls = Classifier()
         cls.compute(box, positions)
-        cls.labels      # (K,) str class of every bead ("sc", "bcc", "fcc", "hcp", "sh", "ci16", "other")
-        cls.fractions   # {class: fraction of beads}, all 7 classes, sums to 1
+        cls.labels      # (K,) str class of every bead ("sc", "bcc", "fcc", "hcp", "sh", "ci16", "ci8", "other")
+        cls.fractions   # {class: fraction of beads}, all 8 classes, sums to 1
 
     Parameters
     ----------
@@ -74,6 +75,11 @@ class Classifier:
         self.max_smooth_z = float(max_smooth_z)
         self.max_raw_z = float(max_raw_z)
         self._labels = None
+        self.long_range_order = None
+
+    #: cells with fewer beads are not tested for long-range order (too few for a structure-factor peak to
+    #: stand out); they are treated as crystals
+    lro_min_beads = 200
 
     def compute(self, box, positions):
         """Classify every bead.
@@ -82,30 +88,42 @@ class Classifier:
         rows, in any length unit; positions: (K, 3) absolute coordinates in the same unit.  Returns self.
         """
         t = tables()
-        dist, idx, vec, d_loc, wts = neighbour_data(box, positions)
-        raw = np.empty((len(dist), len(NAMES)))
-        q4 = np.empty((len(dist), 9), dtype=np.complex128)
-        for a in range(0, len(dist), _CHUNK):  # bounded memory for millions of beads
-            sl = slice(a, a + _CHUNK)
-            raw[sl], qs = features_from(dist[sl], vec[sl], d_loc[sl], wts[:, sl])
-            q4[sl] = qs[4][0]  # window 1, l = 4 (grain orientation)
-        smo = smooth(raw, idx, wts)
+        raw, smo, (dist, idx, vec, d_loc, wts), q4 = all_features(box, positions)
         ref_cls = np.array([CRYSTAL_CLASSES.index(c) for c in t["labels"]])
-        fam = t["family"]
-        j_s, z_s = _nearest(smo, t["smooth"], t["scale_smooth"][fam])
+        # high-noise references (4-6 % noise) only in a periodic cell with long-range order (or one too small
+        # to tell): locally, a glass looks like a strongly noisy crystal
+        n = len(raw)
+        self.long_range_order = None
+        use = np.ones(len(ref_cls), dtype=bool)
+        if box is not None and n >= self.lro_min_beads:
+            self.long_range_order = has_long_range_order(box, positions)
+        if box is None or self.long_range_order is False:
+            use = t["noise"] <= max(NOISY_REFERENCE_LEVELS) + 1e-12
+        cols_all = np.nonzero(use)[0]
+        j_s, z_s = _nearest(smo, t["smooth"][cols_all], t["row_scale_smooth"][cols_all])
+        j_s = cols_all[j_s]
         cls = ref_cls[j_s]
         # raw check against the references of the chosen class only
-        z_r = np.empty(len(raw))
+        z_r = np.empty(n)
         for c in np.unique(cls):
             rows = np.nonzero(cls == c)[0]
-            cols = np.nonzero(ref_cls == c)[0]
-            _, z_r[rows] = _nearest(raw[rows], t["raw"][cols], t["scale_raw"][fam[cols]])
+            cols = np.nonzero((ref_cls == c) & use)[0]
+            _, z_r[rows] = _nearest(raw[rows], t["raw"][cols], t["row_scale_raw"][cols])
         other = (z_s > self.max_smooth_z) | (z_r > self.max_raw_z)
+        # FCC or HCP: decided by the bead's own 12-neighbour shell (exact at faults, twins and interfaces)
+        cp = np.nonzero(~other & ((cls == _CLASS_INDEX["fcc"]) | (cls == _CLASS_INDEX["hcp"])))[0]
+        self._rmsd_cp = np.full((n, 2), np.nan)
+        if len(cp):
+            r = close_packed_rmsd(vec, cp)
+            self._rmsd_cp[cp] = r
+            cls = cls.copy()
+            cls[cp] = np.where(r[:, 1] < r[:, 0], _CLASS_INDEX["hcp"], _CLASS_INDEX["fcc"])
         code = np.where(other, _CLASS_INDEX["other"], cls)
         self._codes = code.astype(np.int8)
         self._z_smooth = z_s
         self._z_raw = z_r
-        self._param = np.where(other, np.nan, t["params"][j_s])
+        self._ref_index = j_s
+        self._param = np.where(code == _CLASS_INDEX["other"], np.nan, t["params"][j_s])
         self._raw = raw
         self._smooth = smo
         self._idx = idx
@@ -130,13 +148,13 @@ class Classifier:
 
     @property
     def codes(self) -> np.ndarray:
-        """(K,) int8: index of every bead's class in ``CLASSES`` (sc 0, bcc 1, fcc 2, hcp 3, sh 4, ci16 5, other 6)."""
+        """(K,) int8: index of every bead's class in ``CLASSES`` (sc 0, bcc 1, fcc 2, hcp 3, sh 4, ci16 5, ci8 6, other 7)."""
         self._need()
         return self._codes
 
     @property
     def fractions(self) -> dict:
-        """{class: fraction of beads in it} for all seven classes (floats summing to 1)."""
+        """{class: fraction of beads in it} for all eight classes (floats summing to 1)."""
         self._need()
         counts = np.bincount(self._codes, minlength=len(CLASSES))
         return {c: float(counts[i]) / len(self._codes) for i, c in enumerate(CLASSES)}

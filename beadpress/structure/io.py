@@ -129,7 +129,7 @@ def read_structure(path: str):
 
 def write_classes(path: str, box, positions, labels, codes=None, grain_ids=None) -> None:
     """Write an extended XYZ file with per-bead columns ``structure`` (str), ``structure_id`` (int:
-    sc 0, bcc 1, fcc 2, hcp 3, sh 4, ci16 5, other 6) and ``grain`` (int, -1 = none).
+    sc 0, bcc 1, fcc 2, hcp 3, sh 4, ci16 5, ci8 6, other 7) and ``grain`` (int, -1 = none).
 
     The file is written to a temporary name in the same folder and renamed, so a failure never leaves a
     partial file behind.

@@ -5,6 +5,7 @@ lengths in m, positions (K, 3) in m wrapped into [0, L), nearest-neighbour dista
 
 * :func:`ci16` -- cI16 (space group I-43d, No. 220, Wyckoff 16c (x, x, x)).  The 16c orbit is generated from
   the symmetry operations of No. 220 in the standard setting (moyopy), so it is exact for any x.
+* :func:`ci8` -- cI8 (space group I-43m, No. 217, Wyckoff 8c (x, x, x)), the same way.
 * :func:`bct` -- body-centred tetragonal cells of the Bain path: BCC (c/a = 1) -> FCC (c/a = sqrt 2), c/a
   measured in the BCT cell (a = basal edge, c = axis along z); volume per bead kept equal to BCC's.
 * :func:`sh` -- simple hexagonal with any c/a > 0 (also c/a < 1).
@@ -19,23 +20,35 @@ import numpy as np
 
 
 @functools.lru_cache(maxsize=None)
-def _ops220():
+def _ops(number: int):
     import moyopy
 
-    ops = moyopy.operations_from_number(220)
+    ops = moyopy.operations_from_number(number)
     return np.array(ops.rotations, dtype=float), np.array(ops.translations, dtype=float)
 
 
-def ci16_fractional(x: float) -> np.ndarray:
-    """Fractional coordinates (16, 3) of Wyckoff 16c (x, x, x) of I-43d (No. 220), sorted."""
-    rot, tr = _ops220()
+def _orbit(number: int, x: float, size: int) -> np.ndarray:
+    rot, tr = _ops(number)
     p = np.array([x, x, x], dtype=float)
     pts = np.mod(rot @ p + tr, 1.0)
     pts = np.round(pts, 10) % 1.0
     uniq = np.unique(pts, axis=0)
-    if len(uniq) != 16:  # x = 0, 1/4, ... are special positions with fewer images
-        raise ValueError(f"x={x} is a special value of 16c (orbit of {len(uniq)} sites); use 0 < x < 1/8")
+    if len(uniq) != size:  # special values of x have fewer images
+        raise ValueError(f"x={x} is a special value of (x, x, x) in group {number} (orbit of {len(uniq)} sites)")
     return uniq
+
+
+def ci16_fractional(x: float) -> np.ndarray:
+    """Fractional coordinates (16, 3) of Wyckoff 16c (x, x, x) of I-43d (No. 220), sorted."""
+    return _orbit(220, x, 16)
+
+
+def ci8_fractional(x: float) -> np.ndarray:
+    """Fractional coordinates (8, 3) of Wyckoff 8c (x, x, x) of I-43m (No. 217), sorted (x = 1/4: SC)."""
+    if abs(x - 0.25) < 1e-12:
+        g = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], float) / 2 + 0.25
+        return np.unique(np.mod(g, 1.0), axis=0)
+    return _orbit(217, x, 8)
 
 
 def _supercell(edges, frac, cells):
@@ -59,6 +72,16 @@ def _nn_distance(edges, frac) -> float:
 def ci16(cells=1, x: float = 0.05, d: float = 0.02):
     """cI16 supercell of ``cells`` conventional cubic cells (16 beads each), nearest neighbours at ``d``."""
     frac = ci16_fractional(x)
+    a = d / _nn_distance(np.ones(3), frac)
+    return _supercell(np.full(3, a), frac, cells)
+
+
+def ci8(cells=1, x: float = 0.31, d: float = 0.02):
+    """cI8 supercell of ``cells`` conventional cubic cells (8 beads each), nearest neighbours at ``d``.
+
+    x = 1/4 is SC (cubic edge 2 d); 1/4 < x < 5/16 gives 6 + 3 neighbours (the 3 extra at 1.018 d for x = 0.31).
+    """
+    frac = ci8_fractional(x)
     a = d / _nn_distance(np.ones(3), frac)
     return _supercell(np.full(3, a), frac, cells)
 

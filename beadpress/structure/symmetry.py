@@ -1,15 +1,19 @@
-"""Global space group with a hard time limit (moyopy in a child process), after folding large cells.
+"""Global space group of a periodic cell: fold onto the smallest periodic sub-cell, then moyopy in-process.
 
-``space_group(box, positions)`` returns the International Tables number or None when the search is not
-reliable: too many beads even after folding, no symmetry found within the tolerance, or the child process
-exceeded its time limit (it is killed; a symmetry search never hangs the caller).
+``space_group(box, positions)`` returns the International Tables number or None where the search is not made:
+free boundaries, or more than ``max_beads`` beads left after folding (the big cell has no translation symmetry
+within the tolerance beyond its own cell vectors: noise or defects).  The work is bounded by size, never by
+time: folding is O(N log N) per trial divisor, and moyopy only ever sees at most ``max_beads`` beads, so the
+answer is the same on an idle and on a loaded machine.  moyopy is called in this process (no child process,
+nothing read from the working directory).
+
+``symmetry(box, positions)`` gives the whole description: number, Hermann-Mauguin symbol, Pearson symbol
+(lattice system + centring + beads in the conventional cell, from moyopy), beads per primitive cell.
 """
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
+import dataclasses
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -17,7 +21,7 @@ from scipy.spatial import cKDTree
 from ._box import box_matrix, check_positions
 
 #: space groups accepted as "the symmetry of class X": the ideal structure's group and the groups it has
-#: under a homogeneous (tetragonal / orthorhombic / trigonal) strain of the cell.
+#: under a homogeneous (tetragonal / orthorhombic / trigonal / monoclinic) strain of the cell.
 EXPECTED_GROUPS = {
     "sc": {221, 123, 47, 166, 12, 10, 2},  # Pm-3m; P4/mmm, Pmmm, R-3m, C2/m, P2/m, P-1
     "bcc": {229, 139, 71, 166, 12, 2},  # Im-3m; I4/mmm (Bain path), Immm, R-3m, C2/m, P-1
@@ -25,31 +29,54 @@ EXPECTED_GROUPS = {
     "hcp": {194, 63, 12, 15, 11, 2},  # P6_3/mmc; Cmcm, C2/m, C2/c, P2_1/m, P-1
     "sh": {191, 65, 47, 12, 10, 2},  # P6/mmm; Cmmm, Pmmm, C2/m, P2/m, P-1
     "ci16": {220, 122, 161, 43, 9},  # I-43d; I-42d, R3c, Fdd2, Cc
+    "ci8": {217, 121, 160, 44, 8},  # I-43m; I-42m, R3m, Imm2, Cm
 }
 
+#: default tolerance of the symmetry search and of the folding: this fraction of the median nearest-neighbour
+#: distance (an absolute length, the same for every run)
+SYMPREC_REL = 0.01
 
-_CHILD = r"""
-import json, sys
-import moyopy
-d = json.load(sys.stdin)
-cell = moyopy.Cell(d["lattice"], d["frac"], [1] * len(d["frac"]))
-try:
-    ds = moyopy.MoyoDataset(cell, symprec=d["symprec"])
-    print(json.dumps({"number": int(ds.number)}))
-except Exception as e:
-    print(json.dumps({"number": None, "error": str(e)}))
-"""
+
+@dataclasses.dataclass(frozen=True)
+class Symmetry:
+    """Space group of a periodic cell (see module docstring).
+
+    number: International Tables number (1-230) or None; symbol: short Hermann-Mauguin symbol without
+    spaces, e.g. "P4_2/mnm"; pearson: e.g. "tP8"; beads_primitive: beads per primitive cell; status: "ok",
+    "free boundaries", "not periodic on a sub-cell" or "failed"; beads_searched: beads in the folded cell.
+    """
+
+    number: int | None
+    symbol: str | None
+    pearson: str | None
+    beads_primitive: int | None
+    status: str
+    beads_searched: int = 0
+
+
+def _boundary_shift(x: np.ndarray, period: float) -> float:
+    """Shift that puts the slab boundary in the middle of the widest empty gap of x mod period."""
+    r = np.sort(np.mod(x, period))
+    if len(r) < 2:
+        return 0.0
+    gaps = np.diff(np.concatenate([r, [r[0] + period]]))
+    k = int(np.argmax(gaps))
+    mid = r[k] + gaps[k] / 2.0
+    return float(period - np.mod(mid, period))  # mid -> 0 (mod period)
 
 
 def _fold(m: np.ndarray, frac: np.ndarray, tol_frac: np.ndarray, max_n: int = 64):
     """Fold a supercell onto its smallest periodic sub-cell along each cell vector.
 
     A translation by m_a / n (n dividing the number of beads) is a lattice translation when every bead maps
-    onto a bead within ``tol_frac`` (fractional, per axis).  Returns (m_folded, frac_folded).
+    onto a bead within ``tol_frac`` (fractional, per axis).  The beads are first shifted along a so that the
+    sub-cell boundary lies in the widest empty gap of the coordinates (modulo 1/n): a bead wrapped just below 1
+    (= just below 0) is then counted in the right slab.  Returns (m_folded, frac_folded).
     """
+    frac = np.mod(frac, 1.0)
     for a in range(3):
         k = len(frac)
-        tree = cKDTree(np.mod(frac, 1.0), boxsize=1.0 + 1e-12)
+        tree = cKDTree(frac, boxsize=1.0 + 1e-12)
         bound = float(np.max(tol_frac)) * 3
         probe = frac[:: max(1, k // 64)]
         for n in range(max_n, 1, -1):
@@ -61,62 +88,74 @@ def _fold(m: np.ndarray, frac: np.ndarray, tol_frac: np.ndarray, max_n: int = 64
             if not np.isfinite(d).all():
                 continue
             d, _ = tree.query(np.mod(frac + t, 1.0), distance_upper_bound=bound)
-            if np.isfinite(d).all():
-                keep = np.mod(frac[:, a], 1.0) < 1.0 / n - 1e-9
-                # shift so that no bead sits on the fold boundary
-                sub = frac[keep].copy()
-                if len(sub) * n != k:
-                    shift = 0.5 / n - np.median(np.mod(frac[:, a], 1.0 / n))
-                    fr = frac.copy()
-                    fr[:, a] = np.mod(fr[:, a] + shift, 1.0)
-                    keep = fr[:, a] < 1.0 / n
-                    sub = fr[keep]
-                    if len(sub) * n != k:
-                        continue
-                sub[:, a] *= n
-                frac = sub
-                m = m.copy()
-                m[a] /= n
-                break
+            if not np.isfinite(d).all():
+                continue
+            fr = frac.copy()
+            fr[:, a] = np.mod(fr[:, a] + _boundary_shift(fr[:, a], 1.0 / n), 1.0)
+            keep = fr[:, a] < 1.0 / n
+            if keep.sum() * n != k:
+                continue
+            sub = fr[keep]
+            sub[:, a] = np.mod(sub[:, a] * n, 1.0)
+            frac = sub
+            m = m.copy()
+            m[a] /= n
+            break
     return m, frac
 
 
-def space_group(box, positions, *, symprec: float | None = None, timeout: float = 5.0, max_beads: int = 4096):
-    """Space-group number (1-230) of the periodic cell, or None where not reliable (see module docstring).
+def _nn_median(m: np.ndarray, frac: np.ndarray) -> float:
+    from ._box import knn
 
-    box: (3,) or 3x3 (rows = lattice vectors); positions: (K, 3) absolute.  ``symprec`` is an absolute
-    length (default 1 % of the median nearest-neighbour distance); ``timeout`` in seconds of wall time.
+    d, _, _ = knn(m, frac @ m, 1)
+    return float(np.median(d[:, 0]))
+
+
+def symmetry(box, positions, *, symprec: float | None = None, max_beads: int = 4096) -> Symmetry:
+    """Space group, symbol, Pearson symbol and beads per primitive cell of a periodic cell.
+
+    box: (3,) or 3x3 (rows = lattice vectors, either handedness); positions: (K, 3) absolute, same unit.
+    ``symprec``: absolute length (default SYMPREC_REL times the median nearest-neighbour distance).
     """
-    return space_group_status(box, positions, symprec=symprec, timeout=timeout, max_beads=max_beads)[0]
+    import moyopy
 
-
-def space_group_status(box, positions, *, symprec=None, timeout: float = 5.0, max_beads: int = 4096):
-    """(number or None, status): status "ok", "free boundaries", "not periodic on a sub-cell" (more than
-    ``max_beads`` beads remain after folding, i.e. the big cell has no translation symmetry within
-    ``symprec`` beyond its own vectors -- noise or defects), "timeout" or "failed"."""
     m = box_matrix(box)
     if m is None:
-        return None, "free boundaries"
+        return Symmetry(None, None, None, None, "free boundaries")
     pos = check_positions(positions)
+    if np.linalg.det(m) < 0:  # left-handed cell (e.g. axes permuted): the same lattice, right-handed
+        m = -m
     frac = np.mod(pos @ np.linalg.inv(m), 1.0)
     if symprec is None:
-        d, _ = cKDTree(np.mod(frac, 1.0) @ m).query(np.mod(frac, 1.0) @ m, 2)
-        dn = float(np.median(d[:, 1])) if len(pos) > 1 else float(np.min(np.linalg.norm(m, axis=1)))
-        symprec = 0.01 * dn
+        symprec = SYMPREC_REL * _nn_median(m, frac) if len(pos) > 1 else SYMPREC_REL * float(
+            np.min(np.linalg.norm(m, axis=1)))
     if len(frac) > max_beads:
-        lengths = np.linalg.norm(m, axis=1)
-        m, frac = _fold(m, frac, symprec / lengths)
+        m, frac = _fold(m, frac, symprec / np.linalg.norm(m, axis=1))
         if len(frac) > max_beads:
-            return None, "not periodic on a sub-cell"
-    payload = json.dumps({"lattice": m.tolist(), "frac": frac.tolist(), "symprec": float(symprec)})
+            return Symmetry(None, None, None, None, "not periodic on a sub-cell", len(frac))
     try:
-        out = subprocess.run(
-            [sys.executable, "-c", _CHILD], input=payload, capture_output=True, text=True, timeout=timeout
-        )
-        res = json.loads(out.stdout.strip().splitlines()[-1])
-    except subprocess.TimeoutExpired:
-        return None, "timeout"
-    except (ValueError, IndexError, OSError):
-        return None, "failed"
-    n = res.get("number")
-    return n, ("ok" if n is not None else "failed")
+        cell = moyopy.Cell(m.tolist(), frac.tolist(), [1] * len(frac))
+        ds = moyopy.MoyoDataset(cell, symprec=float(symprec))
+        number = int(ds.number)
+        symbol = moyopy.SpaceGroupType(number).hm_short.replace(" ", "")
+        pearson = str(ds.pearson_symbol)
+        n_prim = len(ds.prim_std_cell.numbers)
+    except Exception:  # moyopy raises on cells it cannot standardise (e.g. overlapping beads)
+        return Symmetry(None, None, None, None, "failed", len(frac))
+    return Symmetry(number, symbol, pearson, n_prim, "ok", len(frac))
+
+
+def space_group(box, positions, *, symprec: float | None = None, max_beads: int = 4096):
+    """Space-group number (1-230) of the periodic cell, or None where not determined (see module docstring).
+
+    box: (3,) or 3x3 (rows = lattice vectors); positions: (K, 3) absolute.  ``symprec`` is an absolute
+    length (default 1 % of the median nearest-neighbour distance).
+    """
+    return symmetry(box, positions, symprec=symprec, max_beads=max_beads).number
+
+
+def space_group_status(box, positions, *, symprec=None, max_beads: int = 4096):
+    """(number or None, status): status "ok", "free boundaries", "not periodic on a sub-cell" (more than
+    ``max_beads`` beads remain after folding) or "failed"."""
+    s = symmetry(box, positions, symprec=symprec, max_beads=max_beads)
+    return s.number, s.status

@@ -1,12 +1,19 @@
-"""Whole-cell verdict: "defect-free X", "defective X", "mixed X + Y", or "amorphous".
+"""Whole-cell verdict: "defect-free X", "defective X", "mixed X + Y", "ordered crystal ...", "other crystal" or
+"amorphous".
 
 Rules (fractions f_c from :class:`~beadpress.structure.classify.Classifier`, X the most frequent crystal
-class):
+class; long-range order and the space group from :mod:`._order` and :mod:`.symmetry`):
 
-* ``amorphous``        -- all crystal classes together hold less than AMORPHOUS_MAX (30 %) of the beads
-  and the cell has no space-group symmetry beyond P1 / P-1 (or it could not be determined);
-* ``other crystal``    -- as amorphous, but the whole cell has a space group >= 3: an ordered structure
-  outside the six classes (e.g. the cI8, I-43m, 8c (x, x, x) distortion of SC found in compressed SC);
+* cI16 is claimed only where the long-range order agrees: the cell's space group is one of
+  ``EXPECTED_GROUPS["ci16"]``, or its cI16 reflections ({310}, {211}, {332}) reach CI16_CONFIRM (half) of
+  those of ideal cI16 with the same x.  Otherwise the cI16 beads count as "other" (``ci16_confirmed`` False).
+* In a cell whose space group was found (number >= 3, i.e. an ordered crystal without noise), beads matched
+  only to the strongly noisy references (4-6 % noise) count as "other".
+* ``amorphous``        -- the crystal classes together hold less than AMORPHOUS_MAX (30 %) of the beads, the
+  cell has no long-range order (largest Bragg peak S/N below max(0.05, 20/N)) and no space group >= 3;
+* ``ordered crystal tP8 (P4_2/mnm, 136)`` -- as amorphous, but the space group was found: an ordered
+  structure outside the seven classes, named by its Pearson symbol, Hermann-Mauguin symbol and number;
+* ``other crystal``    -- as amorphous, but with long-range order and no space group (noise or defects);
 * ``mixed X + Y [+ Z]`` -- at least one more crystal class with f >= MIXED_MIN (0.15), listed by
   decreasing fraction;
 * ``defect-free X``    -- f_X >= DEFECT_FREE_MIN (0.999), at most one grain of X, and the global space
@@ -23,15 +30,20 @@ import itertools
 import numpy as np
 
 from ._box import box_matrix, check_positions
-from ._references import CLASSES, CRYSTAL_CLASSES
+from . import reference as R
+from ._order import has_long_range_order, structure_factor_peak
+from ._references import CLASSES, CRYSTAL_CLASSES, NOISY_REFERENCE_LEVELS, tables
 from .classify import Classifier
-from .symmetry import EXPECTED_GROUPS, space_group_status
+from . import symmetry as _sym
+from .symmetry import EXPECTED_GROUPS, Symmetry
 
 AMORPHOUS_MAX = 0.30
 MIXED_MIN = 0.15
 DEFECT_FREE_MIN = 0.999
+#: cI16 is confirmed by its reflections when their mean reaches this fraction of ideal cI16's (same x)
+CI16_CONFIRM = 0.5
 
-DISPLAY = {"sc": "sc", "bcc": "bcc", "fcc": "fcc", "hcp": "hcp", "sh": "sh", "ci16": "cI16", "other": "other"}
+DISPLAY = {"sc": "sc", "bcc": "bcc", "fcc": "fcc", "hcp": "hcp", "sh": "sh", "ci16": "cI16", "ci8": "cI8", "other": "other"}
 
 #: cubic cI16 reflection families, forbidden in BCC (h + k + l odd or not all-even in BCC units)
 CI16_FAMILIES = ("310", "211", "332")
@@ -42,13 +54,20 @@ class Verdict:
     """What structure a cell is.
 
     phase: e.g. "defect-free cI16", "defective bcc", "mixed fcc + bcc", "amorphous", "other crystal".
-    fractions: {class: fraction of beads} for all 7 classes.
-    grains: {class: [grain sizes in beads, largest first]} for the 6 crystal classes.
+    fractions: {class: fraction of beads} for all 8 classes.
+    grains: {class: [grain sizes in beads, largest first]} for the 7 crystal classes.
     space_group: International Tables number of the whole periodic cell, or None if not determined.
     ci16_signal: mean over the {310}, {211}, {332} families of the largest normalised structure factor
         S(q)/N = |sum_j exp(i q.r_j)|^2 / N^2 in the family (0 for BCC, ~0.1-0.3 for cI16, ~1/N for noise).
     ci16_reflections: {family: that largest S(q)/N}.
     n_beads: number of beads K.
+    space_group_symbol, pearson, beads_primitive: Hermann-Mauguin symbol ("P4_2/mnm"), Pearson symbol ("tP8")
+        and beads per primitive cell where the space group was found, else None.
+    bragg_peak: largest S(q)/N over 0 < |q| d <= 8 (:mod:`._order`); long_range_order: bragg_peak above
+        max(0.05, 20/N).
+    ci16_confirmed: whether the long-range order confirms the cI16 beads (None: no cI16 beads).
+    coordination: mean number of contacts (centre distance < 2 radius), phi: packing fraction N 4/3 pi R^3 / V;
+        None unless ``radius`` was given.
     labels, codes, grain_ids: (K,) per-bead class names, class indices into CLASSES, grain indices (-1: none)
         (not part of ``to_dict``).
     """
@@ -60,6 +79,14 @@ class Verdict:
     ci16_signal: float
     ci16_reflections: dict
     n_beads: int
+    space_group_symbol: str | None = None
+    pearson: str | None = None
+    beads_primitive: int | None = None
+    bragg_peak: float = 0.0
+    long_range_order: bool = False
+    ci16_confirmed: bool | None = None
+    coordination: float | None = None
+    phi: float | None = None
     labels: np.ndarray = dataclasses.field(repr=False, default=None)
     codes: np.ndarray = dataclasses.field(repr=False, default=None)
     grain_ids: np.ndarray = dataclasses.field(repr=False, default=None)
@@ -77,11 +104,19 @@ class Verdict:
             "ci16_signal": round(float(self.ci16_signal), 6),
             "ci16_reflections": {k: round(float(v), 6) for k, v in self.ci16_reflections.items()},
             "n_beads": self.n_beads,
+            "space_group_symbol": self.space_group_symbol,
+            "pearson": self.pearson,
+            "beads_primitive": self.beads_primitive,
+            "bragg_peak": round(float(self.bragg_peak), 6),
+            "long_range_order": bool(self.long_range_order),
+            "ci16_confirmed": self.ci16_confirmed,
+            "coordination": None if self.coordination is None else round(float(self.coordination), 4),
+            "phi": None if self.phi is None else round(float(self.phi), 6),
         }
 
     def summary(self) -> str:
         """One-line human summary, e.g. "defect-free cI16 (100.0 % cI16, 1 grain)"."""
-        if self.phase in ("amorphous", "other crystal"):
+        if self.phase in ("amorphous", "other crystal") or self.phase.startswith("ordered crystal"):
             parts = [f"{100 * self.fractions['other']:.1f} % other"]
             ng = sum(len(v) for v in self.grains.values())
         else:
@@ -92,17 +127,23 @@ class Verdict:
         parts.append(f"{ng} grain" + ("" if ng == 1 else "s"))
         if self.space_group is not None:
             parts.append(f"space group {self.space_group}")
+        if self.phase.startswith("ordered crystal") and self.beads_primitive:
+            parts.append(f"{self.beads_primitive} beads per primitive cell")
+        if self.coordination is not None:
+            parts.append(f"Z = {self.coordination:.2f}")
+        if self.phi is not None:
+            parts.append(f"phi = {self.phi:.4f}")
         return f"{self.phase} ({', '.join(parts)})"
 
 
 def ci16_structure_factor(box, positions) -> dict:
     """Normalised structure factor S(q)/N = |sum_j exp(i q.r_j)|^2 / N^2 at the cubic cI16 reflections.
 
-    The cubic cell is assumed aligned with the box axes (as for a cell compressed from a box-aligned BCC
-    crystal) with edge A = (16 V / N)^(1/3) (16 beads per cubic cell of volume A^3).  For every permutation
-    and sign choice of (h, k, l) in the families {310}, {211}, {332}, q = 2 pi (h, k, l) / A is rounded to
-    the nearest reciprocal vector of the periodic box.  Returns {family: largest S/N over the family}.
-    O(N) per reflection.
+    The cubic cell is assumed to have its axes along the cell vectors m_a (any rotation of the whole cell),
+    with edge A = (16 V / N)^(1/3) (16 beads per cubic cell of volume A^3), so that m_a holds n_a = |m_a| / A
+    cubic cells.  For every permutation and sign choice of (h, k, l) in the families {310}, {211}, {332} the
+    reflection is the reciprocal vector with integer indices round(h n_1, k n_2, l n_3) in the cell basis.
+    Returns {family: largest S/N over the family}.  O(N) per reflection.
     """
     m = box_matrix(box)
     pos = check_positions(positions)
@@ -119,8 +160,8 @@ def ci16_structure_factor(box, positions) -> dict:
             for signs in itertools.product((1, -1), repeat=3):
                 qs.add(tuple(np.array(perm) * signs))
         qs = np.array(sorted(qs))
-        # integer reciprocal coordinates in the box basis: q = 2 pi inv(m) @ nvec  <=>  nvec = m @ q / (2 pi)
-        nvec = np.round((qs / a) @ m.T)
+        # integer reciprocal coordinates in the cell basis (q = 2 pi inv(m) @ nvec)
+        nvec = np.round(qs * (np.linalg.norm(m, axis=1) / a)[None, :])
         qv = 2.0 * np.pi * nvec @ np.linalg.inv(m).T
         best = 0.0
         for q in qv:
@@ -133,11 +174,20 @@ def ci16_structure_factor(box, positions) -> dict:
     return out
 
 
-def _phase(fr: dict, grains: dict, sg, broken: bool = False) -> str:
+def _ci16_ideal_signal(x: float) -> float:
+    x = float(np.clip(x, 0.005, 0.12))
+    box, pos = R.ci16(1, x)
+    return float(np.mean(list(ci16_structure_factor(box, pos).values())))
+
+
+def _phase(fr: dict, grains: dict, sym: Symmetry | None, lro: bool, broken: bool = False) -> str:
+    sg = sym.number if sym is not None else None
     order = sorted(CRYSTAL_CLASSES, key=lambda c: -fr[c])
     x = order[0]
     if sum(fr[c] for c in CRYSTAL_CLASSES) < AMORPHOUS_MAX:
-        return "other crystal" if (sg is not None and sg >= 3) else "amorphous"
+        if sg is not None and sg >= 3:
+            return f"ordered crystal {sym.pearson} ({sym.symbol}, {sg})"
+        return "other crystal" if lro else "amorphous"
     others = [c for c in order[1:] if fr[c] >= MIXED_MIN]
     if others:
         return "mixed " + " + ".join(DISPLAY[c] for c in [x, *others])
@@ -152,43 +202,89 @@ def identify(
     positions,
     *,
     symmetry: bool = True,
-    symmetry_timeout: float = 5.0,
     max_symmetry_beads: int = 4096,
     classifier: Classifier | None = None,
+    radius: float | None = None,
 ) -> Verdict:
     """Classify every bead and give the verdict for the whole cell (see module docstring).
 
     box: None (free cluster), (3,) orthorhombic lengths or 3x3 matrix (rows = lattice vectors);
-    positions: (K, 3) absolute coordinates, same length unit.  The space group is searched (moyopy, in a
-    child process killed after ``symmetry_timeout`` s) only when a crystal class holds >= 99.9 % of the beads
-    or when the cell looks amorphous (to tell an unknown crystal from a glass), and the cell has at most
-    ``max_symmetry_beads`` beads after folding.
+    positions: (K, 3) absolute coordinates, same length unit; radius: bead radius (same unit), optional, for
+    the coordination (contacts) and the packing fraction.  The space group is searched in-process (moyopy,
+    :mod:`.symmetry`) on the cell folded onto its smallest periodic sub-cell, when that has at most
+    ``max_symmetry_beads`` beads; nothing depends on time.  ``symmetry=False`` skips it.
     """
     cls = classifier or Classifier()
     cls.compute(box, positions)
-    fr = cls.fractions
-    grains = cls.grains
-    x = max(CRYSTAL_CLASSES, key=lambda c: fr[c])
-    sg, status = None, "not searched"
-    disordered = sum(fr[c] for c in CRYSTAL_CLASSES) < AMORPHOUS_MAX
-    if symmetry and box is not None and (fr[x] >= DEFECT_FREE_MIN or disordered):
-        sg, status = space_group_status(box, positions, timeout=symmetry_timeout, max_beads=max_symmetry_beads)
+    n = len(cls.labels)
+    codes = cls.codes.copy()
+    other = CLASSES.index("other")
+    sym = None
+    broken = False
+    if symmetry and box is not None:
+        sym = _symmetry(box, positions, max_symmetry_beads)
+        broken = sym.status == "not periodic on a sub-cell"
+    peak = structure_factor_peak(box, positions) if box is not None else 0.0
+    lro = bool(box is not None and has_long_range_order(box, positions, peak))
+    if sym is not None and sym.number is not None and sym.number >= 3:
+        noisy_only = tables()["noise"][cls._ref_index] > max(NOISY_REFERENCE_LEVELS) + 1e-12
+        codes[noisy_only] = other
     refl = ci16_structure_factor(box, positions)
+    signal = float(np.mean(list(refl.values())))
+    ci16 = CLASSES.index("ci16")
+    confirmed = None
+    if np.any(codes == ci16):
+        xs = cls.parameter[codes == ci16]
+        x = float(np.nanmedian(xs)) if np.isfinite(xs).any() else 0.04
+        by_group = sym is not None and sym.number in EXPECTED_GROUPS["ci16"]
+        confirmed = bool(by_group or signal >= CI16_CONFIRM * _ci16_ideal_signal(x))
+        if not confirmed:
+            codes[codes == ci16] = other
+    counts = np.bincount(codes, minlength=len(CLASSES))
+    fr = {c: float(counts[i]) / n for i, c in enumerate(CLASSES)}
+    grains = {c: list(g) for c, g in cls.grains.items()}
+    if confirmed is False:
+        grains["ci16"] = []
+    coordination = phi = None
+    if radius is not None:
+        from ._box import knn
+
+        k = min(24, n - 1) if box is None else 24
+        dist, _, _ = knn(box, positions, k)
+        coordination = float((dist < 2.0 * radius).sum(1).mean())
+        if box is not None:
+            from ._box import box_matrix
+
+            vol = abs(np.linalg.det(box_matrix(box)))
+            phi = float(n * 4.0 / 3.0 * np.pi * radius**3 / vol)
+    ok = sym is not None and sym.number is not None
     return Verdict(
-        phase=_phase(fr, grains, sg, status == "not periodic on a sub-cell"),
+        phase=_phase(fr, grains, sym, lro, broken),
         fractions=fr,
         grains=grains,
-        space_group=sg,
-        ci16_signal=float(np.mean(list(refl.values()))),
+        space_group=sym.number if ok else None,
+        ci16_signal=signal,
         ci16_reflections=refl,
-        n_beads=len(cls.labels),
-        labels=cls.labels,
-        codes=cls.codes,
-        grain_ids=cls.grain_ids,
+        n_beads=n,
+        space_group_symbol=sym.symbol if ok else None,
+        pearson=sym.pearson if ok else None,
+        beads_primitive=sym.beads_primitive if ok else None,
+        bragg_peak=peak,
+        long_range_order=lro,
+        ci16_confirmed=confirmed,
+        coordination=coordination,
+        phi=phi,
+        labels=np.array(CLASSES, dtype=object)[codes].astype(str),
+        codes=codes.astype(np.int8),
+        grain_ids=np.where(codes == other, -1, cls.grain_ids),
     )
 
 
-def phase_summary(box, positions) -> tuple:
+def _symmetry(box, positions, max_beads):
+    return _sym.symmetry(box, positions, max_beads=max_beads)
+
+
+def phase_summary(box, positions, radius: float | None = None) -> tuple:
     """(phase, fractions) for ``summary.json``: phase as in :func:`identify`, fractions {class: float}."""
-    v = identify(box, positions)
+    v = identify(box, positions, radius=radius)
     return v.phase, {k: float(v.fractions[k]) for k in CLASSES}

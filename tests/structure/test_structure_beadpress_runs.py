@@ -40,12 +40,12 @@ def test_cli_on_run_frame(capsys):
 
 def test_compressed_sc_runs():
     """SC 4x4x4 (same defaults): at 1 MPa it becomes cI8 (I-43m, 8c, coordination 6 + 3: SC with tetrahedral
-    <111> displacements, outside the six classes) -- "other crystal", not amorphous; at 10 MPa a monoclinically
-    strained HCP (C2/c, one orbit) -- "defect-free hcp"."""
+    <111> displacements) -- "defect-free cI8"; at 10 MPa a monoclinically strained HCP (C2/c, one orbit) --
+    "defect-free hcp"."""
     box, pos = read_structure(os.path.join(DATA, "sc4_sigma1e6_final.extxyz"))
     v = identify(box, pos)
-    assert v.phase == "other crystal" and v.space_group == 217
-    assert v.fractions["other"] == 1.0
+    assert v.phase == "defect-free cI8" and v.space_group == 217 and v.pearson == "cI8"
+    assert v.fractions["ci8"] == 1.0
     box, pos = read_structure(os.path.join(DATA, "sc4_sigma1e7_final.extxyz"))
     v = identify(box, pos)
     assert v.phase == "defect-free hcp" and v.space_group == 15

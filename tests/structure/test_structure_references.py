@@ -41,14 +41,15 @@ def test_shipped_reference_table_is_up_to_date():
 
 
 def test_structure_package_does_not_import_the_engine():
-    """Static check: beadpress.structure imports only itself, numpy/scipy/moyopy/ase/gsd and the stdlib."""
+    """Static check: beadpress.structure imports only itself, numpy/scipy/numba/moyopy/ase/gsd/freud and the stdlib
+    (not subprocess: the symmetry search runs in-process)."""
     import ast
     import pathlib
 
     import beadpress.structure as pkg
 
     allowed = {"numpy", "scipy", "moyopy", "ase", "gsd", "freud", "__future__", "argparse", "dataclasses", "functools",
-               "itertools", "json", "math", "os", "subprocess", "sys", "tempfile"}
+               "itertools", "json", "math", "numba", "os", "sys", "tempfile"}
     for path in pathlib.Path(pkg.__file__).parent.glob("*.py"):
         tree = ast.parse(path.read_text())
         for node in ast.walk(tree):

@@ -109,16 +109,23 @@ def test_space_group_of_strained_and_big_cells():
     box, pos = R.bct(3, 1.1)
     assert space_group(box, pos) == 139
     box, pos = lattice.build("bcc", 20, 0.01)  # 16,000 beads: folded onto the unit cell first
-    t = time.perf_counter()
     assert space_group(box, pos) == 229
-    assert time.perf_counter() - t < 10
 
 
-def test_space_group_time_limit_never_hangs():
+def test_symmetry_search_runs_in_process_and_ignores_a_moyopy_py_in_the_working_directory(tmp_path, monkeypatch):
+    """No child process: a stray moyopy.py in the working directory is never imported or executed."""
+    import subprocess
+
+    (tmp_path / "moyopy.py").write_text("raise SystemExit('the working directory was imported')\n")
+    monkeypatch.chdir(tmp_path)
+
+    def no_child(*a, **k):
+        raise AssertionError("a child process was started")
+
+    monkeypatch.setattr(subprocess, "run", no_child)
+    monkeypatch.setattr(subprocess, "Popen", no_child)
     box, pos, _ = crystal("ci16", 2)
-    t = time.perf_counter()
-    assert space_group(box, pos, timeout=0.001) is None
-    assert time.perf_counter() - t < 2.0
+    assert space_group(box, pos) == 220
 
 
 def test_space_group_free_cluster_is_none():
@@ -130,7 +137,7 @@ def test_phase_summary():
     box, pos, _ = crystal("ci16", 1)
     phase, fr = phase_summary(box, pos)
     assert phase == "defect-free cI16"
-    assert fr["ci16"] == 1.0 and set(fr) == {"sc", "bcc", "fcc", "hcp", "sh", "ci16", "other"}
+    assert fr["ci16"] == 1.0 and set(fr) == {"sc", "bcc", "fcc", "hcp", "sh", "ci16", "ci8", "other"}
     assert all(isinstance(v, float) for v in fr.values())
 
 
