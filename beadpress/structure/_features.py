@@ -34,6 +34,7 @@ Everything is invariant to rotation and to uniform scaling (compression).
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from ._box import knn
@@ -95,11 +96,29 @@ def smooth(f: np.ndarray, idx: np.ndarray, wts: np.ndarray) -> np.ndarray:
     return (f + np.einsum("ij,ijf->if", w, f[idx])) / (1.0 + w.sum(1))[:, None]
 
 
+@numba.njit(cache=True)
+def _coherence(qh, idx, w, out):
+    for i in range(idx.shape[0]):
+        acc = 0.0
+        ws = 0.0
+        for k in range(idx.shape[1]):
+            if w[i, k] == 0.0:
+                continue
+            j = idx[i, k]
+            d = 0.0
+            for m in range(qh.shape[1]):
+                d += (qh[i, m] * np.conj(qh[j, m])).real
+            acc += w[i, k] * d
+            ws += w[i, k]
+        out[i] = acc / max(ws, 1e-12)
+
+
 def coherence(q: np.ndarray, idx: np.ndarray, w: np.ndarray) -> np.ndarray:
     """c_i = sum_j w_ij Re(qhat_i . conj(qhat_j)) / sum_j w_ij for q (K, 2l+1) complex, idx/w (K, k)."""
-    qh = q / np.maximum(np.linalg.norm(q, axis=1), 1e-300)[:, None]
-    dots = np.real(np.einsum("im,ikm->ik", qh, np.conj(qh[idx])))
-    return (w * dots).sum(1) / np.maximum(w.sum(1), 1e-12)
+    qh = np.ascontiguousarray(q / np.maximum(np.linalg.norm(q, axis=1), 1e-300)[:, None])
+    out = np.empty(len(q))
+    _coherence(qh, np.ascontiguousarray(idx, dtype=np.int64), np.ascontiguousarray(w, dtype=np.float64), out)
+    return out
 
 
 def all_features(box, positions):

@@ -14,6 +14,7 @@ from __future__ import annotations
 import functools
 import math
 
+import numba
 import numpy as np
 
 
@@ -84,11 +85,24 @@ def qlm(unit: np.ndarray, weights: np.ndarray, l: int) -> np.ndarray:
     return np.concatenate([qn, qp], axis=-1)
 
 
+@numba.njit(cache=True)
+def _wsum(q, i1, i2, i3, c, out):
+    for r in range(q.shape[0]):
+        acc = 0.0
+        for t in range(c.shape[0]):
+            acc += c[t] * (q[r, i1[t]] * q[r, i2[t]] * q[r, i3[t]]).real
+        out[r] = acc
+
+
 def ql_wl(q: np.ndarray, l: int):
     """q_l and normalised w^_l from q_lm (..., 2l+1)."""
     p = (np.abs(q) ** 2).sum(-1)
     ql = np.sqrt(4.0 * np.pi / (2 * l + 1) * p)
     i1, i2, i3, c = _wigner3j_table(l)
-    w = (c * q[..., i1] * q[..., i2] * q[..., i3]).sum(-1).real
+    flat = np.ascontiguousarray(q.reshape(-1, q.shape[-1]), dtype=np.complex128)
+    w = np.empty(len(flat))
+    _wsum(flat, np.asarray(i1, np.int64), np.asarray(i2, np.int64), np.asarray(i3, np.int64),
+          np.asarray(c, np.float64), w)
+    w = w.reshape(p.shape)
     wl = np.where(p > 1e-30, w / np.maximum(p, 1e-30) ** 1.5, 0.0)
     return ql, wl

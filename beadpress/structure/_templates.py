@@ -50,6 +50,9 @@ def _hcp_template():
     return np.array(v)
 
 
+#: an own shell fits FCC or HCP when its RMSD is below this (units of the mean neighbour distance): at 6 %
+#: noise 90 % of the beads of FCC and HCP lie below 0.18; in a random dense packing 90 % lie above 0.22
+CP_RMSD_MAX = 0.2
 #: the 12 template vectors are matched to 12 of the 14 nearest neighbours (at 6 % noise the first and second
 #: FCC shells, at 1 and sqrt 2, overlap for a few per cent of the beads)
 N_CANDIDATES = 14

@@ -25,9 +25,9 @@ from __future__ import annotations
 import numpy as np
 
 from ._features import NAMES, all_features
-from ._order import has_long_range_order
+from ._order import has_long_range_order, structure_factor_peak
 from ._references import CLASSES, CRYSTAL_CLASSES, NOISY_REFERENCE_LEVELS, tables
-from ._templates import close_packed_rmsd
+from ._templates import CP_RMSD_MAX, close_packed_rmsd
 
 __all__ = ["Classifier", "CLASSES"]
 
@@ -94,9 +94,11 @@ class Classifier:
         # to tell): locally, a glass looks like a strongly noisy crystal
         n = len(raw)
         self.long_range_order = None
+        self.bragg_peak = None
         use = np.ones(len(ref_cls), dtype=bool)
         if box is not None and n >= self.lro_min_beads:
-            self.long_range_order = has_long_range_order(box, positions)
+            self.bragg_peak = structure_factor_peak(box, positions)
+            self.long_range_order = has_long_range_order(box, positions, self.bragg_peak)
         if box is None or self.long_range_order is False:
             use = t["noise"] <= max(NOISY_REFERENCE_LEVELS) + 1e-12
         cols_all = np.nonzero(use)[0]
@@ -110,14 +112,18 @@ class Classifier:
             cols = np.nonzero((ref_cls == c) & use)[0]
             _, z_r[rows] = _nearest(raw[rows], t["raw"][cols], t["row_scale_raw"][cols])
         other = (z_s > self.max_smooth_z) | (z_r > self.max_raw_z)
-        # FCC or HCP: decided by the bead's own 12-neighbour shell (exact at faults, twins and interfaces)
-        cp = np.nonzero(~other & ((cls == _CLASS_INDEX["fcc"]) | (cls == _CLASS_INDEX["hcp"])))[0]
+        # FCC or HCP: decided by the bead's own 12-neighbour shell (exact at faults, twins and interfaces); a bead
+        # whose neighbour-averaged descriptors are out of range ("other": next to a fault, mixed averages) but
+        # whose own shell fits FCC or HCP within CP_RMSD_MAX keeps the close-packed class
+        cp = np.nonzero((cls == _CLASS_INDEX["fcc"]) | (cls == _CLASS_INDEX["hcp"]))[0]
         self._rmsd_cp = np.full((n, 2), np.nan)
         if len(cp):
             r = close_packed_rmsd(vec, cp)
             self._rmsd_cp[cp] = r
             cls = cls.copy()
             cls[cp] = np.where(r[:, 1] < r[:, 0], _CLASS_INDEX["hcp"], _CLASS_INDEX["fcc"])
+            other = other.copy()
+            other[cp] &= r.min(axis=1) >= CP_RMSD_MAX
         code = np.where(other, _CLASS_INDEX["other"], cls)
         self._codes = code.astype(np.int8)
         self._z_smooth = z_s

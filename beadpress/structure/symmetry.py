@@ -13,7 +13,10 @@ nothing read from the working directory).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import os
+import sys
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -104,6 +107,24 @@ def _fold(m: np.ndarray, frac: np.ndarray, tol_frac: np.ndarray, max_n: int = 64
     return m, frac
 
 
+@contextlib.contextmanager
+def _quiet_stderr():
+    try:
+        fd = sys.stderr.fileno()
+    except (AttributeError, OSError, ValueError):  # no real stderr (e.g. captured): nothing to silence
+        yield
+        return
+    sys.stderr.flush()
+    saved = os.dup(fd)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), fd)
+        yield
+    finally:
+        os.dup2(saved, fd)
+        os.close(saved)
+
+
 def _nn_median(m: np.ndarray, frac: np.ndarray) -> float:
     from ._box import knn
 
@@ -135,7 +156,8 @@ def symmetry(box, positions, *, symprec: float | None = None, max_beads: int = 4
             return Symmetry(None, None, None, None, "not periodic on a sub-cell", len(frac))
     try:
         cell = moyopy.Cell(m.tolist(), frac.tolist(), [1] * len(frac))
-        ds = moyopy.MoyoDataset(cell, symprec=float(symprec))
+        with _quiet_stderr():  # moyopy's Rust core prints notes on supercells straight to stderr
+            ds = moyopy.MoyoDataset(cell, symprec=float(symprec))
         number = int(ds.number)
         symbol = moyopy.SpaceGroupType(number).hm_short.replace(" ", "")
         pearson = str(ds.pearson_symbol)

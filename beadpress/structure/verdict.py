@@ -8,7 +8,8 @@ class; long-range order and the space group from :mod:`._order` and :mod:`.symme
   ``EXPECTED_GROUPS["ci16"]``, or its cI16 reflections ({310}, {211}, {332}) reach CI16_CONFIRM (half) of
   those of ideal cI16 with the same x.  Otherwise the cI16 beads count as "other" (``ci16_confirmed`` False).
 * In a cell whose space group was found (number >= 3, i.e. an ordered crystal without noise), beads matched
-  only to the strongly noisy references (4-6 % noise) count as "other".
+  only to the strongly noisy references (4-6 % noise) count as "other", unless they are FCC/HCP beads whose
+  own 12-neighbour shell fits the template within CP_RMSD_MAX (beads next to a stacking fault).
 * ``amorphous``        -- the crystal classes together hold less than AMORPHOUS_MAX (30 %) of the beads, the
   cell has no long-range order (largest Bragg peak S/N below max(0.05, 20/N)) and no space group >= 3;
 * ``ordered crystal tP8 (P4_2/mnm, 136)`` -- as amorphous, but the space group was found: an ordered
@@ -32,6 +33,7 @@ import numpy as np
 from ._box import box_matrix, check_positions
 from . import reference as R
 from ._order import has_long_range_order, structure_factor_peak
+from ._templates import CP_RMSD_MAX
 from ._references import CLASSES, CRYSTAL_CLASSES, NOISY_REFERENCE_LEVELS, tables
 from .classify import Classifier
 from . import symmetry as _sym
@@ -224,11 +226,18 @@ def identify(
     if symmetry and box is not None:
         sym = _symmetry(box, positions, max_symmetry_beads)
         broken = sym.status == "not periodic on a sub-cell"
-    peak = structure_factor_peak(box, positions) if box is not None else 0.0
+    if box is None:
+        peak = 0.0
+    elif getattr(cls, "bragg_peak", None) is not None:
+        peak = cls.bragg_peak
+    else:
+        peak = structure_factor_peak(box, positions)
     lro = bool(box is not None and has_long_range_order(box, positions, peak))
     if sym is not None and sym.number is not None and sym.number >= 3:
         noisy_only = tables()["noise"][cls._ref_index] > max(NOISY_REFERENCE_LEVELS) + 1e-12
-        codes[noisy_only] = other
+        with np.errstate(invalid="ignore"):
+            own_shell = np.nanmin(np.where(np.isnan(cls._rmsd_cp), np.inf, cls._rmsd_cp), axis=1) < CP_RMSD_MAX
+        codes[noisy_only & ~own_shell] = other
     refl = ci16_structure_factor(box, positions)
     signal = float(np.mean(list(refl.values())))
     ci16 = CLASSES.index("ci16")

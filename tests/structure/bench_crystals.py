@@ -111,7 +111,7 @@ def stacking(seq: str, nx: int = 6, ny: int = 4):
 #: periodic stacking sequences with intrinsic stacking faults, twin planes, and an FCC/HCP two-phase stack
 SEQUENCES = {
     "fcc_stacking_faults": "ABCABCABCAB" * 2,  # two intrinsic faults (a C missing): 4 of 22 layers hcp
-    "fcc_twins": "ABCABCABCABC" + "BACBACBACBAC",  # two twin planes (mirror layers): 2 of 24 layers hcp
+    "fcc_twins": "ABCACBAC" * 2,  # twin planes (mirror layers A|C) every 4 layers: 4 of 16 layers hcp
     "fcc_hcp_two_phase": "ABCABCABCABC" + "ABABABABABAB",  # 12 fcc + 12 hcp layers
 }
 
@@ -164,3 +164,11 @@ BENCH = {
     "ci16": lambda: ci16(3, 0.04),
     "ci8": lambda: ci8(3, 0.31),
 }
+
+
+def ordered_unknown(kind: str = "tP8"):
+    """Ordered crystals outside the classes: tP8 (P4_2/mnm, 136, Wyckoff 8j (0.17, 0.17, 0.3), c/a 0.8) and
+    tI4 (beta-Sn type, I4_1/amd, 141, 4a, c/a 0.55)."""
+    if kind == "tP8":
+        return _spacegroup(136, [(0.17, 0.17, 0.3)], [1, 1, 0.8, 90, 90, 90], (3, 3, 4), "other")
+    return _spacegroup(141, [(0, 0, 0)], [1, 1, 0.55, 90, 90, 90], (3, 3, 5), "other")
