@@ -115,15 +115,28 @@ class Classifier:
         # FCC or HCP: decided by the bead's own 12-neighbour shell (exact at faults, twins and interfaces); a bead
         # whose neighbour-averaged descriptors are out of range ("other": next to a fault, mixed averages) but
         # whose own shell fits FCC or HCP within CP_RMSD_MAX keeps the close-packed class
-        cp = np.nonzero((cls == _CLASS_INDEX["fcc"]) | (cls == _CLASS_INDEX["hcp"]))[0]
+        close = (cls == _CLASS_INDEX["fcc"]) | (cls == _CLASS_INDEX["hcp"])
+        # beads whose own (raw) descriptors are nearest to FCC or HCP while their neighbour averages are not
+        # (an HCP plane between FCC layers: the averages mix the two)
+        rest = np.nonzero(~close)[0]
+        if len(rest):
+            j_raw, _ = _nearest(raw[rest], t["raw"][cols_all], t["row_scale_raw"][cols_all])
+            c_raw = ref_cls[cols_all[j_raw]]
+            close[rest] = (c_raw == _CLASS_INDEX["fcc"]) | (c_raw == _CLASS_INDEX["hcp"])
+        cp = np.nonzero(close)[0]
         self._rmsd_cp = np.full((n, 2), np.nan)
+        cls_before = cls.copy()
         if len(cp):
             r = close_packed_rmsd(vec, cp)
             self._rmsd_cp[cp] = r
             cls = cls.copy()
             cls[cp] = np.where(r[:, 1] < r[:, 0], _CLASS_INDEX["hcp"], _CLASS_INDEX["fcc"])
+            fits = r.min(axis=1) < CP_RMSD_MAX
+            was_cp = (cls_before[cp] == _CLASS_INDEX["fcc"]) | (cls_before[cp] == _CLASS_INDEX["hcp"])
+            keep = was_cp | fits  # a bead moved here by its raw descriptors must fit the template
+            cls[cp[~keep]] = cls_before[cp[~keep]]
             other = other.copy()
-            other[cp] &= r.min(axis=1) >= CP_RMSD_MAX
+            other[cp[keep]] &= ~fits[keep]
         code = np.where(other, _CLASS_INDEX["other"], cls)
         self._codes = code.astype(np.int8)
         self._z_smooth = z_s
