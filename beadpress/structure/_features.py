@@ -59,6 +59,43 @@ def neighbour_data(box, positions, k: int = K_NN):
     return dist, idx, vec, d_loc, wts
 
 
+@numba.njit(cache=True)
+def _m_csp(vec, wts, d_loc, m_out, csp_out):
+    """m = |sum_j w_ij r_ij| / (W_i d_i) and csp = sum_j w_ij min_{k != j} |r_ij + r_ik|^2 / (W_i d_i^2)."""
+    nw = wts.shape[0]
+    n, k, _ = vec.shape
+    best = np.empty(k)
+    for i in range(n):
+        for j in range(k):
+            b = 1e300
+            for kk in range(k):
+                if kk == j:
+                    continue
+                dx = vec[i, j, 0] + vec[i, kk, 0]
+                dy = vec[i, j, 1] + vec[i, kk, 1]
+                dz = vec[i, j, 2] + vec[i, kk, 2]
+                d = dx * dx + dy * dy + dz * dz
+                if d < b:
+                    b = d
+            best[j] = b / d_loc[i] ** 2
+        for w in range(nw):
+            sx = 0.0
+            sy = 0.0
+            sz = 0.0
+            ws = 0.0
+            cs = 0.0
+            for j in range(k):
+                wt = wts[w, i, j]
+                sx += wt * vec[i, j, 0]
+                sy += wt * vec[i, j, 1]
+                sz += wt * vec[i, j, 2]
+                ws += wt
+                cs += wt * best[j]
+            ws = max(ws, 1e-12)
+            m_out[w, i] = np.sqrt(sx * sx + sy * sy + sz * sz) / ws / d_loc[i]
+            csp_out[w, i] = cs / ws
+
+
 def features_from(dist, vec, d_loc, wts) -> np.ndarray:
     """Descriptor matrix (K, 12) from neighbour data (see module docstring)."""
     safe = np.where(dist > 0, dist, 1.0)
@@ -71,15 +108,10 @@ def features_from(dist, vec, d_loc, wts) -> np.ndarray:
         qs[l] = q
         cols[f"q{l}"], cols[f"w{l}"] = ql_wl(q, l)
     n = wts.sum(-1)  # (n_windows, K)
-    mvec = np.einsum("wij,ijc->wic", wts, vec) / np.maximum(n, 1e-12)[..., None]
-    m = np.linalg.norm(mvec, axis=-1) / d_loc[None]
-    # centro-symmetry: for each neighbour j the best partner k among all listed neighbours (|r_j + r_k| min)
-    r2 = (vec**2).sum(-1)
-    best = r2[:, :, None] + r2[:, None, :] + 2.0 * np.einsum("ijc,ikc->ijk", vec, vec)  # |r_j + r_k|^2
-    kk = np.arange(vec.shape[1])
-    best[:, kk, kk] = np.inf
-    best = best.min(-1) / d_loc[:, None] ** 2  # (K, k)
-    csp = (wts * best[None]).sum(-1) / np.maximum(n, 1e-12)
+    m = np.empty_like(n)
+    csp = np.empty_like(n)
+    _m_csp(np.ascontiguousarray(vec, dtype=np.float64), np.ascontiguousarray(wts, dtype=np.float64),
+           np.ascontiguousarray(d_loc, dtype=np.float64), m, csp)
     out = []
     for w in range(len(WINDOWS)):
         out += [n[w] / 12.0, cols["q4"][w], cols["q6"][w], cols["w4"][w], cols["w6"][w], m[w], csp[w]]
@@ -92,8 +124,28 @@ def smooth(f: np.ndarray, idx: np.ndarray, wts: np.ndarray) -> np.ndarray:
     with the window-2 weights w_ij (the 14-neighbour shell of BCC), in the spirit of Lechner & Dellago,
     J. Chem. Phys. 129, 114707 (2008).  It halves the noise of every descriptor.
     """
-    w = wts[-1]
-    return (f + np.einsum("ij,ijf->if", w, f[idx])) / (1.0 + w.sum(1))[:, None]
+    out = np.empty_like(f, dtype=np.float64)
+    _smooth(np.ascontiguousarray(f, dtype=np.float64), np.ascontiguousarray(idx, dtype=np.int64),
+            np.ascontiguousarray(wts[-1], dtype=np.float64), out)
+    return out
+
+
+@numba.njit(cache=True)
+def _smooth(f, idx, w, out):
+    for i in range(f.shape[0]):
+        ws = 1.0
+        for c in range(f.shape[1]):
+            out[i, c] = f[i, c]
+        for k in range(idx.shape[1]):
+            wt = w[i, k]
+            if wt == 0.0:
+                continue
+            ws += wt
+            j = idx[i, k]
+            for c in range(f.shape[1]):
+                out[i, c] += wt * f[j, c]
+        for c in range(f.shape[1]):
+            out[i, c] /= ws
 
 
 @numba.njit(cache=True)

@@ -71,15 +71,59 @@ def _ylm_nonneg(unit: np.ndarray, l: int) -> np.ndarray:
     return out
 
 
+@numba.njit(cache=True)
+def _qlm_kernel(unit, weights, l, norm, pmm, out):
+    """out[w, i, m] = sum_k weights[w, i, k] Y_lm(unit[i, k]) for m = 0..l (same recursion as _ylm_nonneg)."""
+    nw, n, k = weights.shape
+    p = np.empty(l + 1)
+    for i in range(n):
+        for kk in range(k):
+            wany = False
+            for w in range(nw):
+                if weights[w, i, kk] != 0.0:
+                    wany = True
+            if not wany:
+                continue
+            x = unit[i, kk, 0]
+            y = unit[i, kk, 1]
+            z = unit[i, kk, 2]
+            xy = complex(x, y)
+            pw = complex(1.0, 0.0)
+            for m in range(l + 1):
+                if l == m:
+                    pl = pmm[m]
+                else:
+                    p_prev = pmm[m]
+                    p_cur = (2 * m + 1) * z * pmm[m]
+                    for ll in range(m + 2, l + 1):
+                        nxt = ((2 * ll - 1) * z * p_cur - (ll + m - 1) * p_prev) / (ll - m)
+                        p_prev = p_cur
+                        p_cur = nxt
+                    pl = p_cur
+                ylm = norm[m] * pl * pw
+                for w in range(nw):
+                    out[w, i, m] += weights[w, i, kk] * ylm
+                pw = pw * xy
+    return p
+
+
 def qlm(unit: np.ndarray, weights: np.ndarray, l: int) -> np.ndarray:
     """Weighted mean of Y_lm over neighbours: (..., K, 2l+1) complex, m = -l..l.
 
     unit: (K, k, 3) unit bond vectors; weights: (..., K, k) (extra leading axes allowed, e.g. windows).
+    Y_lm as in :func:`_ylm_nonneg` (compiled with numba; the same recursion).
     """
-    y = _ylm_nonneg(unit, l)  # (l+1, K, k)
-    wsum = weights.sum(-1)
+    wts = np.asarray(weights, dtype=np.float64)
+    lead = wts.shape[:-2]
+    w3 = np.ascontiguousarray(wts.reshape((-1,) + wts.shape[-2:]))
+    norm = np.array([math.sqrt((2 * l + 1) / (4 * math.pi) * math.factorial(l - m) / math.factorial(l + m))
+                     for m in range(l + 1)])
+    pmm = np.array([(-1) ** m * float(np.prod(np.arange(1, 2 * m, 2))) if m else 1.0 for m in range(l + 1)])
+    qp = np.zeros(w3.shape[:2] + (l + 1,), dtype=np.complex128)
+    _qlm_kernel(np.ascontiguousarray(unit, dtype=np.float64), w3, l, norm, pmm, qp)
+    wsum = w3.sum(-1)
     wsum = np.where(wsum > 0, wsum, 1.0)
-    qp = np.einsum("...ij,mij->...im", weights, y) / wsum[..., None]  # m = 0..l
+    qp = (qp / wsum[..., None]).reshape(lead + qp.shape[1:])
     sign = (-1.0) ** np.arange(l, 0, -1)
     qn = sign * np.conj(qp[..., :0:-1])  # m = -l..-1: q_{l,-m} = (-1)^m conj(q_lm) (real weights)
     return np.concatenate([qn, qp], axis=-1)

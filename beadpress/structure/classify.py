@@ -22,6 +22,7 @@ Method (details and measured accuracies in ``docs/structure.md``):
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from ._features import NAMES, all_features
@@ -50,6 +51,20 @@ def _nearest(f: np.ndarray, refs: np.ndarray, scale_ref: np.ndarray, chunk: int 
         best[s : s + chunk] = j
         rmsz[s : s + chunk] = np.sqrt(z2[np.arange(len(fa)), j] / f.shape[1])
     return best, rmsz
+
+
+@numba.njit(cache=True)
+def _overlap(q, idx):
+    """(K, k) Re(q_i . conj(q_j)) for the neighbours j = idx[i, :] of every bead."""
+    out = np.empty(idx.shape)
+    for i in range(idx.shape[0]):
+        for kk in range(idx.shape[1]):
+            j = idx[i, kk]
+            acc = 0.0
+            for m in range(q.shape[1]):
+                acc += (q[i, m] * np.conj(q[j, m])).real
+            out[i, kk] = acc
+    return out
 
 
 class Classifier:
@@ -116,9 +131,9 @@ class Classifier:
         # whose neighbour-averaged descriptors are out of range ("other": next to a fault, mixed averages) but
         # whose own shell fits FCC or HCP within CP_RMSD_MAX keeps the close-packed class
         close = (cls == _CLASS_INDEX["fcc"]) | (cls == _CLASS_INDEX["hcp"])
-        # beads whose own (raw) descriptors are nearest to FCC or HCP while their neighbour averages are not
-        # (an HCP plane between FCC layers: the averages mix the two)
-        rest = np.nonzero(~close)[0]
+        # beads ("other" or cI16) whose own (raw) descriptors are nearest to FCC or HCP while their neighbour
+        # averages are not (an HCP plane between FCC layers: the averages of the two look like noisy cI16)
+        rest = np.nonzero(~close & (other | (cls == _CLASS_INDEX["ci16"])))[0]
         if len(rest):
             j_raw, _ = _nearest(raw[rest], t["raw"][cols_all], t["row_scale_raw"][cols_all])
             c_raw = ref_cls[cols_all[j_raw]]
@@ -215,7 +230,7 @@ class Classifier:
         close = self._wts[-1].ravel() > 0.5
         same = self._codes[i] == self._codes[j]
         crystal = self._codes[i] != _CLASS_INDEX["other"]
-        overlap = np.real(np.einsum("im,im->i", self._q4bar[i], np.conj(self._q4bar[j])))
+        overlap = _overlap(np.ascontiguousarray(self._q4bar), self._idx.astype(np.int64)).ravel()
         keep = close & same & crystal & (overlap > self.grain_orientation_min) & (i != j)
         g = coo_matrix((np.ones(keep.sum()), (i[keep], j[keep])), shape=(k, k))
         n, comp = connected_components(g, directed=False)
