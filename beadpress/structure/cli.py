@@ -1,6 +1,9 @@
 """``beadpress identify FILE [FILE ...] [--json] [--write OUT.extxyz]``.
 
-Human output: one line per file, ``FILE: defect-free cI16 (100.0 % cI16, 1 grain, space group 220)``.
+Human output: one line per file, ``FILE: defect-free cI16 (100.0 % cI16, 1 grain, space group 220)``, or
+``FILE: ordered crystal tP8 (P4_2/mnm, 136) (100.0 % other, 0 grains, space group 136, 4 beads per primitive
+cell)``; with ``, Z = 11.00, phi = 0.7416`` (contacts per bead, packing fraction) where the file gives one
+bead radius (extended XYZ ``radius`` column).
 ``--json``: one JSON object {FILE: verdict} (phase, fractions, grains, space_group, ci16_signal, ...).
 ``--write OUT.extxyz``: per-bead classes as columns (one input FILE only).
 Exit status: 0 when every file was identified, 2 when any could not be read (a one-line message naming the
@@ -13,14 +16,15 @@ import argparse
 import json
 import sys
 
-from .io import StructureFileError, read_structure, write_classes
+from .io import StructureFileError, read_structure_and_radius, write_classes
 from .verdict import identify
 
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="beadpress identify",
-        description="Identify the crystal structure (sc, bcc, fcc, hcp, sh, cI16, amorphous) of particle files "
+        description="Identify the crystal structure (sc, bcc, fcc, hcp, sh, cI16, cI8, other ordered crystals by "
+        "space group and Pearson symbol, amorphous) of particle files "
         "(extended XYZ with Lattice, LAMMPS text dump, HOOMD GSD; last frame).",
     )
     p.add_argument("files", nargs="+", metavar="FILE")
@@ -44,8 +48,8 @@ def main(argv: list[str] | None = None) -> int:
     results = {}
     for path in args.files:
         try:
-            box, pos = read_structure(path)
-            v = identify(box, pos, symmetry=not args.no_symmetry)
+            box, pos, radius = read_structure_and_radius(path)
+            v = identify(box, pos, symmetry=not args.no_symmetry, radius=radius)
         except StructureFileError as e:
             print(f"{path}: error: {e}", file=sys.stderr)
             status = 2

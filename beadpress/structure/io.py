@@ -108,11 +108,25 @@ def _read_ase(path: str, fmt: str):
         raise StructureFileError("no particles in the last frame")
     if atoms.cell.rank < 3 or abs(np.linalg.det(cell)) < 1e-300:
         raise StructureFileError("no periodic cell (extended XYZ needs a Lattice=\"...\" in the header)")
-    return cell, np.asarray(atoms.positions, dtype=np.float64)
+    radius = None
+    r = atoms.arrays.get("radius")
+    if r is not None and len(r) and np.all(np.isfinite(r)) and np.ptp(r) <= 1e-9 * abs(float(r[0])):
+        radius = float(r[0])
+    return cell, np.asarray(atoms.positions, dtype=np.float64), radius
 
 
 def read_structure(path: str):
     """(box (3, 3), positions (K, 3)) of the last frame of ``path``; raises StructureFileError."""
+    box, pos, _ = read_structure_and_radius(path)
+    return box, pos
+
+
+def read_structure_and_radius(path: str):
+    """(box (3, 3), positions (K, 3), radius or None) of the last frame of ``path``.
+
+    radius: the bead radius from an extended-XYZ ``radius`` column when every bead has the same one, else
+    None (GSD and LAMMPS dumps: None).  Raises StructureFileError.
+    """
     if not os.path.exists(path):
         raise StructureFileError("no such file")
     if os.path.isdir(path):
@@ -121,10 +135,10 @@ def read_structure(path: str):
         fmt = _detect(path)
     except OSError as e:
         raise StructureFileError(f"cannot open ({e.strerror})") from None
-    box, pos = _read_gsd(path) if fmt == "gsd" else _read_ase(path, fmt)
+    box, pos, radius = (*_read_gsd(path), None) if fmt == "gsd" else _read_ase(path, fmt)
     if not np.isfinite(pos).all() or not np.isfinite(box).all():
         raise StructureFileError("positions or cell contain NaN or inf")
-    return box, pos
+    return box, pos, radius
 
 
 def write_classes(path: str, box, positions, labels, codes=None, grain_ids=None) -> None:

@@ -35,7 +35,9 @@ def test_compressed_bcc_runs_are_defect_free_ci16(name, n):
 def test_cli_on_run_frame(capsys):
     f = os.path.join(DATA, "bcc4_sigma1e6_final.extxyz")
     assert main([f]) == 0
-    assert capsys.readouterr().out.strip() == f"{f}: defect-free cI16 (100.0 % cI16, 1 grain, space group 220)"
+    out = capsys.readouterr().out.strip()
+    # the file's radius column (R = 1 cm) gives the contacts per bead and the packing fraction
+    assert out.startswith(f"{f}: defect-free cI16 (100.0 % cI16, 1 grain, space group 220, Z = 11.00, phi = 0.735")
 
 
 def test_compressed_sc_runs():
