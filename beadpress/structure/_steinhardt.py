@@ -14,6 +14,7 @@ from __future__ import annotations
 import functools
 import math
 
+import numba
 import numpy as np
 
 
@@ -70,18 +71,71 @@ def _ylm_nonneg(unit: np.ndarray, l: int) -> np.ndarray:
     return out
 
 
+@numba.njit(cache=True)
+def _qlm_kernel(unit, weights, l, norm, pmm, out):
+    """out[w, i, m] = sum_k weights[w, i, k] Y_lm(unit[i, k]) for m = 0..l (same recursion as _ylm_nonneg)."""
+    nw, n, k = weights.shape
+    p = np.empty(l + 1)
+    for i in range(n):
+        for kk in range(k):
+            wany = False
+            for w in range(nw):
+                if weights[w, i, kk] != 0.0:
+                    wany = True
+            if not wany:
+                continue
+            x = unit[i, kk, 0]
+            y = unit[i, kk, 1]
+            z = unit[i, kk, 2]
+            xy = complex(x, y)
+            pw = complex(1.0, 0.0)
+            for m in range(l + 1):
+                if l == m:
+                    pl = pmm[m]
+                else:
+                    p_prev = pmm[m]
+                    p_cur = (2 * m + 1) * z * pmm[m]
+                    for ll in range(m + 2, l + 1):
+                        nxt = ((2 * ll - 1) * z * p_cur - (ll + m - 1) * p_prev) / (ll - m)
+                        p_prev = p_cur
+                        p_cur = nxt
+                    pl = p_cur
+                ylm = norm[m] * pl * pw
+                for w in range(nw):
+                    out[w, i, m] += weights[w, i, kk] * ylm
+                pw = pw * xy
+    return p
+
+
 def qlm(unit: np.ndarray, weights: np.ndarray, l: int) -> np.ndarray:
     """Weighted mean of Y_lm over neighbours: (..., K, 2l+1) complex, m = -l..l.
 
     unit: (K, k, 3) unit bond vectors; weights: (..., K, k) (extra leading axes allowed, e.g. windows).
+    Y_lm as in :func:`_ylm_nonneg` (compiled with numba; the same recursion).
     """
-    y = _ylm_nonneg(unit, l)  # (l+1, K, k)
-    wsum = weights.sum(-1)
+    wts = np.asarray(weights, dtype=np.float64)
+    lead = wts.shape[:-2]
+    w3 = np.ascontiguousarray(wts.reshape((-1,) + wts.shape[-2:]))
+    norm = np.array([math.sqrt((2 * l + 1) / (4 * math.pi) * math.factorial(l - m) / math.factorial(l + m))
+                     for m in range(l + 1)])
+    pmm = np.array([(-1) ** m * float(np.prod(np.arange(1, 2 * m, 2))) if m else 1.0 for m in range(l + 1)])
+    qp = np.zeros(w3.shape[:2] + (l + 1,), dtype=np.complex128)
+    _qlm_kernel(np.ascontiguousarray(unit, dtype=np.float64), w3, l, norm, pmm, qp)
+    wsum = w3.sum(-1)
     wsum = np.where(wsum > 0, wsum, 1.0)
-    qp = np.einsum("...ij,mij->...im", weights, y) / wsum[..., None]  # m = 0..l
+    qp = (qp / wsum[..., None]).reshape(lead + qp.shape[1:])
     sign = (-1.0) ** np.arange(l, 0, -1)
     qn = sign * np.conj(qp[..., :0:-1])  # m = -l..-1: q_{l,-m} = (-1)^m conj(q_lm) (real weights)
     return np.concatenate([qn, qp], axis=-1)
+
+
+@numba.njit(cache=True)
+def _wsum(q, i1, i2, i3, c, out):
+    for r in range(q.shape[0]):
+        acc = 0.0
+        for t in range(c.shape[0]):
+            acc += c[t] * (q[r, i1[t]] * q[r, i2[t]] * q[r, i3[t]]).real
+        out[r] = acc
 
 
 def ql_wl(q: np.ndarray, l: int):
@@ -89,6 +143,10 @@ def ql_wl(q: np.ndarray, l: int):
     p = (np.abs(q) ** 2).sum(-1)
     ql = np.sqrt(4.0 * np.pi / (2 * l + 1) * p)
     i1, i2, i3, c = _wigner3j_table(l)
-    w = (c * q[..., i1] * q[..., i2] * q[..., i3]).sum(-1).real
+    flat = np.ascontiguousarray(q.reshape(-1, q.shape[-1]), dtype=np.complex128)
+    w = np.empty(len(flat))
+    _wsum(flat, np.asarray(i1, np.int64), np.asarray(i2, np.int64), np.asarray(i3, np.int64),
+          np.asarray(c, np.float64), w)
+    w = w.reshape(p.shape)
     wl = np.where(p > 1e-30, w / np.maximum(p, 1e-30) ** 1.5, 0.0)
     return ql, wl
