@@ -202,14 +202,10 @@ class Simulation:
     def lean_force_pass(self):
         """A function that runs one forces-only pass of the step kernel's variant at the current state into
         scratch buffers (no state change): the benchmark's way to split the step's time."""
-        kern = _k.variants(self.material.law, self.threads > 1)["force_pass"]
-        work = _k.new_work(self.threads, self.beads)
-        st, pl, m = self.state, self.pairs, self.material
-
-        def run():
-            kern(st.scaled, st.lengths, pl.i, pl.j, pl.shift, m.radius, m.k, m.kso, work.fbuf, work.acc, False,
-                 pl.minimum_image)  # forces pile up in the scratch buffers: only the time matters here
-        return run
+        kern = _k.variants(self.material.law, self.threads > 1)["lean_pass"]
+        system, pairs, _, _ = self._kernel_args()
+        work = _k.new_work(self.threads, self.beads)  # forces pile up in scratch buffers: only the time matters
+        return lambda: kern(system, pairs, work)
 
     def _sort_beads(self) -> None:
         """Reorder beads by spatial bin (cache locality of the pair pass); ``state.ids`` keeps who is who."""

@@ -515,6 +515,12 @@ def run_chunk_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps):
     return CHUNK_DONE, nsteps
 
 
+def lean_pass_py(sy: System, pr: Pairs, wk: Work):
+    """One forces-only pass (as on the controller's prediction steps) of the variant, into ``wk.fbuf``."""
+    force_pass(sy.s, sy.L, pr.i, pr.j, pr.shift, sy.radius, sy.k, sy.kso, wk.fbuf, wk.acc, False,
+               pr.minimum_image)
+
+
 def _compile(parallel: bool, law) -> dict:
     """Compile the templates ``*_py`` into serial or parallel (prange) variants, for the contact law ``law``.
 
@@ -538,7 +544,7 @@ def _compile(parallel: bool, law) -> dict:
         return c
 
     ns["_pair_law"] = njit(cache=True, inline="always")(clone(_pair_law_py, "_pair_law" + suffix))
-    for name in ("force_pass", "sum_forces", "kick_drift", "run_chunk"):  # sum_forces: for evaluate()
+    for name in ("force_pass", "sum_forces", "kick_drift", "run_chunk", "lean_pass"):  # sum_forces: evaluate()
         fm = FASTMATH if name in ("force_pass", "kick_drift") else set()
         # error_model="numpy": x / 0 gives inf (caught as a failure) instead of a Python exception check,
         # which would stop LLVM from vectorising the law
