@@ -30,6 +30,20 @@ def parse(parser: argparse.ArgumentParser, argv):
         return None, (int(e.code) if isinstance(e.code, int) else 2)
 
 
+def guarded(prog: str, call, errors: dict, interrupted: str = "interrupted") -> int:
+    """``call()``'s exit status, or: for an exception of a type in ``errors`` (type -> (status, prefix)), one
+    line ``PROG: PREFIX message`` on stderr and that status; for Ctrl-C, ``PROG: INTERRUPTED`` and 130."""
+    try:
+        return call()
+    except KeyboardInterrupt:
+        print(f"{prog}: {interrupted}", file=sys.stderr)
+        return 130
+    except tuple(errors) as e:
+        status, prefix = next(v for cls, v in errors.items() if isinstance(e, cls))
+        print(f"{prog}: {prefix}{e}", file=sys.stderr)
+        return status
+
+
 def _cmd_run(args) -> int:
     from beadpress.engine.config import Config
     from beadpress.engine.simulate import AlreadyComplete, Interrupted, resume, run
@@ -158,21 +172,8 @@ def main(argv=None) -> int:
     from beadpress.engine.config import ConfigError
     from beadpress.engine.simulate import SimulationError
 
-    try:
-        if args.cmd == "run":
-            return _cmd_run(args)
-        if args.cmd == "bench":
-            return _cmd_bench(args)
-    except ConfigError as e:
-        print(f"beadpress: error: {e}", file=sys.stderr)
-        return 2
-    except SimulationError as e:
-        print(f"beadpress: {e}", file=sys.stderr)
-        return 3
-    except KeyboardInterrupt:
-        print("beadpress: interrupted", file=sys.stderr)
-        return 130
-    return 0
+    command = _cmd_run if args.cmd == "run" else _cmd_bench
+    return guarded("beadpress", lambda: command(args), {ConfigError: (2, "error: "), SimulationError: (3, "")})
 
 
 if __name__ == "__main__":

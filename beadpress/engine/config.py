@@ -14,6 +14,7 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 from beadpress.engine.contact import Hertz
 from beadpress.engine.controller import PeriTriax
@@ -26,29 +27,36 @@ class ConfigError(BeadpressError, ValueError):
     """Bad input: the message names the key, the value and what is allowed."""
 
 
+class _Section:
+    """A config section: every field is coerced and checked on construction (the same rules and messages
+    for the Python API, TOML files and ``--set``)."""
+
+    section: ClassVar[str] = ""
+
+    def __post_init__(self):
+        _validate(self, self.section)
+
+
 @dataclass(frozen=True)
-class Packing:
+class Packing(_Section):
+    section: ClassVar[str] = "packing"
     lattice: str = "bcc"
     cells: tuple = (4, 4, 4)
     perturbation: float = 1e-6
     seed: int = 0
     ci16_x: float = 0.05
 
-    def __post_init__(self):
-        _validate(self, "packing")
+
+@dataclass(frozen=True)
+class Material(_Section, Hertz):
+    """[material]: the Hertz material (fields and defaults of :class:`~beadpress.engine.contact.Hertz`)."""
+
+    section: ClassVar[str] = "material"
 
 
 @dataclass(frozen=True)
-class Material(Hertz):
-    """[material]: the Hertz material (fields and defaults of :class:`~beadpress.engine.contact.Hertz`),
-    validated on construction."""
-
-    def __post_init__(self):
-        _validate(self, "material")
-
-
-@dataclass(frozen=True)
-class Loading:
+class Loading(_Section):
+    section: ClassVar[str] = "loading"
     sigma0: float = 1e6
     dsigma: float = 0.0
     # the controller's parameters default to PeriTriax's own (one set of defaults)
@@ -64,7 +72,7 @@ class Loading:
     allow_high_stress: bool = False
 
     def __post_init__(self):
-        _validate(self, "loading")
+        super().__post_init__()
         # built alone (Python API), a loading is checked against the default material; Config.from_dict,
         # which knows the material, and Config itself check it against the config's own material
         if not _MATERIAL_KNOWN.get():
@@ -79,24 +87,20 @@ class Loading:
 
 
 @dataclass(frozen=True)
-class Output:
+class Output(_Section):
+    section: ClassVar[str] = "output"
     sample_every: int = 100
     frame_every: int = 0
     checkpoint_every: int = 100_000
     identify: bool = True
     trajectory_format: str = "extxyz"
 
-    def __post_init__(self):
-        _validate(self, "output")
-
 
 @dataclass(frozen=True)
-class Engine:
+class Engine(_Section):
+    section: ClassVar[str] = "engine"
     skin: float = 0.15
     threads: int = 0
-
-    def __post_init__(self):
-        _validate(self, "engine")
 
 
 SECTIONS = {"packing": Packing, "material": Material, "loading": Loading, "output": Output, "engine": Engine}

@@ -482,7 +482,7 @@ def read_results(path):
 # ----------------------------------------------------------------------------------------------- CLI
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    from beadpress.cli import OneLineParser, parse
+    from beadpress.cli import OneLineParser, guarded, parse
 
     p = OneLineParser(prog="beadpress sweep",
                                 description="Run the product of a [grid] of config values on Dask; resumes.")
@@ -498,20 +498,16 @@ def main(argv=None) -> int:
     def log(msg):
         print(f"beadpress sweep: {msg}", file=sys.stderr)
 
-    try:
+    def sweep() -> int:
         r = run_sweep(args.sweep, out=args.out, workers=args.workers, scheduler=args.scheduler,
                       progress=sys.stderr.isatty() and not args.quiet, log=log)
-    except SweepError as e:
-        print(f"beadpress sweep: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("beadpress sweep: interrupted; rerun the same command to resume", file=sys.stderr)
-        return 130
-    df = r["table"]
-    done = int((df["status"] == "done").sum())
-    print(f"{r['out']}: {done}/{r['points']} runs done ({r['ran']} run now, {len(r['failed'])} failed) "
-          f"in {r['wall_s']:.1f} s; table {r['out'] / RESULTS_PARQUET}")
-    return 1 if r["failed"] else 0
+        done = int((r["table"]["status"] == "done").sum())
+        print(f"{r['out']}: {done}/{r['points']} runs done ({r['ran']} run now, {len(r['failed'])} failed) "
+              f"in {r['wall_s']:.1f} s; table {r['out'] / RESULTS_PARQUET}")
+        return 1 if r["failed"] else 0
+
+    return guarded("beadpress sweep", sweep, {SweepError: (2, "error: ")},
+                   interrupted="interrupted; rerun the same command to resume")
 
 
 if __name__ == "__main__":

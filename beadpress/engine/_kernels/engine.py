@@ -127,17 +127,13 @@ def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full, mic):
         for start in range(p0, p1, BLOCK):
             nb = min(BLOCK, p1 - start)
             i = pi[start]
-            si0 = s[i, 0]
-            si1 = s[i, 1]
-            si2 = s[i, 2]
+            si0, si1, si2 = s[i, 0], s[i, 1], s[i, 2]
             if mic:
                 for q in range(nb):  # gather (pairs sorted by i: s_i is reloaded only when i changes)
                     p = start + q
                     if pi[p] != i:
                         i = pi[p]
-                        si0 = s[i, 0]
-                        si1 = s[i, 1]
-                        si2 = s[i, 2]
+                        si0, si1, si2 = s[i, 0], s[i, 1], s[i, 2]
                     j = pj[p]
                     b0a[q] = s[j, 0] - si0
                     b1a[q] = s[j, 1] - si1
@@ -149,9 +145,7 @@ def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full, mic):
                     p = start + q
                     if pi[p] != i:
                         i = pi[p]
-                        si0 = s[i, 0]
-                        si1 = s[i, 1]
-                        si2 = s[i, 2]
+                        si0, si1, si2 = s[i, 0], s[i, 1], s[i, 2]
                     j = pj[p]
                     b0a[q] = s[j, 0] + ps[p, 0] - si0
                     b1a[q] = s[j, 1] + ps[p, 1] - si1

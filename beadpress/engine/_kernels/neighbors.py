@@ -23,6 +23,18 @@ def _half_space(n0, n1, n2):
     return n2 > 0
 
 
+@njit(cache=True, inline="always")
+def _record(fill, pi, pj, ps, c, i, j, n0, n1, n2):
+    """Store pair c = (i, j, n) when ``fill`` (the first pass only counts); returns c + 1."""
+    if fill:
+        pi[c] = i
+        pj[c] = j
+        ps[c, 0] = n0
+        ps[c, 1] = n1
+        ps[c, 2] = n2
+    return c + 1
+
+
 @njit(cache=True)
 def _brute(s, L, rlist, fill, pi, pj, ps):
     K = s.shape[0]
@@ -50,14 +62,18 @@ def _brute(s, L, rlist, fill, pi, pj, ps):
                             continue
                         if i == j and not _half_space(n0, n1, n2):
                             continue
-                        if fill:
-                            pi[c] = i
-                            pj[c] = j
-                            ps[c, 0] = n0
-                            ps[c, 1] = n1
-                            ps[c, 2] = n2
-                        c += 1
+                        c = _record(fill, pi, pj, ps, c, i, j, n0, n1, n2)
     return c
+
+
+@njit(cache=True, inline="always")
+def _wrap_bin(c, n):
+    """(bin index wrapped into [0, n), image shift -1, 0 or 1) of a neighbouring bin index c in [-1, n]."""
+    if c < 0:
+        return c + n, -1
+    if c >= n:
+        return c - n, 1
+    return c, 0
 
 
 @njit(cache=True)
@@ -70,32 +86,11 @@ def _binned(s, L, rlist, nb, fill, pi, pj, ps, start, order):
         bi1 = min(int(s[i, 1] * nb[1]), nb[1] - 1)
         bi2 = min(int(s[i, 2] * nb[2]), nb[2] - 1)
         for o0 in range(-1, 2):
-            c0 = bi0 + o0
-            n0 = 0
-            if c0 < 0:
-                c0 += nb[0]
-                n0 = -1
-            elif c0 >= nb[0]:
-                c0 -= nb[0]
-                n0 = 1
+            c0, n0 = _wrap_bin(bi0 + o0, nb[0])
             for o1 in range(-1, 2):
-                c1 = bi1 + o1
-                n1 = 0
-                if c1 < 0:
-                    c1 += nb[1]
-                    n1 = -1
-                elif c1 >= nb[1]:
-                    c1 -= nb[1]
-                    n1 = 1
+                c1, n1 = _wrap_bin(bi1 + o1, nb[1])
                 for o2 in range(-1, 2):
-                    c2 = bi2 + o2
-                    n2 = 0
-                    if c2 < 0:
-                        c2 += nb[2]
-                        n2 = -1
-                    elif c2 >= nb[2]:
-                        c2 -= nb[2]
-                        n2 = 1
+                    c2, n2 = _wrap_bin(bi2 + o2, nb[2])
                     b = (c0 * nb[1] + c1) * nb[2] + c2
                     for q in range(start[b], start[b + 1]):
                         j = order[q]
@@ -105,13 +100,7 @@ def _binned(s, L, rlist, nb, fill, pi, pj, ps, start, order):
                         d1 = (s[j, 1] + n1 - s[i, 1]) * L[1]
                         d2 = (s[j, 2] + n2 - s[i, 2]) * L[2]
                         if d0 * d0 + d1 * d1 + d2 * d2 < r2:
-                            if fill:
-                                pi[c] = i
-                                pj[c] = j
-                                ps[c, 0] = n0
-                                ps[c, 1] = n1
-                                ps[c, 2] = n2
-                            c += 1
+                            c = _record(fill, pi, pj, ps, c, i, j, n0, n1, n2)
     return c
 
 
