@@ -8,3 +8,29 @@ the top is a bug.  Catch :class:`BeadpressError` to catch them all.
 
 class BeadpressError(Exception):
     """Base of beadpress's own errors; ``str()`` is one line that says what is wrong and what to do."""
+
+
+#: The most characters of a user's value that an error message echoes.
+SHORT = 60
+
+
+def short(value, limit: int = SHORT) -> str:
+    """``repr(value)`` cut to about ``limit`` characters (a 2 MB string is never echoed in full), on one line."""
+    r = repr(value) if not isinstance(value, str) or len(value) <= 4 * limit else repr(value[:4 * limit])
+    r = " ".join(r.split())
+    if len(r) > limit:
+        n = len(value) if isinstance(value, (str, bytes, list, tuple, dict)) else None
+        r = r[:limit] + "..." + (f" ({n} long)" if n is not None else "")
+    return r
+
+
+def one_line(message, limit: int = 2000) -> str:
+    """``message`` on one line, at most ``limit`` characters (the command line's last guard)."""
+    s = " ".join(str(message).split())
+    return s if len(s) <= limit else s[:limit] + f"... ({len(s)} characters)"
+
+
+def clip(text: str, limit: int = SHORT) -> str:
+    """``text`` (a name, not a repr) cut to ``limit`` characters."""
+    text = str(text)
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} long)"

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import io as _io
 import json
+import math
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,9 +29,13 @@ from pathlib import Path
 import numpy as np
 
 from beadpress import files
+from beadpress.engine._kernels import layout
+from beadpress.engine._kernels.layout import MEMORY_SIZE
 from beadpress.engine.config import ConfigError
 from beadpress.engine.neighbours import PairList
+from beadpress.engine.observables import COLUMNS
 from beadpress.engine.state import State
+from beadpress.errors import clip, short
 
 FILENAME = "checkpoint.npz"
 FORMAT = 2
@@ -55,6 +60,8 @@ class Checkpoint:
     trajectory_bytes: int
     version: str = ""
     index_spread: float = 0.0  # the run loop's reference for re-sorting beads (part of the state)
+    done: bool = False  # written after the last step, before final.extxyz and summary.json
+    converged: bool = False  # (with done) the run converged; a resume then only writes the final files
 
     @property
     def step(self) -> int:
@@ -66,7 +73,8 @@ def encode(ck: Checkpoint) -> bytes:
     meta = dict(format=FORMAT, step=int(st.step), time=float(st.time), rlist=float(pl.rlist),
                 builds=int(pl.builds), rebuilds=int(ck.rebuilds), samples=ck.samples, config=ck.config,
                 wall_s=float(ck.wall_s), threads=int(ck.threads), trajectory_bytes=int(ck.trajectory_bytes),
-                version=ck.version, index_spread=float(ck.index_spread))
+                version=ck.version, index_spread=float(ck.index_spread), done=bool(ck.done),
+                converged=bool(ck.converged))
     buf = _io.BytesIO()
     np.savez(buf, meta=np.array(json.dumps(meta, default=files.jsonable)), scaled=st.scaled,
              velocity=st.velocity, ids=st.ids, lengths=st.lengths, reference=st.reference, controller=st.controller,
@@ -82,43 +90,150 @@ def save(path, ck: Checkpoint) -> None:
 def read_meta(path) -> dict:
     """The metadata of a checkpoint (step, config, ...) without loading its arrays."""
     try:
+        _check_sizes(path)
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"][()]))
     except FileNotFoundError:
         raise CheckpointError(f"checkpoint {str(path)!r} does not exist") from None
-    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as e:
-        raise CheckpointError(f"checkpoint {str(path)!r} is unreadable ({type(e).__name__}: {e})") from None
+    except CheckpointError:
+        raise
+    except (OSError, ValueError, KeyError, TypeError, MemoryError, RecursionError, zipfile.BadZipFile,
+            EOFError) as e:
+        raise CheckpointError(f"checkpoint {str(path)!r} is unreadable ({type(e).__name__}: "
+                              f"{clip(e, 200)})") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        got = meta.get("format") if isinstance(meta, dict) else "?"
+        got = short(meta.get("format")) if isinstance(meta, dict) else "?"
         raise CheckpointError(f"checkpoint {str(path)!r} has format {got}, this beadpress reads format {FORMAT}")
     return meta
 
 
 def load(path) -> Checkpoint:
-    """Read a checkpoint; CheckpointError (exit 2 on the command line) when it cannot be used."""
+    """Read a checkpoint; CheckpointError (exit 2 on the command line) when it cannot be used.
+
+    Every field is checked (:func:`validate`: dtypes, shapes, ranges, index bounds, ids a permutation) before
+    anything is built from it, so a corrupted or crafted file never reaches a kernel."""
     path = Path(path)
     meta = read_meta(path)
     try:
         with np.load(path, allow_pickle=False) as z:
+            missing = [k for k in _ARRAYS if k not in z.files]
+            if missing:
+                raise CheckpointError(f"checkpoint {str(path)!r} is invalid: array {missing[0]!r} is missing")
             a = {k: np.array(z[k]) for k in _ARRAYS}
-        K = a["scaled"].shape[0]
-        ok = (a["scaled"].shape == (K, 3) and a["velocity"].shape == (K, 3) and a["controller"].ndim == 1
-              and a["ids"].shape == (K,)
-              and a["lengths"].shape == (3,) and a["reference"].shape == (3,) and a["pair_drift"].shape == (1,)
-              and a["pair_i"].shape == a["pair_j"].shape and a["pair_shift"].shape == (a["pair_i"].shape[0], 3))
-        if not ok:
-            raise ValueError("arrays of inconsistent shapes")
-        state = State(scaled=np.ascontiguousarray(a["scaled"]), velocity=np.ascontiguousarray(a["velocity"]),
-                      lengths=a["lengths"], reference=a["reference"], step=int(meta["step"]),
-                      time=float(meta["time"]), controller=a["controller"], ids=a["ids"])
-        pairs = PairList(i=a["pair_i"], j=a["pair_j"], shift=np.ascontiguousarray(a["pair_shift"]),
-                         lengths=a["pair_lengths"], rlist=float(meta["rlist"]), drift=a["pair_drift"],
-                         builds=int(meta["builds"]))
-        return Checkpoint(state=state, pairs=pairs, rebuilds=int(meta["rebuilds"]), samples=list(meta["samples"]),
-                          config=meta["config"], wall_s=float(meta["wall_s"]), threads=int(meta["threads"]),
-                          trajectory_bytes=int(meta["trajectory_bytes"]), version=str(meta.get("version", "")),
-                          index_spread=float(meta["index_spread"]))
     except CheckpointError:
         raise
-    except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile, EOFError) as e:
-        raise CheckpointError(f"checkpoint {str(path)!r} is unreadable ({type(e).__name__}: {e})") from None
+    except (OSError, ValueError, KeyError, TypeError, MemoryError, zipfile.BadZipFile, EOFError) as e:
+        raise CheckpointError(f"checkpoint {str(path)!r} is unreadable ({type(e).__name__}: "
+                              f"{clip(e, 200)})") from None
+    problem = validate(meta, a)
+    if problem:
+        raise CheckpointError(f"checkpoint {str(path)!r} is invalid: {problem}; remove it to restart the run "
+                              "from step 0")
+    state = State(scaled=np.ascontiguousarray(a["scaled"]), velocity=np.ascontiguousarray(a["velocity"]),
+                  lengths=a["lengths"], reference=a["reference"], step=int(meta["step"]),
+                  time=float(meta["time"]), controller=np.ascontiguousarray(a["controller"]), ids=a["ids"])
+    pairs = PairList(i=np.ascontiguousarray(a["pair_i"]), j=np.ascontiguousarray(a["pair_j"]),
+                     shift=np.ascontiguousarray(a["pair_shift"]), lengths=a["pair_lengths"],
+                     rlist=float(meta["rlist"]), drift=a["pair_drift"], builds=int(meta["builds"]))
+    return Checkpoint(state=state, pairs=pairs, rebuilds=int(meta["rebuilds"]), samples=list(meta["samples"]),
+                      config=meta["config"], wall_s=float(meta["wall_s"]), threads=int(meta["threads"]),
+                      trajectory_bytes=int(meta["trajectory_bytes"]), version=str(meta.get("version", "")),
+                      index_spread=float(meta["index_spread"]), done=bool(meta.get("done", False)),
+                      converged=bool(meta.get("converged", False)))
+
+
+def _check_sizes(path) -> None:
+    """CheckpointError unless every member is stored uncompressed and its array header claims no more bytes
+    than the member holds (so no header can make the reader allocate more than the file's size)."""
+    size = Path(path).stat().st_size
+    with zipfile.ZipFile(path) as zf:
+        for info in zf.infolist():
+            if info.compress_type != zipfile.ZIP_STORED or info.file_size > size:
+                raise CheckpointError(f"checkpoint {str(path)!r} is invalid: member {clip(info.filename)!r} is "
+                                      "compressed or larger than the file")
+            if not info.filename.endswith(".npy"):
+                continue
+            with zf.open(info) as fh:
+                version = np.lib.format.read_magic(fh)
+                read = np.lib.format.read_array_header_1_0 if version == (1, 0) else \
+                    np.lib.format.read_array_header_2_0
+                shape, _, dtype = read(fh)
+            if dtype.hasobject or math.prod(shape) * dtype.itemsize > info.file_size:
+                raise CheckpointError(f"checkpoint {str(path)!r} is invalid: array {clip(info.filename)!r} "
+                                      f"claims shape {clip(shape)} of {dtype}, more than the file holds")
+
+
+def _int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _fin(v) -> bool:
+    return _num(v) and math.isfinite(v)
+
+
+#: dtype and shape of each array; K: bead count, P: pair count
+_SPEC = {"scaled": ("float64", ("K", 3)), "velocity": ("float64", ("K", 3)), "ids": ("int64", ("K",)),
+         "lengths": ("float64", (3,)), "reference": ("float64", (3,)), "controller": ("float64", (MEMORY_SIZE,)),
+         "pair_i": ("uint32", ("P",)), "pair_j": ("uint32", ("P",)), "pair_shift": ("int8", ("P", 3)),
+         "pair_lengths": ("float64", (3,)), "pair_drift": ("float64", (1,))}
+
+
+def validate(meta: dict, a: dict) -> str:
+    """What is wrong with a checkpoint's metadata ``meta`` and arrays ``a`` (one phrase), or "" if nothing."""
+    for key, ok, allowed in (("step", _int, "an integer"), ("time", _fin, "a finite number"),
+                             ("rlist", _fin, "a finite number"), ("builds", _int, "an integer"),
+                             ("rebuilds", _int, "an integer"), ("wall_s", _fin, "a finite number"),
+                             ("threads", _int, "an integer"), ("trajectory_bytes", _int, "an integer"),
+                             ("index_spread", _fin, "a finite number"), ("samples", lambda v: isinstance(v, list),
+                                                                          "a list"),
+                             ("config", lambda v: isinstance(v, dict), "a table")):
+        if key not in meta:
+            return f"metadata {key!r} is missing"
+        if not ok(meta[key]):
+            return f"metadata {key} = {short(meta[key])} is not {allowed}"
+    for key, lo in (("step", 0), ("time", 0), ("builds", 0), ("rebuilds", 0), ("wall_s", 0), ("threads", 1),
+                    ("trajectory_bytes", 0), ("index_spread", 0)):
+        if meta[key] < lo:
+            return f"metadata {key} = {short(meta[key])} is below {lo}"
+    if meta["rlist"] <= 0:
+        return f"metadata rlist = {short(meta['rlist'])} is not > 0"
+    K = a["scaled"].shape[0] if a["scaled"].ndim == 2 else -1
+    P = a["pair_i"].shape[0] if a["pair_i"].ndim == 1 else -1
+    for key, (dtype, shape) in _SPEC.items():
+        want = tuple(K if d == "K" else P if d == "P" else d for d in shape)
+        if a[key].dtype != np.dtype(dtype):
+            return f"{key} has dtype {a[key].dtype}, not {dtype}"
+        if a[key].shape != want:
+            return f"{key} has shape {a[key].shape}, not {want}"
+    if K < 1:
+        return "it holds no beads"
+    for key in ("scaled", "velocity", "lengths", "reference", "pair_lengths", "pair_drift"):
+        if not np.isfinite(a[key]).all():
+            return f"{key} holds NaN or inf"
+    for key in ("lengths", "reference", "pair_lengths"):
+        if not (a[key] > 0).all():
+            return f"{key} = {a[key].tolist()} is not > 0"
+    if a["pair_drift"][0] < 0:
+        return "pair_drift is negative"
+    if np.abs(a["scaled"] - 0.5).max() > 1.5:
+        return "scaled positions lie outside [-1, 2]"
+    ctrl = a["controller"]
+    fresh = np.isnan(layout.new_memory())
+    if np.isinf(ctrl).any() or np.isnan(ctrl[~fresh]).any():
+        return "controller memory holds inf, or NaN outside its unset slots"
+    ids = a["ids"]
+    if (ids < 0).any() or (ids >= K).any() or np.unique(ids).shape[0] != K:
+        return f"ids are not a permutation of 0..{K - 1}"
+    if P and (int(a["pair_i"].max()) >= K or int(a["pair_j"].max()) >= K):
+        bad = max(int(a["pair_i"].max()), int(a["pair_j"].max()))
+        return f"pair index {bad} is out of range for {K} beads"
+    for n, row in enumerate(meta["samples"]):
+        if not isinstance(row, dict) or any(not _num(row.get(c)) for c in COLUMNS):
+            return f"sample {n} is not a row of {', '.join(COLUMNS[:3])}, ..."
+        if not _int(row["step"]) or not 0 <= row["step"] <= meta["step"]:
+            return f"sample {n} has step {short(row['step'])}, outside 0..{meta['step']}"
+    return ""

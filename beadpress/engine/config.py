@@ -18,7 +18,7 @@ from beadpress.engine.contact import Hertz
 from beadpress.engine.controller import PeriTriax
 from beadpress.engine.integrator import MAX_DT_FACTOR
 from beadpress.engine.lattice import LATTICES
-from beadpress.errors import BeadpressError
+from beadpress.errors import BeadpressError, clip, short
 
 
 class ConfigError(BeadpressError, ValueError):
@@ -74,6 +74,7 @@ class Output:
 class Engine:
     skin: float = 0.15
     threads: int = 0
+    memory_check: bool = True  # refuse a run whose estimated memory exceeds what is available (engine/limits.py)
 
 
 SECTIONS = {"packing": Packing, "material": Material, "loading": Loading, "output": Output, "engine": Engine}
@@ -109,13 +110,14 @@ _RULES = {
     ("output", "identify"): ("bool", None, "true or false"),
     ("engine", "skin"): ("float", lambda v: 0 < v <= 2, "a number in (0, 2] (units of R)"),
     ("engine", "threads"): ("int", lambda v: v >= 0, "an integer >= 0 (0: all cores)"),
+    ("engine", "memory_check"): ("bool", None, "true or false"),
 }
 
 
 def _coerce(section: str, key: str, value):
     kind, check, allowed = _RULES[(section, key)]
     name = f"{section}.{key}"
-    bad = ConfigError(f"{name} = {value!r}: must be {allowed}")
+    bad = ConfigError(f"{name} = {short(value)}: must be {allowed}")
     if kind == "bool":
         if not isinstance(value, bool):
             raise bad
@@ -182,15 +184,15 @@ class Config:
         parts = {}
         for sec, body in data.items():
             if sec not in SECTIONS:
-                raise ConfigError(f"unknown section [{sec}]{_suggest(sec, SECTIONS)}; "
+                raise ConfigError(f"unknown section [{clip(sec)}]{_suggest(sec, SECTIONS)}; "
                                   f"allowed: {', '.join(SECTIONS)}")
             if not isinstance(body, dict):
-                raise ConfigError(f"[{sec}] must be a table of keys, got {body!r}")
+                raise ConfigError(f"[{sec}] must be a table of keys, got {short(body)}")
             keys = {f.name for f in dataclasses.fields(SECTIONS[sec])}
             vals = {}
             for key, value in body.items():
                 if key not in keys:
-                    raise ConfigError(f"unknown key {sec}.{key}{_suggest(key, keys)}; "
+                    raise ConfigError(f"unknown key {sec}.{clip(key)}{_suggest(key, keys)}; "
                                       f"allowed in [{sec}]: {', '.join(sorted(keys))}")
                 vals[key] = _coerce(sec, key, value)
             parts[sec] = SECTIONS[sec](**vals)
@@ -214,10 +216,10 @@ class Config:
         data = self.to_dict()
         for a in assignments:
             if "=" not in a:
-                raise ConfigError(f"--set {a!r}: expected section.key=value")
+                raise ConfigError(f"--set {short(a)}: expected section.key=value")
             lhs, rhs = a.split("=", 1)
             if lhs.count(".") != 1:
-                raise ConfigError(f"--set {a!r}: expected section.key=value with one dot in the key")
+                raise ConfigError(f"--set {short(a)}: expected section.key=value with one dot in the key")
             sec, key = lhs.strip().split(".")
             try:
                 value = tomllib.loads(f"v = {rhs.strip()}")["v"]
