@@ -1,7 +1,8 @@
 """Command line: ``beadpress run``, ``beadpress identify``, ``beadpress bench``.
 
 Bad input exits with status 2 and a one-line message (no traceback); a numerical blow-up exits with 3; a
-file that cannot be written (full disk) with 4; SIGINT/SIGTERM write a checkpoint and exit with 128 + signal.
+file that cannot be written (full disk) with 4; a run that reached loading.max_steps without converging with 5
+(its summary.json is written); SIGINT/SIGTERM write a checkpoint and exit with 128 + signal.
 """
 
 from __future__ import annotations
@@ -10,6 +11,10 @@ import argparse
 import json
 import sys
 from pathlib import Path
+
+
+#: Exit status of ``beadpress run`` when it stopped at loading.max_steps without converging (summary written).
+NOT_CONVERGED = 5
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -38,9 +43,9 @@ def _cmd_run(args) -> int:
     progress = sys.stderr.isatty() and not args.quiet
     try:
         if args.resume is not None:
-            if args.config or args.set or args.out:
-                print("beadpress: error: --resume DIR takes no CONFIG, --set or --out (the run directory's "
-                      "config.toml is used)", file=sys.stderr)
+            if args.config or args.set or args.out or args.force:
+                print("beadpress: error: --resume DIR takes no CONFIG, --set, --out or --force (the run "
+                      "directory's config.toml is used)", file=sys.stderr)
                 return 2
             try:
                 res = resume(args.resume, progress=progress)
@@ -51,16 +56,30 @@ def _cmd_run(args) -> int:
         else:
             cfg = Config.from_toml(args.config) if args.config else Config()
             cfg = cfg.with_overrides(args.set or [])
-            res = run(cfg, out=args.out, progress=progress)
+            try:
+                res = run(cfg, out=args.out, progress=progress, force=args.force)
+            except AlreadyComplete as e:  # a finished run is never redone without --force
+                print(f"beadpress: {e}", file=sys.stderr)
+                from beadpress.engine.rundir import SUMMARY, default_outdir
+
+                print((Path(args.out or default_outdir(cfg)) / SUMMARY).read_text(), end="")
+                return 0
     except Interrupted as e:
         print(f"beadpress: {e}", file=sys.stderr)
         return 128 + e.signum
     except OutputError as e:
-        print(f"beadpress: error: {e}", file=sys.stderr)
+        from beadpress.errors import one_line
+
+        print(f"beadpress: error: {one_line(e)}", file=sys.stderr)
         return 4
     s = res.summary
     print(json.dumps(s, indent=2))
     print(f"wrote {res.outdir}/summary.json", file=sys.stderr)
+    if not res.converged:
+        print(f"beadpress: not converged: loading.max_steps = {res.config.loading.max_steps} reached "
+              f"(unbalanced {s.get('unbalanced', float('nan')):.3g}); summary.json is written; raise "
+              f"loading.max_steps and run again with --force for a converged result", file=sys.stderr)
+        return NOT_CONVERGED
     return 0
 
 
@@ -85,6 +104,7 @@ _DELEGATED = {"sweep": "beadpress.study.sweep", "phases": "beadpress.study.phase
 def main(argv=None) -> int:
     from beadpress.engine.config import ConfigError
     from beadpress.engine.simulate import SimulationError
+    from beadpress.errors import one_line
 
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "identify":
@@ -103,6 +123,8 @@ def main(argv=None) -> int:
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--resume", type=Path, metavar="DIR",
                    help="continue the killed or interrupted run in DIR from its checkpoint")
+    r.add_argument("--force", action="store_true",
+                   help="redo the run even if the output directory holds it finished")
     sub.add_parser("identify", help="identify the crystal structure of particle files (see identify --help)")
     sub.add_parser("sweep", help="run a grid of runs on Dask (see sweep --help)")
     sub.add_parser("phases", help="energy, enthalpy and density of the ideal reference crystals at sigma0")
@@ -124,10 +146,10 @@ def main(argv=None) -> int:
         if args.cmd == "bench":
             return _cmd_bench(args)
     except ConfigError as e:
-        print(f"beadpress: error: {e}", file=sys.stderr)
+        print(f"beadpress: error: {one_line(e)}", file=sys.stderr)
         return 2
     except SimulationError as e:
-        print(f"beadpress: {e}", file=sys.stderr)
+        print(f"beadpress: {one_line(e)}", file=sys.stderr)
         return 3
     except KeyboardInterrupt:
         print("beadpress: interrupted", file=sys.stderr)

@@ -101,7 +101,7 @@ def test_out_dir_holding_another_run_is_refused(tmp_path):
     out = tmp_path / "r"
     # N = 1 ends in a limit cycle (docs/validation.md): cap the steps, the test is about the directory
     assert _bp("run", "--set", "packing.cells=1", "--set", "loading.max_steps=20000", "--out",
-               str(out)).returncode == 0
+               str(out)).returncode == 5  # not converged (its own exit status), summary written
     before = (out / "summary.json").read_text()
     p = _bp("run", "--set", "packing.cells=2", "--out", str(out))
     assert p.returncode == 2 and "different run" in p.stderr

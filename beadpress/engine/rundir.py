@@ -8,10 +8,14 @@ atomically, ``summary.json``: its presence means the run is complete.  After a n
 
 from __future__ import annotations
 
+import errno
 import json
+import os
+import sys
 from pathlib import Path
 
 from beadpress.engine.config import Config, ConfigError
+from beadpress.errors import clip
 
 CONFIG = "config.toml"
 SUMMARY = "summary.json"
@@ -21,6 +25,7 @@ TRAJECTORY = "trajectory.extxyz"
 CHECKPOINT = "checkpoint.npz"
 ERROR = "error.txt"
 LAST_GOOD = "last_good.extxyz"
+LOCK = ".lock"
 
 #: Files a fresh run removes from its directory (a resume rewrites or removes them itself).
 RUN_FILES = (SUMMARY, TIMESERIES, FINAL, TRAJECTORY, CHECKPOINT, ERROR, LAST_GOOD)
@@ -48,11 +53,133 @@ def probe_writable(out: Path, created: bool) -> None:
         raise ConfigError(f"output directory {str(out)!r} is not writable: {e.strerror}") from None
 
 
-def prepare(out, config: Config) -> None:
-    """Create ``out``; refuse (ConfigError) a directory that holds a different run or cannot be written.
+class AlreadyComplete(ConfigError):
+    """A run directory whose summary.json exists: nothing to do (``--force`` redoes a fresh run)."""
 
-    A directory holding the same config is reused: a fresh run starts from step 0 and removes the old
-    outputs and checkpoint (``resume`` continues from the checkpoint instead)."""
+
+class Locked(ConfigError):
+    """The run directory is in use by another live process (its pid is in ``DIR/.lock``)."""
+
+
+class RunLock:
+    """An advisory lock on a run directory: ``DIR/.lock`` holds the holder's pid and an exclusive ``flock``.
+
+    The kernel drops the flock when the holder dies (even by ``kill -9``), so a lock file left by a dead
+    process is taken over.  Released (and the file removed) by :meth:`release` or on ``with`` exit."""
+
+    def __init__(self, directory):
+        self.path = Path(directory) / LOCK
+        self.fd = None
+        for _ in range(10):  # another process may remove the file between our open and our flock: retry
+            fd = self._try()
+            if fd is not None:
+                self.fd = fd
+                return
+        raise Locked(f"run directory {str(self.path.parent)!r} could not be locked (its lock file keeps "
+                     "changing); try again")
+
+    def _try(self):
+        import fcntl
+
+        try:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as e:
+            raise ConfigError(f"run directory {str(self.path.parent)!r}: cannot create its lock file "
+                              f"({e.strerror})") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            holder = _read_pid(fd)
+            os.close(fd)
+            if e.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                who = f"process {holder}" if holder else "another process"
+                raise Locked(f"run directory {str(self.path.parent)!r} is in use by {who} (lock file "
+                             f"{str(self.path)!r}); wait for that run to end") from None
+            if holder and holder != os.getpid() and _alive(holder):  # no flock here (e.g. NFS): the pid decides
+                raise Locked(f"run directory {str(self.path.parent)!r} is in use by process {holder} (lock "
+                             f"file {str(self.path)!r}); wait for that run to end") from None
+        try:
+            same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
+        except OSError:
+            same = False
+        if not same:  # the holder released and removed it between our open and our flock
+            os.close(fd)
+            return None
+        old = _read_pid(fd)
+        if old and old != os.getpid():
+            print(f"beadpress: warning: taking over the lock of process {old}, which no longer runs "
+                  f"({str(self.path)!r})", file=sys.stderr)
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        return fd
+
+    def release(self) -> None:
+        if self.fd is None:
+            return
+        try:
+            self.path.unlink(missing_ok=True)  # while still holding it: nobody can have locked this file
+        except OSError:
+            pass
+        os.close(self.fd)
+        self.fd = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.release()
+
+
+def _read_pid(fd) -> int | None:
+    try:
+        text = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+        return int(text) if text.isdigit() else None
+    except (OSError, ValueError):
+        return None
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True
+    return True
+
+
+def lock(directory) -> RunLock:
+    """Lock run directory ``directory`` (which must exist): :class:`Locked` (exit 2) when another live
+    process holds it."""
+    return RunLock(directory)
+
+
+def read_summary(d):
+    """The summary.json of run directory ``d`` as a dict, None when there is none; ConfigError when it is
+    corrupt (unreadable, not JSON, not a table)."""
+    sf = Path(d) / SUMMARY
+    if not sf.exists():
+        return None
+    try:
+        s = json.loads(sf.read_text())
+    except (OSError, ValueError, RecursionError) as e:
+        s, why = None, f"{type(e).__name__}: {clip(e, 120)}"
+    else:
+        why = "not a JSON table"
+    if not isinstance(s, dict):
+        raise ConfigError(f"run directory {str(d)!r} holds a corrupt summary.json ({why}); its result is lost: "
+                          f"redo the run with --force")
+    return s
+
+
+def prepare(out, config: Config, force: bool = False) -> RunLock:
+    """Create ``out`` and lock it; refuse (ConfigError) a directory that holds a different run, is in use by
+    another process (:class:`Locked`) or cannot be written, and (:class:`AlreadyComplete`) one that holds this
+    run finished, unless ``force``.  Returns the lock, to release when the run ends.
+
+    A directory holding the same config, unfinished, is reused: a fresh run starts from step 0 and removes the
+    old outputs and checkpoint (``resume`` continues from the checkpoint instead).  Nothing is removed before
+    the lock is held."""
     out = Path(out)
     cfgfile = out / CONFIG
     if cfgfile.exists():
@@ -71,9 +198,19 @@ def prepare(out, config: Config) -> None:
     except OSError as e:
         raise ConfigError(f"output directory {str(out)!r} is not writable: {e.strerror}") from None
     probe_writable(out, created)
-    for name in RUN_FILES:
-        (out / name).unlink(missing_ok=True)
-        (out / f".{name}.tmp").unlink(missing_ok=True)
+    lk = lock(out)
+    try:
+        if not force and cfgfile.exists() and (out / SUMMARY).exists():
+            read_summary(out)  # a corrupt one: ConfigError
+            raise AlreadyComplete(f"run {str(out)!r} is already complete (summary.json exists); nothing done "
+                                  "(--force redoes it)")
+        for name in RUN_FILES:
+            (out / name).unlink(missing_ok=True)
+            (out / f".{name}.tmp").unlink(missing_ok=True)
+    except BaseException:
+        lk.release()
+        raise
+    return lk
 
 
 def load_config(outdir: Path) -> Config:
@@ -116,3 +253,13 @@ def status(d) -> dict:
             return {"state": "incomplete", "checkpoint_step": None, "error": str(e)}
         return {"state": "incomplete", "checkpoint_step": step}
     return {"state": "incomplete", "checkpoint_step": None}
+
+
+def resume_hint(outdir) -> str:
+    """What is left after an output failure in run directory ``outdir``, and how to continue (one phrase)."""
+    st = status(outdir)
+    step = st.get("checkpoint_step")
+    if step is not None:
+        return (f"the checkpoint at step {step} is intact; free space (or raise the file-size limit), then: "
+                f"beadpress run --resume {outdir}")
+    return f"no checkpoint was written; beadpress run --resume {outdir} restarts the run from step 0"

@@ -17,7 +17,7 @@ import numpy as np
 from beadpress import files
 from beadpress.engine import io as bio
 from beadpress.engine import lattice as blat
-from beadpress.engine import rundir
+from beadpress.engine import limits, rundir
 from beadpress.engine._kernels import engine as _k
 from beadpress.engine._kernels import layout as _layout
 from beadpress.engine.config import Config, ConfigError
@@ -81,6 +81,7 @@ class Simulation:
     @classmethod
     def from_config(cls, config: Config) -> Simulation:
         p, m, ld = config.packing, config.material, config.loading
+        limits.check(config)  # a size the machine cannot hold is refused before the lattice is built
         box, pos = blat.build(p.lattice, p.cells, m.radius, perturbation=p.perturbation, seed=p.seed, x=p.ci16_x)
         return cls.from_arrays(config, box, pos, m, ld.controller())
 
@@ -251,8 +252,8 @@ def _index_spread(pl: PairList) -> float:
     return float(np.abs(pl.i.astype(np.int64) - pl.j.astype(np.int64)).mean())
 
 
-class AlreadyComplete(ConfigError):
-    """``resume`` on a run directory whose summary.json exists (nothing to do)."""
+#: ``resume`` (or ``run`` without ``force``) on a run directory whose summary.json exists (nothing to do).
+AlreadyComplete = rundir.AlreadyComplete
 
 
 class Interrupted(KeyboardInterrupt):
@@ -271,45 +272,76 @@ class Interrupted(KeyboardInterrupt):
 
 
 def run(config: Config | None = None, out=None, progress: bool = False, write: bool = True,
-        writers: list | None = None) -> Result:
+        writers: list | None = None, force: bool = False) -> Result:
     """Run one compression to convergence (or ``loading.max_steps``).
 
     ``out``: run directory (default :func:`beadpress.engine.rundir.default_outdir`); ``write=False`` runs
     with no writers (everything stays in memory); ``writers`` replaces the default writers
     (:func:`beadpress.engine.writers.default_writers`).  Returns a :class:`Result`; raises ConfigError on bad
-    input, SimulationError on blow-up, OutputError (an OSError) when a file cannot be written and
+    input (a run too large for the memory available: ``limits.SizeError``; a directory in use by another
+    process: ``rundir.Locked``; a finished run in ``out``: :class:`AlreadyComplete`, unless ``force``),
+    SimulationError on blow-up, OutputError (an OSError) when a file cannot be written and
     :class:`Interrupted` after SIGINT/SIGTERM (checkpoint written).
     """
     config = config or Config()
+    limits.check(config)  # before anything is allocated or written
     outdir = Path(out) if out is not None else rundir.default_outdir(config)
-    if write:
-        rundir.prepare(outdir, config)
+    if not write:
+        sim = Simulation.from_config(config)
+        return _drive(sim, None, _writers(sim, outdir, progress, write, writers), None)
+    with rundir.prepare(outdir, config, force=force), _ResumeHint(outdir):
         files.write_toml(outdir / rundir.CONFIG, config.to_dict())
-    sim = Simulation.from_config(config)
-    return _drive(sim, outdir if write else None, _writers(sim, outdir, progress, write, writers), None)
+        sim = Simulation.from_config(config)
+        return _drive(sim, outdir, _writers(sim, outdir, progress, write, writers), None)
 
 
 def resume(out, progress: bool = False) -> Result:
     """Continue the run in directory ``out`` from its checkpoint (from step 0 if it has none yet).
 
     The final state equals, bit for bit, that of the same run never stopped (same ``engine.threads``
-    above :data:`PARALLEL_MIN_BEADS` beads).  ConfigError when ``out`` is not a run directory or its
-    checkpoint is unusable; :class:`AlreadyComplete` when its summary.json exists."""
-    from beadpress.engine import checkpoint as bck
-
+    above :data:`PARALLEL_MIN_BEADS` beads).  ConfigError when ``out`` is not a run directory, its
+    checkpoint is unusable, its summary.json is corrupt or another process holds it; :class:`AlreadyComplete`
+    when its summary.json exists."""
     outdir = Path(out)
     config = rundir.load_config(outdir)
-    if (outdir / rundir.SUMMARY).exists():
+    if rundir.read_summary(outdir) is not None:
         raise AlreadyComplete(f"run {str(outdir)!r} is already complete (summary.json exists); nothing to resume")
+    limits.check(config)
     rundir.probe_writable(outdir, False)
+    with rundir.lock(outdir), _ResumeHint(outdir):
+        if rundir.read_summary(outdir) is not None:  # finished while we waited for the lock
+            raise AlreadyComplete(f"run {str(outdir)!r} is already complete (summary.json exists); nothing to "
+                                  "resume")
+        return _resume_locked(outdir, config, progress)
+
+
+class _ResumeHint:
+    """Context: an OutputError leaving the run says which checkpoint is intact and how to resume."""
+
+    def __init__(self, outdir: Path):
+        self.outdir = outdir
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, err, tb):
+        if isinstance(err, files.OutputError) and "--resume" not in str(err):
+            raise files.OutputError(err.errno, f"{err}; {rundir.resume_hint(self.outdir)}") from None
+        return False
+
+
+def _resume_locked(outdir: Path, config: Config, progress: bool) -> Result:
+    from beadpress.engine import checkpoint as bck
+
     ckpath = outdir / rundir.CHECKPOINT
-    sim = Simulation.from_config(config)
     ck = None
     if ckpath.exists():
-        ck = bck.load(ckpath)
+        ck = bck.load(ckpath)  # every field validated before anything is built from it
         if ck.config != config.to_dict():
             raise bck.CheckpointError(f"checkpoint {str(ckpath)!r} belongs to another config than "
                                       f"{str(outdir / rundir.CONFIG)!r}; remove it to restart the run")
+    sim = Simulation.from_config(config)
+    if ck is not None:
         sim.restore(ck)
         if ck.threads != sim.threads:
             print(f"beadpress: warning: checkpoint written with {ck.threads} threads, resuming with "
@@ -379,7 +411,8 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
 
     stop: list = []
     old_handlers = _install_signal_handlers(stop) if outdir is not None else {}
-    status = _k.CHUNK_DONE
+    # a checkpoint written after the last step (before the final files): only the final files are left to write
+    status = _k.CONVERGED if ck is not None and ck.done and ck.converged else _k.CHUNK_DONE
     try:
         for w in writers:
             w.start(run_)

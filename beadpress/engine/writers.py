@@ -181,7 +181,7 @@ class CheckpointWriter(Writer):
         if not run.done and run.step > 0:
             self.save(run)
 
-    def save(self, run: Run) -> None:
+    def save(self, run: Run, done: bool = False) -> None:
         from beadpress.engine import checkpoint as bck
 
         if self._last == run.step:
@@ -195,7 +195,7 @@ class CheckpointWriter(Writer):
             data = bck.Checkpoint(state=sim.state, pairs=sim.pairs, rebuilds=sim.rebuilds, samples=run.samples,
                                   index_spread=sim.index_spread, config=sim.config.to_dict(), wall_s=run.wall(),
                                   threads=sim.threads, trajectory_bytes=meta["trajectory_bytes"],
-                                  version=_version())
+                                  version=_version(), done=done, converged=done and run.converged)
             bck.save(self.path, data)
         except files.OutputError as e:
             prev = f"the previous checkpoint (step {self._last}) is intact" if self._last is not None else \
@@ -208,6 +208,19 @@ class CheckpointWriter(Writer):
 
     def finish(self, run: Run) -> None:
         self.path.unlink(missing_ok=True)
+
+
+class FinalCheckpointWriter(Writer):
+    """A checkpoint after the last step, before final.extxyz and summary.json are written (place it before
+    :class:`FinalFrameWriter`; the :class:`CheckpointWriter` after :class:`SummaryWriter` removes it): a
+    failed final write leaves a run that ``--resume`` finishes by writing the final files only, even with
+    ``checkpoint_every = 0`` or a run shorter than it."""
+
+    def __init__(self, checkpoints: CheckpointWriter):
+        self.checkpoints = checkpoints
+
+    def finish(self, run: Run) -> None:
+        self.checkpoints.save(run, done=True)
 
 
 class FinalFrameWriter(Writer):
@@ -305,8 +318,9 @@ def default_writers(config, outdir: Path, beads: int, progress: bool) -> list:
         ws.append(ProgressWriter(o.sample_every, config.loading.max_steps, beads))
     if o.frame_every:
         ws.append(TrajectoryWriter(outdir / rundir.TRAJECTORY, o.frame_every))
-    ws += [FailureWriter(outdir), FinalFrameWriter(outdir / rundir.FINAL), SummaryWriter(outdir / rundir.SUMMARY),
-           CheckpointWriter(outdir / rundir.CHECKPOINT, o.checkpoint_every)]
+    ck = CheckpointWriter(outdir / rundir.CHECKPOINT, o.checkpoint_every)
+    ws += [FailureWriter(outdir), FinalCheckpointWriter(ck), FinalFrameWriter(outdir / rundir.FINAL),
+           SummaryWriter(outdir / rundir.SUMMARY), ck]
     return ws
 
 
