@@ -12,7 +12,6 @@ import json
 import sys
 from pathlib import Path
 
-
 #: Exit status of ``beadpress run`` when it stopped at loading.max_steps without converging (summary written).
 NOT_CONVERGED = 5
 

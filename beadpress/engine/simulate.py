@@ -20,7 +20,7 @@ from beadpress.engine import lattice as blat
 from beadpress.engine import limits, rundir
 from beadpress.engine._kernels import engine as _k
 from beadpress.engine._kernels import layout as _layout
-from beadpress.engine.config import Config, ConfigError
+from beadpress.engine.config import Config
 from beadpress.engine.contact import Hertz
 from beadpress.engine.controller import PeriTriax
 from beadpress.engine.integrator import time_step
