@@ -87,11 +87,47 @@ def run_name(params: dict) -> str:
     for k, short in zip(params, shorts):
         label = short if shorts.count(short) == 1 else k
         parts.append(f"{label}={_fmt_value(params[k])}")
-    name = "_".join(parts) or "run"
-    bad = set(name) & set('/\\:*?"<>| \t\n')
-    for c in bad:
-        name = name.replace(c, "-")
-    return name
+    return safe_name("_".join(parts) or "run")
+
+
+def safe_name(name: str) -> str:
+    """``name`` as one plain directory name: path separators, shell-special and control characters become
+    ``-``, and a name of dots only (``.``, ``..``) becomes dashes, so it never leaves its parent directory."""
+    name = "".join("-" if c in '/\\:*?"<>| ' or ord(c) < 32 or ord(c) == 127 else c for c in str(name))
+    return "-" * len(name) if set(name) <= {"."} else name
+
+
+#: A grid with more points than this is refused unless ``[sweep] max_points`` allows it.
+MAX_POINTS = 10_000
+#: How long ``--scheduler ADDRESS`` is tried before the sweep gives up (nothing is made before it connects).
+CONNECT_TIMEOUT = "20s"
+
+
+def grid_size(data: dict):
+    """The number of points of a parsed sweep file's [grid] (None when [grid] is malformed)."""
+    grid = data.get("grid", {})
+    if not isinstance(grid, dict) or not all(isinstance(v, list) for v in grid.values()):
+        return None
+    return math.prod(len(v) for v in grid.values())
+
+
+def sweep_options(data: dict) -> dict:
+    """The validated ``[sweep]`` table: {"name": a safe directory name, "max_points": int}."""
+    from beadpress.errors import short
+
+    meta = data.get("sweep", {})
+    if not isinstance(meta, dict):
+        raise SweepError(f"[sweep] must be a table, got {short(meta)}")
+    unknown = set(meta) - {"name", "max_points"}
+    if unknown:
+        raise SweepError(f"unknown key [sweep] {short(sorted(unknown)[0])}; allowed: name, max_points")
+    name = meta.get("name", data.get("_stem", "sweep"))
+    if not isinstance(name, str) or not name.strip() or len(name) > 200:
+        raise SweepError(f"[sweep] name = {short(name)}: must be a non-empty string of at most 200 characters")
+    limit = meta.get("max_points", MAX_POINTS)
+    if isinstance(limit, bool) or not isinstance(limit, int) or limit < 1:
+        raise SweepError(f"[sweep] max_points = {short(limit)}: must be an integer >= 1")
+    return {"name": safe_name(name.strip()), "max_points": limit}
 
 
 def load_sweep(path) -> dict:
@@ -107,10 +143,12 @@ def load_sweep(path) -> dict:
 def expand(data: dict) -> list:
     """Validated grid points of a parsed sweep file (all configs checked before anything runs)."""
     from beadpress.engine.config import SECTIONS, Config, ConfigError
+    from beadpress.errors import short
 
     unknown = set(data) - {"base", "grid", "sweep", "_text", "_stem"}
     if unknown:
-        raise SweepError(f"unknown table [{sorted(unknown)[0]}] in the sweep file; allowed: [base], [grid], [sweep]")
+        raise SweepError(f"unknown table [{short(sorted(unknown)[0])[1:-1]}] in the sweep file; allowed: [base], "
+                         "[grid], [sweep]")
     base = data.get("base", {})
     grid = data.get("grid", {})
     if not isinstance(base, dict) or not isinstance(grid, dict):
@@ -122,13 +160,18 @@ def expand(data: dict) -> list:
     keys = list(grid)
     for k in keys:
         if k.count(".") != 1:
-            raise SweepError(f"[grid] key {k!r}: must be a dotted config key section.key, e.g. \"packing.cells\"")
+            raise SweepError(f"[grid] key {short(k)}: must be a dotted config key section.key, e.g. \"packing.cells\"")
         sec, key = k.split(".")
         if sec not in SECTIONS or key not in getattr(base_cfg, sec).__dataclass_fields__:
-            raise SweepError(f"[grid] key {k!r}: no such config key")
+            raise SweepError(f"[grid] key {short(k)}: no such config key")
         vals = grid[k]
         if not isinstance(vals, list) or not vals:
-            raise SweepError(f"[grid] {k!r} = {vals!r}: must be a non-empty list of values")
+            raise SweepError(f"[grid] {short(k)} = {short(vals)}: must be a non-empty list of values")
+    count = math.prod(len(grid[k]) for k in keys)
+    limit = sweep_options(data)["max_points"]
+    if count > limit:
+        raise SweepError(f"[grid] has {count} points, more than the limit of {limit}; set [sweep] max_points = "
+                         f"{count} to run them all")
     threads_set = "threads" in base.get("engine", {}) or "engine.threads" in grid
     points = []
     seen = set()
@@ -182,8 +225,14 @@ def run_point(config: dict, rundir: str) -> dict:
             run(cfg, out=rd, progress=False)
         out.update(ok=True, resumed=resumed)
     except BaseException as e:
-        msg = " ".join(str(e).split()) or type(e).__name__
+        from beadpress.engine.rundir import Locked
+        from beadpress.errors import one_line
+
+        msg = one_line(e, 500) or type(e).__name__
         out["error"] = f"{type(e).__name__}: {msg}"
+        if isinstance(e, Locked):  # another process runs it: its files are not ours to touch
+            out["wall_s"] = time.perf_counter() - t0
+            return out
         try:
             (rd / "summary.json").unlink(missing_ok=True)
             (rd / "error.txt").write_text(out["error"] + "\n")
@@ -314,7 +363,7 @@ def dask_client(workers: int, scheduler: str | None = None):
     cluster = None
     if scheduler:
         try:
-            client = Client(scheduler, timeout="20s")
+            client = Client(scheduler, timeout=CONNECT_TIMEOUT)
         except (OSError, TimeoutError, ValueError) as e:
             raise SweepError(f"--scheduler {scheduler!r}: cannot connect ({' '.join(str(e).split())})") from None
     else:
@@ -334,19 +383,27 @@ def run_sweep(sweep_file, out=None, workers: int | None = None, scheduler: str |
     """Run (or resume) a sweep; returns {"out", "points", "ran", "failed", "wall_s", "table"}."""
     log = log or (lambda msg: None)
     data = load_sweep(sweep_file)
+    opts = sweep_options(data)
+    name = opts["name"]
+    if workers is not None and workers < 0:
+        raise SweepError(f"--workers {workers}: must be >= 0")
+    count = grid_size(data)
+    if count is not None and 1000 <= count <= opts["max_points"]:
+        log(f"checking the configs of {count} grid points ...")
     points = expand(data)
-    meta = data.get("sweep", {})
-    name = meta.get("name", data["_stem"]) if isinstance(meta, dict) else data["_stem"]
-    out = Path(out) if out is not None else Path("sweeps") / str(name)
+    out = Path(out) if out is not None else Path("sweeps") / name
     if workers is None:
         workers = max(1, min(os.cpu_count() or 1, len(points)))
-    if workers < 0:
-        raise SweepError(f"--workers {workers}: must be >= 0")
+    made = _missing_ancestor(out)
     todo = prepare_dir(out, points, data["_text"])
     t0 = time.perf_counter()
     bar = _Bar(len(points), len(points) - len(todo), progress)
     try:
         res = _execute(todo, out, workers, scheduler, bar, log)
+    except BaseException:
+        if made is not None:
+            _unmake(out, made)  # e.g. --scheduler unreachable: leave no half-made sweep directory
+        raise
     finally:
         bar.close()
     wall = time.perf_counter() - t0
@@ -354,6 +411,38 @@ def run_sweep(sweep_file, out=None, workers: int | None = None, scheduler: str |
     write_table(out, df)
     failed = [r["name"] for r in res if not r["ok"]]
     return {"out": out, "points": len(points), "ran": len(todo), "failed": failed, "wall_s": wall, "table": df}
+
+
+def _missing_ancestor(out: Path):
+    """The outermost of ``out`` and its parents that does not exist yet (None if ``out`` exists)."""
+    out = Path(out).absolute()
+    if out.exists():
+        return None
+    top = out
+    while not top.parent.exists():
+        top = top.parent
+    return top
+
+
+def _unmake(out: Path, top: Path) -> None:
+    """Remove what this sweep made (``sweep.toml``, an empty ``runs/``, empty directories up to ``top``),
+    only if no run directory was started in it."""
+    out = Path(out).absolute()
+    runs = out / "runs"
+    try:
+        if runs.exists() and any(runs.iterdir()):
+            return
+        if runs.exists():
+            runs.rmdir()
+        (out / "sweep.toml").unlink(missing_ok=True)
+        d = out
+        while True:
+            d.rmdir()
+            if d == top:
+                break
+            d = d.parent
+    except OSError:
+        pass
 
 
 # ----------------------------------------------------------------------------------------------- table
