@@ -91,11 +91,39 @@ def _check_lammps_dump(path: str) -> None:
         raise StructureFileError(f"truncated LAMMPS dump (last frame has {n_lines} of {n_atoms} atoms)")
 
 
+def _check_extxyz_counts(path: str) -> None:
+    """Every frame's atom count must fit in the bytes left in the file (ASE spins on a header claiming 10**17
+    atoms); the walk reads each line at most once, so it ends with the file."""
+    size = os.path.getsize(path)
+    with open(path, "rb") as fh:
+        while True:
+            line = fh.readline()
+            if not line:
+                return
+            if not line.strip():
+                continue
+            try:
+                n = int(line.split()[0])
+            except (ValueError, IndexError):
+                raise StructureFileError("not a particle file (an extended XYZ frame starts with its atom count)") \
+                    from None
+            left = size - fh.tell()
+            if n < 0 or n > left // 2:  # an atom line is at least "X\n"
+                raise StructureFileError(f"extended XYZ header claims {n} atoms but only {left} bytes follow "
+                                         "(truncated or corrupt)")
+            fh.readline()  # the comment line (Lattice=..., Properties=...)
+            for _ in range(n):
+                if not fh.readline():
+                    raise StructureFileError(f"truncated extended XYZ (a frame has fewer than its {n} atom lines)")
+
+
 def _read_ase(path: str, fmt: str):
     import ase.io
 
     if fmt == "lammps-dump-text":
         _check_lammps_dump(path)
+    elif fmt == "extxyz":
+        _check_extxyz_counts(path)
 
     try:
         atoms = ase.io.read(path, index=-1, format=fmt)
@@ -124,7 +152,19 @@ def read_structure(path: str):
     box, pos = _read_gsd(path) if fmt == "gsd" else _read_ase(path, fmt)
     if not np.isfinite(pos).all() or not np.isfinite(box).all():
         raise StructureFileError("positions or cell contain NaN or inf")
+    _check_distinct(pos)
     return box, pos
+
+
+def _check_distinct(pos) -> None:
+    """Refuse beads that sit exactly on another bead: not a packing, and a neighbour search cannot split a
+    pile of them (10**6 beads at one point kept the k-d tree busy for minutes)."""
+    if len(pos) < 2:
+        return
+    s = pos[np.lexsort(pos.T[::-1])]
+    same = int((s[1:] == s[:-1]).all(axis=1).sum())
+    if same:
+        raise StructureFileError(f"{same} beads sit exactly on another bead (coincident positions: not a packing)")
 
 
 def write_classes(path: str, box, positions, labels, codes=None, grain_ids=None) -> None:

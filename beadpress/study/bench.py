@@ -35,7 +35,9 @@ def cold_start_seconds() -> float:
     """Seconds from import to the first steps with an empty numba cache (compilation included)."""
     with tempfile.TemporaryDirectory() as cache:
         env = dict(os.environ, NUMBA_CACHE_DIR=cache)
-        out = subprocess.run([sys.executable, "-c", _COLD], capture_output=True, text=True, env=env, check=True)
+        # -P: the working directory is not put on sys.path (a numpy.py there must never run)
+        out = subprocess.run([sys.executable, "-P", "-c", _COLD], capture_output=True, text=True, env=env,
+                             check=True)
     return float(out.stdout.strip().splitlines()[-1])
 
 

@@ -152,6 +152,21 @@ def _read_run(run):
     need = {"time", "sxx", "syy", "szz", "ex", "ey", "ez", "phi", "energy_per_bead"}
     if df.empty or not need <= set(df.columns):
         raise FigureError(f"{str(ts)!r} is empty or lacks the columns {', '.join(sorted(need - set(df.columns)))}")
+    # a truncated or damaged file: keep the rows whose numbers are all readable and finite
+    used = sorted(need | ({"syz", "sxz", "sxy"} & set(df.columns)))
+    num = df[used].apply(pd.to_numeric, errors="coerce")
+    keep = np.isfinite(num.to_numpy(dtype=float)).all(axis=1)
+    df = df.assign(**{c: num[c] for c in used})[keep].reset_index(drop=True)
+    try:
+        with open(ts, "rb") as fh:
+            fh.seek(max(ts.stat().st_size - 1, 0))
+            cut = fh.read(1) not in (b"\n", b"")
+    except OSError:
+        cut = False
+    if cut:  # the last row was cut mid-line: its last number may have lost digits
+        df = df.iloc[:-1]
+    if df.empty:
+        raise FigureError(f"{str(ts)!r} has no complete row of finite numbers (truncated or corrupt)")
     summary = {}
     if (rd / "summary.json").exists():
         try:

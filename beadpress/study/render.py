@@ -59,7 +59,11 @@ def read_frames(path, index=":"):
             if v is None and a.has("momenta"):
                 v = a.get_velocities()
             r = float(a.arrays["radius"][0]) if "radius" in a.arrays else None
-            out.append((cell, np.asarray(a.positions, dtype=float), v, r, dict(a.info)))
+            pos = np.asarray(a.positions, dtype=float)
+            if not (np.isfinite(pos).all() and np.isfinite(cell).all()) or (v is not None and
+                                                                             not np.isfinite(v).all()):
+                raise RenderError(f"{str(path)!r}: a frame has NaN or inf positions, velocities or cell")
+            out.append((cell, pos, v, r, dict(a.info)))
         if not out:
             raise RenderError(f"{str(path)!r}: no frames")
         return out
