@@ -1,7 +1,8 @@
 """Command line: ``beadpress run``, ``beadpress identify``, ``beadpress bench``.
 
 Bad input exits with status 2 and a one-line message (no traceback); a numerical blow-up exits with 3; a
-file that cannot be written (full disk) with 4; SIGINT/SIGTERM write a checkpoint and exit with 128 + signal.
+file that cannot be written (full disk) with 4; a run that reached loading.max_steps without converging with 5
+(its summary.json is written); SIGINT/SIGTERM write a checkpoint and exit with 128 + signal.
 """
 
 from __future__ import annotations
@@ -10,6 +11,9 @@ import argparse
 import json
 import sys
 from pathlib import Path
+
+#: Exit status of ``beadpress run`` when it stopped at loading.max_steps without converging (summary written).
+NOT_CONVERGED = 5
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -39,8 +43,10 @@ def guarded(prog: str, call, errors: dict, interrupted: str = "interrupted") -> 
         print(f"{prog}: {interrupted}", file=sys.stderr)
         return 130
     except tuple(errors) as e:
+        from beadpress.errors import one_line
+
         status, prefix = next(v for cls, v in errors.items() if isinstance(e, cls))
-        print(f"{prog}: {prefix}{e}", file=sys.stderr)
+        print(f"{prog}: {prefix}{one_line(e)}", file=sys.stderr)
         return status
 
 
@@ -52,32 +58,51 @@ def _cmd_run(args) -> int:
     progress = sys.stderr.isatty() and not args.quiet
     try:
         if args.resume is not None:
-            if args.config or args.set or args.out:
-                print("beadpress: error: --resume DIR takes no CONFIG, --set or --out (the run directory's "
-                      "config.toml is used)", file=sys.stderr)
+            if args.config or args.set or args.out or args.force:
+                print("beadpress: error: --resume DIR takes no CONFIG, --set, --out or --force (the run "
+                      "directory's config.toml is used)", file=sys.stderr)
                 return 2
             try:
                 res = resume(args.resume, progress=progress)
             except AlreadyComplete as e:
-                print(f"beadpress: {e}", file=sys.stderr)
-                text = (args.resume / "summary.json").read_text()
-                print(text, end="") if args.json else print(human_summary(json.loads(text), args.resume))
-                return 0
+                return _already_complete(e, args.resume, args.json)
         else:
             cfg = Config.from_toml(args.config) if args.config else Config()
             cfg = cfg.with_overrides(args.set or [])
-            res = run(cfg, out=args.out, progress=progress)
+            try:
+                res = run(cfg, out=args.out, progress=progress, force=args.force)
+            except AlreadyComplete as e:  # a finished run is never redone without --force
+                from beadpress.engine.rundir import default_outdir
+
+                return _already_complete(e, Path(args.out or default_outdir(cfg)), args.json)
     except Interrupted as e:
         print(f"beadpress: {e}", file=sys.stderr)
         return 128 + e.signum
     except OutputError as e:
-        print(f"beadpress: error: {e}", file=sys.stderr)
+        from beadpress.errors import one_line
+
+        print(f"beadpress: error: {one_line(e)}", file=sys.stderr)
         return 4
     s = res.summary
     if args.json:
         print(json.dumps(s, indent=2))
     else:
         print(human_summary(s, res.outdir))
+    if not res.converged:
+        print(f"beadpress: not converged: loading.max_steps = {res.config.loading.max_steps} reached "
+              f"(unbalanced {s.get('unbalanced', float('nan')):.3g}); summary.json is written; raise "
+              f"loading.max_steps and run again with --force for a converged result", file=sys.stderr)
+        return NOT_CONVERGED
+    return 0
+
+
+def _already_complete(e, outdir: Path, as_json: bool) -> int:
+    """A finished run asked for again: say so, print its summary (JSON or human), exit 0."""
+    from beadpress.engine.rundir import SUMMARY
+
+    print(f"beadpress: {e}", file=sys.stderr)
+    text = (outdir / SUMMARY).read_text()
+    print(text, end="") if as_json else print(human_summary(json.loads(text), outdir))
     return 0
 
 
@@ -151,6 +176,8 @@ def main(argv=None) -> int:
     r.add_argument("--json", action="store_true", help="print summary.json instead of the human summary")
     r.add_argument("--resume", type=Path, metavar="DIR",
                    help="continue the killed or interrupted run in DIR from its checkpoint")
+    r.add_argument("--force", action="store_true",
+                   help="redo the run even if the output directory holds it finished")
     sub.add_parser("identify", help="identify the crystal structure of particle files (see identify --help)")
     sub.add_parser("sweep", help="run a grid of runs on Dask (see sweep --help)")
     sub.add_parser("phases", help="energy, enthalpy and density of the ideal reference crystals at sigma0")

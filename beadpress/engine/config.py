@@ -20,7 +20,7 @@ from beadpress.engine.contact import Hertz
 from beadpress.engine.controller import PeriTriax
 from beadpress.engine.integrator import MAX_DT_FACTOR
 from beadpress.engine.lattice import LATTICES
-from beadpress.errors import BeadpressError
+from beadpress.errors import BeadpressError, clip, short
 
 
 class ConfigError(BeadpressError, ValueError):
@@ -101,6 +101,7 @@ class Engine(_Section):
     section: ClassVar[str] = "engine"
     skin: float = 0.15
     threads: int = 0
+    memory_check: bool = True  # refuse a run whose estimated memory exceeds what is available (engine/limits.py)
 
 
 SECTIONS = {"packing": Packing, "material": Material, "loading": Loading, "output": Output, "engine": Engine}
@@ -138,13 +139,14 @@ _RULES = {
                                       "one of extxyz, gsd, lammps-dump"),
     ("engine", "skin"): ("float", lambda v: 0 < v <= 2, "a number in (0, 2] (units of R)"),
     ("engine", "threads"): ("int", lambda v: v >= 0, "an integer >= 0 (0: all cores)"),
+    ("engine", "memory_check"): ("bool", None, "true or false"),
 }
 
 
 def _coerce(section: str, key: str, value):
     kind, check, allowed = _RULES[(section, key)]
     name = f"{section}.{key}"
-    bad = ConfigError(f"{name} = {_short(value)}: must be {allowed}")
+    bad = ConfigError(f"{name} = {short(value)}: must be {allowed}")
     if kind == "bool":
         if not isinstance(value, bool):
             raise bad
@@ -155,7 +157,7 @@ def _coerce(section: str, key: str, value):
         if not check(value):
             # a case variant ("FCC") is not silently taken for the name it resembles
             hint = f" (did you mean {value.lower()!r}?)" if check(value.lower()) else ""
-            raise ConfigError(f"{name} = {_short(value)}: must be {allowed}{hint}")
+            raise ConfigError(f"{name} = {short(value)}: must be {allowed}{hint}")
         return value
     if kind == "cells":
         if isinstance(value, bool):
@@ -199,12 +201,6 @@ def _check_stress(ld, young: float) -> None:
     if ld.sigma0 > 0.1 * young:
         raise ConfigError(f"loading.sigma0 = {ld.sigma0:g}: must be <= 0.1 * material.young = {0.1 * young:g} Pa "
                           "even with allow_high_stress (overlaps would exceed 0.2 R)")
-
-
-def _short(value, limit: int = 60) -> str:
-    """repr of a bad value for a message, cut to ``limit`` characters (a 2 MB string is not echoed)."""
-    r = repr(value)
-    return r if len(r) <= limit else f"{r[:limit - 15]}... ({len(r)} chars)"
 
 
 def read_toml(path, what: str = "config file", error=None):
@@ -266,15 +262,15 @@ class Config:
     def _sections_from(data: dict, parts: dict) -> None:
         for sec, body in data.items():
             if sec not in SECTIONS:
-                raise ConfigError(f"unknown section [{sec}]{_suggest(sec, SECTIONS)}; "
+                raise ConfigError(f"unknown section [{clip(sec)}]{_suggest(sec, SECTIONS)}; "
                                   f"allowed: {', '.join(SECTIONS)}")
             if not isinstance(body, dict):
-                raise ConfigError(f"[{sec}] must be a table of keys, got {body!r}")
+                raise ConfigError(f"[{sec}] must be a table of keys, got {short(body)}")
             keys = {f.name for f in dataclasses.fields(SECTIONS[sec])}
             vals = {}
             for key, value in body.items():
                 if key not in keys:
-                    raise ConfigError(f"unknown key {sec}.{key}{_suggest(key, keys)}; "
+                    raise ConfigError(f"unknown key {sec}.{clip(key)}{_suggest(key, keys)}; "
                                       f"allowed in [{sec}]: {', '.join(sorted(keys))}")
                 vals[key] = _coerce(sec, key, value)
             parts[sec] = SECTIONS[sec](**vals)
@@ -295,10 +291,10 @@ class Config:
         data = self.to_dict()
         for a in assignments:
             if "=" not in a:
-                raise ConfigError(f"--set {a!r}: expected section.key=value")
+                raise ConfigError(f"--set {short(a)}: expected section.key=value")
             lhs, rhs = a.split("=", 1)
             if lhs.count(".") != 1:
-                raise ConfigError(f"--set {a!r}: expected section.key=value with one dot in the key")
+                raise ConfigError(f"--set {short(a)}: expected section.key=value with one dot in the key")
             sec, key = lhs.strip().split(".")
             value = _parse_value(rhs.strip())
             data.setdefault(sec, {})[key] = value
