@@ -66,8 +66,12 @@ def test_smallest_cells_run(lattice):
 
 
 def test_sc_exact_lattice_stays_affine_and_matches_hertz():
-    s = run(Config().with_overrides(["packing.lattice='sc'", "packing.cells=3", "packing.perturbation=0.0"]),
-            write=False).summary
+    # the exact SC lattice keeps its symmetry to the goal (as in YADE), but it is unstable there: with
+    # on_unstable = "stop" the run ends as "unstable" rather than "converged" (the default kicks it)
+    s = run(Config().with_overrides(["packing.lattice='sc'", "packing.cells=3", "packing.perturbation=0.0",
+                                     "loading.on_unstable='stop'"]), write=False).summary
+    assert s["status"].startswith("unstable") and not s["converged"] and s["unstable"]
+    assert s["stability"]["negative_modes"] > 0
     m = beadpress.engine.contact.Hertz()
     a = 2 * m.radius * np.exp(s["strain"][0])
     delta = 2 * m.radius - a

@@ -7,7 +7,10 @@
 Set-up: the same defaults on both sides (../shared/peers/yade/collapse.py).  YADE starts from the exact
 lattice and breaks the BCC symmetry by round-off of its absolute coordinates; beadpress keeps scaled
 coordinates in which an exact lattice stays exact, so beadpress runs BCC with its default 1e-6 R
-perturbation and SC (which YADE keeps affine) with none.  Prints relative differences of phi, E, strains.
+perturbation and SC (which YADE keeps affine) with none.  YADE does not test the stability of the state it
+converges to; the exact SC lattice at the goal is unstable (beadpress's stability certificate has negative
+modes), so beadpress runs SC with ``loading.on_unstable = "stop"`` (it ends as "unstable" in the same state
+YADE calls converged).  Prints relative differences of phi, E, strains.
 """
 
 from __future__ import annotations
@@ -45,7 +48,8 @@ def beadpress_result(lattice: str, n: int, dsigma: float) -> dict:
 
     pert = 1e-6 if lattice == "bcc" else 0.0
     cfg = Config().with_overrides([f"packing.lattice='{lattice}'", f"packing.cells={n}",
-                                   f"packing.perturbation={pert}", f"loading.dsigma={dsigma}"])
+                                   f"packing.perturbation={pert}", f"loading.dsigma={dsigma}",
+                                   "loading.on_unstable='stop'"])
     return run(cfg, write=False).summary
 
 

@@ -12,8 +12,8 @@ A checkpoint holds everything the run loop needs to continue *bit for bit* as if
   trajectory.extxyz at the checkpoint, the wall time spent so far, the thread count used;
 - the fully resolved config, to refuse a checkpoint that does not belong to the run directory.
 
-No random numbers are drawn after the packing is built (the only RNG is the seeded perturbation of
-``lattice.build``), so there is no generator state to save.  Arrays are stored raw (``numpy.savez``, no
+No generator state needs saving: the seeded perturbation of ``lattice.build`` is drawn once, and the
+persistent noise (``packing.noise``) is a counter-based hash of (seed, step, bead id, component).  Arrays are stored raw (``numpy.savez``, no
 pickles); metadata is one JSON string.  See docs/reliability.md.
 """
 
@@ -55,6 +55,7 @@ class Checkpoint:
     trajectory_bytes: int
     version: str = ""
     index_spread: float = 0.0  # the run loop's reference for re-sorting beads (part of the state)
+    kicks: int = 0  # kicks along unstable modes so far (loading.on_unstable = "kick")
 
     @property
     def step(self) -> int:
@@ -66,7 +67,7 @@ def encode(ck: Checkpoint) -> bytes:
     meta = dict(format=FORMAT, step=int(st.step), time=float(st.time), rlist=float(pl.rlist),
                 builds=int(pl.builds), rebuilds=int(ck.rebuilds), samples=ck.samples, config=ck.config,
                 wall_s=float(ck.wall_s), threads=int(ck.threads), trajectory_bytes=int(ck.trajectory_bytes),
-                version=ck.version, index_spread=float(ck.index_spread))
+                version=ck.version, index_spread=float(ck.index_spread), kicks=int(ck.kicks))
     buf = _io.BytesIO()
     np.savez(buf, meta=np.array(json.dumps(meta, default=bio._jsonable)), scaled=st.scaled,
              velocity=st.velocity, ids=st.ids, lengths=st.lengths, reference=st.reference, controller=st.controller,
@@ -117,7 +118,7 @@ def load(path) -> Checkpoint:
         return Checkpoint(state=state, pairs=pairs, rebuilds=int(meta["rebuilds"]), samples=list(meta["samples"]),
                           config=meta["config"], wall_s=float(meta["wall_s"]), threads=int(meta["threads"]),
                           trajectory_bytes=int(meta["trajectory_bytes"]), version=str(meta.get("version", "")),
-                          index_spread=float(meta["index_spread"]))
+                          index_spread=float(meta["index_spread"]), kicks=int(meta.get("kicks", 0)))
     except CheckpointError:
         raise
     except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile, EOFError) as e:

@@ -29,6 +29,7 @@ class Packing:
     perturbation: float = 1e-6
     seed: int = 0
     ci16_x: float = 0.05
+    noise: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -53,6 +54,9 @@ class Loading:
     grow_damping: float = 0.25
     max_steps: int = 2_000_000
     allow_high_stress: bool = False
+    on_unstable: str = "kick"
+    kick: float = 1e-3
+    max_kicks: int = 10
 
 
 @dataclass(frozen=True)
@@ -61,6 +65,7 @@ class Output:
     frame_every: int = 0
     checkpoint_every: int = 100_000
     identify: bool = True
+    stability: bool = True
 
 
 @dataclass(frozen=True)
@@ -68,6 +73,15 @@ class Engine:
     skin: float = 0.15
     threads: int = 0
 
+
+#: what the run does when the stability certificate finds the converged state unstable (docs/validation.md):
+#: "kick" -- displace the beads along the softest mode by ``loading.kick`` R and keep running (at most
+#: ``loading.max_kicks`` times, then end as "unstable"); "stop" -- end at once with status "unstable".
+ON_UNSTABLE = ("kick", "stop")
+#: A displacement below this fraction of the cell edge cannot be represented in scaled coordinates: it is
+#: machine epsilon, 2^-52 = 2.2e-16, i.e. 2 ulp of a scaled coordinate in [0.5, 1) (smaller ones are rounded
+#: to 0 or to whole ulps there, so the requested distribution is not what the beads get).
+MIN_PERTURBATION_OVER_CELL = 2.0**-52
 
 SECTIONS = {"packing": Packing, "material": Material, "loading": Loading, "output": Output, "engine": Engine}
 
@@ -79,6 +93,8 @@ _RULES = {
     ("packing", "perturbation"): ("float", lambda v: 0 <= v < 0.5, "a number in [0, 0.5) (units of R)"),
     ("packing", "seed"): ("int", lambda v: v >= 0, "an integer >= 0"),
     ("packing", "ci16_x"): ("float", lambda v: 0 <= v < 0.125, "a number in [0, 0.125)"),
+    ("packing", "noise"): ("float", lambda v: 0 <= v <= 1e-3,
+                           "0 or a number in (0, 1e-3] (units of R, per bead, component and step)"),
     ("material", "radius"): ("float",) + _POS,
     ("material", "young"): ("float",) + _POS,
     ("material", "poisson"): ("float", lambda v: -1 < v < 0.5, "a number in (-1, 0.5)"),
@@ -96,18 +112,40 @@ _RULES = {
     ("loading", "grow_damping"): ("float", lambda v: 0 <= v <= 1, "a number in [0, 1]"),
     ("loading", "max_steps"): ("int", lambda v: v >= 1, "an integer >= 1"),
     ("loading", "allow_high_stress"): ("bool", None, "true or false"),
+    ("loading", "on_unstable"): ("str", lambda v: v in ON_UNSTABLE, "one of " + ", ".join(ON_UNSTABLE)),
+    ("loading", "kick"): ("float", lambda v: 1e-9 <= v <= 0.05, "a number in [1e-9, 0.05] (units of R)"),
+    ("loading", "max_kicks"): ("int", lambda v: v >= 0, "an integer >= 0"),
     ("output", "sample_every"): ("int", lambda v: v >= 1, "an integer >= 1"),
     ("output", "frame_every"): ("int", lambda v: v >= 0, "an integer >= 0 (0: final frame only)"),
     ("output", "checkpoint_every"): ("int", lambda v: v >= 0, "an integer >= 0 (0: never)"),
     ("output", "identify"): ("bool", None, "true or false"),
+    ("output", "stability"): ("bool", None, "true or false"),
     ("engine", "skin"): ("float", lambda v: 0 < v <= 2, "a number in (0, 2] (units of R)"),
     ("engine", "threads"): ("int", lambda v: v >= 0, "an integer >= 0 (0: all cores)"),
 }
 
 
+class _Underflow(float):
+    """A TOML float literal with nonzero digits that double precision rounds to 0 (e.g. 1e-400)."""
+
+    text: str = ""
+
+
+def _parse_float(text: str) -> float:
+    """TOML float parser that marks literals underflowing to 0 (so validation can refuse them)."""
+    v = float(text)
+    if v == 0.0 and any(c in "123456789" for c in text.lower().split("e")[0]):
+        u = _Underflow(0.0)
+        u.text = text
+        return u
+    return v
+
+
 def _coerce(section: str, key: str, value):
     kind, check, allowed = _RULES[(section, key)]
     name = f"{section}.{key}"
+    if isinstance(value, _Underflow):
+        raise ConfigError(f"{name} = {value.text}: underflows to 0 in double precision; must be {allowed}")
     bad = ConfigError(f"{name} = {value!r}: must be {allowed}")
     if kind == "bool":
         if not isinstance(value, bool):
@@ -150,7 +188,7 @@ def read_toml(path, what: str = "config file", error=None):
     except (OSError, UnicodeDecodeError) as e:
         raise error(f"{what} {str(p)!r} cannot be read: {e}") from None
     try:
-        return text, tomllib.loads(text)
+        return text, tomllib.loads(text, parse_float=_parse_float)
     except tomllib.TOMLDecodeError as e:
         raise error(f"{what} {str(p)!r} is not valid TOML: {e}") from None
 
@@ -213,14 +251,26 @@ class Config:
                 raise ConfigError(f"--set {a!r}: expected section.key=value with one dot in the key")
             sec, key = lhs.strip().split(".")
             try:
-                value = tomllib.loads(f"v = {rhs.strip()}")["v"]
+                value = tomllib.loads(f"v = {rhs.strip()}", parse_float=_parse_float)["v"]
             except tomllib.TOMLDecodeError:
                 value = rhs.strip()
             data.setdefault(sec, {})[key] = value
         return Config.from_dict(data)
 
     def _check_combined(self) -> None:
-        ld, m = self.loading, self.material
+        ld, m, p = self.loading, self.material, self.packing
+        for key, top in (("perturbation", "0.5)"), ("noise", "1e-3]")):
+            value = getattr(p, key)
+            if not value:
+                continue
+            from beadpress.engine.lattice import unit_cell
+
+            edge = float(max(unit_cell(p.lattice, m.radius, x=p.ci16_x)[0] * p.cells))
+            low = MIN_PERTURBATION_OVER_CELL * edge / m.radius
+            if value < low:
+                raise ConfigError(f"packing.{key} = {value!r}: must be 0 or in [{low:.2g}, {top} for this cell "
+                                  f"(units of R; a displacement below {MIN_PERTURBATION_OVER_CELL:.2g} of the cell "
+                                  f"edge {edge:g} m is lost to round-off in scaled coordinates)")
         if ld.sigma0 > 1e-2 * m.young and not ld.allow_high_stress:
             raise ConfigError(f"loading.sigma0 = {ld.sigma0:g}: must be <= 1e-2 * material.young = "
                               f"{1e-2 * m.young:g} Pa (Hertz theory stops being valid); "

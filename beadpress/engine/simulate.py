@@ -74,6 +74,7 @@ class Simulation:
     threads: int = 1
     pairs: PairList | None = None
     rebuilds: int = 0
+    kicks: int = 0
     timers: dict = field(default_factory=lambda: {"rebuild": 0.0, "steps": 0.0, "sample": 0.0})
 
     @classmethod
@@ -168,7 +169,7 @@ class Simulation:
         st, m, pl = self.state, self.material, self.pairs
         system = _layout.System(st.scaled, st.velocity, st.lengths, st.reference, m.radius, m.k, m.kso, m.mass,
                                 self.dt, self.config.loading.damping, MAX_OVERLAP_OVER_R * m.radius,
-                                self.min_cell)
+                                self.min_cell, st.ids, self.noise_amplitude, int(self.config.packing.seed))
         pairs = _layout.Pairs(pl.i, pl.j, pl.shift, pl.drift, pl.lengths, pl.rlist, pl.minimum_image)
         return system, pairs, self.controller.kernel_control(st.controller), self._work
 
@@ -232,6 +233,39 @@ class Simulation:
         self.pairs = ck.pairs
         self.rebuilds = ck.rebuilds
         self._spread = ck.index_spread
+        self.kicks = ck.kicks
+
+    @property
+    def goal(self) -> np.ndarray:
+        """Goal stress (3,) [Pa] of the controller (compression < 0)."""
+        return np.asarray(self.controller.goal, dtype=np.float64)
+
+    def certify(self):
+        """Stability certificate of the present state at the goal stress
+        (:func:`beadpress.engine.stability.certify`)."""
+        from beadpress.engine import stability
+
+        return stability.certify_state(self.state, self.material, self.goal)
+
+    def kick(self, mode, amplitude: float) -> None:
+        """Displace the beads along ``mode`` (K, 3), scaled so that the largest bead displacement is
+        ``amplitude`` x R (the run loop's response to an unstable converged state, loading.kick); the
+        pair-list drift bound grows by that displacement."""
+        st, R = self.state, self.material.radius
+        mode = np.asarray(mode, dtype=np.float64)
+        big = float(np.sqrt((mode**2).sum(1)).max())
+        if big == 0.0:
+            return
+        dx = mode * (amplitude * R / big)
+        st.scaled += dx / st.lengths
+        self.pairs.drift[0] += amplitude * R
+        self.kicks += 1
+
+    @property
+    def noise_amplitude(self) -> float:
+        """Amplitude [m] of the persistent random displacement, ``packing.noise`` x R, per bead, component and
+        step (uniform in [-1, 1) times this); 0 = none."""
+        return float(self.config.packing.noise * self.material.radius)
 
     @property
     def min_cell(self) -> float:
@@ -383,6 +417,7 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
     stop: list = []
     old_handlers = _install_signal_handlers(stop) if outdir is not None else {}
     status = _k.CHUNK_DONE
+    certificate = None  # the stability certificate of the final state (output.stability)
     try:
         for w in writers:
             w.start(run_)
@@ -400,13 +435,25 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
             except SimulationError as e:
                 extra = "".join(w.failed(run_, e, good) for w in writers)
                 raise _failed(sim, e, good, extra) from None
+            if status == _k.CONVERGED and o.stability:
+                cert = sim.certify()
+                if not cert.stable and ld.on_unstable == "kick" and sim.kicks < ld.max_kicks:
+                    sim.kick(cert.mode, ld.kick)  # an instability in progress: push it along, keep running
+                    status = _k.CHUNK_DONE
+                else:
+                    certificate = cert
             run_.done = status == _k.CONVERGED or sim.state.step >= ld.max_steps
             fire(status)
         wall = run_.wall()
         if run_.samples[-1]["step"] != sim.state.step:
             run_.samples.append(sim.sample())
-        run_.converged = status == _k.CONVERGED
-        run_.summary = _summary(sim, run_.samples[-1], run_.converged, wall)
+        if o.stability and certificate is None:
+            certificate = sim.certify()
+        unstable = status == _k.CONVERGED and certificate is not None and not certificate.stable
+        run_.converged = status == _k.CONVERGED and not unstable
+        run_.summary = _summary(sim, run_.samples[-1], run_.converged, wall, unstable)
+        if certificate is not None:
+            run_.summary["stability"] = certificate.to_dict()
         if o.identify:
             from beadpress.structure import phase_summary
 
@@ -430,14 +477,21 @@ def _failed(sim: Simulation, err: SimulationError, good, extra: str) -> Simulati
     return new
 
 
-def _summary(sim: Simulation, final: dict, converged: bool, wall: float) -> dict:
+#: summary.json ``status`` of each way a run ends
+STATUS = {"converged": "converged", "max_steps": "not converged (max_steps reached)",
+          "unstable": "unstable (converged by the controller's test, but the stability certificate has negative "
+                      "modes; see summary.stability)"}
+
+
+def _summary(sim: Simulation, final: dict, converged: bool, wall: float, unstable: bool = False) -> dict:
     c = sim.config
     st = sim.state
     steps = st.step
     return dict(
         lattice=c.packing.lattice, cells=list(c.packing.cells), beads=sim.beads, dsigma=c.loading.dsigma,
         seed=c.packing.seed, steps=steps, converged=converged,
-        status="converged" if converged else "not converged (max_steps reached)",
+        status=STATUS["converged" if converged else ("unstable" if unstable else "max_steps")],
+        unstable=unstable, kicks=sim.kicks,
         phi=final["phi"], energy_per_bead=final["energy_per_bead"],
         enthalpy_per_bead=final["enthalpy_per_bead"],
         stress=[final["sxx"], final["syy"], final["szz"]],

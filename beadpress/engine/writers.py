@@ -194,7 +194,7 @@ class CheckpointWriter(Writer):
             data = bck.Checkpoint(state=sim.state, pairs=sim.pairs, rebuilds=sim.rebuilds, samples=run.samples,
                                   index_spread=sim.index_spread, config=sim.config.to_dict(), wall_s=run.wall(),
                                   threads=sim.threads, trajectory_bytes=meta["trajectory_bytes"],
-                                  version=_version())
+                                  version=_version(), kicks=sim.kicks)
             bck.save(self.path, data)
         except bio.OutputError as e:
             prev = f"the previous checkpoint (step {self._last}) is intact" if self._last is not None else \

@@ -434,11 +434,48 @@ def unbalanced(tot, K):
     return (tot[A_SUMFI] / K) / (tot[A_SUMFC] / tot[A_NCONT])
 
 
+_U64 = np.uint64
+
+
+@njit(cache=True, inline="always")
+def _mix64(z):
+    """SplitMix64 finaliser (Steele, Lea, Flood, OOPSLA 2014): a bijective 64-bit mix of a uint64."""
+    z = (z ^ (z >> _U64(30))) * _U64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> _U64(27))) * _U64(0x94D049BB133111EB)
+    return z ^ (z >> _U64(31))
+
+
+@njit(cache=True)
+def noise_uniform(seed, step, bead, comp):
+    """Counter-based uniform number in [-1, 1) of (seed, step, bead, component): no generator state, so a
+    resumed run and any thread count draw the same numbers.  u = 2 (h >> 11) 2^-53 - 1 with
+    h = mix(mix(mix(seed + G) + step + G) + 3 bead + comp + G), mix = SplitMix64, G = 0x9E3779B97F4A7C15."""
+    g = _U64(0x9E3779B97F4A7C15)
+    h = _mix64(_U64(seed) + g)
+    h = _mix64(h + _U64(step) + g)
+    h = _mix64(h + _U64(3) * _U64(bead) + _U64(comp) + g)
+    return 2.0 * float(h >> _U64(11)) * (1.0 / 9007199254740992.0) - 1.0
+
+
+@njit(cache=True)
+def add_noise(s, ids, seed, step, amplitude, L):
+    """s[i, c] += amplitude * noise_uniform(seed, step, ids[i], c) / L[c]: the persistent random displacement
+    [m] of one step (a round-off-like kick of the positions, as YADE's absolute coordinates get from every
+    update), in scaled coordinates of the new cell L (3,).  Returns the largest displacement, sqrt(3) amplitude,
+    for the pair-list drift bound."""
+    for i in range(s.shape[0]):
+        b = ids[i]
+        for c in range(3):
+            s[i, c] += amplitude * noise_uniform(seed, step, b, c) / L[c]
+    return math.sqrt(3.0) * amplitude
+
+
 def run_chunk_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps):
     """Advance up to ``nsteps`` steps from step number ``step0``.
 
     Returns ``(status, steps_done)``.  A step is: forces at (s, L); controller sets strain rates; damped
-    leapfrog; cell L <- L (1 + dt rate) (YADE's Cell::integrateAndUpdate, which YADE runs at the start of
+    leapfrog, then the persistent random displacement ``sy.noise`` [m] (see add_noise); cell
+    L <- L (1 + dt rate) (YADE's Cell::integrateAndUpdate, which YADE runs at the start of
     the next step).  Stops early on CONVERGED (right after the controller's check, leaving the beads where
     convergence was verified; the step counts as done, as YADE counts the doneHook's step), REBUILD, FAIL_NAN,
     FAIL_OVERLAP (delta > sy.max_overlap) or FAIL_CELL (an edge below ``sy.min_cell``).  ``wk.tot`` holds the
@@ -499,6 +536,8 @@ def run_chunk_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps):
             umax = max(umax, acc[t, A_DISP])
             tot[A_KIN] += acc[t, A_KIN]
         drift[0] += umax * dt
+        if sy.noise != 0.0:
+            drift[0] += add_noise(s, sy.ids, sy.seed, step, sy.noise, Ln)
         lam = 1e300
         big = 0.0
         for a in range(3):

@@ -70,6 +70,9 @@ class System(NamedTuple):
     damping: float  # Cundall local damping
     max_overlap: float  # m: a larger overlap is a blow-up
     min_cell: float  # m: a shorter cell edge is a blow-up
+    ids: np.ndarray  # (K,) int64 original bead index (keys the persistent noise, so re-sorting keeps it)
+    noise: float  # m: amplitude of the persistent random displacement per bead, component and step (0: none)
+    seed: int  # seed of the persistent noise (a counter-based hash of (seed, step, id, component))
 
 
 class Pairs(NamedTuple):

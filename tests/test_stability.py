@@ -1,0 +1,99 @@
+"""The stability certificate (beadpress.engine.stability): the analytic enthalpy Hessian against finite
+differences of the kernel's forces and stresses, stable ideal crystals, unstable compressed BCC, and the run
+loop's refusal to call an unstable state converged."""
+
+import numpy as np
+import pytest
+
+from beadpress.engine import lattice as blat
+from beadpress.engine.config import Config
+from beadpress.engine.contact import Hertz
+from beadpress.engine.observables import evaluate
+from beadpress.engine.stability import certify, hessian
+from beadpress.study.phases import reference
+
+M = Hertz()
+P = np.array([-1e6, -1e6, -1e6])
+
+
+def _gradient(box, pos, goal, ell, q):
+    """dH/dq of the module docstring's enthalpy from the kernel's force pass (the readable reference):
+    dH/du_i = -F_i exp(eps) (x = (s + u / L') L), dH/deps_a = W_aa + p V - V' (goal_a + p)."""
+    K = len(pos)
+    u, eps = q[:3 * K].reshape(K, 3), q[3 * K:] / ell
+    L = box * np.exp(eps)
+    fp = evaluate(L, (pos + u) / box, M.radius, M.k)
+    p = -goal.mean()
+    g_eps = np.diag(fp.virial) + p * np.prod(L) - np.prod(box) * (goal + p)
+    return np.concatenate([(-fp.forces * np.exp(eps)).ravel(), g_eps / ell])
+
+
+def test_hessian_matches_finite_differences_of_the_kernel_forces():
+    box, pos = blat.build("bcc", 2, M.radius, perturbation=0.02, seed=1)
+    box, pos = box * 0.985, pos * 0.985  # compressed, disordered: every term of the Hessian is exercised
+    goal = np.array([-1.05e6, -1e6, -0.95e6])
+    H, ell = hessian(box, pos, M.radius, M.k, goal)
+    H = H.toarray()
+    q0 = np.zeros(H.shape[0])
+    h = 1e-9
+    num = np.empty_like(H)
+    for a in range(len(q0)):
+        e = np.zeros_like(q0)
+        e[a] = h
+        num[:, a] = (_gradient(box, pos, goal, ell, q0 + e) - _gradient(box, pos, goal, ell, q0 - e)) / (2 * h)
+    scale = np.abs(H).max()
+    assert np.abs(H - num).max() < 1e-6 * scale  # seen: 2.5e-9
+    assert np.abs(H[-3:] - num[-3:]).max() < 1e-6 * np.abs(H[-3:]).max()  # the cell rows on their own
+    assert np.abs(H - H.T).max() == 0.0
+
+
+def _ideal(lattice, cells, **kw):
+    ref = reference(lattice, 1e6, **kw)
+    box, pos = blat.build(lattice, cells, M.radius, x=ref.ci16_x if ref.ci16_x is not None else 0.05)
+    sc = np.array(ref.scale)
+    return box * sc, pos * sc
+
+
+@pytest.mark.parametrize("lattice, cells", [("fcc", 4), ("hcp", 2), ("ci16", 1), ("ci16", 2)])
+def test_ideal_close_packed_and_ci16_are_certified_stable(lattice, cells):
+    box, pos = _ideal(lattice, cells)
+    c = certify(box, pos, M.radius, M.k, P)
+    assert c.stable and c.negative_modes == 0 and c.negative_modes_complete
+    assert c.relative[0] > 1e-4  # seen: fcc 4^3 0.045, hcp 0.21, ci16 > 0.01
+    assert c.to_dict()["lowest"] == c.lowest and "mode" not in c.to_dict()
+
+
+def test_compressed_bcc_is_unstable_and_its_modes_are_named():
+    # N = 1: only the cell can move, and the tetragonal (Bain) strain is unstable at the goal pressure
+    box, pos = _ideal("bcc", 1)
+    c = certify(box, pos, M.radius, M.k, P)
+    assert not c.stable and c.strain_fraction > 0.99
+    assert abs(sum(c.strain_direction)) < 1e-6  # volume-preserving (tetragonal) strain
+    # N = 2: the zone-boundary N-point phonon, wave vector 2 pi / L (1, 1, 0) = (pi / a)(1, 1, 0), fits
+    box, pos = _ideal("bcc", 2)
+    c = certify(box, pos, M.radius, M.k, P)
+    assert not c.stable and c.negative_modes > 6 and c.negative_modes_complete
+    assert sorted(np.abs(c.wave_vector)) == [0, 1, 1]
+    assert c.relative[0] == pytest.approx(-0.02746, abs=2e-4)
+
+
+def test_sparse_path_agrees_with_the_dense_one():
+    box, pos = _ideal("bcc", 4)
+    d = certify(box, pos, M.radius, M.k, P, dense_max=10**6)
+    s = certify(box, pos, M.radius, M.k, P, dense_max=0)
+    assert s.method.startswith("sparse") and d.method.startswith("dense")
+    np.testing.assert_allclose(s.lowest[:3], d.lowest[:3], rtol=1e-6)
+
+
+def test_run_does_not_call_an_unstable_state_converged():
+    from beadpress.engine.simulate import run
+
+    # the exact BCC lattice keeps its symmetry up to the goal stress, where it is unstable
+    base = ["packing.cells=2", "packing.perturbation=0.0", "output.identify=false"]
+    s = run(Config().with_overrides(base + ["loading.on_unstable='stop'"]), write=False).summary
+    assert s["status"].startswith("unstable") and not s["converged"]
+    assert s["stability"]["negative_modes"] > 0 and s["coordination"] == 8
+    # default: kick along the softest mode and keep running; it collapses to a stable state
+    s = run(Config().with_overrides(base), write=False).summary
+    assert s["converged"] and s["stability"]["stable"] and s["kicks"] >= 1
+    assert s["coordination"] > 8
