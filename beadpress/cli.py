@@ -1,7 +1,9 @@
 """Command line: ``beadpress run``, ``beadpress identify``, ``beadpress bench``.
 
 Bad input exits with status 2 and a one-line message (no traceback); a numerical blow-up exits with 3; a
-file that cannot be written (full disk) with 4; SIGINT/SIGTERM write a checkpoint and exit with 128 + signal.
+file that cannot be written (full disk) with 4; a run that ends in a state its stability certificate finds
+unstable (``loading.on_unstable = "stop"``, or ``max_kicks`` used up) with 5; SIGINT/SIGTERM write a
+checkpoint and exit with 128 + signal.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ def _cmd_run(args) -> int:
     progress = sys.stderr.isatty() and not args.quiet
     try:
         if args.resume is not None:
-            if args.config or args.set or args.out:
+            if args.config or args.set or args.out or args.start:
                 print("beadpress: error: --resume DIR takes no CONFIG, --set or --out (the run directory's "
                       "config.toml is used)", file=sys.stderr)
                 return 2
@@ -51,7 +53,7 @@ def _cmd_run(args) -> int:
         else:
             cfg = Config.from_toml(args.config) if args.config else Config()
             cfg = cfg.with_overrides(args.set or [])
-            res = run(cfg, out=args.out, progress=progress)
+            res = run(cfg, out=args.out, progress=progress, start=args.start, frame=args.frame)
     except Interrupted as e:
         print(f"beadpress: {e}", file=sys.stderr)
         return 128 + e.signum
@@ -61,7 +63,7 @@ def _cmd_run(args) -> int:
     s = res.summary
     print(json.dumps(s, indent=2))
     print(f"wrote {res.outdir}/summary.json", file=sys.stderr)
-    return 0
+    return 5 if s.get("unstable") else 0  # 5: ended in an unstable state (loading.on_unstable)
 
 
 def _cmd_identify(argv) -> int:
@@ -79,7 +81,7 @@ def _cmd_bench(args) -> int:
 #: subcommand -> module whose ``main(argv) -> int`` implements it
 _DELEGATED = {"sweep": "beadpress.study.sweep", "phases": "beadpress.study.phases", "status": "beadpress.study.status",
               "figure": "beadpress.study.figures", "render": "beadpress.study.render", "movie": "beadpress.study.movie",
-              "reproduce": "beadpress.study.reproduce"}
+              "reproduce": "beadpress.study.reproduce", "stability": "beadpress.engine.stability"}
 
 
 def main(argv=None) -> int:
@@ -103,6 +105,10 @@ def main(argv=None) -> int:
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--resume", type=Path, metavar="DIR",
                    help="continue the killed or interrupted run in DIR from its checkpoint")
+    r.add_argument("--from", dest="start", type=Path, metavar="FILE",
+                   help="start from this structure (extended XYZ, LAMMPS dump, GSD, or a run directory's final "
+                        "state) instead of the lattice; strains are measured from its cell")
+    r.add_argument("--frame", type=int, default=-1, metavar="K", help="frame of --from FILE (default -1: last)")
     sub.add_parser("identify", help="identify the crystal structure of particle files (see identify --help)")
     sub.add_parser("sweep", help="run a grid of runs on Dask (see sweep --help)")
     sub.add_parser("phases", help="energy, enthalpy and density of the ideal reference crystals at sigma0")
@@ -111,6 +117,7 @@ def main(argv=None) -> int:
     sub.add_parser("render", help="picture of a packing coloured by structure or speed")
     sub.add_parser("movie", help="movie of a run's trajectory")
     sub.add_parser("reproduce", help="run the whole study and write figures and report.md")
+    sub.add_parser("stability", help="stability certificate of a packing at the goal stress (see stability --help)")
     b = sub.add_parser("bench", help="bead-steps/s of the real run loop for BCC N x N x N")
     b.add_argument("--sizes", default="4,8,16,30", help="comma-separated N (default 4,8,16,30)")
     b.add_argument("--steps", type=int, default=0, help="steps per size (default: scaled to ~5 s per size)")

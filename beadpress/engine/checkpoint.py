@@ -13,8 +13,8 @@ A checkpoint holds everything the run loop needs to continue *bit for bit* as if
 - the fully resolved config, to refuse a checkpoint that does not belong to the run directory.
 
 No generator state needs saving: the seeded perturbation of ``lattice.build`` is drawn once, and the
-persistent noise (``packing.noise``) is a counter-based hash of (seed, step, bead id, component).  Arrays are stored raw (``numpy.savez``, no
-pickles); metadata is one JSON string.  See docs/reliability.md.
+persistent noise (``packing.noise``) is a counter-based hash of (seed, step, bead id, component).
+Arrays are stored raw (``numpy.savez``, no pickles); metadata is one JSON string.  See docs/reliability.md.
 """
 
 from __future__ import annotations
@@ -56,6 +56,7 @@ class Checkpoint:
     version: str = ""
     index_spread: float = 0.0  # the run loop's reference for re-sorting beads (part of the state)
     kicks: int = 0  # kicks along unstable modes so far (loading.on_unstable = "kick")
+    hold_until: int = 0  # no convergence accepted before this step (after a kick)
 
     @property
     def step(self) -> int:
@@ -67,7 +68,8 @@ def encode(ck: Checkpoint) -> bytes:
     meta = dict(format=FORMAT, step=int(st.step), time=float(st.time), rlist=float(pl.rlist),
                 builds=int(pl.builds), rebuilds=int(ck.rebuilds), samples=ck.samples, config=ck.config,
                 wall_s=float(ck.wall_s), threads=int(ck.threads), trajectory_bytes=int(ck.trajectory_bytes),
-                version=ck.version, index_spread=float(ck.index_spread), kicks=int(ck.kicks))
+                version=ck.version, index_spread=float(ck.index_spread), kicks=int(ck.kicks),
+                hold_until=int(ck.hold_until))
     buf = _io.BytesIO()
     np.savez(buf, meta=np.array(json.dumps(meta, default=files.jsonable)), scaled=st.scaled,
              velocity=st.velocity, ids=st.ids, lengths=st.lengths, reference=st.reference, controller=st.controller,
@@ -118,7 +120,8 @@ def load(path) -> Checkpoint:
         return Checkpoint(state=state, pairs=pairs, rebuilds=int(meta["rebuilds"]), samples=list(meta["samples"]),
                           config=meta["config"], wall_s=float(meta["wall_s"]), threads=int(meta["threads"]),
                           trajectory_bytes=int(meta["trajectory_bytes"]), version=str(meta.get("version", "")),
-                          index_spread=float(meta["index_spread"]), kicks=int(meta.get("kicks", 0)))
+                          index_spread=float(meta["index_spread"]), kicks=int(meta.get("kicks", 0)),
+                          hold_until=int(meta.get("hold_until", 0)))
     except CheckpointError:
         raise
     except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile, EOFError) as e:

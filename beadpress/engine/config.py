@@ -33,6 +33,9 @@ class Packing:
     seed: int = 0
     ci16_x: float = 0.05
     noise: float = 0.0
+    noise_model: str = "bead"
+    start: str = ""
+    start_frame: int = -1
 
 
 #: [material] is the Hertz material itself: its fields and defaults are those of ``contact.Hertz``.
@@ -57,6 +60,7 @@ class Loading:
     on_unstable: str = "kick"
     kick: float = 1e-3
     max_kicks: int = 10
+    kick_steps: int = 20_000
 
     def controller(self) -> PeriTriax:
         """The PeriTriax controller of this loading: goal (-sigma0 + dsigma sigma0, -sigma0, -sigma0)."""
@@ -83,8 +87,14 @@ class Engine:
 
 #: what the run does when the stability certificate finds the converged state unstable (docs/validation.md):
 #: "kick" -- displace the beads along the softest mode by ``loading.kick`` R and keep running (at most
-#: ``loading.max_kicks`` times, then end as "unstable"); "stop" -- end at once with status "unstable".
+#: ``loading.max_kicks`` times, then end as "unstable"), accepting no convergence for ``loading.kick_steps``
+#: steps after a kick (time for a weakly unstable mode to grow); "stop" -- end at once as "unstable".
 ON_UNSTABLE = ("kick", "stop")
+#: persistent noise models (packing.noise_model): "bead" -- an independent random displacement of every bead,
+#: keyed by (seed, step, bead id, component); "roundoff" -- keyed by (seed, step, the bit pattern of the
+#: bead's net force component, component), so beads in bitwise identical environments move alike, as
+#: round-off treats equal numbers alike (exact symmetries are kept, broken ones fed).
+NOISE_MODELS = ("bead", "roundoff")
 #: A displacement below this fraction of the cell edge cannot be represented in scaled coordinates: it is
 #: machine epsilon, 2^-52 = 2.2e-16, i.e. 2 ulp of a scaled coordinate in [0.5, 1) (smaller ones are rounded
 #: to 0 or to whole ulps there, so the requested distribution is not what the beads get).
@@ -100,6 +110,9 @@ _RULES = {
     ("packing", "perturbation"): ("float", lambda v: 0 <= v < 0.5, "a number in [0, 0.5) (units of R)"),
     ("packing", "seed"): ("int", lambda v: v >= 0, "an integer >= 0"),
     ("packing", "ci16_x"): ("float", lambda v: 0 <= v < 0.125, "a number in [0, 0.125)"),
+    ("packing", "start"): ("path", None, "a path to a structure file or run directory, or \"\" (build the lattice)"),
+    ("packing", "start_frame"): ("int", lambda v: True, "an integer (Python index of the frame; -1 = last)"),
+    ("packing", "noise_model"): ("str", lambda v: v in NOISE_MODELS, "one of " + ", ".join(NOISE_MODELS)),
     ("packing", "noise"): ("float", lambda v: 0 <= v <= 1e-3,
                            "0 or a number in (0, 1e-3] (units of R, per bead, component and step)"),
     ("material", "radius"): ("float",) + _POS,
@@ -122,6 +135,7 @@ _RULES = {
     ("loading", "on_unstable"): ("str", lambda v: v in ON_UNSTABLE, "one of " + ", ".join(ON_UNSTABLE)),
     ("loading", "kick"): ("float", lambda v: 1e-9 <= v <= 0.05, "a number in [1e-9, 0.05] (units of R)"),
     ("loading", "max_kicks"): ("int", lambda v: v >= 0, "an integer >= 0"),
+    ("loading", "kick_steps"): ("int", lambda v: v >= 0, "an integer >= 0 (steps)"),
     ("output", "sample_every"): ("int", lambda v: v >= 1, "an integer >= 1"),
     ("output", "frame_every"): ("int", lambda v: v >= 0, "an integer >= 0 (0: final frame only)"),
     ("output", "checkpoint_every"): ("int", lambda v: v >= 0, "an integer >= 0 (0: never)"),
@@ -156,6 +170,10 @@ def _coerce(section: str, key: str, value):
     bad = ConfigError(f"{name} = {value!r}: must be {allowed}")
     if kind == "bool":
         if not isinstance(value, bool):
+            raise bad
+        return value
+    if kind == "path":
+        if not isinstance(value, str):
             raise bad
         return value
     if kind == "str":
@@ -268,7 +286,7 @@ class Config:
         ld, m, p = self.loading, self.material, self.packing
         for key, top in (("perturbation", "0.5)"), ("noise", "1e-3]")):
             value = getattr(p, key)
-            if not value:
+            if not value or (p.start and key == "perturbation"):  # a start structure is not perturbed
                 continue
             from beadpress.engine.lattice import unit_cell
 

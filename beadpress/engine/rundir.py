@@ -27,10 +27,16 @@ RUN_FILES = (SUMMARY, TIMESERIES, FINAL, TRAJECTORY, CHECKPOINT, ERROR, LAST_GOO
 
 
 def default_outdir(config: Config) -> Path:
-    """``runs/<lattice>_<nx>x<ny>x<nz>_ds<dsigma>_seed<seed>`` under the working directory."""
+    """``runs/<lattice>_<nx>x<ny>x<nz>_ds<dsigma>_seed<seed>`` under the working directory, or, for a run
+    from a start structure, ``runs/from-<name>_ds<dsigma>_seed<seed>`` (name: the run directory or file)."""
     p = config.packing
+    tail = f"_ds{config.loading.dsigma:g}_seed{p.seed}"
+    if p.start:
+        src = Path(p.start)
+        name = src.parent.name if src.name in ("final.extxyz", "start.extxyz") else src.stem
+        return Path("runs") / f"from-{name}{tail}"
     nx, ny, nz = p.cells
-    return Path("runs") / f"{p.lattice}_{nx}x{ny}x{nz}_ds{config.loading.dsigma:g}_seed{p.seed}"
+    return Path("runs") / f"{p.lattice}_{nx}x{ny}x{nz}{tail}"
 
 
 def probe_writable(out: Path, created: bool) -> None:

@@ -18,9 +18,10 @@ from beadpress import files
 from beadpress.engine import io as bio
 from beadpress.engine import lattice as blat
 from beadpress.engine import rundir
+from beadpress.engine import start as bstart
 from beadpress.engine._kernels import engine as _k
 from beadpress.engine._kernels import layout as _layout
-from beadpress.engine.config import Config, ConfigError
+from beadpress.engine.config import MIN_PERTURBATION_OVER_CELL, NOISE_MODELS, Config, ConfigError
 from beadpress.engine.contact import Hertz
 from beadpress.engine.controller import PeriTriax
 from beadpress.engine.integrator import time_step
@@ -77,12 +78,27 @@ class Simulation:
     pairs: PairList | None = None
     rebuilds: int = 0
     kicks: int = 0
+    hold_until: int = 0  # no convergence is accepted before this step (set after a kick)
+    start_source: dict | None = None  # where a start structure came from (summary.json "start")
     timers: dict = field(default_factory=lambda: {"rebuild": 0.0, "steps": 0.0, "sample": 0.0})
 
     @classmethod
-    def from_config(cls, config: Config) -> Simulation:
+    def from_config(cls, config: Config, start=None) -> Simulation:
+        """The simulation of ``config``: its lattice, or the structure ``packing.start`` (or ``start``, a
+        ``(box, positions)`` pair, which takes precedence; see :mod:`beadpress.engine.start`).  A start
+        structure is taken as it is (no perturbation); strains are measured from its cell."""
         p, m, ld = config.packing, config.material, config.loading
-        box, pos = blat.build(p.lattice, p.cells, m.radius, perturbation=p.perturbation, seed=p.seed, x=p.ci16_x)
+        if start is None and p.start:
+            start = bstart.read(p.start, p.start_frame)
+        if start is not None:
+            box, pos = start
+            low = MIN_PERTURBATION_OVER_CELL * float(np.max(box)) / m.radius
+            if 0 < p.noise < low:
+                raise ConfigError(f"packing.noise = {p.noise!r}: must be 0 or in [{low:.2g}, 1e-3] for this cell "
+                                  "(units of R; smaller displacements are lost to round-off in scaled coordinates)")
+        else:
+            box, pos = blat.build(p.lattice, p.cells, m.radius, perturbation=p.perturbation, seed=p.seed,
+                                  x=p.ci16_x)
         return cls.from_arrays(config, box, pos, m, ld.controller())
 
     @classmethod
@@ -166,7 +182,8 @@ class Simulation:
         st, m, pl = self.state, self.material, self.pairs
         system = _layout.System(st.scaled, st.velocity, st.lengths, st.reference, m.radius, m.k, m.kso, m.mass,
                                 self.dt, self.config.loading.damping, MAX_OVERLAP_OVER_R * m.radius,
-                                self.min_cell, st.ids, self.noise_amplitude, int(self.config.packing.seed))
+                                self.min_cell, st.ids, self.noise_amplitude,
+                                NOISE_MODELS.index(self.config.packing.noise_model), int(self.config.packing.seed))
         pairs = _layout.Pairs(pl.i, pl.j, pl.shift, pl.drift, pl.lengths, pl.rlist, pl.minimum_image)
         return system, pairs, self.controller.kernel_control(st.controller), self._work
 
@@ -231,6 +248,7 @@ class Simulation:
         self.rebuilds = ck.rebuilds
         self._spread = ck.index_spread
         self.kicks = ck.kicks
+        self.hold_until = ck.hold_until
 
     @property
     def goal(self) -> np.ndarray:
@@ -244,18 +262,25 @@ class Simulation:
 
         return stability.certify_state(self.state, self.material, self.goal)
 
-    def kick(self, mode, amplitude: float) -> None:
-        """Displace the beads along ``mode`` (K, 3), scaled so that the largest bead displacement is
-        ``amplitude`` x R (the run loop's response to an unstable converged state, loading.kick); the
-        pair-list drift bound grows by that displacement."""
+    def kick(self, mode, amplitude: float, strain=None) -> None:
+        """Move the packing along an unstable mode: beads by ``mode`` (K, 3) [m] and the cell by the log-strains
+        ``strain`` (3,) of the same mode, scaled so that the largest displacement (a bead's own, or half a cell
+        edge's change) is ``amplitude`` x R (the run loop's response to an unstable converged state,
+        loading.kick).  The pair-list drift bound grows by the bead displacement; the cell change is checked
+        by the step kernel's rebuild test; convergence is tested afresh (see below)."""
         st, R = self.state, self.material.radius
         mode = np.asarray(mode, dtype=np.float64)
-        big = float(np.sqrt((mode**2).sum(1)).max())
+        strain = np.zeros(3) if strain is None else np.asarray(strain, dtype=np.float64)
+        big = max(float(np.sqrt((mode**2).sum(1)).max()), float((np.abs(strain) * st.lengths).max()) / 2)
         if big == 0.0:
             return
-        dx = mode * (amplitude * R / big)
-        st.scaled += dx / st.lengths
+        c = amplitude * R / big
+        st.scaled += mode * c / st.lengths
+        st.lengths[:] = st.lengths * np.exp(c * strain)
         self.pairs.drift[0] += amplitude * R
+        # the controller's unbalanced force is stale now: NaN until its next exact evaluation (as at the start),
+        # so the run cannot be called converged again before the kicked state has been measured
+        st.memory.unbalanced[0] = np.nan
         self.kicks += 1
 
     @property
@@ -305,21 +330,39 @@ class Interrupted(KeyboardInterrupt):
 
 
 def run(config: Config | None = None, out=None, progress: bool = False, write: bool = True,
-        writers: list | None = None) -> Result:
+        writers: list | None = None, start=None, frame: int = -1) -> Result:
     """Run one compression to convergence (or ``loading.max_steps``).
 
     ``out``: run directory (default :func:`beadpress.engine.rundir.default_outdir`); ``write=False`` runs
     with no writers (everything stays in memory); ``writers`` replaces the default writers
-    (:func:`beadpress.engine.writers.default_writers`).  Returns a :class:`Result`; raises ConfigError on bad
+    (:func:`beadpress.engine.writers.default_writers`).  ``start``: a structure to start from instead of the
+    config's lattice -- a file or run directory (frame ``frame``), ASE Atoms or a ``(box, positions)``
+    pair (:mod:`beadpress.engine.start`); the run directory keeps a copy (``start.extxyz``) that
+    ``packing.start`` then names, so it resumes.  Returns a :class:`Result`; raises ConfigError on bad
     input, SimulationError on blow-up, OutputError (an OSError) when a file cannot be written and
     :class:`Interrupted` after SIGINT/SIGTERM (checkpoint written).
     """
+    import dataclasses
+
     config = config or Config()
+    source = None
+    if start is None and config.packing.start:
+        start, frame = config.packing.start, config.packing.start_frame
+    if start is not None:
+        source = dict(source=str(Path(start).resolve()) if isinstance(start, (str, Path)) else type(start).__name__,
+                      frame=int(frame))
+        start = bstart.read(start, frame)  # read before the run directory is prepared (it may be the source)
     outdir = Path(out) if out is not None else rundir.default_outdir(config)
     if write:
         rundir.prepare(outdir, config)
+        if start is not None:
+            copy = (outdir / bstart.START_FILE).resolve()
+            bstart.write(copy, *start, config.material.radius)
+            config = dataclasses.replace(config, packing=dataclasses.replace(config.packing, start=str(copy),
+                                                                             start_frame=-1))
         files.write_toml(outdir / rundir.CONFIG, config.to_dict())
-    sim = Simulation.from_config(config)
+    sim = Simulation.from_config(config, start=start)
+    sim.start_source = source
     return _drive(sim, outdir if write else None, _writers(sim, outdir, progress, write, writers), None)
 
 
@@ -432,10 +475,14 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
             except SimulationError as e:
                 extra = "".join(w.failed(run_, e, good) for w in writers)
                 raise _failed(sim, e, good, extra) from None
-            if status == _k.CONVERGED and o.stability:
+            if status == _k.CONVERGED and sim.state.step < sim.hold_until:
+                status = _k.CHUNK_DONE  # a kicked mode is still being given time to grow
+            elif status == _k.CONVERGED and o.stability:
                 cert = sim.certify()
                 if not cert.stable and ld.on_unstable == "kick" and sim.kicks < ld.max_kicks:
-                    sim.kick(cert.mode, ld.kick)  # an instability in progress: push it along, keep running
+                    # an instability in progress: push the packing along it and keep running
+                    sim.kick(cert.mode, ld.kick, cert.mode_strain)
+                    sim.hold_until = sim.state.step + ld.kick_steps
                     status = _k.CHUNK_DONE
                 else:
                     certificate = cert
@@ -498,6 +545,8 @@ def _summary(sim: Simulation, final: dict, converged: bool, wall: float, unstabl
         kinetic_per_bead=final["kinetic_per_bead"], dt=sim.dt, time=st.time, wall_s=wall,
         bead_steps_per_s=sim.beads * steps / wall if wall > 0 else 0.0, threads=sim.threads,
         pair_list_builds=sim.rebuilds + 1, version=_version(),
+        **({"start": sim.start_source or {"source": c.packing.start, "frame": c.packing.start_frame}}
+           if (sim.start_source or c.packing.start) else {}),
     )
 
 

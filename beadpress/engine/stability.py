@@ -28,7 +28,8 @@ The cell coordinates are scaled to lengths, eta_a = eps_a L_a sqrt(K / 12) (the 
 displacement of a homogeneous strain eps_a), so every eigenvalue is a stiffness in N/m (the bead part equals
 M omega^2 of the undamped vibration at fixed cell).  The three rigid translations, exact zero modes, are
 moved to the top of the spectrum (H + c T T^T).  The matrix is sparse (scipy.sparse, ~9 (Z + 1) entries per
-bead row); up to :data:`DENSE_MAX` unknowns its whole spectrum is taken (``numpy.linalg.eigh``; every negative mode is counted),
+bead row); up to :data:`DENSE_MAX` unknowns its whole spectrum is taken (``numpy.linalg.eigh``; every
+negative mode is counted),
 above that the lowest eigenvalues come from ``scipy.sparse.linalg.eigsh`` (Lanczos, which="SA") on the
 sparse matrix, whose cost per iteration grows linearly with the beads.
 
@@ -89,10 +90,12 @@ class Certificate:
     method: str
     enthalpy: str = ENTHALPY
     mode: np.ndarray | None = None  # softest mode: bead part (K, 3) [m, unit norm overall]; not in to_dict
+    mode_strain: np.ndarray | None = None  # its cell part as log-strains (3,) (same normalisation); not in to_dict
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d.pop("mode")
+        d.pop("mode_strain")
         return d
 
 
@@ -214,7 +217,8 @@ def certify(box, positions, radius: float, k: float, goal, *, cell: bool = True,
                        wave_vector=[int(x) for x in nvec], wave_vector_per_m=(2 * np.pi * nvec / box).tolist(),
                        strain_fraction=sfrac,
                        strain_direction=(strain / snorm).tolist() if snorm > 0 else [0.0, 0.0, 0.0],
-                       goal=[float(x) for x in np.asarray(goal, dtype=float)], dof=int(n), method=method, mode=bead)
+                       goal=[float(x) for x in np.asarray(goal, dtype=float)], dof=int(n), method=method, mode=bead,
+                       mode_strain=np.asarray(strain, dtype=np.float64))
 
 
 def dominant_wave_vector(box, positions, field, radius: float, max_n: int = 16) -> np.ndarray:
@@ -230,7 +234,7 @@ def dominant_wave_vector(box, positions, field, radius: float, max_n: int = 16) 
     A = E01.T @ B.reshape(len(s), -1)  # (n0*n1, n2*3)
     P = (np.abs(A) ** 2).reshape(len(ns[0]), len(ns[1]), len(ns[2]), 3).sum(-1)
     best = P.max()
-    cand = np.argwhere(P >= best * (1 - 1e-6))
+    cand = np.argwhere(best * (1 - 1e-6) <= P)
     vecs = np.stack([ns[a][cand[:, a]] for a in range(3)], 1)
     norm = (vecs ** 2).sum(1)
     pick = vecs[norm == norm.min()]
@@ -247,3 +251,47 @@ def goal_of(config) -> np.ndarray:
     """The goal stress (3,) [Pa] of a run's config: (-sigma0 (1 - dsigma), -sigma0, -sigma0)."""
     ld = config.loading
     return np.array([-ld.sigma0 * (1.0 - ld.dsigma), -ld.sigma0, -ld.sigma0])
+
+
+def main(argv=None) -> int:
+    """``beadpress stability FILE [--frame K] [CONFIG] [--set ...]``: the certificate of any packing, as JSON.
+
+    Material and goal stress come from CONFIG/--set (a run directory: its config.toml); exit 0 when stable,
+    5 when unstable, 2 on bad input."""
+    import argparse
+    import json
+    import sys
+    from pathlib import Path
+
+    from beadpress.engine import start as bstart
+    from beadpress.engine.config import Config, ConfigError
+
+    class _P(argparse.ArgumentParser):
+        def error(self, message):
+            print(f"beadpress stability: error: {message}", file=sys.stderr)
+            raise SystemExit(2)
+
+    ap = _P(prog="beadpress stability", description="Lowest eigenvalues of the enthalpy Hessian of a packing "
+            "at the goal stress (beadpress.engine.stability).")
+    ap.add_argument("file", type=Path, help="structure file (extended XYZ, LAMMPS dump, GSD) or run directory")
+    ap.add_argument("config", nargs="?", type=Path, help="TOML config for material and loading (default: the "
+                    "run directory's config.toml, else the defaults)")
+    ap.add_argument("--frame", type=int, default=-1, help="frame of FILE (default -1: the last)")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a key")
+    args = ap.parse_args(argv)
+    try:
+        src = args.file
+        if args.config is not None:
+            cfg = Config.from_toml(args.config)
+        else:
+            rd = src if src.is_dir() else src.parent
+            cfg = Config.from_toml(rd / "config.toml") if (rd / "config.toml").exists() else Config()
+        cfg = cfg.with_overrides(args.set)
+        box, pos = bstart.read(src, args.frame)
+        m = cfg.material
+        c = certify(box, pos, m.radius, m.k, goal_of(cfg))
+    except ConfigError as e:
+        print(f"beadpress stability: error: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps(c.to_dict(), indent=2))
+    return 0 if c.stable else 5

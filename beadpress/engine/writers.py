@@ -195,7 +195,8 @@ class CheckpointWriter(Writer):
             data = bck.Checkpoint(state=sim.state, pairs=sim.pairs, rebuilds=sim.rebuilds, samples=run.samples,
                                   index_spread=sim.index_spread, config=sim.config.to_dict(), wall_s=run.wall(),
                                   threads=sim.threads, trajectory_bytes=meta["trajectory_bytes"],
-                                  version=_version(), kicks=sim.kicks)
+                                  version=_version(), kicks=sim.kicks,
+                                  hold_until=sim.hold_until)
             bck.save(self.path, data)
         except files.OutputError as e:
             prev = f"the previous checkpoint (step {self._last}) is intact" if self._last is not None else \

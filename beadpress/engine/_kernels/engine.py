@@ -471,11 +471,32 @@ def add_noise(s, ids, seed, step, amplitude, L):
     return math.sqrt(3.0) * amplitude
 
 
+@njit(cache=True)
+def add_roundoff_noise(s, fbuf, seed, step, amplitude, L):
+    """The round-off-like model: s[i, c] += amplitude * noise_uniform(seed, step, key, c) / L[c] with key the
+    bit pattern of bead i's net force component f_ic = sum_t fbuf[t, i, c] (-0 taken as +0).  Beads whose
+    forces are bitwise equal -- identical environments, as in an exact lattice's symmetric planes -- get the
+    same displacement, as floating-point round-off gives the same result for the same operations on the same
+    numbers; so exact symmetries of the packing are kept and any broken one is fed.  Returns the largest
+    displacement, sqrt(3) amplitude."""
+    buf = np.empty(1)
+    bits = buf.view(np.uint64)
+    for i in range(s.shape[0]):
+        for c in range(3):
+            f = 0.0
+            for t in range(fbuf.shape[0]):
+                f += fbuf[t, i, c]
+            buf[0] = f + 0.0
+            s[i, c] += amplitude * noise_uniform(seed, step, bits[0], c) / L[c]
+    return math.sqrt(3.0) * amplitude
+
+
 def run_chunk_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps):
     """Advance up to ``nsteps`` steps from step number ``step0``.
 
     Returns ``(status, steps_done)``.  A step is: forces at (s, L); controller sets strain rates; damped
-    leapfrog, then the persistent random displacement ``sy.noise`` [m] (see add_noise); cell
+    leapfrog, with the persistent random displacement ``sy.noise`` [m] (``sy.noise_model`` 0: add_noise,
+    after the drift; 1: add_roundoff_noise, before the kick, which consumes the forces it is keyed by); cell
     L <- L (1 + dt rate) (YADE's Cell::integrateAndUpdate, which YADE runs at the start of
     the next step).  Stops early on CONVERGED (right after the controller's check, leaving the beads where
     convergence was verified; the step counts as done, as YADE counts the doneHook's step), REBUILD, FAIL_NAN,
@@ -528,6 +549,8 @@ def run_chunk_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps):
             return CONVERGED, n + 1
         for a in range(3):
             Ln[a] = L[a] * (1.0 + dt * rate[a])
+        if sy.noise != 0.0 and sy.noise_model == 1:
+            drift[0] += add_roundoff_noise(s, fbuf, sy.seed, step, sy.noise, Ln)
         kick_drift(s, u, fbuf, Ln, inv_m, dt, damping, mass, acc)  # noqa: F821 (bound by _compile)
         bad = 0.0
         umax = 0.0
@@ -537,7 +560,7 @@ def run_chunk_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps):
             umax = max(umax, acc[t, A_DISP])
             tot[A_KIN] += acc[t, A_KIN]
         drift[0] += umax * dt
-        if sy.noise != 0.0:
+        if sy.noise != 0.0 and sy.noise_model == 0:
             drift[0] += add_noise(s, sy.ids, sy.seed, step, sy.noise, Ln)
         lam = 1e300
         big = 0.0
