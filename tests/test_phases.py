@@ -13,7 +13,10 @@ from beadpress.study.phases import goal_stress, reference, table
 
 
 def _ideal_run(lattice, **extra):
-    ov = [f'packing.lattice="{lattice}"', "packing.cells=2", "packing.perturbation=0.0", "engine.threads=1"]
+    # the ideal SC and BCC lattices are unstable at the goal (stability certificate): "stop" keeps them there
+    # (status "unstable") instead of kicking them into a collapse
+    ov = [f'packing.lattice="{lattice}"', "packing.cells=2", "packing.perturbation=0.0", "engine.threads=1",
+          "loading.on_unstable='stop'"]
     ov += [f"{k}={v}" for k, v in extra.items()]
     return beadpress.run(Config().with_overrides(ov), write=False).summary
 
@@ -26,7 +29,7 @@ def ideal_runs():
 @pytest.mark.parametrize("lattice", ["sc", "bcc"])
 def test_exact_reference_matches_non_collapsing_run(ideal_runs, lattice):
     s = ideal_runs[lattice]
-    assert s["converged"] and s["phase"] == f"defect-free {lattice}", s["phase"]
+    assert s["unstable"] and s["phase"] == f"defect-free {lattice}", s["phase"]
     # 1) the exact solution at the stress the run actually reached: the same state to 1e-4
     r = reference(lattice, 1e6, goal=s["stress"])
     for got, want in [(s["energy_per_bead"], r.energy_per_bead), (s["enthalpy_per_bead"], r.enthalpy_per_bead),
@@ -107,7 +110,7 @@ def test_exact_reference_matches_a_tightly_converged_run(lattice):
     # so E0, H0 and phi0 can be compared with a run directly at 1e-4.
     s = _ideal_run(lattice, **{"loading.global_update": 1, "loading.rel_stress_tol": 1e-5,
                                "loading.abs_stress_tol": 10.0, "output.identify": "false"})
-    assert s["converged"]
+    assert s["unstable"] and s["stability"]["negative_modes"] > 0
     r0 = reference(lattice, 1e6)
     assert s["energy_per_bead"] == pytest.approx(r0.energy_per_bead, rel=1e-4)
     assert s["enthalpy_per_bead"] == pytest.approx(r0.enthalpy_per_bead, rel=1e-4)
