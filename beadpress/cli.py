@@ -2,7 +2,9 @@
 
 Bad input exits with status 2 and a one-line message (no traceback); a numerical blow-up exits with 3; a
 file that cannot be written (full disk) with 4; a run that reached loading.max_steps without converging with 5
-(its summary.json is written); SIGINT/SIGTERM write a checkpoint and exit with 128 + signal.
+(its summary.json is written); a run that ends in a state its stability certificate finds unstable
+(``loading.on_unstable = "stop"``, or ``max_kicks`` used up) with 6; SIGINT/SIGTERM write a checkpoint and exit
+with 128 + signal.
 """
 
 from __future__ import annotations
@@ -14,6 +16,8 @@ from pathlib import Path
 
 #: Exit status of ``beadpress run`` when it stopped at loading.max_steps without converging (summary written).
 NOT_CONVERGED = 5
+#: Exit status of ``beadpress run`` when the final state is unstable (``loading.on_unstable``; summary written).
+UNSTABLE = 6
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -58,8 +62,8 @@ def _cmd_run(args) -> int:
     progress = sys.stderr.isatty() and not args.quiet
     try:
         if args.resume is not None:
-            if args.config or args.set or args.out or args.force:
-                print("beadpress: error: --resume DIR takes no CONFIG, --set, --out or --force (the run "
+            if args.config or args.set or args.out or args.force or args.start:
+                print("beadpress: error: --resume DIR takes no CONFIG, --set, --out, --force or --from (the run "
                       "directory's config.toml is used)", file=sys.stderr)
                 return 2
             try:
@@ -70,7 +74,8 @@ def _cmd_run(args) -> int:
             cfg = Config.from_toml(args.config) if args.config else Config()
             cfg = cfg.with_overrides(args.set or [])
             try:
-                res = run(cfg, out=args.out, progress=progress, force=args.force)
+                res = run(cfg, out=args.out, progress=progress, force=args.force, start=args.start,
+                          frame=args.frame)
             except AlreadyComplete as e:  # a finished run is never redone without --force
                 from beadpress.engine.rundir import default_outdir
 
@@ -88,6 +93,11 @@ def _cmd_run(args) -> int:
         print(json.dumps(s, indent=2))
     else:
         print(human_summary(s, res.outdir))
+    if s.get("unstable"):
+        st = s.get("stability") or {}
+        print(f"beadpress: unstable: the final state has {st.get('negative_modes', '?')} unstable mode(s) "
+              f"(lowest eigenvalue {st.get('lowest', float('nan')):.3g}); see loading.on_unstable", file=sys.stderr)
+        return UNSTABLE
     if not res.converged:
         print(f"beadpress: not converged: loading.max_steps = {res.config.loading.max_steps} reached "
               f"(unbalanced {s.get('unbalanced', float('nan')):.3g}); summary.json is written; raise "
@@ -148,7 +158,7 @@ def _cmd_bench(args) -> int:
 #: subcommand -> module whose ``main(argv) -> int`` implements it
 _DELEGATED = {"sweep": "beadpress.study.sweep", "phases": "beadpress.study.phases", "status": "beadpress.study.status",
               "figure": "beadpress.study.figures", "render": "beadpress.study.render", "movie": "beadpress.study.movie",
-              "reproduce": "beadpress.study.reproduce"}
+              "reproduce": "beadpress.study.reproduce", "stability": "beadpress.engine.stability"}
 
 
 def main(argv=None) -> int:
@@ -178,6 +188,10 @@ def main(argv=None) -> int:
                    help="continue the killed or interrupted run in DIR from its checkpoint")
     r.add_argument("--force", action="store_true",
                    help="redo the run even if the output directory holds it finished")
+    r.add_argument("--from", dest="start", type=Path, metavar="FILE",
+                   help="start from this structure (extended XYZ, LAMMPS dump, GSD, or a run directory's final "
+                        "state) instead of the lattice; strains are measured from its cell")
+    r.add_argument("--frame", type=int, default=-1, metavar="K", help="frame of --from FILE (default -1: last)")
     sub.add_parser("identify", help="identify the crystal structure of particle files (see identify --help)")
     sub.add_parser("sweep", help="run a grid of runs on Dask (see sweep --help)")
     sub.add_parser("phases", help="energy, enthalpy and density of the ideal reference crystals at sigma0")
@@ -186,6 +200,7 @@ def main(argv=None) -> int:
     sub.add_parser("render", help="picture of a packing coloured by structure or speed")
     sub.add_parser("movie", help="movie of a run's trajectory")
     sub.add_parser("reproduce", help="run the whole study and write figures and report.md")
+    sub.add_parser("stability", help="stability certificate of a packing at the goal stress (see stability --help)")
     b = sub.add_parser("bench", help="bead-steps/s of the real run loop for BCC N x N x N")
     b.add_argument("--sizes", default="4,8,16,30", help="comma-separated N (default 4,8,16,30)")
     b.add_argument("--steps", type=int, default=0, help="steps per size (default: scaled to ~5 s per size)")

@@ -232,12 +232,13 @@ def test_converged_run_resumed_from_its_final_checkpoint_takes_no_step(tmp_path,
 
 
 def test_final_write_under_ulimit_f_in_a_real_process(tmp_path, small_ref):
-    """final.extxyz (~33 kB for 128 beads) over a 24 kB file-size limit: exit 4, one line, then --resume."""
+    """final.extxyz (~39 kB for 128 beads) over a 32 kB file-size limit that the checkpoint (~24 kB) fits under:
+    exit 4, one line, then --resume."""
     d = tmp_path / "run"
     sets = ["packing.cells=4", "output.identify=false", "loading.max_steps=600", "output.checkpoint_every=0",
             "output.sample_every=1000"]
     cmd = " ".join([sys.executable, "-m", "beadpress.cli", "run", *_sets(sets), "--out", str(d), "--quiet"])
-    p = subprocess.run(["bash", "-c", f"ulimit -f 24; exec {cmd}"], capture_output=True, text=True, timeout=120)
+    p = subprocess.run(["bash", "-c", f"ulimit -f 32; exec {cmd}"], capture_output=True, text=True, timeout=120)
     lines = p.stderr.strip().splitlines()
     assert p.returncode == 4 and len(lines) == 1, p.stderr
     assert "final.extxyz" in lines[0] and "File too large" in lines[0] and "--resume" in lines[0]

@@ -12,9 +12,9 @@ A checkpoint holds everything the run loop needs to continue *bit for bit* as if
   trajectory.extxyz at the checkpoint, the wall time spent so far, the thread count used;
 - the fully resolved config, to refuse a checkpoint that does not belong to the run directory.
 
-No random numbers are drawn after the packing is built (the only RNG is the seeded perturbation of
-``lattice.build``), so there is no generator state to save.  Arrays are stored raw (``numpy.savez``, no
-pickles); metadata is one JSON string.  See docs/reliability.md.
+No generator state needs saving: the seeded perturbation of ``lattice.build`` is drawn once, and the
+persistent noise (``packing.noise``) is a counter-based hash of (seed, step, bead id, component).
+Arrays are stored raw (``numpy.savez``, no pickles); metadata is one JSON string.  See docs/reliability.md.
 """
 
 from __future__ import annotations
@@ -62,6 +62,8 @@ class Checkpoint:
     index_spread: float = 0.0  # the run loop's reference for re-sorting beads (part of the state)
     done: bool = False  # written after the last step, before final.extxyz and summary.json
     converged: bool = False  # (with done) the run converged; a resume then only writes the final files
+    kicks: int = 0  # kicks along unstable modes so far (loading.on_unstable = "kick")
+    hold_until: int = 0  # no convergence accepted before this step (after a kick)
 
     @property
     def step(self) -> int:
@@ -74,7 +76,7 @@ def encode(ck: Checkpoint) -> bytes:
                 builds=int(pl.builds), rebuilds=int(ck.rebuilds), samples=ck.samples, config=ck.config,
                 wall_s=float(ck.wall_s), threads=int(ck.threads), trajectory_bytes=int(ck.trajectory_bytes),
                 version=ck.version, index_spread=float(ck.index_spread), done=bool(ck.done),
-                converged=bool(ck.converged))
+                converged=bool(ck.converged), kicks=int(ck.kicks), hold_until=int(ck.hold_until))
     buf = _io.BytesIO()
     np.savez(buf, meta=np.array(json.dumps(meta, default=files.jsonable)), scaled=st.scaled,
              velocity=st.velocity, ids=st.ids, lengths=st.lengths, reference=st.reference, controller=st.controller,
@@ -139,7 +141,8 @@ def load(path) -> Checkpoint:
                       config=meta["config"], wall_s=float(meta["wall_s"]), threads=int(meta["threads"]),
                       trajectory_bytes=int(meta["trajectory_bytes"]), version=str(meta.get("version", "")),
                       index_spread=float(meta["index_spread"]), done=bool(meta.get("done", False)),
-                      converged=bool(meta.get("converged", False)))
+                      converged=bool(meta.get("converged", False)), kicks=int(meta.get("kicks", 0)),
+                      hold_until=int(meta.get("hold_until", 0)))
 
 
 def _check_sizes(path) -> None:

@@ -45,6 +45,10 @@ class Packing(_Section):
     perturbation: float = 1e-6
     seed: int = 0
     ci16_x: float = 0.05
+    noise: float = 0.0
+    noise_model: str = "bead"
+    start: str = ""
+    start_frame: int = -1
 
 
 @dataclass(frozen=True)
@@ -70,6 +74,10 @@ class Loading(_Section):
     grow_damping: float = PeriTriax.grow_damping
     max_steps: int = 2_000_000
     allow_high_stress: bool = False
+    on_unstable: str = "kick"
+    kick: float = 1e-3
+    max_kicks: int = 10
+    kick_steps: int = 20_000
 
     def __post_init__(self):
         super().__post_init__()
@@ -94,6 +102,7 @@ class Output(_Section):
     checkpoint_every: int = 100_000
     identify: bool = True
     trajectory_format: str = "extxyz"
+    stability: bool = True
 
 
 @dataclass(frozen=True)
@@ -103,6 +112,21 @@ class Engine(_Section):
     threads: int = 0
     memory_check: bool = True  # refuse a run whose estimated memory exceeds what is available (engine/limits.py)
 
+
+#: what the run does when the stability certificate finds the converged state unstable (docs/validation.md):
+#: "kick" -- displace the beads along the softest mode by ``loading.kick`` R and keep running (at most
+#: ``loading.max_kicks`` times, then end as "unstable"), accepting no convergence for ``loading.kick_steps``
+#: steps after a kick (time for a weakly unstable mode to grow); "stop" -- end at once as "unstable".
+ON_UNSTABLE = ("kick", "stop")
+#: persistent noise models (packing.noise_model): "bead" -- an independent random displacement of every bead,
+#: keyed by (seed, step, bead id, component); "roundoff" -- keyed by (seed, step, the bit pattern of the
+#: bead's net force component, component), so beads in bitwise identical environments move alike, as
+#: round-off treats equal numbers alike (exact symmetries are kept, broken ones fed).
+NOISE_MODELS = ("bead", "roundoff")
+#: A displacement below this fraction of the cell edge cannot be represented in scaled coordinates: it is
+#: machine epsilon, 2^-52 = 2.2e-16, i.e. 2 ulp of a scaled coordinate in [0.5, 1) (smaller ones are rounded
+#: to 0 or to whole ulps there, so the requested distribution is not what the beads get).
+MIN_PERTURBATION_OVER_CELL = 2.0**-52
 
 SECTIONS = {"packing": Packing, "material": Material, "loading": Loading, "output": Output, "engine": Engine}
 
@@ -114,6 +138,11 @@ _RULES = {
     ("packing", "perturbation"): ("float", lambda v: 0 <= v < 0.5, "a number in [0, 0.5) (units of R)"),
     ("packing", "seed"): ("int", lambda v: v >= 0, "an integer >= 0"),
     ("packing", "ci16_x"): ("float", lambda v: 0 <= v < 0.125, "a number in [0, 0.125)"),
+    ("packing", "start"): ("path", None, "a path to a structure file or run directory, or \"\" (build the lattice)"),
+    ("packing", "start_frame"): ("int", lambda v: True, "an integer (Python index of the frame; -1 = last)"),
+    ("packing", "noise_model"): ("str", lambda v: v in NOISE_MODELS, "one of " + ", ".join(NOISE_MODELS)),
+    ("packing", "noise"): ("float", lambda v: 0 <= v <= 1e-3,
+                           "0 or a number in (0, 1e-3] (units of R, per bead, component and step)"),
     ("material", "radius"): ("float",) + _POS,
     ("material", "young"): ("float",) + _POS,
     ("material", "poisson"): ("float", lambda v: -1 < v < 0.5, "a number in (-1, 0.5)"),
@@ -131,24 +160,51 @@ _RULES = {
     ("loading", "grow_damping"): ("float", lambda v: 0 <= v <= 1, "a number in [0, 1]"),
     ("loading", "max_steps"): ("int", lambda v: v >= 1, "an integer >= 1"),
     ("loading", "allow_high_stress"): ("bool", None, "true or false"),
+    ("loading", "on_unstable"): ("str", lambda v: v in ON_UNSTABLE, "one of " + ", ".join(ON_UNSTABLE)),
+    ("loading", "kick"): ("float", lambda v: 1e-9 <= v <= 0.05, "a number in [1e-9, 0.05] (units of R)"),
+    ("loading", "max_kicks"): ("int", lambda v: v >= 0, "an integer >= 0"),
+    ("loading", "kick_steps"): ("int", lambda v: v >= 0, "an integer >= 0 (steps)"),
     ("output", "sample_every"): ("int", lambda v: v >= 1, "an integer >= 1"),
     ("output", "frame_every"): ("int", lambda v: v >= 0, "an integer >= 0 (0: final frame only)"),
     ("output", "checkpoint_every"): ("int", lambda v: v >= 0, "an integer >= 0 (0: never)"),
     ("output", "identify"): ("bool", None, "true or false"),
     ("output", "trajectory_format"): ("str", lambda v: v in ("extxyz", "gsd", "lammps-dump"),
                                       "one of extxyz, gsd, lammps-dump"),
+    ("output", "stability"): ("bool", None, "true or false"),
     ("engine", "skin"): ("float", lambda v: 0 < v <= 2, "a number in (0, 2] (units of R)"),
     ("engine", "threads"): ("int", lambda v: v >= 0, "an integer >= 0 (0: all cores)"),
     ("engine", "memory_check"): ("bool", None, "true or false"),
 }
 
 
+class _Underflow(float):
+    """A TOML float literal with nonzero digits that double precision rounds to 0 (e.g. 1e-400)."""
+
+    text: str = ""
+
+
+def _parse_float(text: str) -> float:
+    """TOML float parser that marks literals underflowing to 0 (so validation can refuse them)."""
+    v = float(text)
+    if v == 0.0 and any(c in "123456789" for c in text.lower().split("e")[0]):
+        u = _Underflow(0.0)
+        u.text = text
+        return u
+    return v
+
+
 def _coerce(section: str, key: str, value):
     kind, check, allowed = _RULES[(section, key)]
     name = f"{section}.{key}"
+    if isinstance(value, _Underflow):
+        raise ConfigError(f"{name} = {value.text}: underflows to 0 in double precision; must be {allowed}")
     bad = ConfigError(f"{name} = {short(value)}: must be {allowed}")
     if kind == "bool":
         if not isinstance(value, bool):
+            raise bad
+        return value
+    if kind == "path":
+        if not isinstance(value, str):
             raise bad
         return value
     if kind == "str":
@@ -214,7 +270,7 @@ def read_toml(path, what: str = "config file", error=None):
     except (OSError, UnicodeDecodeError) as e:
         raise error(f"{what} {str(p)!r} cannot be read: {e}") from None
     try:
-        return text, tomllib.loads(text)
+        return text, tomllib.loads(text, parse_float=_parse_float)
     except tomllib.TOMLDecodeError as e:
         raise error(f"{what} {str(p)!r} is not valid TOML: {e}") from None
 
@@ -224,7 +280,7 @@ def _parse_value(text: str):
     (``4,4,8``), or else the text itself as a string."""
     def one(s):
         try:
-            return tomllib.loads(f"v = {s}")["v"]
+            return tomllib.loads(f"v = {s}", parse_float=_parse_float)["v"]
         except tomllib.TOMLDecodeError:
             return s
     v = one(text)
@@ -305,4 +361,23 @@ class Config:
             if not isinstance(getattr(self, sec), cls):
                 got = type(getattr(self, sec)).__name__
                 raise ConfigError(f"Config({sec}=...) must be a {cls.__name__}, got {got}")
+        from beadpress.engine.limits import check_indexable
+
+        check_indexable(self)  # before the perturbation check, whose cell edge would be absurd
         _check_stress(self.loading, self.material.young)
+        self._check_perturbations()
+
+    def _check_perturbations(self) -> None:
+        m, p = self.material, self.packing
+        for key, top in (("perturbation", "0.5)"), ("noise", "1e-3]")):
+            value = getattr(p, key)
+            if not value or (p.start and key == "perturbation"):  # a start structure is not perturbed
+                continue
+            from beadpress.engine.lattice import unit_cell
+
+            edge = float(max(unit_cell(p.lattice, m.radius, x=p.ci16_x)[0] * p.cells))
+            low = MIN_PERTURBATION_OVER_CELL * edge / m.radius
+            if value < low:
+                raise ConfigError(f"packing.{key} = {value!r}: must be 0 or in [{low:.2g}, {top} for this cell "
+                                  f"(units of R; a displacement below {MIN_PERTURBATION_OVER_CELL:.2g} of the cell "
+                                  f"edge {edge:g} m is lost to round-off in scaled coordinates)")

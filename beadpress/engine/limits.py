@@ -91,15 +91,26 @@ def _gb(n: int) -> str:
     return f"{n / 1e9:.3g} GB"
 
 
+def _cells(config) -> str:
+    cells = "x".join(str(c) for c in config.packing.cells)
+    return cells if len(cells) <= 40 else cells[:40] + "..."
+
+
+def check_indexable(config) -> None:
+    """SizeError unless the engine can index every bead of ``config`` (a property of the config alone, checked
+    when a Config is built)."""
+    K = beads(config)
+    if K > MAX_BEADS:
+        raise SizeError(f"packing.cells = {_cells(config)}: {K:.3g} beads, more than the engine's limit of "
+                        f"{MAX_BEADS} (32-bit bead indices); choose fewer cells")
+
+
 def check(config) -> None:
     """SizeError (one line) unless the run of ``config`` fits: a bead count the engine can index and, with
     ``engine.memory_check`` (the default), an estimated peak memory below what is available now."""
     K = beads(config)
-    cells = "x".join(str(c) for c in config.packing.cells)
-    cells = cells if len(cells) <= 40 else cells[:40] + "..."
-    if K > MAX_BEADS:
-        raise SizeError(f"packing.cells = {cells}: {K:.3g} beads, more than the engine's limit of {MAX_BEADS} "
-                        "(32-bit bead indices); choose fewer cells")
+    check_indexable(config)
+    cells = _cells(config)
     if not getattr(config.engine, "memory_check", True):
         return
     need, have = estimate(config), available()

@@ -18,9 +18,10 @@ from beadpress import files
 from beadpress.engine import io as bio
 from beadpress.engine import lattice as blat
 from beadpress.engine import limits, rundir
+from beadpress.engine import start as bstart
 from beadpress.engine._kernels import engine as _k
 from beadpress.engine._kernels import layout as _layout
-from beadpress.engine.config import Config, ConfigError
+from beadpress.engine.config import MIN_PERTURBATION_OVER_CELL, NOISE_MODELS, Config, ConfigError
 from beadpress.engine.contact import Hertz
 from beadpress.engine.controller import PeriTriax
 from beadpress.engine.integrator import time_step
@@ -101,13 +102,29 @@ class Simulation:
     threads: int = 1
     pairs: PairList | None = None
     rebuilds: int = 0
+    kicks: int = 0
+    hold_until: int = 0  # no convergence is accepted before this step (set after a kick)
+    start_source: dict | None = None  # where a start structure came from (summary.json "start")
     timers: dict = field(default_factory=lambda: {"rebuild": 0.0, "steps": 0.0, "sample": 0.0})
 
     @classmethod
-    def from_config(cls, config: Config) -> Simulation:
+    def from_config(cls, config: Config, start=None) -> Simulation:
+        """The simulation of ``config``: its lattice, or the structure ``packing.start`` (or ``start``, a
+        ``(box, positions)`` pair, which takes precedence; see :mod:`beadpress.engine.start`).  A start
+        structure is taken as it is (no perturbation); strains are measured from its cell."""
         p, m, ld = config.packing, config.material, config.loading
-        limits.check(config)  # a size the machine cannot hold is refused before the lattice is built
-        box, pos = blat.build(p.lattice, p.cells, m.radius, perturbation=p.perturbation, seed=p.seed, x=p.ci16_x)
+        if start is None and p.start:
+            start = bstart.read(p.start, p.start_frame)
+        if start is not None:
+            box, pos = start
+            low = MIN_PERTURBATION_OVER_CELL * float(np.max(box)) / m.radius
+            if 0 < p.noise < low:
+                raise ConfigError(f"packing.noise = {p.noise!r}: must be 0 or in [{low:.2g}, 1e-3] for this cell "
+                                  "(units of R; smaller displacements are lost to round-off in scaled coordinates)")
+        else:
+            limits.check(config)  # a size the machine cannot hold is refused before the lattice is built
+            box, pos = blat.build(p.lattice, p.cells, m.radius, perturbation=p.perturbation, seed=p.seed,
+                                  x=p.ci16_x)
         return cls.from_arrays(config, box, pos, m, ld.controller())
 
     @classmethod
@@ -191,7 +208,8 @@ class Simulation:
         st, m, pl = self.state, self.material, self.pairs
         system = _layout.System(st.scaled, st.velocity, st.lengths, st.reference, m.radius, m.k, m.kso, m.mass,
                                 self.dt, self.config.loading.damping, MAX_OVERLAP_OVER_R * m.radius,
-                                self.min_cell)
+                                self.min_cell, st.ids, self.noise_amplitude,
+                                NOISE_MODELS.index(self.config.packing.noise_model), int(self.config.packing.seed))
         pairs = _layout.Pairs(pl.i, pl.j, pl.shift, pl.drift, pl.lengths, pl.rlist, pl.minimum_image)
         return system, pairs, self.controller.kernel_control(st.controller), self._work
 
@@ -254,6 +272,47 @@ class Simulation:
         self.pairs = ck.pairs
         self.rebuilds = ck.rebuilds
         self._spread = ck.index_spread
+        self.kicks = ck.kicks
+        self.hold_until = ck.hold_until
+
+    @property
+    def goal(self) -> np.ndarray:
+        """Goal stress (3,) [Pa] of the controller (compression < 0)."""
+        return np.asarray(self.controller.goal, dtype=np.float64)
+
+    def certify(self):
+        """Stability certificate of the present state at the goal stress
+        (:func:`beadpress.engine.stability.certify`)."""
+        from beadpress.engine import stability
+
+        return stability.certify_state(self.state, self.material, self.goal)
+
+    def kick(self, mode, amplitude: float, strain=None) -> None:
+        """Move the packing along an unstable mode: beads by ``mode`` (K, 3) [m] and the cell by the log-strains
+        ``strain`` (3,) of the same mode, scaled so that the largest displacement (a bead's own, or half a cell
+        edge's change) is ``amplitude`` x R (the run loop's response to an unstable converged state,
+        loading.kick).  The pair-list drift bound grows by the bead displacement; the cell change is checked
+        by the step kernel's rebuild test; convergence is tested afresh (see below)."""
+        st, R = self.state, self.material.radius
+        mode = np.asarray(mode, dtype=np.float64)
+        strain = np.zeros(3) if strain is None else np.asarray(strain, dtype=np.float64)
+        big = max(float(np.sqrt((mode**2).sum(1)).max()), float((np.abs(strain) * st.lengths).max()) / 2)
+        if big == 0.0:
+            return
+        c = amplitude * R / big
+        st.scaled += mode * c / st.lengths
+        st.lengths[:] = st.lengths * np.exp(c * strain)
+        self.pairs.drift[0] += amplitude * R
+        # the controller's unbalanced force is stale now: NaN until its next exact evaluation (as at the start),
+        # so the run cannot be called converged again before the kicked state has been measured
+        st.memory.unbalanced[0] = np.nan
+        self.kicks += 1
+
+    @property
+    def noise_amplitude(self) -> float:
+        """Amplitude [m] of the persistent random displacement, ``packing.noise`` x R, per bead, component and
+        step (uniform in [-1, 1) times this); 0 = none."""
+        return float(self.config.packing.noise * self.material.radius)
 
     @property
     def min_cell(self) -> float:
@@ -329,26 +388,46 @@ class Interrupted(KeyboardInterrupt):
 
 
 def run(config: Config | None = None, out=None, progress: bool = False, write: bool = True,
-        writers: list | None = None, force: bool = False) -> Result:
+        writers: list | None = None, force: bool = False, start=None, frame: int = -1) -> Result:
     """Run one compression to convergence (or ``loading.max_steps``).
 
     ``out``: run directory (default :func:`beadpress.engine.rundir.default_outdir`); ``write=False`` runs
     with no writers (everything stays in memory); ``writers`` replaces the default writers
-    (:func:`beadpress.engine.writers.default_writers`).  Returns a :class:`Result`; raises ConfigError on bad
+    (:func:`beadpress.engine.writers.default_writers`).  ``start``: a structure to start from instead of the
+    config's lattice -- a file or run directory (frame ``frame``), ASE Atoms or a ``(box, positions)``
+    pair (:mod:`beadpress.engine.start`); the run directory keeps a copy (``start.extxyz``) that
+    ``packing.start`` then names, so it resumes.  Returns a :class:`Result`; raises ConfigError on bad
     input (a run too large for the memory available: ``limits.SizeError``; a directory in use by another
     process: ``rundir.Locked``; a finished run in ``out``: :class:`AlreadyComplete`, unless ``force``),
     SimulationError on blow-up, OutputError (an OSError) when a file cannot be written and
     :class:`Interrupted` after SIGINT/SIGTERM (checkpoint written).
     """
+    import dataclasses
+
     config = config or Config()
-    limits.check(config)  # before anything is allocated or written
+    source = None
+    if start is None and config.packing.start:
+        start, frame = config.packing.start, config.packing.start_frame
+    if start is not None:
+        source = dict(source=str(Path(start).resolve()) if isinstance(start, (str, Path)) else type(start).__name__,
+                      frame=int(frame))
+        start = bstart.read(start, frame)  # read before the run directory is prepared (it may be the source)
+    else:
+        limits.check(config)  # before anything is allocated or written
     outdir = Path(out) if out is not None else rundir.default_outdir(config)
     if not write:
-        sim = Simulation.from_config(config)
+        sim = Simulation.from_config(config, start=start)
+        sim.start_source = source
         return _drive(sim, None, _writers(sim, outdir, progress, write, writers), None)
     with rundir.prepare(outdir, config, force=force), _ResumeHint(outdir):
+        if start is not None:
+            copy = (outdir / bstart.START_FILE).resolve()
+            bstart.write(copy, *start, config.material.radius)
+            config = dataclasses.replace(config, packing=dataclasses.replace(config.packing, start=str(copy),
+                                                                             start_frame=-1))
         files.write_toml(outdir / rundir.CONFIG, config.to_dict())
-        sim = Simulation.from_config(config)
+        sim = Simulation.from_config(config, start=start)
+        sim.start_source = source
         return _drive(sim, outdir, _writers(sim, outdir, progress, write, writers), None)
 
 
@@ -470,6 +549,7 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
     old_handlers = _install_signal_handlers(stop) if outdir is not None else {}
     # a checkpoint written after the last step (before the final files): only the final files are left to write
     status = _k.CONVERGED if ck is not None and ck.done and ck.converged else _k.CHUNK_DONE
+    certificate = None  # the stability certificate of the final state (output.stability)
     try:
         for w in writers:
             w.start(run_)
@@ -487,13 +567,29 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
             except SimulationError as e:
                 extra = "".join(w.failed(run_, e, good) for w in writers)
                 raise _failed(sim, e, good, extra) from None
+            if status == _k.CONVERGED and sim.state.step < sim.hold_until:
+                status = _k.CHUNK_DONE  # a kicked mode is still being given time to grow
+            elif status == _k.CONVERGED and o.stability:
+                cert = sim.certify()
+                if not cert.stable and ld.on_unstable == "kick" and sim.kicks < ld.max_kicks:
+                    # an instability in progress: push the packing along it and keep running
+                    sim.kick(cert.mode, ld.kick, cert.mode_strain)
+                    sim.hold_until = sim.state.step + ld.kick_steps
+                    status = _k.CHUNK_DONE
+                else:
+                    certificate = cert
             run_.done = status == _k.CONVERGED or sim.state.step >= ld.max_steps
             fire(status)
         wall = run_.wall()
         if run_.samples[-1]["step"] != sim.state.step:
             run_.samples.append(sim.sample())
-        run_.converged = status == _k.CONVERGED
-        run_.summary = _summary(sim, run_.samples[-1], run_.converged, wall)
+        if o.stability and certificate is None:
+            certificate = sim.certify()
+        unstable = status == _k.CONVERGED and certificate is not None and not certificate.stable
+        run_.converged = status == _k.CONVERGED and not unstable
+        run_.summary = _summary(sim, run_.samples[-1], run_.converged, wall, unstable)
+        if certificate is not None:
+            run_.summary["stability"] = certificate.to_dict()
         if o.identify:
             from beadpress.structure import phase_summary
 
@@ -517,14 +613,21 @@ def _failed(sim: Simulation, err: SimulationError, good, extra: str) -> Simulati
     return new
 
 
-def _summary(sim: Simulation, final: dict, converged: bool, wall: float) -> dict:
+#: summary.json ``status`` of each way a run ends
+STATUS = {"converged": "converged", "max_steps": "not converged (max_steps reached)",
+          "unstable": "unstable (converged by the controller's test, but the stability certificate has negative "
+                      "modes; see summary.stability)"}
+
+
+def _summary(sim: Simulation, final: dict, converged: bool, wall: float, unstable: bool = False) -> dict:
     c = sim.config
     st = sim.state
     steps = st.step
     return dict(
         lattice=c.packing.lattice, cells=list(c.packing.cells), beads=sim.beads, dsigma=c.loading.dsigma,
         seed=c.packing.seed, steps=steps, converged=converged,
-        status="converged" if converged else "not converged (max_steps reached)",
+        status=STATUS["converged" if converged else ("unstable" if unstable else "max_steps")],
+        unstable=unstable, kicks=sim.kicks,
         phi=final["phi"], energy_per_bead=final["energy_per_bead"],
         enthalpy_per_bead=final["enthalpy_per_bead"],
         stress=[final["sxx"], final["syy"], final["szz"]],
@@ -534,6 +637,8 @@ def _summary(sim: Simulation, final: dict, converged: bool, wall: float) -> dict
         kinetic_per_bead=final["kinetic_per_bead"], dt=sim.dt, time=st.time, wall_s=wall,
         bead_steps_per_s=sim.beads * steps / wall if wall > 0 else 0.0, threads=sim.threads,
         pair_list_builds=sim.rebuilds + 1, version=_version(), provenance=provenance(sim.threads),
+        **({"start": sim.start_source or {"source": c.packing.start, "frame": c.packing.start_frame}}
+           if (sim.start_source or c.packing.start) else {}),
     )
 
 
