@@ -67,7 +67,7 @@ def _cmd_bench(args) -> int:
 #: subcommand -> module whose ``main(argv) -> int`` implements it
 _DELEGATED = {"sweep": "beadpress.study.sweep", "phases": "beadpress.study.phases", "status": "beadpress.study.status",
               "figure": "beadpress.study.figures", "render": "beadpress.study.render", "movie": "beadpress.study.movie",
-              "reproduce": "beadpress.study.reproduce"}
+              "reproduce": "beadpress.study.reproduce", "outcomes": "beadpress.study.outcomes"}
 
 
 def main(argv=None) -> int:
