@@ -1,5 +1,6 @@
 """Figures, renders, movie and `beadpress reproduce` on a tiny study (serial, no Dask, a few small runs)."""
 
+import json
 import subprocess
 import sys
 
@@ -9,15 +10,16 @@ import pytest
 
 from beadpress.study import figures, movie, render
 
-SIZE = '[grid]\n"packing.lattice" = ["sc", "bcc"]\n"packing.cells" = [2]\n'
-STRESS = '[base.packing]\nlattice = "bcc"\ncells = 2\n[grid]\n"loading.dsigma" = [0.0, 0.3]\n'
+SIZE = '[grid]\n"packing.lattice" = ["sc", "bcc"]\n"packing.cells" = [2, 3]\n"packing.seed" = [0, 1]\n'
+STRESS = ('[base.packing]\nlattice = "bcc"\ncells = 2\n[base.output]\nframe_every = 20000\n'
+          '[grid]\n"loading.dsigma" = [0.0, 0.3]\n"packing.seed" = [0, 1]\n')
 EVOL = ('[base.packing]\nlattice = "bcc"\n[base.output]\nframe_every = 4000\n'
         '[grid]\n"packing.cells" = [2]\n')
 
 
 def _bp(*args, cwd=None):
     return subprocess.run([sys.executable, "-m", "beadpress.cli", *args], capture_output=True, text=True,
-                          timeout=300, cwd=cwd)
+                          timeout=300, cwd=cwd, check=False)
 
 
 @pytest.fixture(scope="module")
@@ -35,25 +37,41 @@ def study(tmp_path_factory):
 
 
 def test_reproduce_writes_figures_renders_movie_report(study):
-    out, r = study
+    out, _ = study
     figs = out / "figures"
-    for stem in ("size-sweep", "stress-sweep", "evolution"):
+    for stem in ("size-sweep", "stress-sweep", "evolution", "outcome-map-size", "outcome-map-stress",
+                 "evolution-deviatoric"):
         for ext in ("png", "pdf"):
             assert (figs / f"{stem}.{ext}").stat().st_size > 5000, stem
-    for f in ("render-class.png", "render-speed.png", "evolution.mp4"):
+    for f in ("render-class.png", "render-speed.png", "render-class-deviatoric.png", "evolution.mp4"):
         assert (figs / f).stat().st_size > 5000, f
     rep = (out / "report.md").read_text()
     assert "defect-free cI16" in rep and "defect-free fcc" in rep  # BCC 2^3: cI16 at 0, FCC at dsigma 0.3
     assert "![size sweep](figures/size-sweep.png)" in rep and "Total wall time" in rep
-    assert "| 2 | " in rep  # the per-N row
+    assert "![outcome map, size](figures/outcome-map-size.png)" in rep
+    assert "| 2 | " in rep and "| 3 | " in rep  # the per-N rows
+    assert "defect-free cI16 2/2" in rep  # BCC 2^3, both seeds
     assert "skipped" not in rep.lower()
+    # the published outcomes, point by point, with a probability
+    assert "## Comparison with the study's published outcomes" in rep
+    row = next(ln for ln in rep.splitlines() if ln.startswith("| BCC 2³ | defect-free cI16"))
+    assert "| 2/2 | 1.00 [0.34, 1.00]" in row and row.endswith("| yes |")
+    assert "Not run here" in rep and "BCC 30³" in rep
+    # every deviatoric run: through cI16 on the way to FCC or not
+    assert "through cI16 on the way to FCC" in rep
+    for name in ("dsigma=0_seed=0", "dsigma=0.3_seed=1"):
+        assert (out / "sweeps" / "stress" / "runs" / name / "structure_timeseries.csv").exists()
+    oc = json.loads((out / "outcomes.json").read_text())
+    assert set(oc) == {"size", "stress"}
+    for g in oc["size"]:
+        assert sum(o["p"] for o in g["outcomes"]) == pytest.approx(1.0) and g["runs"] == 2
 
 
 def test_stress_sweep_outcome_switches_to_fcc_on_the_bain_path(study):
     out, _ = study
     df = pd.read_parquet(out / "sweeps" / "stress" / "results.parquet").sort_values("dsigma")
-    assert list(df.phase) == ["defect-free cI16", "defect-free fcc"]
-    fcc = df.iloc[1]
+    assert list(df.phase) == ["defect-free cI16"] * 2 + ["defect-free fcc"] * 2
+    fcc = df.iloc[-1]
     # engineering strains near the rigid Bain path (beads compressed by ~1.3 % on top)
     assert np.expm1(fcc.ex) == pytest.approx(figures.BAIN_ALONG, abs=0.02)
     assert np.expm1(fcc.ey) == pytest.approx(figures.BAIN_ACROSS, abs=0.02)
@@ -80,22 +98,112 @@ def test_size_sweep_figure_markers_by_phase(study):
     out, _ = study
     fig = figures.size_sweep(out / "sweeps" / "size")
     leg = [t.get_text() for ax in fig.axes for lg in [ax.get_legend()] if lg for t in lg.get_texts()]
-    assert "defect-free cI16" in leg and "SC" in leg and "BCC" in leg
+    assert "defect-free cI16" in leg and "SC, mean ± sd" in leg and "BCC, mean ± sd" in leg
     assert fig.axes[0].get_ylabel().startswith("$E/E_0$")
 
 
 def test_render_colourings(study, tmp_path):
     out, _ = study
     run = next((out / "sweeps" / "evolution" / "runs").iterdir())
-    fig = render.render(run / "final.extxyz", colour="class")
-    texts = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
-    assert texts == ["cI16 100.0 %"]
-    ec = fig.axes[0].collections[0]
-    assert len(ec.get_offsets()) == 16
+    fig = render.render(run / "final.extxyz", colour="class", slab=0)
+    ini, fin = fig.axes[0], fig.axes[1]  # initial and final side by side (the run directory gives the initial)
+    assert ini.get_title() == "initial: step 0" and fin.get_title().startswith("final: step ")
+    assert [t.get_text() for t in ini.get_legend().get_texts()] == ["BCC 100.0 %"]
+    assert [t.get_text() for t in fin.get_legend().get_texts()] == ["cI16 100.0 %"]
+    assert len(fin.collections[0].get_offsets()) == 16 and len(ini.collections[0].get_offsets()) == 16
+    # the default slab (one bead diameter across the view) draws a subset, and the depth cue pales far beads
+    fig = render.render(run, colour="class")
+    n = len(fig.axes[1].collections[0].get_offsets())
+    assert 0 < n < 16
+    fc = fig.axes[1].collections[0].get_facecolors()
+    assert len({tuple(np.round(c, 3)) for c in fc}) > 1  # one class, several shades
     p = _bp("render", str(run / "final.extxyz"), "-o", str(tmp_path / "s.png"), "--colour", "speed")
     assert p.returncode == 0 and (tmp_path / "s.png").exists()
-    p = _bp("render", str(out / "report.md"), "-o", str(tmp_path / "bad.png"))
-    assert p.returncode == 2 and "Traceback" not in p.stderr and not (tmp_path / "bad.png").exists()
+    p = _bp("render", str(run), "-o", str(tmp_path / "d.png"), "--final-only", "--slab", "0")
+    assert p.returncode == 0 and (tmp_path / "d.png").exists()
+    for args in ([str(out / "report.md"), "-o", str(tmp_path / "bad.png")],
+                 [str(run), "--slab", "-1", "-o", str(tmp_path / "bad.png")]):
+        p = _bp("render", *args)
+        assert p.returncode == 2 and "Traceback" not in p.stderr and not (tmp_path / "bad.png").exists()
+        assert len(p.stderr.strip().splitlines()) == 1
+
+
+def _r2(y, x):
+    """Coefficient of determination of the least-squares fit y ~ a + b . x."""
+    a = np.c_[np.ones(len(x)), x]
+    coef, *_ = np.linalg.lstsq(a, y, rcond=None)
+    res = y - a @ coef
+    return 1.0 - float(res @ res) / float(((y - y.mean()) ** 2).sum())
+
+
+def test_speed_is_non_affine_no_gradient_in_a_converged_state(study):
+    out, _ = study
+    rd = out / "sweeps" / "size" / "runs" / "lattice=bcc_cells=3_seed=0"
+    box, pos, vel, r, _ = render.read_frames(rd / "final.extxyz", index="-1")[-1]
+    rate, _ = render.affine_fit(pos, vel)
+    # the files' velocities carry the cell's strain rate (the controller's +-0.1/s): |v| is a gradient
+    assert np.abs(rate).max() > 1e-3
+    absolute = np.linalg.norm(vel, axis=1)
+    assert _r2(absolute, pos) > 0.6
+    na = np.linalg.norm(render.nonaffine_velocity(pos, vel), axis=1)
+    assert _r2(na, pos) < 0.25 and na.max() < 0.2 * absolute.max()
+    # and the rendered colours are those values (all beads drawn: slab 0)
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots()
+    render.draw(ax, box, pos, r, colour="speed", velocities=vel, slab=0, depth_cue=False)
+    drawn = ax.collections[0].get_array()
+    assert sorted(np.round(drawn, 12)) == sorted(np.round(na, 12))
+    plt.close(fig)
+    # a synthetic homogeneous deformation with a uniform drift is removed exactly
+    rng = np.random.default_rng(0)
+    x = rng.random((200, 3))
+    v = x * np.array([-0.1, 0.05, 0.02]) + np.array([1e-3, 0, 0])
+    assert np.abs(render.nonaffine_velocity(x, v)).max() < 1e-14
+    assert np.allclose(render.affine_fit(x, v)[0], [-0.1, 0.05, 0.02])
+
+
+def test_outcome_map_and_error_bars(study, tmp_path):
+    out, _ = study
+    p = _bp("figure", "outcome-map", str(out / "sweeps" / "size"), "-o", str(tmp_path / "om.png"))
+    assert p.returncode == 0, p.stderr
+    assert (tmp_path / "om.png").read_bytes()[:4] == b"\x89PNG"
+    fig = figures.outcome_map(out / "sweeps" / "size")
+    titles = [ax.get_title() for ax in fig.axes if ax.get_visible()]
+    assert any(t.startswith("BCC") for t in titles) and any(t.startswith("SC") for t in titles)
+    for ax in fig.axes:
+        if not ax.get_visible():
+            continue
+        heights = {}
+        for patch in ax.patches:  # stacked bars: the segments at each x sum to 1
+            x = round(patch.get_x() + patch.get_width() / 2, 6)
+            heights[x] = heights.get(x, 0.0) + patch.get_height()
+        assert heights and all(abs(h - 1.0) < 1e-12 for h in heights.values())
+    fig = figures.outcome_map(out / "sweeps" / "stress")
+    assert any("Delta" in ax.get_xlabel() for ax in fig.axes)
+    # size and stress figures: error bars (mean ± sd over seeds), log strains
+    from matplotlib.container import ErrorbarContainer
+
+    fig = figures.size_sweep(out / "sweeps" / "size")
+    assert sum(isinstance(c, ErrorbarContainer) for c in fig.axes[0].containers) == 2  # SC and BCC
+    fig = figures.stress_sweep(out / "sweeps" / "stress")
+    assert "ln" in fig.axes[1].get_ylabel()
+    strains = [c for c in fig.axes[1].containers if isinstance(c, ErrorbarContainer)]
+    assert len(strains) == 3
+    xs = [tuple(np.round(c.lines[0].get_xdata(), 9)) for c in strains]
+    assert len(set(xs)) == 3  # drawn apart, none hidden under another
+
+
+def test_evolution_has_structure_fractions(study):
+    out, _ = study
+    run = out / "sweeps" / "stress" / "runs" / "dsigma=0.3_seed=0"
+    fig = figures.evolution(run)
+    ax = fig.axes[4]
+    assert ax.get_ylabel().startswith("structure fractions")
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "BCC" in labels and "FCC" in labels
+    st = pd.read_csv(run / "structure_timeseries.csv")
+    assert st["step"].iloc[0] == 0 and st["dominant"].iloc[0] == "bcc" and st["dominant"].iloc[-1] == "fcc"
 
 
 def test_movie_frames_and_errors(study, tmp_path):

@@ -1,15 +1,19 @@
-"""Figures of the study: ``beadpress figure size-sweep|evolution|stress-sweep SOURCE -o OUT.png|OUT.pdf``.
+"""Figures of the study: ``beadpress figure size-sweep|evolution|stress-sweep|outcome-map SOURCE -o OUT.png|OUT.pdf``.
 
-* ``size-sweep RESULTS`` -- E/E0, H/H0 and phi against the cell size N for SC and BCC, markers by the
-  structure verdict of each run (RESULTS: a sweep directory or its results.parquet / results.csv);
-* ``evolution RUN`` -- energy per bead, principal stresses, packing fraction and principal strains against
-  time for one run directory (its timeseries.csv and summary.json);
-* ``stress-sweep RESULTS`` -- E/E0, principal strains and phi against dsigma = Delta sigma0 / sigma0, with
-  the rigid-bead Bain-path strains (BCC -> FCC: +sqrt(6)/2 - 1 along the reduced stress, sqrt(3)/2 - 1
-  across) for comparison, and the phi(t) curves of the runs (read from the sweep's run directories).
+* ``size-sweep RESULTS`` -- E/E0, H/H0 and phi against the cell size N for SC and BCC: mean ± sd over the
+  seeds of each N as error bars (SC and BCC drawn a little apart in N, so neither hides the other), every
+  run a marker by its structure verdict (RESULTS: a sweep directory or its results.parquet / results.csv);
+* ``evolution RUN`` -- energy per bead, principal stresses, packing fraction, principal log strains and the
+  structure fractions (``structure_timeseries.csv``, computed from ``trajectory.extxyz`` when missing)
+  against time for one run directory;
+* ``stress-sweep RESULTS`` -- E/E0, principal log strains and phi against dsigma = Delta sigma0 / sigma0
+  (mean ± sd over seeds; the three strains drawn a little apart in dsigma and in different line styles,
+  since y and z coincide on the Bain path), with the rigid-bead Bain-path strains (BCC -> FCC:
+  ln(sqrt(6)/2) = +0.2027 along the reduced stress, ln(sqrt(3)/2) = -0.1438 across), and the phi(t) curves;
+* ``outcome-map RESULTS [RESULTS ...]`` -- stacked outcome probabilities over seeds against N (one panel per
+  lattice) and against dsigma (one panel per lattice and N), from :mod:`beadpress.study.outcomes`.
 
-Strains are drawn as engineering strains L/L0 - 1 (the engine stores log strains ln(L/L0)), so that the
-Bain-path values are the textbook ones.  Every figure function returns a matplotlib Figure; :func:`save`
+Strains are log strains ln(L/L0), the unit of the engine's files and of the report's tables.  Every figure function returns a matplotlib Figure; :func:`save`
 writes it as PNG (200 dpi) or PDF by the file suffix.
 """
 
@@ -24,6 +28,8 @@ import numpy as np
 
 BAIN_ALONG = math.sqrt(6.0) / 2.0 - 1.0   # +0.2247: cell edge along the reduced stress, rigid beads
 BAIN_ACROSS = math.sqrt(3.0) / 2.0 - 1.0  # -0.1340: the two edges across it
+BAIN_ALONG_LN = math.log(math.sqrt(6.0) / 2.0)   # +0.2027: the same as log strains (the tables' unit)
+BAIN_ACROSS_LN = math.log(math.sqrt(3.0) / 2.0)  # -0.1438
 LATTICE_COLOURS = {"sc": "tab:blue", "bcc": "tab:red", "fcc": "tab:green", "hcp": "tab:purple", "sh": "tab:brown",
                    "ci16": "tab:orange"}
 _MARKERS = ["o", "s", "^", "D", "v", "P", "X", "*", "<", ">", "h", "p"]
@@ -94,9 +100,16 @@ def _phase_legend(ax, markers, loc="best"):
 
 
 # -------------------------------------------------------------------------------------------- size sweep
+def _mean_sd(d, by, col):
+    """(x, mean, sd, n) over the runs of each value of ``by`` (sd: sample sd, 0 for a single run)."""
+    g = d.groupby(by)[col]
+    m, s, n = g.mean(), g.std(ddof=1).fillna(0.0), g.count()
+    return m.index.to_numpy(dtype=float), m.to_numpy(), s.to_numpy(), n.to_numpy()
+
+
 def size_sweep(source):
-    """E/E0, H/H0, phi against N for SC and BCC; markers by phase verdict; seeds shown as separate points,
-    lines through the mean over seeds."""
+    """E/E0, H/H0, phi against N for SC and BCC: mean ± sd over the seeds of each N (error bars; SC and BCC
+    drawn a little apart in N so that neither hides the other), every run a marker by its phase verdict."""
     plt = _plt()
     df = _results(source)
     df = df[df["lattice"].isin(["sc", "bcc"]) & df["N"].notna()]
@@ -107,27 +120,34 @@ def size_sweep(source):
     panels = [("E/E0", r"$E/E_0$ (energy per bead / ideal crystal)"),
               ("H/H0", r"$H/H_0$ (enthalpy per bead / ideal crystal)"),
               ("phi", r"packing fraction $\varphi$")]
+    seeds = df.groupby(["lattice", "N"]).size()
+    nmin, nmax = int(seeds.min()), int(seeds.max())
+    nlab = f"{nmin}" if nmin == nmax else f"{nmin}–{nmax}"
     for ax, (col, label) in zip(axes, panels):
-        for lat in ("sc", "bcc"):
+        for k, lat in enumerate(("sc", "bcc")):
             d = df[df["lattice"] == lat]
             if d.empty:
                 continue
             c = LATTICE_COLOURS[lat]
-            mean = d.groupby("N")[col].mean()
-            ax.plot(mean.index, mean.values, "-", color=c, lw=1, alpha=0.7, label=lat.upper())
+            dx = -0.15 if k == 0 else 0.15
+            x, m, sd, _ = _mean_sd(d, "N", col)
+            ax.errorbar(x + dx, m, yerr=sd, fmt="-", color=c, lw=1, elinewidth=1.2, capsize=2.5, alpha=0.85,
+                        label=f"{lat.upper()}, mean ± sd")
             for ph, g in d.groupby("phase"):
-                ax.plot(g["N"], g[col], ls="", marker=markers[ph], color=c, mfc="none", ms=7, mew=1.4)
+                ax.plot(g["N"] + dx, g[col], ls="", marker=markers[ph], color=c, mfc="none", ms=6, mew=1.0,
+                        alpha=0.8)
             if col == "phi":
                 ax.axhline(float(d["phi0"].iloc[0]), color=c, ls=":", lw=1, label=rf"$\varphi_0$ ideal {lat.upper()}")
         if col != "phi":
             ax.axhline(1.0, color="0.5", ls=":", lw=1)
         ax.set_xlabel(r"cell size $N$ (conventional cells per edge)")
         ax.set_ylabel(label)
-    axes[0].legend(title="initial lattice", loc="best")
+    axes[0].legend(title=f"initial lattice ({nlab} seeds per N)", loc="best")
     axes[2].legend(loc="best")
     _phase_legend(axes[1], markers)
     s0 = df["sigma0"].iloc[0] if "sigma0" in df else float("nan")
-    fig.suptitle(rf"Collapse of SC and BCC crystals against cell size, $\sigma_0$ = {s0:g} Pa")
+    fig.suptitle(rf"Collapse of SC and BCC crystals against cell size, $\sigma_0$ = {s0:g} Pa "
+                 f"(error bars: sd over {nlab} seeds; markers: single runs)")
     return fig
 
 
@@ -170,26 +190,58 @@ def principal_stresses(df) -> np.ndarray:
     return np.linalg.eigvalsh(t)
 
 
+def structure_panel(ax, df, t_end=None):
+    """Stacked class fractions of a structure time series (:mod:`beadpress.study.structure_timeseries`)
+    against time on ``ax``; returns the classes drawn."""
+    from beadpress.study.render import CLASS_COLOURS, CLASS_NAMES
+
+    cols = [c for c in df.columns if c.startswith("frac_")]
+    names = [c[5:] for c in cols if df[c].max() > 0]
+    t = df["time"].to_numpy(dtype=float)
+    ys = [df[f"frac_{c}"].to_numpy(dtype=float) for c in names]
+    extra = iter(["#17becf", "#bcbd22", "#e377c2", "#7f7f7f"])
+    colours = [CLASS_COLOURS.get(c) or next(extra, "#000000") for c in names]
+    ax.stackplot(t, ys, colors=colours, labels=[CLASS_NAMES.get(c, c) for c in names], step="post" if len(t) < 3
+                 else None, alpha=0.9)
+    ax.plot(t, np.zeros_like(t), "|", color="k", ms=6)  # frame times
+    ax.set_ylim(0, 1)
+    ax.set_ylabel("structure fractions\n(per-bead classes)")
+    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), borderaxespad=0, title="class")
+    return names
+
+
 def evolution(run):
-    """Energy, principal stresses, phi and principal strains against time for one run."""
+    """Energy, principal stresses, phi, principal strains and the structure fractions against time."""
     plt = _plt()
     df, s = _read_run(run)
+    from beadpress.study import structure_timeseries as sts
+
+    try:
+        st = sts.load(run)
+    except sts.StructureSeriesError:
+        st = None
     t = df["time"].to_numpy()
-    fig, axes = plt.subplots(4, 1, figsize=(7, 9), sharex=True, constrained_layout=True)
+    fig, axes = plt.subplots(5, 1, figsize=(7.5, 11), sharex=True, constrained_layout=True)
     axes[0].plot(t, df["energy_per_bead"], color="k")
     axes[0].set_ylabel("elastic energy\nper bead $E$ [J]")
     ps = principal_stresses(df)
-    for i, c in enumerate(["tab:blue", "tab:orange", "tab:green"]):
-        axes[1].plot(t, -ps[:, i] / 1e6, color=c, label=rf"$-\sigma_{i + 1}$")
+    for i, (c, ls) in enumerate(zip(["tab:blue", "tab:orange", "tab:green"], ["-", "--", ":"])):
+        axes[1].plot(t, -ps[:, i] / 1e6, color=c, ls=ls, label=rf"$-\sigma_{i + 1}$")
     axes[1].set_ylabel("principal stresses\n(compression) [MPa]")
     axes[1].legend(loc="best")
     axes[2].plot(t, df["phi"], color="k")
     axes[2].set_ylabel(r"packing fraction $\varphi$")
-    for ax_name, c in zip(["ex", "ey", "ez"], ["tab:blue", "tab:orange", "tab:green"]):
-        axes[3].plot(t, np.expm1(df[ax_name]), color=c, label=rf"$\varepsilon_{ax_name[1]}$ = $L_{ax_name[1]}/L_{{{ax_name[1]}0}} - 1$")
-    axes[3].set_ylabel("principal strains")
-    axes[3].set_xlabel("time $t$ [s]")
+    for ax_name, c, ls in zip(["ex", "ey", "ez"], ["tab:blue", "tab:orange", "tab:green"], ["-", "--", ":"]):
+        axes[3].plot(t, df[ax_name], color=c, ls=ls, label=rf"$\ln(L_{ax_name[1]}/L_{{{ax_name[1]}0}})$")
+    axes[3].set_ylabel("principal log strains")
     axes[3].legend(loc="best")
+    if st is not None and len(st):
+        structure_panel(axes[4], st)
+    else:
+        axes[4].text(0.5, 0.5, "no trajectory frames (run with output.frame_every > 0)", ha="center",
+                     va="center", transform=axes[4].transAxes)
+        axes[4].set_ylabel("structure fractions")
+    axes[4].set_xlabel("time $t$ [s]")
     title = Path(run).resolve().name
     if s:
         cells = "x".join(str(c) for c in s.get("cells", []))
@@ -206,7 +258,8 @@ def _sweep_dir(source) -> Path:
 
 
 def stress_sweep(source):
-    """E/E0, principal strains and phi against dsigma, Bain-path strains, and the phi(t) curves."""
+    """E/E0, principal log strains and phi against dsigma (mean ± sd over the seeds of each dsigma, every run
+    a marker by its verdict), the rigid-bead Bain-path strains, and the phi(t) curves of the runs."""
     plt = _plt()
     import pandas as pd
 
@@ -215,32 +268,40 @@ def stress_sweep(source):
         raise FigureError(f"{str(source)!r} has no finished runs with a dsigma column")
     df = df.sort_values("dsigma")
     markers = phase_markers(df["phase"].unique())
+    ds_all = np.unique(df["dsigma"].to_numpy(dtype=float))
+    step = float(np.diff(ds_all).min()) if len(ds_all) > 1 else 0.1
+    seeds = df.groupby("dsigma").size()
+    nlab = f"{int(seeds.min())}" if seeds.min() == seeds.max() else f"{int(seeds.min())}–{int(seeds.max())}"
     fig, axes = plt.subplots(2, 2, figsize=(11, 8), constrained_layout=True)
+
+    def mean_sd(ax, col, colour, dx=0.0, ls="-", label=None):
+        x, m, sd, _ = _mean_sd(df, "dsigma", col)
+        ax.errorbar(x + dx, m, yerr=sd, fmt=ls, color=colour, lw=1, elinewidth=1.2, capsize=2.5, alpha=0.85,
+                    label=label)
+        for ph, g in df.groupby("phase"):
+            ax.plot(g["dsigma"] + dx, g[col].astype(float), ls="", marker=markers[ph], color=colour, mfc="none",
+                    ms=6, alpha=0.8)
+
     ax = axes[0, 0]
-    ax.plot(df.groupby("dsigma")["E/E0"].mean(), "-", color="0.5", lw=1)
-    for ph, g in df.groupby("phase"):
-        ax.plot(g["dsigma"], g["E/E0"], ls="", marker=markers[ph], color="k", mfc="none", ms=7)
+    mean_sd(ax, "E/E0", "k", label=f"mean ± sd ({nlab} seeds)")
     ax.axhline(1.0, color="0.5", ls=":", lw=1)
     ax.set_ylabel(r"$E/E_0$ (energy per bead / ideal crystal)")
     _phase_legend(ax, markers)
     ax = axes[0, 1]
-    for col, c, lab in [("ex", "tab:blue", r"$\varepsilon_x$ (along the reduced stress)"),
-                        ("ey", "tab:orange", r"$\varepsilon_y$"), ("ez", "tab:green", r"$\varepsilon_z$")]:
-        e = np.expm1(df[col].astype(float))
-        ax.plot(df["dsigma"], e, "-", color=c, lw=1, alpha=0.6)
-        for ph, g in df.groupby("phase"):
-            ax.plot(g["dsigma"], np.expm1(g[col].astype(float)), ls="", marker=markers[ph], color=c, mfc="none")
-        ax.plot([], [], color=c, label=lab)
-    ax.axhline(BAIN_ALONG, color="tab:blue", ls="--", lw=1, label=rf"Bain path along: $\sqrt{{6}}/2-1$ = {BAIN_ALONG:+.4f}")
-    ax.axhline(BAIN_ACROSS, color="tab:orange", ls="--", lw=1,
-               label=rf"Bain path across: $\sqrt{{3}}/2-1$ = {BAIN_ACROSS:+.4f}")
-    ax.set_ylabel(r"principal strains $L/L_0 - 1$")
+    comps = [("ex", "tab:blue", "-", r"$\ln(L_x/L_{x0})$ (along the reduced stress)"),
+             ("ey", "tab:orange", "--", r"$\ln(L_y/L_{y0})$"), ("ez", "tab:green", ":", r"$\ln(L_z/L_{z0})$")]
+    for k, (col, c, ls, lab) in enumerate(comps):
+        mean_sd(ax, col, c, dx=(k - 1) * 0.12 * step, ls=ls, label=lab)  # apart in x: y and z coincide on Bain
+    ax.axhline(BAIN_ALONG_LN, color="tab:blue", ls="--", lw=0.8,
+               label=rf"Bain path along: $\ln(\sqrt{{6}}/2)$ = {BAIN_ALONG_LN:+.4f}")
+    ax.axhline(BAIN_ACROSS_LN, color="tab:orange", ls="--", lw=0.8,
+               label=rf"Bain path across: $\ln(\sqrt{{3}}/2)$ = {BAIN_ACROSS_LN:+.4f}")
+    ax.set_ylabel(r"principal log strains $\ln(L/L_0)$ (mean ± sd)")
     ax.legend(loc="best")
     ax = axes[1, 0]
-    ax.plot(df.groupby("dsigma")["phi"].mean(), "-", color="0.5", lw=1)
-    for ph, g in df.groupby("phase"):
-        ax.plot(g["dsigma"], g["phi"], ls="", marker=markers[ph], color="k", mfc="none", ms=7)
-    ax.plot(df["dsigma"], df["phi0"], ":", color="tab:red", label=r"$\varphi_0$ ideal initial crystal")
+    mean_sd(ax, "phi", "k", label=f"mean ± sd ({nlab} seeds)")
+    ph0 = df.groupby("dsigma")["phi0"].first()
+    ax.plot(ph0.index, ph0.values, ":", color="tab:red", label=r"$\varphi_0$ ideal initial crystal")
     ax.set_ylabel(r"packing fraction $\varphi$")
     ax.legend(loc="best")
     for a in (axes[0, 0], axes[0, 1], axes[1, 0]):
@@ -258,7 +319,7 @@ def stress_sweep(source):
         if not ts.exists():
             continue
         d = pd.read_csv(ts, usecols=["time", "phi"])
-        ax.plot(d["time"], d["phi"], color=cmap(norm(row["dsigma"])), lw=1)
+        ax.plot(d["time"], d["phi"], color=cmap(norm(row["dsigma"])), lw=0.8, alpha=0.8)
         drawn += 1
     if drawn:
         sm = mpl.cm.ScalarMappable(norm=norm, cmap=cmap)
@@ -266,13 +327,136 @@ def stress_sweep(source):
     else:
         ax.text(0.5, 0.5, "no run timeseries found next to the results", ha="center", transform=ax.transAxes)
     ax.set_xlabel("time $t$ [s]")
-    ax.set_ylabel(r"packing fraction $\varphi(t)$")
+    ax.set_ylabel(rf"packing fraction $\varphi(t)$ ({drawn} runs)")
     lat = ", ".join(sorted({f"{r.lattice.upper()} {int(r.N)}^3" if r.N == r.N else r.lattice for r in df.itertuples()}))
-    fig.suptitle(f"Deviatoric sweep of {lat}")
+    fig.suptitle(f"Deviatoric sweep of {lat} (error bars: sd over {nlab} seeds; markers: single runs)")
     return fig
 
 
-KINDS = {"size-sweep": size_sweep, "evolution": evolution, "stress-sweep": stress_sweep}
+# -------------------------------------------------------------------------------------------- outcome map
+_OUTCOME_BASE = [("mixed fcc + hcp", "#17becf"), ("ci16", "#ff7f0e"), ("fcc", "#2ca02c"), ("hcp", "#9467bd"),
+                 ("bcc", "#d62728"), ("sh", "#8c564b"), ("sc", "#1f77b4"), ("amorphous", "#7f7f7f"),
+                 ("other crystal", "#000000")]
+_OUTCOME_EXTRA = ["#bcbd22", "#e377c2", "#8dd3c7", "#fb8072", "#80b1d3", "#fdb462"]
+
+
+def outcome_colours(labels) -> dict:
+    """A colour per outcome label: by the structure it names (cI16 orange, FCC green, HCP purple, ...),
+    lighter for "defective", and a colour of its own for any other label (e.g. a space-group name)."""
+    import matplotlib.colors as mc
+
+    out, k = {}, 0
+    for lab in labels:
+        low = lab.lower()
+        base = next((c for key, c in _OUTCOME_BASE if key in low), None)
+        if base is None:
+            base = _OUTCOME_EXTRA[k % len(_OUTCOME_EXTRA)]
+            k += 1
+        rgb = np.array(mc.to_rgb(base))
+        if "defective" in low:
+            rgb = rgb + 0.45 * (1.0 - rgb)
+        out[lab] = tuple(rgb)
+    return out
+
+
+def _outcome_order(groups) -> list:
+    seen = []
+    order = {p.lower(): i for i, p in enumerate(_PHASE_ORDER)}
+    for g in groups:
+        for o in g.outcomes:
+            if o.outcome not in seen:
+                seen.append(o.outcome)
+    return sorted(seen, key=lambda o: (order.get(o.split(" (")[0].split(" / ")[0].lower(), len(order)), o))
+
+
+def outcome_map(source):
+    """Stacked outcome probabilities (over the seeds of each point; the Wilson 95 % interval of the bottom
+    segment's outcome as an error bar at its top; the run count above each bar): against N, one panel per lattice (and per other
+    group value), and against Δσ0/σ0, one panel per lattice and N where Δσ0/σ0 varies."""
+    plt = _plt()
+    from beadpress.study import outcomes as bo
+
+    try:
+        df = bo.read(source if isinstance(source, (list, tuple)) else [source])
+    except bo.OutcomesError as e:
+        raise FigureError(str(e)) from None
+    groups = bo.table(df)
+    groups = [g for g in groups if g.n > 0]
+    if not groups:
+        raise FigureError(f"{str(source)!r} has no finished runs")
+    keys = list(groups[0].key)
+    panels = []  # (title, x column, [groups])
+    for xcol in ("N", "dsigma"):
+        if xcol not in keys:
+            continue
+        rest = [k for k in keys if k != xcol]
+        by_rest: dict = {}
+        for g in groups:
+            by_rest.setdefault(tuple(g.key[k] for k in rest), []).append(g)
+        for rk, gs in by_rest.items():
+            if len({g.key[xcol] for g in gs}) >= 2:
+                lab = ", ".join(_key_label(k, v) for k, v in zip(rest, rk) if k != "sigma0")
+                panels.append((lab, xcol, sorted(gs, key=lambda g: float(g.key[xcol]))))
+    if not panels:  # no axis varies: one bar per group
+        xcol = "N" if "N" in keys else None
+        panels = [("", xcol, groups)]
+    if len(panels) > 12:
+        raise FigureError(f"{len(panels)} panels (too many group combinations); use a results table with fewer "
+                          "protocol values")
+    order = _outcome_order(groups)
+    colours = outcome_colours(order)
+    ncol = min(2, len(panels))
+    nrow = (len(panels) + ncol - 1) // ncol
+    fig, axes = plt.subplots(nrow, ncol, figsize=(6.4 * ncol + 2.5, 3.6 * nrow), squeeze=False,
+                             constrained_layout=True)
+    for ax, (title, xcol, gs) in zip(axes.flat, panels):
+        x = np.arange(len(gs))
+        bottom = np.zeros(len(gs))
+        for o in order:
+            p = np.array([next((q.p for q in g.outcomes if q.outcome == o), 0.0) for g in gs])
+            if not p.any():
+                continue
+            ax.bar(x, p, bottom=bottom, color=colours[o], edgecolor="k", linewidth=0.4, width=0.8,
+                   hatch="//" if "not converged" in o else None)
+            bottom += p
+        for i, g in enumerate(gs):  # Wilson interval of the bottom segment's outcome, at its top
+            first = min(g.outcomes, key=lambda q: order.index(q.outcome))
+            ax.errorbar(i, first.p, yerr=[[first.p - first.ci[0]], [first.ci[1] - first.p]], fmt="none",
+                        ecolor="k", elinewidth=0.8, capsize=2)
+            ax.text(i, 1.02, f"{g.n}", ha="center", va="bottom", fontsize=7)
+        ax.set_xticks(x)
+        ax.set_xticklabels([_key_label(xcol, g.key[xcol], short=True) if xcol else "" for g in gs],
+                           rotation=0 if len(gs) < 16 else 90)
+        ax.set_ylim(0, 1.1)
+        ax.set_yticks([0, 0.25, 0.5, 0.75, 1.0])
+        ax.set_ylabel("probability")
+        ax.set_xlabel({"N": r"cell size $N$", "dsigma": r"$\Delta\sigma_0/\sigma_0$"}.get(xcol, xcol or ""))
+        ax.set_title(title, fontsize=9)
+        ax.grid(False)
+    for ax in list(axes.flat)[len(panels):]:
+        ax.set_visible(False)
+    from matplotlib.patches import Patch
+
+    handles = [Patch(facecolor=colours[o], edgecolor="k", hatch="//" if "not converged" in o else None, label=o)
+               for o in order]
+    fig.legend(handles=handles, loc="outside right upper", title="outcome (structure verdict)")
+    fig.suptitle("Outcome probabilities over seeds (number above a bar: finished runs; error bar: Wilson 95 % "
+                 "interval of the bottom segment's outcome)", fontsize=10)
+    return fig
+
+
+def _key_label(k, v, short=False) -> str:
+    from beadpress.study.outcomes import _fmt_key
+
+    if k == "lattice":
+        return str(v).upper()
+    if short:
+        return _fmt_key(v)
+    name = {"N": "N", "dsigma": "Δσ0/σ0", "sigma0": "σ0"}.get(k, k)
+    return f"{name} = {_fmt_key(v)}"
+
+
+KINDS = {"size-sweep": size_sweep, "evolution": evolution, "stress-sweep": stress_sweep, "outcome-map": outcome_map}
 
 
 def main(argv=None) -> int:
@@ -280,8 +464,10 @@ def main(argv=None) -> int:
 
     argv = list(sys.argv[1:] if argv is None else argv)
     p = OneLineParser(prog="beadpress figure", description="Figures of a sweep (results) or of one run.")
-    p.add_argument("kind", choices=list(KINDS), help="size-sweep RESULTS | evolution RUN | stress-sweep RESULTS")
-    p.add_argument("source", help="sweep directory or results file (size-sweep, stress-sweep); run directory (evolution)")
+    p.add_argument("kind", choices=list(KINDS), help="size-sweep RESULTS | evolution RUN | stress-sweep RESULTS | "
+                                                     "outcome-map RESULTS [RESULTS ...]")
+    p.add_argument("source", nargs="+", help="sweep directory or results file (size-sweep, stress-sweep, "
+                                             "outcome-map: several are pooled); run directory (evolution)")
     p.add_argument("-o", "--out", action="append", help="output file, .png or .pdf (repeat for both; "
                                                        "default KIND.png)")
     try:
@@ -293,7 +479,10 @@ def main(argv=None) -> int:
         for o in outs:
             if Path(o).suffix.lower() not in (".png", ".pdf"):
                 raise FigureError(f"-o {o!r}: the file must end in .png or .pdf")
-        fig = KINDS[args.kind](args.source)
+        if len(args.source) > 1 and args.kind != "outcome-map":
+            raise FigureError(f"{args.kind} takes one source, not {len(args.source)}")
+        src = args.source if args.kind == "outcome-map" else args.source[0]
+        fig = KINDS[args.kind](src)
         for o in outs:
             save(fig, o)
             print(f"wrote {o}", file=sys.stderr)

@@ -1,16 +1,27 @@
-"""Pictures of a packing: ``beadpress render FILE -o OUT.png [--colour class|speed] [--view y]``.
+"""Pictures of a packing: ``beadpress render RUN|FILE -o OUT.png [--colour class|speed] [--view y] [--slab 2]``.
 
-A side projection of the periodic cell (viewed along ``--view``, default y: x to the right, z up), every bead
-a disc of 50 % of its radius so that the inner layers show through, drawn back to front.  Colouring:
+The initial and the final state side by side (as the study's Fig. 1): a side projection of the periodic cell
+(viewed along ``--view``, default y: x to the right, z up), every bead a disc of 50 % of its radius, drawn
+back to front.  Only the beads of a thin slab across the view are drawn (``--slab W``: |depth - L/2| < W R / 2,
+default W = 2, one bead diameter: about two lattice planes of BCC, which do not overlap in projection;
+``--slab 0`` draws every bead), with a depth cue: the farther a bead, the paler it is.  Colouring:
 
 * ``class`` (default) -- the per-bead structure class of :class:`beadpress.structure.Classifier`
-  (sc, bcc, fcc, hcp, sh, cI16, other), with a legend giving each class's fraction;
-* ``speed`` -- the velocity magnitude |v| [m/s] (the ``velo`` column of a run's extended XYZ), with a
-  colour bar.
+  (sc, bcc, fcc, hcp, sh, cI16, other), with a legend giving each class's fraction (of all beads, not only
+  the slab's);
+* ``speed`` -- the *non-affine* speed |v - (e' x + c)| [m/s]: the files' velocities (``velo``) hold the
+  cell's homogeneous deformation, v = e' x on every axis (the strain rate e' is +-0.1/s while the controller
+  works, so |v| alone is a corner-to-corner gradient); e' and c are fitted per axis by least squares of
+  v_a against x_a over all beads of the frame (:func:`affine_fit`), which is the strain rate of the run
+  (``timeseries.csv``) where the beads follow the cell, and any uniform drift c.  A converged state renders
+  without a gradient across the cell.
 
-FILE: an extended XYZ (a run's final.extxyz, or a frame of trajectory.extxyz: the last one), LAMMPS text dump
-or HOOMD GSD file, as read by ``beadpress identify``.  The bead radius comes from the file's ``radius``
-column, else ``--radius``, else half the smallest bead distance.
+RUN: a run directory (initial state: the step-0 frame of ``trajectory.extxyz``, else rebuilt from its
+``config.toml``; final state: ``final.extxyz``, else the last trajectory frame).  FILE: an extended XYZ
+(``final.extxyz`` -- its run directory gives the initial state --, or a trajectory: first and last frame), a
+LAMMPS text dump or HOOMD GSD file as read by ``beadpress identify`` (one state).  ``--final-only`` draws one
+panel.  The bead radius comes from the file's ``radius`` column, else ``--radius``, else half the smallest
+bead distance.
 """
 
 from __future__ import annotations
@@ -93,9 +104,58 @@ def classify(box, pos):
     return np.asarray(c.labels), c.fractions
 
 
+def affine_fit(positions, velocities):
+    """(rate, offset): per axis a, the least-squares fit v_a = rate_a x_a + offset_a over all beads; rate is
+    the cell's strain rate [1/s] where the beads follow the cell, offset a uniform drift [m/s]."""
+    x = np.asarray(positions, dtype=float)
+    v = np.asarray(velocities, dtype=float)
+    rate, off = np.zeros(3), np.zeros(3)
+    for a in range(3):
+        xa = x[:, a] - x[:, a].mean()
+        den = float(xa @ xa)
+        rate[a] = float(xa @ (v[:, a] - v[:, a].mean())) / den if den > 0 else 0.0
+        off[a] = v[:, a].mean() - rate[a] * x[:, a].mean()
+    return rate, off
+
+
+def nonaffine_velocity(positions, velocities, rate=None, offset=None):
+    """v - (rate x + offset), the velocity relative to the cell's homogeneous deformation (fitted by
+    :func:`affine_fit` unless ``rate`` is given; ``offset`` 0 when ``rate`` is given without it)."""
+    x = np.asarray(positions, dtype=float)
+    v = np.asarray(velocities, dtype=float)
+    if rate is None:
+        rate, offset = affine_fit(x, v)
+    off = np.zeros(3) if offset is None else np.asarray(offset, dtype=float)
+    return v - (x * np.asarray(rate, dtype=float) + off)
+
+
+def _depth_cue(rgba, depth01, strength=0.55):
+    """Blend colours towards white by depth (0 nearest, 1 farthest)."""
+    rgba = np.array(rgba, dtype=float)
+    k = (strength * np.clip(depth01, 0, 1))[:, None]
+    rgba[:, :3] = rgba[:, :3] * (1 - k) + k
+    return rgba
+
+
+def slab_mask(box, pos, radius, view="y", slab=2.0):
+    """Beads whose depth (along ``view``) is within slab * radius / 2 of the cell's middle; all if slab <= 0."""
+    m = np.asarray(box, dtype=float)
+    if m.shape == (3,):
+        m = np.diag(m)
+    d = _AXES[view][2]
+    frac = np.mod(np.asarray(pos, dtype=float) @ np.linalg.inv(m), 1.0)
+    if not slab or slab <= 0:
+        return np.ones(len(frac), bool)
+    depth = (frac @ m)[:, d]
+    mid = 0.5 * float(np.linalg.norm(m[d]))
+    return np.abs(depth - mid) < 0.5 * slab * radius
+
+
 def draw(ax, box, pos, radius, *, colour="class", velocities=None, labels=None, fractions=None, view="y",
-         vmax=None, legend=True, colorbar_to=None):
-    """Draw one frame on ``ax``.  Returns the mappable (speed) or None."""
+         vmax=None, legend=True, colorbar_to=None, slab=2.0, depth_cue=True):
+    """Draw one frame on ``ax`` (the beads of a slab of ``slab`` radii across the view, all if 0; paler with
+    depth).  Returns the mappable (speed) or None."""
+    import matplotlib as mpl
     from matplotlib.collections import EllipseCollection
     from matplotlib.lines import Line2D
 
@@ -103,18 +163,33 @@ def draw(ax, box, pos, radius, *, colour="class", velocities=None, labels=None, 
     if m.shape == (3,):
         m = np.diag(m)
     h, v, d = _AXES[view]
-    frac = np.mod(pos @ np.linalg.inv(m), 1.0)
+    pos = np.asarray(pos, dtype=float)
+    if colour == "class" and labels is None:
+        labels, fractions = classify(box, pos)
+    speed = None
+    if colour == "speed":
+        if velocities is None:
+            raise RenderError("the file has no velocities (velo column); use --colour class")
+        speed = np.linalg.norm(nonaffine_velocity(pos, velocities), axis=1)
+    keep = slab_mask(m, pos, radius, view, slab)
+    if not keep.any():  # a slab thinner than the gaps between planes: the nearest plane to the middle
+        frac = np.mod(pos @ np.linalg.inv(m), 1.0)
+        dep = (frac @ m)[:, d]
+        keep = np.abs(dep - dep[np.argmin(np.abs(dep - 0.5 * np.linalg.norm(m[d])))]) < 0.25 * radius
+    frac = np.mod(pos[keep] @ np.linalg.inv(m), 1.0)
     xyz = frac @ m
     order = np.argsort(-xyz[:, d])  # viewer on the -depth side: far beads first
     xy = xyz[order][:, [h, v]]
+    dep = xyz[order][:, d]
+    span = float(dep.max() - dep.min())
+    depth01 = (dep - dep.min()) / span if (depth_cue and span > 0.25 * radius) else np.zeros(len(dep))
     size = np.full(len(xy), radius)  # 50 % of R: discs of diameter R
     mappable = None
     if colour == "class":
-        if labels is None:
-            labels, fractions = classify(box, pos)
-        cols = np.array([CLASS_COLOURS.get(str(lab), "#000000") for lab in labels])[order]
+        cols = [CLASS_COLOURS.get(str(lab), "#000000") for lab in np.asarray(labels)[keep][order]]
+        rgba = _depth_cue(mpl.colors.to_rgba_array(cols), depth01)
         ec = EllipseCollection(size, size, np.zeros(len(xy)), units="xy", offsets=xy, offset_transform=ax.transData,
-                               facecolors=cols, edgecolors="k", linewidths=0.3)
+                               facecolors=rgba, edgecolors="k", linewidths=0.3)
         ax.add_collection(ec)
         if legend:
             present = [c for c in CLASS_COLOURS if (fractions or {}).get(c, 0) > 0] or \
@@ -124,19 +199,24 @@ def draw(ax, box, pos, radius, *, colour="class", velocities=None, labels=None, 
                               else CLASS_NAMES.get(c, c)) for c in present]
             ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), title="structure class",
                       borderaxespad=0)
+        ec.labels = np.asarray(labels)[keep][order]
     elif colour == "speed":
-        if velocities is None:
-            raise RenderError("the file has no velocities (velo column); use --colour class")
-        sp = np.linalg.norm(velocities, axis=1)[order]
-        import matplotlib as mpl
-
-        norm = mpl.colors.Normalize(0.0, vmax if vmax else max(float(sp.max()), 1e-300))
+        sp = speed[keep][order]
+        top = float(speed.max())
+        norm = mpl.colors.Normalize(0.0, vmax if vmax else (top if top > 0 else 1.0))
         ec = EllipseCollection(size, size, np.zeros(len(xy)), units="xy", offsets=xy, offset_transform=ax.transData,
-                               array=sp, cmap="inferno", norm=norm, edgecolors="k", linewidths=0.3)
+                               array=sp, cmap="viridis", norm=norm, edgecolors="k", linewidths=0.3)
         ax.add_collection(ec)
-        mappable = ec
+        if depth_cue and depth01.any():  # pale with depth on top of the colour map
+            ec.set_facecolors(_depth_cue(ec.cmap(norm(sp)), depth01))
+            ec.set_array(None)
+            mappable = mpl.cm.ScalarMappable(norm=norm, cmap="viridis")
+        else:
+            mappable = ec
         if legend:
-            ax.figure.colorbar(ec, ax=colorbar_to or ax, label="speed |v| [m/s]", shrink=0.8)
+            ax.figure.colorbar(mappable, ax=colorbar_to or ax, shrink=0.8, label="non-affine speed |v − ε̇x| [m/s]"
+                               + ("" if top > 0 or vmax else " (all beads at rest)"))
+        ec.speed = sp  # the values drawn (for tests and callers)
     else:
         raise RenderError(f"--colour {colour!r}: must be class or speed")
     # cell outline (the projected parallelogram of the two in-plane edges)
@@ -153,19 +233,72 @@ def draw(ax, box, pos, radius, *, colour="class", velocities=None, labels=None, 
     return mappable
 
 
-def render(path, *, colour="class", view="y", radius=None, title=None):
-    """Figure of the last frame of ``path``."""
+def _initial_from_config(rundir: Path):
+    """The step-0 frame of a run directory, rebuilt from its config.toml (the engine's own construction)."""
+    import tempfile
+
+    from beadpress.engine.config import Config, ConfigError
+    from beadpress.engine.simulate import Simulation
+
+    try:
+        cfg = Config.from_toml(rundir / "config.toml")
+    except ConfigError as e:
+        raise RenderError(f"{str(rundir)!r}: cannot rebuild the initial state ({e})") from None
+    text = Simulation.from_config(cfg).frame()
+    with tempfile.NamedTemporaryFile("w", suffix=".extxyz", delete=False) as fh:
+        fh.write(text)
+    try:
+        return read_frames(fh.name, index="0")[0]
+    finally:
+        Path(fh.name).unlink(missing_ok=True)
+
+
+def states(path):
+    """(initial frame or None, final frame) of a run directory or a file (see the module docstring)."""
+    p = Path(path)
+    if p.is_dir():
+        final_f, traj = p / "final.extxyz", p / "trajectory.extxyz"
+        if not final_f.exists() and not traj.exists():
+            raise RenderError(f"{str(path)!r} has no final.extxyz or trajectory.extxyz (not a finished run?)")
+        final = read_frames(final_f if final_f.exists() else traj, index="-1")[-1]
+        rundir = p
+    else:
+        frames = read_frames(p, index=":") if p.suffix in (".extxyz", ".xyz") else read_frames(p)
+        final = frames[-1]
+        if len(frames) > 1:
+            return frames[0], final
+        rundir = p.parent if (p.parent / "config.toml").exists() else None
+        if rundir is None:
+            return None, final
+        traj = rundir / "trajectory.extxyz"
+    if traj.exists():
+        first = read_frames(traj, index="0")[0]
+        if int(first[4].get("step", -1)) == 0:
+            return first, final
+    if (rundir / "config.toml").exists():
+        return _initial_from_config(rundir), final
+    return None, final
+
+
+def render(path, *, colour="class", view="y", radius=None, title=None, slab=2.0, initial=True):
+    """Figure of the initial (left, where known and ``initial``) and final state of ``path``."""
     from beadpress.study.figures import _plt
 
     plt = _plt()
-    box, pos, vel, r, info = read_frames(path, index="-1")[-1]
-    radius = radius or r or _guess_radius(box, pos)
-    fig, ax = plt.subplots(figsize=(7, 6), constrained_layout=True)
-    draw(ax, box, pos, radius, colour=colour, velocities=vel, view=view)
-    t = title if title is not None else f"{Path(path).name}: {len(pos)} beads, view along {view}"
-    if "step" in info:
-        t += f", step {info['step']}"
-    ax.set_title(t, fontsize=10)
+    first, last = states(path) if initial else (None, read_frames(path if not Path(path).is_dir() else
+                                                                  Path(path) / "final.extxyz", index="-1")[-1])
+    panels = [("initial", first), ("final", last)] if first is not None else [("final", last)]
+    radius = radius or last[3] or _guess_radius(last[0], last[1])
+    fig, axes = plt.subplots(1, len(panels), figsize=(6.2 * len(panels) + 1.5, 5.6), constrained_layout=True,
+                             squeeze=False)
+    for ax, (what, (box, pos, vel, _, info)) in zip(axes[0], panels):
+        draw(ax, box, pos, radius, colour=colour, velocities=vel, view=view, slab=slab)
+        t = f"{what}: step {info['step']}" if "step" in info else what
+        ax.set_title(t, fontsize=10)
+    name = Path(path).resolve().name if Path(path).is_dir() else Path(path).name
+    sl = f"slab |{view} − L{view}/2| < {0.5 * slab:g} R" if slab and slab > 0 else "all beads, paler with depth"
+    fig.suptitle(title if title is not None else
+                 f"{name}: {len(last[1])} beads, view along {view}, beads at 50 % radius, {sl}", fontsize=10)
     return fig
 
 
@@ -174,25 +307,34 @@ def main(argv=None) -> int:
     from beadpress.study.phases import OneLineParser
 
     argv = list(sys.argv[1:] if argv is None else argv)
-    p = OneLineParser(prog="beadpress render", description="Side projection of a packing, beads at 50 % radius, "
-                                                           "coloured by structure class or speed.")
-    p.add_argument("file", help="extxyz (final.extxyz, trajectory.extxyz: last frame), LAMMPS dump or GSD file")
+    p = OneLineParser(prog="beadpress render", description="Initial and final state side by side, beads at 50 % "
+                                                           "radius in a thin slab, coloured by structure class or "
+                                                           "non-affine speed.")
+    p.add_argument("file", help="run directory, or extxyz (final.extxyz, trajectory.extxyz: first and last frame), "
+                                "LAMMPS dump or GSD file")
     p.add_argument("-o", "--out", action="append", help="output .png or .pdf (repeatable; default FILE stem + .png)")
     p.add_argument("--colour", "--color", dest="colour", default="class", choices=["class", "speed"])
     p.add_argument("--view", default="y", choices=["x", "y", "z"], help="projection axis (default y)")
     p.add_argument("--radius", type=float, help="bead radius [m] if the file has none")
+    p.add_argument("--slab", type=float, default=2.0, help="draw the beads within W/2 bead radii of the cell's "
+                                                           "middle plane across the view (default 2; 0: all)")
+    p.add_argument("--final-only", action="store_true", help="only the final state")
     try:
         args = p.parse_args(argv)
     except SystemExit as e:
         return int(e.code) if isinstance(e.code, int) else 2
-    outs = args.out or [str(Path(args.file).with_suffix(".png").name)]
+    outs = args.out or [str(Path(args.file).with_suffix(".png").name) if not Path(args.file).is_dir()
+                        else f"{Path(args.file).resolve().name}.png"]
     try:
         for o in outs:
             if Path(o).suffix.lower() not in (".png", ".pdf"):
                 raise RenderError(f"-o {o!r}: the file must end in .png or .pdf")
         if args.radius is not None and not args.radius > 0:
             raise RenderError(f"--radius {args.radius!r}: must be > 0")
-        fig = render(args.file, colour=args.colour, view=args.view, radius=args.radius)
+        if args.slab < 0:
+            raise RenderError(f"--slab {args.slab!r}: must be >= 0")
+        fig = render(args.file, colour=args.colour, view=args.view, radius=args.radius, slab=args.slab,
+                     initial=not args.final_only)
         for o in outs:
             save(fig, o)
             print(f"wrote {o}", file=sys.stderr)

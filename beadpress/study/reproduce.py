@@ -5,11 +5,21 @@ few minutes on two cores; ``--sweeps DIR`` any directory with the same files), t
 
 * ``DIR/sweeps/<size|stress|seeds|evolution>/`` -- the sweep directories (resumable: rerunning the command
   only runs what is missing);
-* ``DIR/figures/`` -- size-sweep, stress-sweep and evolution figures (PNG and PDF), renders of the
-  evolution run's final state coloured by structure class and by speed, its movie (``evolution.mp4``);
+* ``DIR/figures/`` -- outcome maps (outcome probabilities over seeds against N and against dsigma),
+  size-sweep and stress-sweep figures with mean ± sd over seeds, the evolution figure with its structure
+  fractions, renders of the evolution run's initial and final state coloured by structure class and by
+  non-affine speed, its movie (``evolution.mp4``) (PNG and PDF);
+* ``RUN/structure_timeseries.csv`` for every run with trajectory frames (the stress sweep's and the
+  evolution run), :mod:`beadpress.study.structure_timeseries`;
 * ``DIR/phases.txt`` -- the reference-crystal table of ``beadpress phases``;
-* ``DIR/report.md`` -- outcome tables per N, per dsigma and per seed ensemble, with the figures embedded and
-  the wall time of every step.
+* ``DIR/outcomes.json`` -- the outcome probabilities of every sweep (as ``beadpress outcomes --json``);
+* ``DIR/report.md`` -- outcome probabilities (Wilson 95 % intervals) per N, per dsigma and per seed
+  ensemble, per deviatoric run whether it passed through cI16 on its way to FCC, the point-by-point
+  comparison with the study's published outcomes with the probability beadpress gives each, the figures,
+  and the wall time of every step.
+
+Every point of the sweeps is an ensemble over the perturbation seed (``packing.seed`` in ``[grid]``: 5 seeds
+in ``examples/paper/`` and ``examples/paper/quick/``).
 
 Sweep files: ``size.toml`` (SC and BCC against N), ``stress.toml`` (BCC against dsigma), ``evolution.toml``
 (one run with trajectory frames) and, optional, ``seeds.toml`` (ensembles over the perturbation seed).
@@ -17,6 +27,8 @@ Sweep files: ``size.toml`` (SC and BCC against N), ``stress.toml`` (BCC against 
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import sys
 import time
@@ -37,7 +49,7 @@ def default_sweeps(quick: bool) -> Path:
 
 def _fmt(v, spec=".4f"):
     try:
-        if v != v:  # NaN
+        if isinstance(v, float) and math.isnan(v):
             return "–"
         return format(v, spec)
     except (TypeError, ValueError):
@@ -50,53 +62,176 @@ def _md_table(header, rows) -> str:
     return "\n".join(out)
 
 
+def _outcome_cell(groups, **key) -> str:
+    gs = [g for g in groups if all(_same(g.key.get(k), v) for k, v in key.items())]
+    if not gs or not sum(g.n for g in gs):
+        return "–"
+    g = gs[0]
+    return "; ".join(f"{o.outcome} {o.count}/{g.n}" for o in g.outcomes)
+
+
+def _same(a, b) -> bool:
+    from beadpress.study.outcomes import _same as same
+
+    return same(a, b)
+
+
+def _pm(d, col, spec=".4f") -> str:
+    v = d[col].astype(float).dropna()
+    if not len(v):
+        return "–"
+    return f"{v.mean():{spec}} ± {v.std(ddof=1):{spec}}" if len(v) > 1 else f"{v.iloc[0]:{spec}}"
+
+
 def size_table(df) -> str:
+    """Per N and lattice: the outcomes over the seeds (k/n), mean ± sd of phi and H/H0."""
+    from beadpress.study import outcomes as bo
+
+    groups = bo.table(df, by=["lattice", "N"])
+    done = df[df["status"] == "done"]
     rows = []
     for n in sorted(df["N"].dropna().unique()):
         row = [int(n)]
         for lat in ("sc", "bcc"):
-            d = df[(df["lattice"] == lat) & (df["N"] == n)]
-            if d.empty:
-                row += ["–"] * 5
-                continue
-            r = d.iloc[0]
-            if r["status"] != "done":
-                row += [r["status"]] + ["–"] * 4
-                continue
-            row += [r["phase"] or "–", _fmt(r["phi"]), _fmt(r["E/E0"]), _fmt(r["H/H0"]),
-                    "yes" if r["converged"] else "no"]
+            d = done[(done["lattice"] == lat) & (done["N"] == n)]
+            row += [_outcome_cell(groups, lattice=lat, N=n), _pm(d, "phi"), _pm(d, "H/H0")]
         rows.append(row)
-    return _md_table(["N", "SC verdict", "SC φ", "SC E/E0", "SC H/H0", "SC conv.", "BCC verdict", "BCC φ",
-                      "BCC E/E0", "BCC H/H0", "BCC conv."], rows)
+    return _md_table(["N", "SC outcomes (k/n seeds)", "SC φ", "SC H/H0", "BCC outcomes (k/n seeds)", "BCC φ",
+                      "BCC H/H0"], rows)
 
 
 def stress_table(df) -> str:
+    """Per dsigma: the outcomes over the seeds, mean ± sd of phi, E/E0, H/H0 and the log strains."""
+    from beadpress.study import outcomes as bo
+
+    groups = bo.table(df, by=["dsigma"])
+    done = df[df["status"] == "done"]
     rows = []
-    for _, r in df.sort_values("dsigma").iterrows():
-        if r["status"] != "done":
-            rows.append([_fmt(r["dsigma"], "g"), r["status"]] + ["–"] * 7)
-            continue
-        rows.append([_fmt(r["dsigma"], "g"), r["phase"] or "–", _fmt(r["phi"]), _fmt(r["E/E0"]), _fmt(r["H/H0"]),
-                     _fmt(r["ex"], "+.4f"), _fmt(r["ey"], "+.4f"), _fmt(r["ez"], "+.4f"), int(r["steps"])])
-    return _md_table(["Δσ0/σ0", "verdict", "φ", "E/E0", "H/H0", "ln(Lx/Lx0)", "ln(Ly/Ly0)", "ln(Lz/Lz0)", "steps"],
-                     rows)
+    for ds in sorted(df["dsigma"].unique()):
+        d = done[done["dsigma"] == ds]
+        rows.append([_fmt(ds, "g"), _outcome_cell(groups, dsigma=ds), _pm(d, "phi"), _pm(d, "E/E0", ".3f"),
+                     _pm(d, "H/H0"), _pm(d, "ex", "+.4f"), _pm(d, "ey", "+.4f"), _pm(d, "ez", "+.4f"),
+                     f"{int(d['steps'].mean())}" if len(d) else "–"])
+    return _md_table(["Δσ0/σ0", "outcomes (k/n seeds)", "φ", "E/E0", "H/H0", "ln(Lx/Lx0)", "ln(Ly/Ly0)",
+                      "ln(Lz/Lz0)", "mean steps"], rows)
 
 
 def seeds_table(df) -> str:
+    from beadpress.study import outcomes as bo
+
+    return bo.format_markdown(bo.table(df, by=["lattice", "N"]))
+
+
+# ------------------------------------------------------------------------------- the published outcomes
+def _has(*words, exclude=()):
+    def match(label: str) -> bool:
+        low = label.lower().split(" (not converged)")[0]
+        return all(w in low for w in words) and not any(w in low for w in exclude)
+    return match
+
+
+def _is(phase):
+    return lambda label: label.split(" / ")[0] == phase
+
+
+#: (sweep, lattice, point column, values, published outcome, how it is read here, match)
+PUBLISHED = [
+    ("size", "bcc", "N", [3, 4, 5, 6, 7], "stays BCC", "verdict names bcc", _has("bcc")),
+    ("size", "bcc", "N", [2, 8, 10, 12, 14, 16, 20, 24], "defect-free cI16", "verdict = defect-free cI16",
+     _is("defect-free cI16")),
+    ("size", "bcc", "N", [11, 13, 15, 17, 18, 19, 23, 25, 27, 29, 30], "defective cI16",
+     "verdict = defective cI16", _is("defective cI16")),
+    ("size", "bcc", "N", [22, 26], "defective FCC", "verdict names fcc, not defect-free",
+     _has("fcc", exclude=("defect-free",))),
+    ("size", "bcc", "N", [21, 28], "SH grains", "verdict names sh", _has("sh")),
+    ("size", "sc", "N", [4], "defect-free HCP", "verdict = defect-free hcp", _is("defect-free hcp")),
+    ("size", "sc", "N", "even", "HCP likely at even N", "verdict names hcp", _has("hcp")),
+    ("size", "sc", "N", "all", "amorphous, φ ≈ 0.70", "verdict = amorphous", _is("amorphous")),
+    ("stress", "bcc", "dsigma", "≥0.03", "FCC from Δσ0/σ0 ≈ 0.03 (E −35 %)", "verdict names fcc", _has("fcc")),
+    ("stress", "bcc", "dsigma", [0.0], "BCC → cI16 (E +37 %)", "verdict names cI16", _has("ci16")),
+]
+
+
+def published_table(results) -> tuple:
+    """Markdown table: each published outcome point by point with the probability beadpress gives it."""
+    from beadpress.study import outcomes as bo
+
+    rows, missing = [], []
+    for sweep, lat, col, values, pub, how, match in PUBLISHED:
+        df = results.get(sweep)
+        if df is None:
+            continue
+        groups = bo.table(df, by=["lattice", col])
+        have = sorted({float(g.key[col]) for g in groups if g.key["lattice"] == lat and g.n})
+        if values == "even":
+            pts = [v for v in have if v % 2 == 0]
+        elif values == "all":
+            pts = have
+        elif isinstance(values, str) and values.startswith("≥"):
+            pts = [v for v in have if v >= float(values[1:]) - 1e-12]
+        else:
+            pts = [float(v) for v in values]
+        for v in pts:
+            r = bo.probability(groups, match, lattice=lat, **{col: v})
+            pname = f"{lat.upper()} {int(v)}³" if col == "N" else f"{lat.upper()} Δσ0/σ0 = {v:g}"
+            if r is None:
+                missing.append(pname)
+                continue
+            k, n, p, (lo, hi) = r
+            g = next(g for g in groups if g.key["lattice"] == lat and _same(g.key[col], v))
+            top = g.outcomes[0]
+            d = df[(df["status"] == "done") & (df["lattice"] == lat) & (df[col].astype(float) == v)]
+            d = d[[match(o) for o in bo.outcome_labels(d)]] if len(d) else d
+            extra = ""
+            if len(d) and ("E" in pub or "φ" in pub):
+                extra = f"; those: φ {_pm(d, 'phi')}, E/E0 {_pm(d, 'E/E0', '.3f')}"
+            verdict = "yes" if p >= 0.5 else ("partly" if k else "no")
+            rows.append([pname, pub, how, f"{k}/{n}", f"{p:.2f} [{lo:.2f}, {hi:.2f}]" + extra,
+                         f"{top.outcome} ({top.count}/{g.n})", verdict])
+    table = _md_table(["point", "published outcome", "read here as", "k/n", "P (Wilson 95 %)",
+                       "most probable here", "agrees (P ≥ 0.5)"], rows)
+    return table, missing
+
+
+# ------------------------------------------------------------------------------- structure over time
+def structure_series(sweep_dir, df, log=print) -> list:
+    """Compute structure_timeseries.csv of every finished run of a sweep that has trajectory frames;
+    returns [(row, passage dict)] (row: the results row)."""
+    from beadpress.study import structure_timeseries as sts
+
+    out = []
+    for _, row in df[df["status"] == "done"].iterrows():
+        rd = Path(sweep_dir) / "runs" / str(row["name"])
+        if not (rd / "trajectory.extxyz").exists():
+            continue
+        try:
+            st = sts.load(rd)
+            out.append((row, sts.passage(st, via="ci16", to="fcc"), st))
+        except sts.StructureSeriesError as e:
+            log(f"structure time series of {rd.name}: {e}")
+    return out
+
+
+def passage_table(items) -> str:
     rows = []
-    for (lat, n), g in df.groupby(["lattice", "N"]):
-        d = g[g["status"] == "done"]
-        counts = d["phase"].replace("", "–").value_counts()
-        rows.append([lat.upper(), int(n), len(g), "; ".join(f"{k} ×{v}" for k, v in counts.items()),
-                     f"{d['phi'].mean():.4f} ± {d['phi'].std(ddof=0):.4f}" if len(d) else "–",
-                     f"{d['H/H0'].mean():.4f} ± {d['H/H0'].std(ddof=0):.4f}" if len(d) else "–"])
-    return _md_table(["lattice", "N", "runs", "verdicts", "φ (mean ± sd)", "H/H0 (mean ± sd)"], rows)
+    for row, p, st in sorted(items, key=lambda t: (float(t[0]["dsigma"]), str(t[0]["name"]))):
+        seed = row.get("packing.seed", "–")
+        way = ("yes" if p["passed"] else
+               (f"no (max cI16 fraction {p['max_via']:.2f})" if p["ends_in_to"] else
+                f"– (ends {p['final_dominant']}, not FCC)"))
+        rows.append([_fmt(row["dsigma"], "g"), seed, row["phase"] or "–", len(st),
+                     f"{p['max_via']:.2f} (t = {p['time_max_via']:.3g} s)", p["final_dominant"],
+                     f"{p['final_to']:.2f}", way])
+    return _md_table(["Δσ0/σ0", "seed", "verdict", "frames", "max cI16 fraction before the end", "final dominant",
+                      "final FCC fraction", "through cI16 on the way to FCC"], rows)
 
 
 def reproduce(out, quick=False, sweeps=None, workers=None, scheduler=None, progress=False, log=print) -> dict:
     """Run everything; returns {"report": Path, "wall_s": float, "steps": {name: seconds}}."""
     from beadpress.study import figures, movie, render
+    from beadpress.study import outcomes as bo
     from beadpress.study import phases as bph
+    from beadpress.study import structure_timeseries as sts
     from beadpress.study import sweep as bsw
 
     src = Path(sweeps) if sweeps else default_sweeps(quick)
@@ -148,7 +283,7 @@ def reproduce(out, quick=False, sweeps=None, workers=None, scheduler=None, progr
         t0 = time.perf_counter()
         try:
             fn()
-        except (figures.FigureError, render.RenderError) as e:
+        except (figures.FigureError, render.RenderError, sts.StructureSeriesError) as e:
             log(f"{name}: skipped ({e})")
             info.setdefault("skipped", []).append(f"{name}: {e}")
         timing[name] = time.perf_counter() - t0
@@ -164,8 +299,21 @@ def reproduce(out, quick=False, sweeps=None, workers=None, scheduler=None, progr
     ev = results["evolution"]
     ev_done = ev[ev["status"] == "done"]
     ev_run = out / "sweeps" / "evolution" / "runs" / str(ev_done.iloc[0]["name"]) if len(ev_done) else None
+    series = {}
+    step("structure time series", lambda: series.update(
+        stress=structure_series(out / "sweeps" / "stress", results["stress"], log),
+        evolution=structure_series(out / "sweeps" / "evolution", ev, log)))
+    step("outcomes", lambda: (out / "outcomes.json").write_text(json.dumps(
+        {n: [g.to_dict() for g in bo.table(results[n])] for n in results if n != "evolution"}, indent=1) + "\n"))
+    step("figure outcome-map size", lambda: fig("outcome-map", out / "sweeps" / "size", "outcome-map-size"))
+    step("figure outcome-map stress", lambda: fig("outcome-map", out / "sweeps" / "stress", "outcome-map-stress"))
+    if "seeds" in results:
+        step("figure outcome-map seeds", lambda: fig("outcome-map", out / "sweeps" / "seeds", "outcome-map-seeds"))
     step("figure size-sweep", lambda: fig("size-sweep", out / "sweeps" / "size", "size-sweep"))
     step("figure stress-sweep", lambda: fig("stress-sweep", out / "sweeps" / "stress", "stress-sweep"))
+    dev_run = _deviatoric_example(out, series.get("stress", []))
+    if dev_run is not None:
+        step("figure evolution (deviatoric)", lambda: fig("evolution", dev_run, "evolution-deviatoric"))
     if ev_run is not None:
         step("figure evolution", lambda: fig("evolution", ev_run, "evolution"))
 
@@ -173,8 +321,12 @@ def reproduce(out, quick=False, sweeps=None, workers=None, scheduler=None, progr
             import matplotlib.pyplot as plt
 
             for colour in ("class", "speed"):
-                f = render.render(ev_run / "final.extxyz", colour=colour)
+                f = render.render(ev_run, colour=colour)
                 written.append(figures.save(f, figdir / f"render-{colour}.png"))
+                plt.close(f)
+            if dev_run is not None:
+                f = render.render(dev_run, colour="class")
+                written.append(figures.save(f, figdir / "render-class-deviatoric.png"))
                 plt.close(f)
 
         step("renders", renders)
@@ -188,19 +340,36 @@ def reproduce(out, quick=False, sweeps=None, workers=None, scheduler=None, progr
     (out / "phases.txt").write_text(phases_txt + "\n")
     timing["phases"] = time.perf_counter() - t0
     wall = time.perf_counter() - t_all
-    report = _report(out, quick, src, results, timing, info, phases_txt, wall, ev_run)
+    report = _report(out, quick, src, results, timing, info, phases_txt, wall, ev_run, series, dev_run)
     (out / "report.md").write_text(report)
     return {"report": out / "report.md", "wall_s": wall, "steps": timing, "info": info, "results": results}
 
 
-def _report(out, quick, src, results, timing, info, phases_txt, wall, ev_run) -> str:
+def _deviatoric_example(out, items):
+    """The run directory of the deviatoric run to show over time: the first that passed through cI16 to FCC,
+    else the first that ended FCC, else the run of the largest dsigma."""
+    if not items:
+        return None
+    pick = next((it for it in items if it[1]["passed"]), None) or next((it for it in items if it[1]["ends_in_to"]),
+                                                                         None)
+    if pick is None:
+        pick = max(items, key=lambda it: float(it[0]["dsigma"]))
+    return out / "sweeps" / "stress" / "runs" / str(pick[0]["name"])
+
+
+def _report(out, quick, src, results, timing, info, phases_txt, wall, ev_run, series, dev_run) -> str:
     import platform
+
+    from beadpress.study import structure_timeseries as sts
 
     mode = "quick subset" if quick else ("full study" if src == default_sweeps(False) else "custom sweeps")
     lines = [f"# beadpress reproduction report ({mode})", ""]
-    lines += [f"Sweep files: `{src}`.  Machine: {platform.node()} ({os.cpu_count()} cores), "
+    total_runs = sum(i["points"] for n, i in info.items() if n in SWEEPS)
+    core_s = sum(i["run_wall_s"] for n, i in info.items() if n in SWEEPS)
+    lines += [(f"Sweep files: `{src}`.  Machine: {platform.node()} ({os.cpu_count()} cores), "
               f"{info.get('workers', 'given scheduler / serial')} Dask workers.  Total wall time: "
-              f"**{wall:.0f} s** ({wall / 60:.1f} min).", ""]
+              f"**{wall:.0f} s** ({wall / 60:.1f} min); {total_runs} runs, summed run wall time {core_s:.0f} s "
+              f"({core_s / 3600:.2f} core-hours, one thread per run)."), ""]
     lines += ["| step | wall time [s] | runs (run now / total, failed) | summed run wall time [s] |", "|---|---|---|---|"]
     for k, v in timing.items():
         n = k.split(" ", 1)[-1]
@@ -211,20 +380,46 @@ def _report(out, quick, src, results, timing, info, phases_txt, wall, ev_run) ->
         else:
             extra = " | "
         lines.append(f"| {k} | {v:.1f} | {extra} |")
-    lines += ["", "E0, H0, φ0: the ideal initial crystal compressed to the same goal stress without collapsing "
-              "(solved exactly, `beadpress phases`).  Verdicts from `beadpress.structure`.", ""]
+    lines += ["", ("Every point is an ensemble over the perturbation seed: outcomes are given as k/n (runs with that "
+              "outcome / finished runs) and as probabilities with Wilson 95 % intervals (`beadpress outcomes`, "
+              "numbers in `outcomes.json`); φ, E/E0, H/H0 as mean ± sample sd over the seeds.  E0, H0, φ0: the "
+              "ideal initial crystal compressed to the same goal stress without collapsing (solved exactly, "
+              "`beadpress phases`).  Verdicts from `beadpress.structure`.  Strains are log strains ln(L/L0)."), ""]
+    lines += ["## Comparison with the study's published outcomes", ""]
+    table, missing = published_table(results)
+    lines += [table, ""]
+    if missing:
+        lines += [f"Not run here (no finished runs): {', '.join(missing)}.", ""]
     lines += ["## Outcomes against cell size N (hydrostatic σ0)", "", size_table(results["size"]), "",
-              "![size sweep](figures/size-sweep.png)", ""]
+              "![outcome map, size](figures/outcome-map-size.png)", "", "![size sweep](figures/size-sweep.png)", ""]
     lines += ["## Outcomes against Δσ0/σ0", "", stress_table(results["stress"]), "",
-              "Rigid-bead Bain path (BCC → FCC): L/L0 − 1 = +√6/2 − 1 = +0.2247 along the reduced stress "
-              "(ln = +0.2027), √3/2 − 1 = −0.1340 across (ln = −0.1438).", "",
-              "![stress sweep](figures/stress-sweep.png)", ""]
+              ("Rigid-bead Bain path (BCC → FCC): ln(L/L0) = ln(√6/2) = +0.2027 along the reduced stress, "
+              "ln(√3/2) = −0.1438 across."), "",
+              "![outcome map, stress](figures/outcome-map-stress.png)", "", "![stress sweep](figures/stress-sweep.png)",
+              ""]
+    items = series.get("stress", [])
+    if items:
+        lines += ["### Structure along the trajectory of every deviatoric run", "",
+                  (f"Class fractions of every trajectory frame (`structure_timeseries.csv` in each run directory).  "
+                  f"A run *passed through cI16 on the way to FCC* when at least "
+                  f"{100 * sts.PASSAGE_THRESHOLD:.0f} % of its beads were cI16 in a frame before the last and its last frame is "
+                  "FCC (FCC the dominant class, or FCC and HCP together hold most beads)."), "", passage_table(items), ""]
+        n_fcc = sum(1 for _, p, _ in items if p["ends_in_to"])
+        n_pass = sum(1 for _, p, _ in items if p["passed"])
+        lines += [(f"{n_pass} of the {n_fcc} runs that ended in FCC passed through cI16 ({len(items)} deviatoric runs "
+                  "with frames)."), ""]
+    if dev_run is not None:
+        lines += [f"Evolution of `{dev_run.relative_to(out)}`:", "",
+                  "![evolution, deviatoric](figures/evolution-deviatoric.png)", "",
+                  "![render, deviatoric](figures/render-class-deviatoric.png)", ""]
     if "seeds" in results:
-        lines += ["## Ensembles over the perturbation seed", "", seeds_table(results["seeds"]), ""]
+        lines += ["## Ensembles over the perturbation seed", "", seeds_table(results["seeds"]), "",
+                  "![outcome map, seeds](figures/outcome-map-seeds.png)", ""]
     if ev_run is not None:
         lines += [f"## Evolution of one run (`{ev_run.relative_to(out)}`)", "", "![evolution](figures/evolution.png)",
-                  "", "Final state, beads at 50 % radius, by structure class and by speed:", "",
-                  "![render class](figures/render-class.png) ![render speed](figures/render-speed.png)", "",
+                  "", ("Initial and final state, beads at 50 % radius in a slab one bead diameter thick, by structure "
+                  "class and by non-affine speed:"), "",
+                  "![render class](figures/render-class.png)", "", "![render speed](figures/render-speed.png)", "",
                   "Movie: [figures/evolution.mp4](figures/evolution.mp4)", ""]
     lines += ["## Reference crystals at σ0 (`beadpress phases`)", "", "```", phases_txt, "```", ""]
     if info.get("skipped"):
