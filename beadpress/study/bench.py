@@ -78,12 +78,12 @@ def bench_size(n: int, steps: int = 0, threads: int = 0) -> dict:
         lean()
     force_s = (time.perf_counter() - tf) / reps * steps
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    return dict(cells=n, beads=K, steps=steps, wall_s=wall, bead_steps_per_s=K * steps / wall,
-                peak_memory_mb=rss_mb, array_bytes_per_bead=_array_bytes(sim) / K, threads=sim.threads,
-                rebuilds=sim.rebuilds - r0, rebuild_s=sim.timers["rebuild"], step_loop_s=sim.timers["steps"],
-                force_pass_s_est=min(force_s, sim.timers["steps"]), sample_s=sim.timers["sample"],
-                other_s=wall - sim.timers["rebuild"] - sim.timers["steps"] - sim.timers["sample"],
-                pairs_per_bead=len(pl) / K)
+    return {"cells": n, "beads": K, "steps": steps, "wall_s": wall, "bead_steps_per_s": K * steps / wall,
+                "peak_memory_mb": rss_mb, "array_bytes_per_bead": _array_bytes(sim) / K, "threads": sim.threads,
+                "rebuilds": sim.rebuilds - r0, "rebuild_s": sim.timers["rebuild"], "step_loop_s": sim.timers["steps"],
+                "force_pass_s_est": min(force_s, sim.timers["steps"]), "sample_s": sim.timers["sample"],
+                "other_s": wall - sim.timers["rebuild"] - sim.timers["steps"] - sim.timers["sample"],
+                "pairs_per_bead": len(pl) / K}
 
 
 def main(args) -> int:

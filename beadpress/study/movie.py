@@ -2,7 +2,9 @@
 
 Frames are the run's ``trajectory.extxyz`` (written every ``output.frame_every`` steps; set it > 0 in the
 run's config) followed by ``final.extxyz``, each drawn as by ``beadpress render`` (side projection, beads at
-50 % of their radius) with fixed axes and, for ``speed``, a fixed colour scale; H.264 through the ffmpeg
+50 % of their radius in a thin slab, ``--slab``) with fixed axes and, for ``speed`` (the non-affine speed,
+:func:`beadpress.study.render.nonaffine_velocity`), a fixed colour scale; below it, the structure fractions
+of every frame against time with a cursor at the frame shown; H.264 through the ffmpeg
 that imageio-ffmpeg ships (also .gif through imageio).  The output is written to a temporary file and
 renamed, so a failure leaves no partial movie.
 """
@@ -14,7 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
-from beadpress.study.render import RenderError, _guess_radius, classify, draw, read_frames
+from beadpress.study.render import (
+    RenderError,
+    _guess_radius,
+    classify,
+    draw,
+    nonaffine_velocity,
+    read_frames,
+)
 
 
 def load_frames(run, max_frames: int = 300):
@@ -36,7 +45,8 @@ def load_frames(run, max_frames: int = 300):
     return frames
 
 
-def make_movie(run, out, *, colour="class", fps: int = 12, max_frames: int = 300, view="y", progress=False) -> int:
+def make_movie(run, out, *, colour="class", fps: int = 12, max_frames: int = 300, view="y", progress=False,
+               slab: float = 2.0) -> int:
     """Write the movie; returns the number of frames."""
     import imageio.v2 as imageio
 
@@ -52,18 +62,34 @@ def make_movie(run, out, *, colour="class", fps: int = 12, max_frames: int = 300
     if colour == "speed":
         if any(f[2] is None for f in frames):
             raise RenderError("the trajectory has no velocities; use --colour class")
-        vmax = float(np.percentile([np.linalg.norm(f[2], axis=1).max() for f in frames], 99)) or 1e-300
+        vmax = float(np.percentile([np.linalg.norm(nonaffine_velocity(f[1], f[2]), axis=1).max() for f in frames],
+                                   99)) or 1.0
+    # per-frame classes (drawn in class mode) and the structure fractions over time (the strip below)
+    classes = [classify(f[0], f[1]) for f in frames]
+    times = np.array([float(f[4].get("time", i)) for i, f in enumerate(frames)])
     # fixed limits: the largest projected cell over the frames
     from beadpress.study.render import _AXES
 
     h, v, _ = _AXES[view]
     ext = np.array([[np.abs(np.asarray(f[0])[:, k]).sum() for k in (h, v)] for f in frames]).max(0)
-    fig = plt.figure(figsize=(8.0, 6.0), dpi=100)
-    ax = fig.add_axes([0.1, 0.1, 0.62, 0.8])
-    cax = fig.add_axes([0.76, 0.1, 0.03, 0.8]) if colour == "speed" else None
+    fig = plt.figure(figsize=(8.0, 7.6), dpi=100)
+    ax = fig.add_axes([0.1, 0.33, 0.62, 0.62])
+    cax = fig.add_axes([0.76, 0.33, 0.03, 0.62]) if colour == "speed" else None
+    sax = fig.add_axes([0.1, 0.06, 0.62, 0.17])
+    from beadpress.study.render import CLASS_COLOURS, CLASS_NAMES
+
+    names = [c for c in CLASS_COLOURS if any(fr.get(c, 0) > 0 for _, fr in classes)]
+    sax.stackplot(times, [[fr.get(c, 0.0) for _, fr in classes] for c in names],
+                  colors=[CLASS_COLOURS[c] for c in names], labels=[CLASS_NAMES[c] for c in names])
+    sax.set_ylim(0, 1)
+    sax.set_xlim(times.min(), times.max() if times.max() > times.min() else times.min() + 1)
+    sax.set_xlabel("time $t$ [s]")
+    sax.set_ylabel("fractions")
+    sax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=7, borderaxespad=0)
+    cursor = sax.axvline(times[0], color="k", lw=1.5)
     tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
     out.parent.mkdir(parents=True, exist_ok=True)
-    kw = dict(fps=fps)
+    kw = {"fps": fps}
     if out.suffix.lower() != ".gif":
         kw.update(codec="libx264", macro_block_size=8, quality=7, pixelformat="yuv420p")
     bar = None
@@ -75,16 +101,14 @@ def make_movie(run, out, *, colour="class", fps: int = 12, max_frames: int = 300
         task = bar.add_task("movie", total=len(frames))
     try:
         with imageio.get_writer(str(tmp), **kw) as w:
-            for box, pos, vel, r, info in frames:
+            for (box, pos, vel, r, info), (labels, fractions), t_now in zip(frames, classes, times):
                 ax.clear()
-                labels = fractions = None
-                if colour == "class":
-                    labels, fractions = classify(box, pos)
                 mp = draw(ax, box, pos, r or r0, colour=colour, velocities=vel, labels=labels, fractions=fractions,
-                          view=view, vmax=vmax, legend=colour == "class")
+                          view=view, vmax=vmax, legend=colour == "class", slab=slab)
+                cursor.set_xdata([t_now, t_now])
                 if cax is not None:
                     cax.clear()
-                    fig.colorbar(mp, cax=cax, label="speed |v| [m/s]")
+                    fig.colorbar(mp, cax=cax, label="non-affine speed |v − ε̇x| [m/s]")
                 pad = r0
                 ax.set_xlim(-pad, ext[0] + pad)
                 ax.set_ylim(-pad, ext[1] + pad)
@@ -117,6 +141,7 @@ def main(argv=None) -> int:
     p.add_argument("--fps", type=int, default=12)
     p.add_argument("--max-frames", type=int, default=300, help="subsample to at most this many frames")
     p.add_argument("--view", default="y", choices=["x", "y", "z"])
+    p.add_argument("--slab", type=float, default=2.0, help="slab thickness in bead radii (default 2; 0: all beads)")
     try:
         args = p.parse_args(argv)
     except SystemExit as e:
@@ -125,7 +150,7 @@ def main(argv=None) -> int:
         if args.fps < 1 or args.max_frames < 1:
             raise RenderError("--fps and --max-frames must be >= 1")
         n = make_movie(args.run, args.out, colour=args.colour, fps=args.fps, max_frames=args.max_frames,
-                       view=args.view, progress=sys.stderr.isatty())
+                       view=args.view, progress=sys.stderr.isatty(), slab=max(args.slab, 0.0))
     except RenderError as e:
         print(f"beadpress movie: error: {e}", file=sys.stderr)
         return 2

@@ -121,9 +121,9 @@ class _Cell:
         resid = 0.0
         if fp.contacts:
             resid = float(np.abs(fp.forces).max() / (fp.sum_contact_force / fp.contacts))
-        return dict(phi=phi, energy_per_bead=E, enthalpy_per_bead=E + sigma0 * self.mat.volume / phi,
-                    stress=(np.diag(fp.virial) / V).tolist(), coordination=2.0 * fp.contacts / self.K,
-                    max_overlap_over_R=fp.max_overlap / self.mat.radius, residual_force=resid)
+        return {"phi": phi, "energy_per_bead": E, "enthalpy_per_bead": E + sigma0 * self.mat.volume / phi,
+                    "stress": (np.diag(fp.virial) / V).tolist(), "coordination": 2.0 * fp.contacts / self.K,
+                    "max_overlap_over_R": fp.max_overlap / self.mat.radius, "residual_force": resid}
 
 
 def _uniform_scale(cell: _Cell, sigma0: float) -> float:
@@ -266,8 +266,8 @@ def table(sigma0: float = 1e6, dsigma: float = 0.0, material: Hertz | None = Non
 
 
 def format_table(refs) -> str:
-    lines = [f"{'rank':>4}  {'lattice':<7} {'phi':>9} {'E [J/bead]':>12} {'H [J/bead]':>12} "
-             f"{'H-Hmin':>10} {'Z':>5}  notes"]
+    lines = [(f"{'rank':>4}  {'lattice':<7} {'phi':>9} {'E [J/bead]':>12} {'H [J/bead]':>12} "
+             f"{'H-Hmin':>10} {'Z':>5}  notes")]
     hmin = refs[0].enthalpy_per_bead
     for i, r in enumerate(refs, 1):
         note = r.notes + (f" (x={r.ci16_x:.5f})" if r.ci16_x is not None else "")

@@ -80,7 +80,8 @@ def _pm(d, col, spec=".4f") -> str:
     v = d[col].astype(float).dropna()
     if not len(v):
         return "–"
-    return f"{v.mean():{spec}} ± {v.std(ddof=1):{spec}}" if len(v) > 1 else f"{v.iloc[0]:{spec}}"
+    sd_spec = spec.lstrip("+")
+    return f"{v.mean():{spec}} ± {v.std(ddof=1):{sd_spec}}" if len(v) > 1 else f"{v.iloc[0]:{spec}}"
 
 
 def size_table(df) -> str:
@@ -206,7 +207,7 @@ def structure_series(sweep_dir, df, log=print) -> list:
             continue
         try:
             st = sts.load(rd)
-            out.append((row, sts.passage(st, via="ci16", to="fcc"), st))
+            out.append((row, sts.passage(st, via="ci16", to="fcc", final_phase=row["phase"] or None), st))
         except sts.StructureSeriesError as e:
             log(f"structure time series of {rd.name}: {e}")
     return out
@@ -218,7 +219,7 @@ def passage_table(items) -> str:
         seed = row.get("packing.seed", "–")
         way = ("yes" if p["passed"] else
                (f"no (max cI16 fraction {p['max_via']:.2f})" if p["ends_in_to"] else
-                f"– (ends {p['final_dominant']}, not FCC)"))
+                "– (does not end in FCC)"))
         rows.append([_fmt(row["dsigma"], "g"), seed, row["phase"] or "–", len(st),
                      f"{p['max_via']:.2f} (t = {p['time_max_via']:.3g} s)", p["final_dominant"],
                      f"{p['final_to']:.2f}", way])
@@ -403,7 +404,7 @@ def _report(out, quick, src, results, timing, info, phases_txt, wall, ev_run, se
                   (f"Class fractions of every trajectory frame (`structure_timeseries.csv` in each run directory).  "
                   f"A run *passed through cI16 on the way to FCC* when at least "
                   f"{100 * sts.PASSAGE_THRESHOLD:.0f} % of its beads were cI16 in a frame before the last and its last frame is "
-                  "FCC (FCC the dominant class, or FCC and HCP together hold most beads)."), "", passage_table(items), ""]
+                  "FCC (its final verdict names fcc)."), "", passage_table(items), ""]
         n_fcc = sum(1 for _, p, _ in items if p["ends_in_to"])
         n_pass = sum(1 for _, p, _ in items if p["passed"])
         lines += [(f"{n_pass} of the {n_fcc} runs that ended in FCC passed through cI16 ({len(items)} deviatoric runs "

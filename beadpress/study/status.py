@@ -59,7 +59,7 @@ def grid_size(sweep_toml: Path) -> int:
         raise ValueError(f"{str(sweep_toml)!r} is not valid TOML: {e}") from None
     grid = data.get("grid", {})
     if not isinstance(grid, dict):
-        raise ValueError(f"{str(sweep_toml)!r}: [grid] must be a table")
+        raise ValueError(f"{str(sweep_toml)!r}: [grid] must be a table")  # noqa: TRY004 -- callers catch ValueError
     sizes = [len(v) if isinstance(v, list) else 1 for v in grid.values()]
     return math.prod(sizes) if sizes else 1
 

@@ -122,13 +122,16 @@ def load(run, *, compute: bool = True):
     return None
 
 
-def passage(df, via: str = "ci16", to: str = "fcc", threshold: float = PASSAGE_THRESHOLD) -> dict:
+def passage(df, via: str = "ci16", to: str = "fcc", threshold: float = PASSAGE_THRESHOLD,
+            final_phase: str | None = None) -> dict:
     """Did the run pass through ``via`` before it ended in ``to``?
 
     Returns {"max_via": largest fraction of ``via`` in a frame before the last, "time_max_via",
-    "step_max_via", "final_to": fraction of ``to`` in the last frame, "final_dominant", "ends_in_to": the
-    last frame's dominant class is ``to`` (or ``to`` and hcp together, the close-packed stackings, hold
-    most beads), "passed": ends_in_to and max_via >= threshold}."""
+    "step_max_via", "final_to": fraction of ``to`` in the last frame, "final_dominant", "ends_in_to",
+    "passed": ends_in_to and max_via >= threshold}.  ``ends_in_to``: the run's final verdict
+    ``final_phase`` (e.g. "defect-free fcc", "mixed fcc + hcp") names ``to``; without a verdict, the last
+    frame's dominant class is ``to`` (or ``to`` and hcp together, the close-packed stackings, hold most
+    beads)."""
     cv, ct = f"frac_{via}", f"frac_{to}"
     if df is None or len(df) == 0 or cv not in df or ct not in df:
         raise StructureSeriesError(f"the structure time series lacks {cv} or {ct}")
@@ -136,7 +139,10 @@ def passage(df, via: str = "ci16", to: str = "fcc", threshold: float = PASSAGE_T
     i = int(before[cv].to_numpy().argmax())
     last = df.iloc[-1]
     close_packed = float(last[ct]) + float(last.get("frac_hcp", 0.0) if to == "fcc" else 0.0)
-    ends = str(last.get("dominant", "")) == to or (to == "fcc" and close_packed > 0.5 and float(last[ct]) > 0)
+    if final_phase:
+        ends = to.lower() in str(final_phase).lower()
+    else:
+        ends = str(last.get("dominant", "")) == to or (to == "fcc" and close_packed > 0.5 and float(last[ct]) > 0)
     mx = float(before[cv].iloc[i])
     return {"max_via": mx, "time_max_via": float(before["time"].iloc[i]), "step_max_via": int(before["step"].iloc[i]),
             "final_to": float(last[ct]), "final_dominant": str(last.get("dominant", "")), "ends_in_to": bool(ends),

@@ -107,7 +107,7 @@ def expand(data: dict) -> list:
 
     unknown = set(data) - {"base", "grid", "sweep", "_text", "_stem"}
     if unknown:
-        raise SweepError(f"unknown table [{sorted(unknown)[0]}] in the sweep file; allowed: [base], [grid], [sweep]")
+        raise SweepError(f"unknown table [{min(unknown)}] in the sweep file; allowed: [base], [grid], [sweep]")
     base = data.get("base", {})
     grid = data.get("grid", {})
     if not isinstance(base, dict) or not isinstance(grid, dict):
@@ -178,7 +178,7 @@ def run_point(config: dict, rundir: str) -> dict:
             (rd / "config.toml").unlink(missing_ok=True)  # an incomplete attempt without checkpoint: afresh
             run(cfg, out=rd, progress=False)
         out.update(ok=True, resumed=resumed)
-    except BaseException as e:  # noqa: BLE001 -- one failed run must not stop the sweep
+    except BaseException as e:
         msg = " ".join(str(e).split()) or type(e).__name__
         out["error"] = f"{type(e).__name__}: {msg}"
         try:
@@ -233,7 +233,13 @@ class _Bar:
         self.enabled = enabled
         self.total, self.done, self.failed = total, done, 0
         if enabled:
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+            )
 
             self.p = Progress(TextColumn("sweep"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                               TimeElapsedColumn())
@@ -289,7 +295,7 @@ def _execute(todo: list, out: Path, workers: int, scheduler: str | None, bar: _B
         for fut in as_completed(futs):
             try:
                 r = fut.result()
-            except Exception as e:  # worker died (e.g. killed, out of memory)
+            except Exception as e:  # noqa: BLE001 -- the worker died (e.g. killed, out of memory)
                 name = fut.key.split("beadpress-run-", 1)[-1].rsplit("-", 2)[0]
                 r = {"name": name, "ok": False, "error": f"{type(e).__name__}: {' '.join(str(e).split())}"}
                 try:
@@ -404,7 +410,7 @@ def results_table(out, points: list | None = None):
         ref = _reference(cfg)
         row.update(phi0=ref.phi if ref else np.nan, E0=ref.energy_per_bead if ref else np.nan,
                    H0=ref.enthalpy_per_bead if ref else np.nan)
-        g = (lambda k, d=np.nan: s.get(k, d)) if s else (lambda k, d=np.nan: d)
+        g = (lambda k, d=np.nan, _s=s: _s.get(k, d)) if s else (lambda k, d=np.nan: d)
         stress = g("stress", [np.nan] * 3)
         strain = g("strain", [np.nan] * 3)
         row.update(steps=g("steps", -1), converged=bool(g("converged", False)), phi=g("phi"),
