@@ -334,27 +334,39 @@ def stress_sweep(source):
 
 
 # -------------------------------------------------------------------------------------------- outcome map
-_OUTCOME_BASE = [("mixed fcc + hcp", "#17becf"), ("ci16", "#ff7f0e"), ("fcc", "#2ca02c"), ("hcp", "#9467bd"),
-                 ("bcc", "#d62728"), ("sh", "#8c564b"), ("sc", "#1f77b4"), ("amorphous", "#7f7f7f"),
-                 ("other crystal", "#000000")]
-_OUTCOME_EXTRA = ["#bcbd22", "#e377c2", "#8dd3c7", "#fb8072", "#80b1d3", "#fdb462"]
+_OUTCOME_BASE = {"ci16": "#ff7f0e", "fcc": "#2ca02c", "hcp": "#9467bd", "bcc": "#d62728", "sh": "#8c564b",
+                 "sc": "#1f77b4", "amorphous": "#7f7f7f", "other crystal": "#000000"}
+_OUTCOME_EXTRA = ["#17becf", "#bcbd22", "#e377c2", "#8dd3c7", "#fb8072", "#80b1d3", "#fdb462", "#b3de69"]
 
 
 def outcome_colours(labels) -> dict:
-    """A colour per outcome label: by the structure it names (cI16 orange, FCC green, HCP purple, ...),
-    lighter for "defective", and a colour of its own for any other label (e.g. a space-group name)."""
+    """A distinct colour per outcome label: by the structure it names first (cI16 orange, FCC green, HCP
+    purple, ...), lighter for "defective", darker for "mixed"; a colour of its own for any other label (e.g.
+    a space-group name) or where two labels would share one."""
+    import re
+
     import matplotlib.colors as mc
 
-    out, k = {}, 0
+    out, used, k = {}, set(), 0
     for lab in labels:
         low = lab.lower()
-        base = next((c for key, c in _OUTCOME_BASE if key in low), None)
-        if base is None:
-            base = _OUTCOME_EXTRA[k % len(_OUTCOME_EXTRA)]
+        hits = [(m.start(), key) for key in _OUTCOME_BASE for m in [re.search(rf"\b{re.escape(key)}\b", low)] if m]
+        rgb = np.array(mc.to_rgb(_OUTCOME_BASE[min(hits)[1]])) if hits else None
+        if rgb is not None:
+            if "defective" in low:
+                rgb = rgb + 0.45 * (1.0 - rgb)
+            elif "mixed" in low:
+                rgb = 0.6 * rgb
+            if "not converged" in low:
+                rgb = rgb + 0.25 * (1.0 - rgb)
+        key = tuple(np.round(rgb, 3)) if rgb is not None else None
+        while key is None or key in used:
+            rgb = np.array(mc.to_rgb(_OUTCOME_EXTRA[k % len(_OUTCOME_EXTRA)]))
             k += 1
-        rgb = np.array(mc.to_rgb(base))
-        if "defective" in low:
-            rgb = rgb + 0.45 * (1.0 - rgb)
+            key = tuple(np.round(rgb, 3))
+            if k > 4 * len(_OUTCOME_EXTRA):
+                break
+        used.add(key)
         out[lab] = tuple(rgb)
     return out
 
@@ -403,6 +415,8 @@ def outcome_map(source):
     if len(panels) > 12:
         raise FigureError(f"{len(panels)} panels (too many group combinations); use a results table with fewer "
                           "protocol values")
+    import matplotlib.patheffects as pe
+
     order = _outcome_order(groups)
     colours = outcome_colours(order)
     ncol = min(2, len(panels))
@@ -421,8 +435,10 @@ def outcome_map(source):
             bottom += p
         for i, g in enumerate(gs):  # Wilson interval of the bottom segment's outcome, at its top
             first = min(g.outcomes, key=lambda q: order.index(q.outcome))
-            ax.errorbar(i, first.p, yerr=[[first.p - first.ci[0]], [first.ci[1] - first.p]], fmt="none",
-                        ecolor="k", elinewidth=0.8, capsize=2)
+            eb = ax.errorbar(i, first.p, yerr=[[first.p - first.ci[0]], [first.ci[1] - first.p]], fmt="none",
+                             ecolor="k", elinewidth=0.9, capsize=2.5)
+            for art in eb.lines[1] + eb.lines[2]:  # a white outline: visible on dark segments too
+                art.set_path_effects([pe.Stroke(linewidth=2.6, foreground="w"), pe.Normal()])
             ax.text(i, 1.02, f"{g.n}", ha="center", va="bottom", fontsize=7)
         ax.set_xticks(x)
         ax.set_xticklabels([_key_label(xcol, g.key[xcol], short=True) if xcol else "" for g in gs],
@@ -439,8 +455,9 @@ def outcome_map(source):
 
     handles = [Patch(facecolor=colours[o], edgecolor="k", hatch="//" if "not converged" in o else None, label=o)
                for o in order]
-    fig.legend(handles=handles, loc="outside right upper", title="outcome (structure verdict)")
-    fig.suptitle("Outcome probabilities over seeds (number above a bar: finished runs; error bar: Wilson 95 % "
+    fig.legend(handles=handles, loc="outside lower center", ncols=min(4, len(handles)),
+               title="outcome (structure verdict)")
+    fig.suptitle("Outcome probabilities over seeds\n(number above a bar: finished runs; error bar: Wilson 95 % "
                  "interval of the bottom segment's outcome)", fontsize=10)
     return fig
 

@@ -148,8 +148,9 @@ PUBLISHED = [
     ("size", "sc", "N", [4], "defect-free HCP", "verdict = defect-free hcp", _is("defect-free hcp")),
     ("size", "sc", "N", "even", "HCP likely at even N", "verdict names hcp", _has("hcp")),
     ("size", "sc", "N", "all", "amorphous, φ ≈ 0.70", "verdict = amorphous", _is("amorphous")),
-    ("stress", "bcc", "dsigma", "≥0.03", "FCC from Δσ0/σ0 ≈ 0.03 (E −35 %)", "verdict names fcc", _has("fcc")),
-    ("stress", "bcc", "dsigma", [0.0], "BCC → cI16 (E +37 %)", "verdict names cI16", _has("ci16")),
+    ("stress", "bcc", "dsigma", "≥0.03", "12³: FCC from Δσ0/σ0 ≈ 0.03 (E −35 %)", "verdict names fcc",
+     _has("fcc")),
+    ("stress", "bcc", "dsigma", [0.0], "12³: BCC → cI16 (E +37 %)", "verdict names cI16", _has("ci16")),
 ]
 
 
@@ -174,7 +175,11 @@ def published_table(results) -> tuple:
             pts = [float(v) for v in values]
         for v in pts:
             r = bo.probability(groups, match, lattice=lat, **{col: v})
-            pname = f"{lat.upper()} {int(v)}³" if col == "N" else f"{lat.upper()} Δσ0/σ0 = {v:g}"
+            if col == "N":
+                pname = f"{lat.upper()} {int(v)}³"
+            else:
+                ns = sorted({int(n) for n in df.loc[df["lattice"] == lat, "N"].dropna()})
+                pname = f"{lat.upper()} {'/'.join(map(str, ns))}³ Δσ0/σ0 = {v:g}"
             if r is None:
                 missing.append(pname)
                 continue
