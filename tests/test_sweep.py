@@ -27,7 +27,7 @@ sample_every = 200
 
 def _bp(*args, **kw):
     return subprocess.run([sys.executable, "-m", "beadpress.cli", *args], capture_output=True, text=True,
-                          timeout=300, **kw)
+                          timeout=300, check=False, **kw)
 
 
 def test_names_and_expansion(tmp_path):
@@ -141,3 +141,29 @@ def test_killed_sweep_resumes_missing_runs_only(tmp_path):
     df = pd.read_parquet(out / "results.parquet")
     assert len(df) == 8 and df["name"].is_unique and sorted(df["packing.seed"]) == list(range(8))
     assert (df.status == "done").all()
+
+
+def test_results_table_carries_a_stability_certificate(tmp_path):
+    """A summary with a stability certificate (newer engines) gives a column that outcomes groups by."""
+    from beadpress.study import outcomes
+    from beadpress.study.sweep import results_table
+
+    f = tmp_path / "s.toml"
+    f.write_text('[grid]\n"packing.seed" = [0, 1, 2]\n')
+    pts = expand(load_sweep(f))
+    out = tmp_path / "sw"
+    (out / "runs").mkdir(parents=True)
+    (out / "sweep.toml").write_text(f.read_text())
+    certs = [{"verdict": "stable", "min_eigenvalue": 1.0}, {"verdict": "unstable"}, None]
+    for pt, cert in zip(pts, certs):
+        rd = out / "runs" / pt.name
+        rd.mkdir()
+        s = {"steps": 10, "converged": True, "phi": 0.7, "energy_per_bead": 0.1, "enthalpy_per_bead": 5.0,
+             "phase": "defect-free cI16"}
+        if cert is not None:
+            s["certificate"] = cert
+        (rd / "summary.json").write_text(json.dumps(s))
+    df = results_table(out, pts)
+    assert df["certificate"].tolist()[:2] == ["stable", "unstable"] and pd.isna(df["certificate"].iloc[2])
+    labels = sorted(o.outcome for g in outcomes.table(df) for o in g.outcomes)
+    assert labels == ["defect-free cI16 / no certificate", "defect-free cI16 / stable", "defect-free cI16 / unstable"]

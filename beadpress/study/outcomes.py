@@ -8,7 +8,7 @@ so one run per point is an anecdote.  This module aggregates the runs of one or 
   *protocol* columns -- the sweep's grid keys other than the seed, e.g. ``packing.perturbation``,
   ``loading.max_strain_rate`` or a noise model --, each only where it is in the table);
 * **outcome** of a run (``--outcome``, default: the structure verdict ``phase``, joined with a stability
-  column ``stability`` / ``certificate`` / ``stable`` where the table has one, and marked
+  column ``stability`` / ``certificate`` / ``certified`` / ``stable`` where the table has one, and marked
   ``(not converged)`` when the run stopped at ``max_steps``);
 * per outcome: the count ``k`` of the ``n`` finished runs of the group, the probability ``p = k / n``
   with its **Wilson score 95 % interval** (:func:`wilson`), and the mean and sample standard deviation
@@ -34,7 +34,7 @@ Z95 = 1.959963984540054
 GROUP_DEFAULT = ("lattice", "N", "dsigma", "sigma0")
 #: grid keys that are already in GROUP_DEFAULT under another name, or that are what an ensemble runs over
 _NOT_PROTOCOL = {"packing.lattice", "packing.cells", "loading.dsigma", "loading.sigma0", "packing.seed"}
-STABILITY_COLUMNS = ("stability", "certificate", "stable")
+STABILITY_COLUMNS = ("stability", "certificate", "certified", "stable")
 QUANTITIES = (("phi", "phi"), ("E/E0", "E/E0"), ("H/H0", "H/H0"))
 
 
@@ -145,7 +145,7 @@ def outcome_labels(df, columns=None) -> list:
             if isinstance(v, str):
                 parts.append(v or "not identified")
             elif v is None or (isinstance(v, float) and math.isnan(v)):
-                parts.append("not identified" if col == "phase" else f"{col} ?")
+                parts.append("not identified" if col == "phase" else f"no {col}")
             elif isinstance(v, (bool,)) or type(v).__name__ == "bool_":
                 parts.append(col if v else f"not {col}")
             else:

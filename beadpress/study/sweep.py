@@ -362,6 +362,22 @@ def _reference(cfg: dict):
     return _REF_CACHE[key]
 
 
+#: summary.json keys copied into the results table when a run's summary has them (the stability certificate
+#: and noise model of newer engines); a dict value gives its "verdict" / "status" / "name" entry
+EXTRA_SUMMARY_KEYS = ("stability", "certificate", "certified", "stable", "noise", "noise_model", "noise_amplitude")
+
+
+def _scalar(v):
+    if isinstance(v, dict):
+        for k in ("verdict", "status", "name", "label"):
+            if k in v:
+                return _scalar(v[k])
+        return json.dumps(v, sort_keys=True)
+    if isinstance(v, (list, tuple)):
+        return json.dumps(v)
+    return v
+
+
 def _grid_column(values):
     if any(isinstance(v, (list, tuple)) for v in values):
         return [_fmt_value(v) for v in values]
@@ -375,7 +391,8 @@ def results_table(out, points: list | None = None):
     ``N`` (cells per edge when cubic), ``beads``, ``steps``, ``converged``, ``phi``, ``E``, ``H`` (J/bead),
     ``phi0``, ``E0``, ``H0`` (exact ideal reference, :mod:`beadpress.study.phases`), ``E/E0``, ``H/H0``,
     ``phi/phi0``, ``ex ey ez`` (log strains), ``sxx syy szz`` (Pa), ``unbalanced``, ``coordination``,
-    ``phase`` and ``frac_<class>`` (structure identification), ``wall_s``, ``bead_steps_per_s``.
+    ``phase`` and ``frac_<class>`` (structure identification), ``wall_s``, ``bead_steps_per_s``, and the
+    :data:`EXTRA_SUMMARY_KEYS` (stability certificate, noise model) where a run's summary has them.
     """
     import numpy as np
     import pandas as pd
@@ -424,6 +441,9 @@ def results_table(out, points: list | None = None):
         for c in CLASSES:
             row[f"frac_{c}"] = float(fr.get(c, np.nan))
         row.update(wall_s=g("wall_s"), bead_steps_per_s=g("bead_steps_per_s"))
+        for k in EXTRA_SUMMARY_KEYS:  # e.g. the engine's stability certificate, when its summary has one
+            if s and k in s:
+                row[k] = _scalar(s[k])
         rows.append(row)
     df = pd.DataFrame(rows)
     for k in (points[0].params if points else {}):
