@@ -102,7 +102,7 @@ def test_size_sweep_figure_markers_by_phase(study):
     assert fig.axes[0].get_ylabel().startswith("$E/E_0$")
 
 
-def test_render_colourings(study, tmp_path):
+def test_render_colourings(study, tmp_path, capsys):
     out, _ = study
     run = next((out / "sweeps" / "evolution" / "runs").iterdir())
     fig = render.render(run / "final.extxyz", colour="class", slab=0)
@@ -119,13 +119,15 @@ def test_render_colourings(study, tmp_path):
     assert len({tuple(np.round(c, 3)) for c in fc}) > 1  # one class, several shades
     p = _bp("render", str(run / "final.extxyz"), "-o", str(tmp_path / "s.png"), "--colour", "speed")
     assert p.returncode == 0 and (tmp_path / "s.png").exists()
-    p = _bp("render", str(run), "-o", str(tmp_path / "d.png"), "--final-only", "--slab", "0")
-    assert p.returncode == 0 and (tmp_path / "d.png").exists()
-    for args in ([str(out / "report.md"), "-o", str(tmp_path / "bad.png")],
-                 [str(run), "--slab", "-1", "-o", str(tmp_path / "bad.png")]):
-        p = _bp("render", *args)
-        assert p.returncode == 2 and "Traceback" not in p.stderr and not (tmp_path / "bad.png").exists()
-        assert len(p.stderr.strip().splitlines()) == 1
+    assert render.main([str(run), "-o", str(tmp_path / "d.png"), "--final-only", "--slab", "0"]) == 0
+    assert (tmp_path / "d.png").exists()
+    p = _bp("render", str(out / "report.md"), "-o", str(tmp_path / "bad.png"))
+    assert p.returncode == 2 and "Traceback" not in p.stderr and not (tmp_path / "bad.png").exists()
+    assert len(p.stderr.strip().splitlines()) == 1
+    capsys.readouterr()
+    assert render.main([str(run), "--slab", "-1", "-o", str(tmp_path / "bad.png")]) == 2
+    err = capsys.readouterr().err
+    assert "--slab" in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "bad.png").exists()
 
 
 def _r2(y, x):
@@ -165,9 +167,12 @@ def test_speed_is_non_affine_no_gradient_in_a_converged_state(study):
 
 def test_outcome_map_and_error_bars(study, tmp_path):
     out, _ = study
-    p = _bp("figure", "outcome-map", str(out / "sweeps" / "size"), "-o", str(tmp_path / "om.png"))
-    assert p.returncode == 0, p.stderr
+    assert figures.main(["outcome-map", str(out / "sweeps" / "size"), str(out / "sweeps" / "stress"),
+                         "-o", str(tmp_path / "om.png")]) == 0  # several sources are pooled
     assert (tmp_path / "om.png").read_bytes()[:4] == b"\x89PNG"
+    assert figures.main(["outcome-map", str(tmp_path), "-o", str(tmp_path / "x.png")]) == 2
+    assert figures.main(["size-sweep", str(out / "sweeps" / "size"), str(tmp_path), "-o", str(tmp_path / "x.png")]) \
+        == 2 and not (tmp_path / "x.png").exists()
     fig = figures.outcome_map(out / "sweeps" / "size")
     titles = [ax.get_title() for ax in fig.axes if ax.get_visible()]
     assert any(t.startswith("BCC") for t in titles) and any(t.startswith("SC") for t in titles)
