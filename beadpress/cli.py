@@ -158,7 +158,8 @@ def _cmd_bench(args) -> int:
 #: subcommand -> module whose ``main(argv) -> int`` implements it
 _DELEGATED = {"sweep": "beadpress.study.sweep", "phases": "beadpress.study.phases", "status": "beadpress.study.status",
               "figure": "beadpress.study.figures", "render": "beadpress.study.render", "movie": "beadpress.study.movie",
-              "reproduce": "beadpress.study.reproduce", "stability": "beadpress.engine.stability"}
+              "reproduce": "beadpress.study.reproduce", "stability": "beadpress.engine.stability",
+              "outcomes": "beadpress.study.outcomes"}
 
 
 def main(argv=None) -> int:
