@@ -75,8 +75,7 @@ def _m_csp(vec, wts, d_loc, m_out, csp_out):
                 dy = vec[i, j, 1] + vec[i, kk, 1]
                 dz = vec[i, j, 2] + vec[i, kk, 2]
                 d = dx * dx + dy * dy + dz * dz
-                if d < b:
-                    b = d
+                b = min(b, d)
             best[j] = b / d_loc[i] ** 2
         for w in range(nw):
             sx = 0.0

@@ -18,7 +18,7 @@ import numba
 import numpy as np
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _wigner3j_table(l: int):
     """All non-zero (l l l; m1 m2 -m1-m2) as arrays (m1, m2, value), by the Racah formula."""
     f = math.factorial
@@ -32,7 +32,7 @@ def _wigner3j_table(l: int):
             pre = f(j1 + j2 - j3) * f(j1 - j2 + j3) * f(-j1 + j2 + j3) / f(j1 + j2 + j3 + 1)
             pre *= f(j1 + m1) * f(j1 - m1) * f(j2 + m2) * f(j2 - m2) * f(j3 + m3) * f(j3 - m3)
             s = 0.0
-            for t in range(0, 3 * l + 1):
+            for t in range(3 * l + 1):
                 a = [t, j3 - j2 + t + m1, j3 - j1 + t - m2, j1 + j2 - j3 - t, j1 - t - m1, j2 - t + m2]
                 if min(a) < 0:
                     continue

@@ -140,8 +140,7 @@ def _screen(v, t, rot):
             x1 = rot[1, 0] * v[k, 0] + rot[1, 1] * v[k, 1] + rot[1, 2] * v[k, 2] - t[j, 1]
             x2 = rot[2, 0] * v[k, 0] + rot[2, 1] * v[k, 1] + rot[2, 2] * v[k, 2] - t[j, 2]
             d = x0 * x0 + x1 * x1 + x2 * x2
-            if d < best:
-                best = d
+            best = min(best, d)
         res += best
     return res
 
@@ -151,7 +150,7 @@ def _kabsch(v, t, perm):
     h = np.zeros((3, 3))
     for j in range(t.shape[0]):
         h += np.outer(t[j], v[perm[j]])
-    u, s, vt = np.linalg.svd(h)
+    u, _, vt = np.linalg.svd(h)
     d = np.linalg.det(u @ vt)
     dm = np.eye(3)
     dm[2, 2] = 1.0 if d > 0 else -1.0

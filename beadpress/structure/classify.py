@@ -30,7 +30,7 @@ from ._order import has_long_range_order, structure_factor_peak
 from ._references import CLASSES, CRYSTAL_CLASSES, NOISY_REFERENCE_LEVELS, tables
 from ._templates import CP_RMSD_MAX, close_packed_rmsd
 
-__all__ = ["Classifier", "CLASSES"]
+__all__ = ["CLASSES", "Classifier"]
 
 _CLASS_INDEX = {c: i for i, c in enumerate(CLASSES)}
 
@@ -103,7 +103,7 @@ class Classifier:
         rows, in any length unit; positions: (K, 3) absolute coordinates in the same unit.  Returns self.
         """
         t = tables()
-        raw, smo, (dist, idx, vec, d_loc, wts), q4 = all_features(box, positions)
+        raw, smo, (_, idx, vec, d_loc, wts), q4 = all_features(box, positions)
         ref_cls = np.array([CRYSTAL_CLASSES.index(c) for c in t["labels"]])
         # high-noise references (4-6 % noise) only in a periodic cell with long-range order (or one too small
         # to tell): locally, a glass looks like a strongly noisy crystal

@@ -12,7 +12,6 @@ import tempfile
 
 import numpy as np
 
-
 _GSD_MAGIC = (0x65DF65DF65DF65DF).to_bytes(8, "little")
 
 
@@ -51,7 +50,7 @@ def _read_gsd(path: str):
             box = np.asarray(frame.configuration.box, dtype=np.float64)
     except StructureFileError:
         raise
-    except Exception as e:  # gsd raises RuntimeError/OSError/KeyError on truncated or foreign files
+    except Exception as e:  # noqa: BLE001 -- gsd raises RuntimeError/OSError/KeyError on truncated files
         raise StructureFileError(f"cannot read GSD file ({type(e).__name__}: {e})") from None
     if pos.size == 0:
         raise StructureFileError("GSD frame has no particles")
@@ -99,7 +98,7 @@ def _read_ase(path: str, fmt: str):
 
     try:
         atoms = ase.io.read(path, index=-1, format=fmt)
-    except Exception as e:
+    except Exception as e:  # noqa: BLE001 -- ASE's readers raise anything on foreign files
         kind = "extended XYZ" if fmt == "extxyz" else "LAMMPS dump"
         msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise StructureFileError(f"cannot read as {kind} (truncated or not a particle file: {msg})") from None

@@ -19,7 +19,7 @@ import math
 import numpy as np
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _ops(number: int):
     import moyopy
 

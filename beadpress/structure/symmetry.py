@@ -162,7 +162,7 @@ def symmetry(box, positions, *, symprec: float | None = None, max_beads: int = 4
         symbol = moyopy.SpaceGroupType(number).hm_short.replace(" ", "")
         pearson = str(ds.pearson_symbol)
         n_prim = len(ds.prim_std_cell.numbers)
-    except Exception:  # moyopy raises on cells it cannot standardise (e.g. overlapping beads)
+    except Exception:  # noqa: BLE001 -- moyopy raises on cells it cannot standardise (e.g. overlapping beads)
         return Symmetry(None, None, None, None, "failed", len(frac))
     return Symmetry(number, symbol, pearson, n_prim, "ok", len(frac))
 

@@ -30,13 +30,13 @@ import itertools
 
 import numpy as np
 
-from ._box import box_matrix, check_positions
 from . import reference as R
-from ._order import has_long_range_order, structure_factor_peak
-from ._templates import CP_RMSD_MAX
-from ._references import CLASSES, CRYSTAL_CLASSES, NOISY_REFERENCE_LEVELS, tables
-from .classify import Classifier
 from . import symmetry as _sym
+from ._box import box_matrix, check_positions
+from ._order import has_long_range_order, structure_factor_peak
+from ._references import CLASSES, CRYSTAL_CLASSES, NOISY_REFERENCE_LEVELS, tables
+from ._templates import CP_RMSD_MAX
+from .classify import Classifier
 from .symmetry import EXPECTED_GROUPS, Symmetry
 
 AMORPHOUS_MAX = 0.30

@@ -50,7 +50,10 @@ def sc(reps=6):
     return _spacegroup(221, [(0, 0, 0)], [1, 1, 1, 90, 90, 90], _r(reps), "sc")
 
 
-def hcp(reps=(5, 5, 4), c_over_a=math.sqrt(8 / 3)):
+IDEAL_HCP_CA = math.sqrt(8 / 3)
+
+
+def hcp(reps=(5, 5, 4), c_over_a=IDEAL_HCP_CA):
     return _spacegroup(194, [(1 / 3, 2 / 3, 1 / 4)], [1, 1, c_over_a, 90, 90, 120], _r(reps), "hcp")
 
 

@@ -7,7 +7,7 @@ import pytest
 
 sys.path.insert(0, os.path.dirname(__file__))
 
-from structure_helpers import random_dense_packing  # noqa: E402
+from structure_helpers import random_dense_packing
 
 
 @pytest.fixture(scope="session")

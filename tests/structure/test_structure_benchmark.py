@@ -6,10 +6,10 @@ from __future__ import annotations
 import itertools
 import os
 
+import bench_crystals as B
 import numpy as np
 import pytest
 
-import bench_crystals as B
 from beadpress.structure import identify
 from beadpress.structure.io import read_structure
 

@@ -6,9 +6,16 @@ import math
 
 import numpy as np
 import pytest
+from structure_helpers import (
+    D,
+    add_noise,
+    bain,
+    crystal,
+    rotated_cluster,
+    rotated_periodic,
+)
 
 from beadpress.structure import BAIN_SWITCH, CLASSES, Classifier
-from structure_helpers import D, add_noise, bain, crystal, rotated_cluster, rotated_periodic
 
 IDEAL = [
     ("sc", 3), ("sc", 5),
@@ -118,7 +125,7 @@ def test_labels_codes_fractions_consistent():
 
 def test_classifier_requires_compute():
     with pytest.raises(RuntimeError):
-        Classifier().labels
+        _ = Classifier().labels
 
 
 def test_bad_inputs_raise_valueerror():

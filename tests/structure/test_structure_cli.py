@@ -10,9 +10,9 @@ import ase.io
 import gsd.hoomd
 import numpy as np
 import pytest
+from structure_helpers import crystal
 
 from beadpress.structure.cli import main
-from structure_helpers import crystal
 
 
 def _write_extxyz(path, box, pos, lattice=True):
@@ -24,11 +24,9 @@ def _write_dump(path, box, pos, frames=1):
     with open(path, "w") as f:
         for t in range(frames):
             f.write(f"ITEM: TIMESTEP\n{t}\nITEM: NUMBER OF ATOMS\n{len(pos)}\nITEM: BOX BOUNDS pp pp pp\n")
-            for L in box:
-                f.write(f"0 {L}\n")
+            f.writelines(f"0 {L}\n" for L in box)
             f.write("ITEM: ATOMS id type x y z\n")
-            for i, q in enumerate(pos):
-                f.write(f"{i + 1} 1 {q[0]:.12g} {q[1]:.12g} {q[2]:.12g}\n")
+            f.writelines(f"{i + 1} 1 {q[0]:.12g} {q[1]:.12g} {q[2]:.12g}\n" for i, q in enumerate(pos))
 
 
 def _write_gsd(path, box, pos):

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from structure_helpers import crystal, rotated_periodic
 
 from beadpress.structure._box import knn
 from beadpress.structure._features import features
 from beadpress.structure._steinhardt import ql_wl, qlm
-from structure_helpers import crystal, rotated_periodic
 
 # literature values (Steinhardt 1983; Lechner & Dellago 2008), first shell
 KNOWN = {("fcc", 12): (0.19094, 0.57452, -0.15932, -0.01316), ("hcp", 12): (0.09722, 0.48476, 0.13410, -0.01244),
@@ -31,7 +31,7 @@ def test_steinhardt_matches_freud_on_a_noisy_crystal():
     box, pos, _ = crystal("fcc", 3)
     pos = np.mod(pos + np.random.default_rng(0).normal(0, 0.001, pos.shape), box)
     k = 12
-    d, i, v = knn(box, pos, k)
+    d, _, v = knn(box, pos, k)
     u = v / d[..., None]
     q6, w6 = ql_wl(qlm(u, np.ones(d.shape), 6), 6)
     fbox = freud.box.Box.from_box(box)

@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
+from structure_helpers import D, add_noise, crystal, fcc_bcc_slab
 
 from beadpress import lattice
 from beadpress.structure import EXPECTED_GROUPS, identify, phase_summary, space_group
 from beadpress.structure import reference as R
-from structure_helpers import D, add_noise, crystal, fcc_bcc_slab
 
 PHASE_NAME = {"sc": "sc", "bcc": "bcc", "fcc": "fcc", "hcp": "hcp", "sh": "sh", "ci16": "cI16"}
 IDEAL_GROUP = {"sc": 221, "bcc": 229, "fcc": 225, "hcp": 194, "sh": 191, "ci16": 220}
@@ -36,7 +34,7 @@ def test_ci16_cells(x):
 
 
 def test_mixed_fcc_bcc():
-    box, pos, n_fcc = fcc_bcc_slab()
+    box, pos, _ = fcc_bcc_slab()
     v = identify(box, pos)
     assert v.phase in ("mixed fcc + bcc", "mixed bcc + fcc"), v.summary()
     assert v.fractions["fcc"] > 0.3 and v.fractions["bcc"] > 0.3
@@ -129,7 +127,7 @@ def test_symmetry_search_runs_in_process_and_ignores_a_moyopy_py_in_the_working_
 
 
 def test_space_group_free_cluster_is_none():
-    box, pos, _ = crystal("fcc", 2)
+    _, pos, _ = crystal("fcc", 2)
     assert space_group(None, pos) is None
 
 

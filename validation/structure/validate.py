@@ -32,11 +32,11 @@ ROOT = os.path.abspath(os.path.join(HERE, "..", ".."))
 sys.path.insert(0, os.path.join(ROOT, "tests", "structure"))
 sys.path.insert(0, HERE)
 
-import bench_crystals as B  # noqa: E402
-import ovito_ref  # noqa: E402
+import bench_crystals as B
+import ovito_ref
 
-from beadpress.structure import identify  # noqa: E402
-from beadpress.structure.io import read_structure  # noqa: E402
+from beadpress.structure import identify
+from beadpress.structure.io import read_structure
 
 NOISES = (0.0, 0.02, 0.04, 0.06)
 SEEDS = (1, 2, 3)
@@ -134,13 +134,15 @@ def load():
     return rows
 
 
-def timing(path=os.path.join(ROOT, "validation", "yade_reference", "bcc_N30_ds0_speed1000.json.xyz"), reps=3):
+BIG = os.path.join(ROOT, "validation", "yade_reference", "bcc_N30_ds0_speed1000.json.xyz")
+
+
+def timing(path=BIG, reps=3):
     from ovito.io import import_file
     from ovito.modifiers import PolyhedralTemplateMatchingModifier as PTM
 
     # warm-up (numba's compiled kernels load from cache, OVITO loads its plugins)
-    b, p = read_structure(path)
-    identify(b[:1] * 0 + np.eye(3) * 2, np.zeros((1, 3)))
+    identify(np.eye(3) * 2, np.zeros((1, 3)))
     pipe = import_file(path)
     pipe.modifiers.append(PTM())
     pipe.compute()
