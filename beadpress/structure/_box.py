@@ -69,6 +69,19 @@ def knn(box, positions, k: int):
     frac = pos @ inv
     frac -= np.floor(frac)
     base = frac @ m
+    if np.allclose(m, np.diag(np.diag(m)), rtol=0, atol=1e-12 * np.abs(m).max()) and np.all(np.diag(m) > 0):
+        # orthorhombic: periodic k-d tree, minimum-image vectors (valid while the k-th neighbour is closer
+        # than half the smallest edge; otherwise the general path below)
+        lengths = np.diag(m).copy()
+        wrapped = np.minimum(np.mod(base, lengths), np.nextafter(lengths, 0))
+        tree = cKDTree(wrapped, boxsize=lengths)
+        if n > k:
+            d, i = tree.query(wrapped, k + 1, workers=-1)
+            if np.isfinite(d).all() and d[:, -1].max() < 0.5 * lengths.min() * (1 - 1e-9):
+                d, i = d[:, 1:], i[:, 1:]
+                vec = wrapped[i] - wrapped[:, None, :]
+                vec -= np.round(vec / lengths) * lengths
+                return d, i, vec
     vol = abs(np.linalg.det(m))
     d_est = (vol / n) ** (1.0 / 3.0)
     r_cut = 2.6 * d_est * (k / 18.0) ** (1.0 / 3.0)

@@ -35,22 +35,65 @@ __all__ = ["CLASSES", "Classifier"]
 _CLASS_INDEX = {c: i for i, c in enumerate(CLASSES)}
 
 
-def _nearest(f: np.ndarray, refs: np.ndarray, scale_ref: np.ndarray, chunk: int = 8192):
-    """For rows of ``f`` (K, F): index of the best reference (Gaussian score) and its RMS z-score."""
-    logterm = 2.0 * np.log(scale_ref).sum(1)
-    inv2 = 1.0 / scale_ref**2  # (M, F)
-    a2 = (refs**2 * inv2).sum(1)  # (M,)
-    b = refs * inv2  # (M, F)
-    best = np.empty(len(f), dtype=int)
+@numba.njit(cache=True)
+def _nearest_kernel(f, refs, inv, logterm, best, rmsz):
+    n_f = f.shape[1]
+    for i in range(f.shape[0]):
+        b_score = np.inf
+        b_j = 0
+        b_z2 = 0.0
+        for j in range(refs.shape[0]):
+            z2 = 0.0
+            lt = logterm[j]
+            for c in range(n_f):
+                d = (f[i, c] - refs[j, c]) * inv[j, c]
+                z2 += d * d
+                if z2 + lt >= b_score:  # cannot win any more
+                    break
+            if z2 + lt < b_score:
+                b_score = z2 + lt
+                b_j = j
+                b_z2 = z2
+        best[i] = b_j
+        rmsz[i] = np.sqrt(b_z2 / n_f)
+
+
+def _nearest(f: np.ndarray, refs: np.ndarray, scale_ref: np.ndarray):
+    """For rows of ``f`` (K, F): index of the best reference (Gaussian score) and its RMS z-score.
+
+    score_r = sum_f ((f - r_f) / s_rf)^2 + 2 sum_f ln s_rf; the RMS z-score is sqrt(sum_f z_f^2 / F) of the best.
+    """
+    f = np.ascontiguousarray(f, dtype=np.float64)
+    best = np.empty(len(f), dtype=np.int64)
     rmsz = np.empty(len(f))
-    for s in range(0, len(f), chunk):
-        fa = f[s : s + chunk]
-        z2 = (fa**2) @ inv2.T - 2.0 * fa @ b.T + a2[None]  # (n, M) = sum_f ((f - r) / s)^2
-        np.maximum(z2, 0.0, out=z2)
-        j = np.argmin(z2 + logterm[None], axis=1)
-        best[s : s + chunk] = j
-        rmsz[s : s + chunk] = np.sqrt(z2[np.arange(len(fa)), j] / f.shape[1])
+    if len(f):
+        _nearest_kernel(f, np.ascontiguousarray(refs, dtype=np.float64),
+                        np.ascontiguousarray(1.0 / scale_ref, dtype=np.float64),
+                        np.ascontiguousarray(2.0 * np.log(scale_ref).sum(1)), best, rmsz)
     return best, rmsz
+
+
+@numba.njit(cache=True)
+def _neighbour_sum_kernel(q, idx, w, out):
+    for i in range(idx.shape[0]):
+        for m in range(q.shape[1]):
+            out[i, m] = q[i, m]
+        for kk in range(idx.shape[1]):
+            wt = w[i, kk]
+            if wt == 0.0:
+                continue
+            j = idx[i, kk]
+            for m in range(q.shape[1]):
+                out[i, m] += wt * q[j, m]
+
+
+def _neighbour_sum(q, idx, w):
+    """q_i + sum_j w_ij q_j for complex q (K, M), neighbours idx (K, k), weights w (K, k)."""
+    q = np.ascontiguousarray(q, dtype=np.complex128)
+    out = np.empty_like(q)
+    _neighbour_sum_kernel(q, np.ascontiguousarray(idx, dtype=np.int64), np.ascontiguousarray(w, dtype=np.float64),
+                          out)
+    return out
 
 
 @numba.njit(cache=True)
@@ -103,7 +146,8 @@ class Classifier:
         rows, in any length unit; positions: (K, 3) absolute coordinates in the same unit.  Returns self.
         """
         t = tables()
-        raw, smo, (_, idx, vec, d_loc, wts), q4 = all_features(box, positions)
+        raw, smo, (dist, idx, vec, d_loc, wts), q4 = all_features(box, positions)
+        self.nn_median = float(np.median(dist[:, 0]))
         ref_cls = np.array([CRYSTAL_CLASSES.index(c) for c in t["labels"]])
         # high-noise references (4-6 % noise) only in a periodic cell with long-range order (or one too small
         # to tell): locally, a glass looks like a strongly noisy crystal
@@ -164,7 +208,7 @@ class Classifier:
         self._wts = wts
         self._vec = vec
         self._d_loc = d_loc
-        q4bar = q4 + np.einsum("ij,ijm->im", wts[-1], q4[idx])
+        q4bar = _neighbour_sum(q4, idx, wts[-1])
         self._q4bar = q4bar / np.maximum(np.linalg.norm(q4bar, axis=1), 1e-300)[:, None]
         self._grain_ids = None
         self._labels = np.array(CLASSES, dtype=object)[code].astype(str)

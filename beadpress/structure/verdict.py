@@ -224,7 +224,7 @@ def identify(
     sym = None
     broken = False
     if symmetry and box is not None:
-        sym = _symmetry(box, positions, max_symmetry_beads)
+        sym = _symmetry(box, positions, max_symmetry_beads, _sym.SYMPREC_REL * cls.nn_median)
         broken = sym.status == "not periodic on a sub-cell"
     if box is None:
         peak = 0.0
@@ -289,8 +289,8 @@ def identify(
     )
 
 
-def _symmetry(box, positions, max_beads):
-    return _sym.symmetry(box, positions, max_beads=max_beads)
+def _symmetry(box, positions, max_beads, symprec):
+    return _sym.symmetry(box, positions, max_beads=max_beads, symprec=symprec)
 
 
 def phase_summary(box, positions, radius: float | None = None) -> tuple:
