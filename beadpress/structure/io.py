@@ -8,6 +8,7 @@ with a one-line, human-readable reason.
 from __future__ import annotations
 
 import os
+import re
 import tempfile
 
 import numpy as np
@@ -95,6 +96,10 @@ def _read_ase(path: str, fmt: str):
 
     if fmt == "lammps-dump-text":
         _check_lammps_dump(path)
+    if fmt == "extxyz":
+        fast = _read_extxyz_single_frame(path)
+        if fast is not None:
+            return fast
 
     try:
         atoms = ase.io.read(path, index=-1, format=fmt)
@@ -112,6 +117,66 @@ def _read_ase(path: str, fmt: str):
     if r is not None and len(r) and np.all(np.isfinite(r)) and np.ptp(r) <= 1e-9 * abs(float(r[0])):
         radius = float(r[0])
     return cell, np.asarray(atoms.positions, dtype=np.float64), radius
+
+
+_KV = re.compile(r'(\w+)=("[^"]*"|\S+)')
+
+
+def _read_extxyz_single_frame(path: str):
+    """Fast path for the common single-frame extended XYZ (numpy's C parser instead of ASE's, which is
+    ~10x slower on 54,000 beads): returns (cell, positions, radius) or None to let ASE read the file.
+
+    Used only when the file has exactly N + 2 non-empty lines, a 9-number Lattice, a Properties key with a
+    pos:R:3 column and no quoted or complex values in the body; anything else goes to ASE.
+    """
+    try:
+        with open(path) as fh:
+            first = fh.readline()
+            comment = fh.readline()
+            n = int(first.split()[0])
+            body = fh.read()
+    except (OSError, ValueError, IndexError, UnicodeDecodeError):
+        return None
+    lines = body.split("\n")
+    while lines and not lines[-1].strip():
+        lines.pop()
+    if n <= 0 or len(lines) != n or '"' in body or "'" in body:
+        return None
+    kv = {k: v.strip('"') for k, v in _KV.findall(comment)}
+    try:
+        lattice = np.array(kv["Lattice"].split(), dtype=np.float64)
+        props = kv.get("Properties", "species:S:1:pos:R:3").split(":")
+    except (KeyError, ValueError):
+        return None
+    if lattice.shape != (9,) or len(props) % 3:
+        return None
+    col, cols = 0, {}
+    for name, kind, width in zip(props[0::3], props[1::3], props[2::3]):
+        if kind not in ("S", "R", "I", "L") or not width.isdigit():
+            return None
+        cols[name] = (col, kind, int(width))
+        col += int(width)
+    if cols.get("pos", (0, "", 0))[1:] != ("R", 3):
+        return None
+    want = [cols["pos"][0] + i for i in range(3)]
+    rad = cols.get("radius")
+    if rad is not None and rad[1:] == ("R", 1):
+        want.append(rad[0])
+    try:
+        data = np.loadtxt(lines, usecols=want, dtype=np.float64, ndmin=2)
+    except ValueError:
+        return None
+    if data.shape != (n, len(want)) or any(len(ln.split()) != col for ln in (lines[0], lines[-1])):
+        return None
+    radius = None
+    if len(want) == 4:
+        r = data[:, 3]
+        if np.all(np.isfinite(r)) and np.ptp(r) <= 1e-9 * abs(float(r[0])):
+            radius = float(r[0])
+    cell = lattice.reshape(3, 3)
+    if abs(np.linalg.det(cell)) < 1e-300:
+        return None
+    return cell, np.ascontiguousarray(data[:, :3]), radius
 
 
 def read_structure(path: str):

@@ -194,3 +194,30 @@ def test_triclinic_extxyz_and_tilted_gsd(tmp_path, capsys):
         t.append(fr)
     assert main([str(g)]) == 0
     assert "defect-free" not in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("name", ["bcc4_sigma1e6_final.extxyz", "sc4_sigma1e7_final.extxyz"])
+def test_fast_extxyz_reader_equals_ase(name):
+    """The single-frame extended-XYZ fast path gives ASE's cell, positions and radius."""
+    from beadpress.structure.io import _read_extxyz_single_frame
+
+    path = os.path.join(os.path.dirname(__file__), "data", name)
+    fast = _read_extxyz_single_frame(path)
+    assert fast is not None
+    atoms = ase.io.read(path, format="extxyz")
+    np.testing.assert_array_equal(fast[0], atoms.cell.array)
+    np.testing.assert_array_equal(fast[1], atoms.positions)
+    assert fast[2] == float(atoms.arrays["radius"][0])
+
+
+def test_multi_frame_extxyz_uses_the_last_frame(tmp_path):
+    b, p, _ = crystal("bcc", 2)
+    path = tmp_path / "two.extxyz"
+    a1 = ase.Atoms(numbers=np.zeros(len(p), int), positions=p, cell=np.diag(b), pbc=True)
+    a2 = a1.copy()
+    a2.positions = p * 0.99
+    ase.io.write(path, [a1, a2], format="extxyz")
+    from beadpress.structure.io import read_structure
+
+    _, pos = read_structure(str(path))
+    np.testing.assert_allclose(pos, p * 0.99, atol=1e-7)  # written with 8 decimals
