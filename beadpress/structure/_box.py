@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 
+import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -46,6 +47,18 @@ def widths(m: np.ndarray) -> np.ndarray:
     return np.array([vol / np.linalg.norm(np.cross(m[(i + 1) % 3], m[(i + 2) % 3])) for i in range(3)])
 
 
+@numba.njit(cache=True)
+def _min_image(x, idx, lengths, out):
+    """out[i, k] = x[idx[i, k]] - x[i], wrapped to the nearest image of the orthorhombic cell."""
+    for i in range(idx.shape[0]):
+        for kk in range(idx.shape[1]):
+            j = idx[i, kk]
+            for a in range(3):
+                d = x[j, a] - x[i, a]
+                d -= np.round(d / lengths[a]) * lengths[a]
+                out[i, kk, a] = d
+
+
 def knn(box, positions, k: int):
     """The ``k`` nearest neighbours of every bead (periodic images included, the bead itself excluded).
 
@@ -78,9 +91,9 @@ def knn(box, positions, k: int):
         if n > k:
             d, i = tree.query(wrapped, k + 1, workers=-1)
             if np.isfinite(d).all() and d[:, -1].max() < 0.5 * lengths.min() * (1 - 1e-9):
-                d, i = d[:, 1:], i[:, 1:]
-                vec = wrapped[i] - wrapped[:, None, :]
-                vec -= np.round(vec / lengths) * lengths
+                d, i = np.ascontiguousarray(d[:, 1:]), np.ascontiguousarray(i[:, 1:])
+                vec = np.empty(i.shape + (3,))
+                _min_image(wrapped, i, lengths, vec)
                 return d, i, vec
     vol = abs(np.linalg.det(m))
     d_est = (vol / n) ** (1.0 / 3.0)
