@@ -119,3 +119,29 @@ def test_yade_collapse_products(name, phase):
     assert v.phase == phase, v.summary()
     if "cI16" in phase:
         assert v.ci16_confirmed
+
+
+PRODUCTS = {  # collapse products of `beadpress run` (configs next to them in validation/structure/data)
+    "sc8_sigma1e6_final.extxyz": "defective cI8",
+    "bcc10_sigma1e6_final.extxyz": "mixed hcp + fcc",
+    "bcc12_ds0.03_sigma1e6_final.extxyz": "mixed hcp + fcc",
+    "bcc12_ds0.05_sigma1e6_final.extxyz": "mixed hcp + fcc",
+    "bcc12_ds0.2_sigma1e6_final.extxyz": "mixed fcc + hcp",
+}
+
+
+@pytest.mark.parametrize("name", list(PRODUCTS))
+def test_collapse_products_verdicts_and_fcc_hcp_fractions_near_ptm(name):
+    """Verdicts, and fcc/hcp fractions within 0.1 of OVITO PTM's (no RMSD cutoff; recorded by
+    validation/structure/validate.py in ptm_products.json)."""
+    import json
+
+    path = os.path.join(ROOT, "validation", "structure", "data", name)
+    with open(os.path.join(ROOT, "validation", "structure", "ptm_products.json")) as f:
+        ref = json.load(f)["files"][os.path.join("validation", "structure", "data", name)]
+    box, pos = read_structure(path)
+    assert len(pos) == ref["beads"]
+    v = identify(box, pos)
+    assert v.phase == PRODUCTS[name], v.summary()
+    for c in ("fcc", "hcp"):
+        assert abs(v.fractions[c] - ref["ptm_nocut"].get(c, 0.0)) <= 0.1, (c, v.fractions, ref)

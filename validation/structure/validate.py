@@ -101,6 +101,10 @@ def products():
         row["d_hcp"] = abs(v.fractions["hcp"] - float(np.mean(lp == "hcp")))
         rows.append(row)
         print(json.dumps(row), flush=True)
+    ref = {r["file"]: {"beads": r["beads"], "ptm": r["ptm"], "ptm_nocut": r["ptm_nocut"]} for r in rows}
+    with open(os.path.join(HERE, "ptm_products.json"), "w") as f:
+        json.dump({"generated_by": "validation/structure/validate.py --only products",
+                   "ovito": ".".join(map(str, __import__("ovito").version)), "files": ref}, f, indent=1)
     return rows
 
 
@@ -137,13 +141,14 @@ def load():
 BIG = os.path.join(ROOT, "validation", "yade_reference", "bcc_N30_ds0_speed1000.json.xyz")
 
 
-def timing(path=BIG, reps=3):
+def timing(path=BIG, reps=5):
     from ovito.io import import_file
     from ovito.modifiers import PolyhedralTemplateMatchingModifier as PTM
 
-    # warm-up (numba's compiled kernels load from cache, OVITO loads its plugins)
-    identify(np.eye(3) * 2, np.zeros((1, 3)))
-    pipe = import_file(path)
+    # warm-up of both on a small file of the same format (numba loads its cached kernels, OVITO its plugins)
+    small = os.path.join(ROOT, "validation", "yade_reference", "bcc_N8_ds0.json.xyz")
+    identify(*read_structure(small))
+    pipe = import_file(small)
     pipe.modifiers.append(PTM())
     pipe.compute()
     rows = []
