@@ -133,7 +133,7 @@ PRODUCTS = {  # collapse products of `beadpress run` (configs next to them in va
 @pytest.mark.parametrize("name", list(PRODUCTS))
 def test_collapse_products_verdicts_and_fcc_hcp_fractions_near_ptm(name):
     """Verdicts, and fcc/hcp fractions within 0.1 of OVITO PTM's (no RMSD cutoff; recorded by
-    validation/structure/validate.py in ptm_products.json)."""
+    validation/structure/validate.py in ptm_products.json) wherever PTM knows the structure."""
     import json
 
     path = os.path.join(ROOT, "validation", "structure", "data", name)
@@ -143,5 +143,7 @@ def test_collapse_products_verdicts_and_fcc_hcp_fractions_near_ptm(name):
     assert len(pos) == ref["beads"]
     v = identify(box, pos)
     assert v.phase == PRODUCTS[name], v.summary()
+    if sum(ref["ptm"].get(c, 0.0) for c in ("fcc", "hcp", "bcc", "sc")) < 0.5:
+        return  # a structure PTM has no template for (cI8: 100 % "other" with the default cutoff)
     for c in ("fcc", "hcp"):
         assert abs(v.fractions[c] - ref["ptm_nocut"].get(c, 0.0)) <= 0.1, (c, v.fractions, ref)
