@@ -252,7 +252,7 @@ class Classifier:
 
     @property
     def descriptors(self) -> np.ndarray:
-        """(K, 14) raw descriptors, columns named by ``descriptor_names``."""
+        """(K, 16) raw descriptors, columns named by ``descriptor_names``."""
         self._need()
         return self._raw
 
@@ -265,15 +265,22 @@ class Classifier:
     grain_min_size = 10
 
     def _compute_grains(self):
+        self._grain_ids, self._grains = self.grains_for(self._codes)
+
+    def grains_for(self, codes: np.ndarray):
+        """(grain_ids (K,), {class: [sizes]}) for per-bead class indices ``codes`` (K,) instead of the
+        classifier's own (the verdict uses it after its corrections); same bonds as :attr:`grain_ids`."""
         from scipy.sparse import coo_matrix
         from scipy.sparse.csgraph import connected_components
 
-        k = len(self._codes)
+        self._need()
+        codes = np.asarray(codes)
+        k = len(codes)
         i = np.repeat(np.arange(k), self._idx.shape[1])
         j = self._idx.ravel()
         close = self._wts[-1].ravel() > 0.5
-        same = self._codes[i] == self._codes[j]
-        crystal = self._codes[i] != _CLASS_INDEX["other"]
+        same = codes[i] == codes[j]
+        crystal = codes[i] != _CLASS_INDEX["other"]
         overlap = _overlap(np.ascontiguousarray(self._q4bar), self._idx.astype(np.int64)).ravel()
         keep = close & same & crystal & (overlap > self.grain_orientation_min) & (i != j)
         g = coo_matrix((np.ones(keep.sum()), (i[keep], j[keep])), shape=(k, k))
@@ -288,14 +295,13 @@ class Classifier:
             if sizes[c_id] < min_size:
                 break
             members = np.nonzero(comp == c_id)[0]
-            code = self._codes[members[0]]
+            code = codes[members[0]]
             if code == _CLASS_INDEX["other"]:
                 continue
             ids[members] = gid
             grains[CLASSES[code]].append(int(sizes[c_id]))
             gid += 1
-        self._grain_ids = ids
-        self._grains = grains
+        return ids, grains
 
     @property
     def grain_ids(self) -> np.ndarray:

@@ -7,12 +7,14 @@ class; long-range order and the space group from :mod:`._order` and :mod:`.symme
 * cI16 is claimed only where the long-range order agrees: the cell's space group is one of
   ``EXPECTED_GROUPS["ci16"]``, or its cI16 reflections ({310}, {211}, {332}) reach CI16_CONFIRM (half) of
   those of ideal cI16 with the same x.  Otherwise the cI16 beads count as "other" (``ci16_confirmed`` False).
-* In a cell whose space group was found (number >= 3, i.e. an ordered crystal without noise), beads matched
+* In an ordered cell (space group >= 3, or fewer beads per primitive cell than in the cell: an ordered crystal
+  without noise beyond the 1 % tolerance), beads matched
   only to the strongly noisy references (4-6 % noise) count as "other", unless they are FCC/HCP beads whose
   own 12-neighbour shell fits the template within CP_RMSD_MAX (beads next to a stacking fault).
 * ``amorphous``        -- the crystal classes together hold less than AMORPHOUS_MAX (30 %) of the beads, the
-  cell has no long-range order (largest Bragg peak S/N below max(0.05, 20/N)) and no space group >= 3;
-* ``ordered crystal tP8 (P4_2/mnm, 136)`` -- as amorphous, but the space group was found: an ordered
+  cell has no long-range order (largest Bragg peak S/N below max(0.05, 20/N)) and is not ordered by its
+  space group (number >= 3, or a supercell of a smaller primitive cell);
+* ``ordered crystal tP8 (P4_2/mnm, 136)`` -- as amorphous, but ordered by its space group: an ordered
   structure outside the seven classes, named by its Pearson symbol, Hermann-Mauguin symbol and number;
 * ``other crystal``    -- as amorphous, but with long-range order and no space group (noise or defects);
 * ``mixed X + Y [+ Z]`` -- at least one more crystal class with f >= MIXED_MIN (0.15), listed by
@@ -182,12 +184,20 @@ def _ci16_ideal_signal(x: float) -> float:
     return float(np.mean(list(ci16_structure_factor(box, pos).values())))
 
 
-def _phase(fr: dict, grains: dict, sym: Symmetry | None, lro: bool, broken: bool = False) -> str:
+def _ordered(sym: Symmetry | None, n: int) -> bool:
+    """The space group shows order: a group beyond P1/P-1, or a cell that is a supercell of a smaller
+    periodic one (fewer beads per primitive cell than in the cell; a glass or a noisy cell has neither)."""
+    if sym is None or sym.number is None:
+        return False
+    return sym.number >= 3 or (sym.beads_primitive is not None and sym.beads_primitive < n)
+
+
+def _phase(fr: dict, grains: dict, sym: Symmetry | None, lro: bool, broken: bool = False, n: int = 0) -> str:
     sg = sym.number if sym is not None else None
     order = sorted(CRYSTAL_CLASSES, key=lambda c: -fr[c])
     x = order[0]
     if sum(fr[c] for c in CRYSTAL_CLASSES) < AMORPHOUS_MAX:
-        if sg is not None and sg >= 3:
+        if _ordered(sym, n):
             return f"ordered crystal {sym.pearson} ({sym.symbol}, {sg})"
         return "other crystal" if lro else "amorphous"
     others = [c for c in order[1:] if fr[c] >= MIXED_MIN]
@@ -233,7 +243,7 @@ def identify(
     else:
         peak = structure_factor_peak(box, positions)
     lro = bool(box is not None and has_long_range_order(box, positions, peak))
-    if sym is not None and sym.number is not None and sym.number >= 3:
+    if _ordered(sym, n):
         noisy_only = tables()["noise"][cls._ref_index] > max(NOISY_REFERENCE_LEVELS) + 1e-12
         with np.errstate(invalid="ignore"):
             own_shell = np.nanmin(np.where(np.isnan(cls._rmsd_cp), np.inf, cls._rmsd_cp), axis=1) < CP_RMSD_MAX
@@ -251,9 +261,10 @@ def identify(
             codes[codes == ci16] = other
     counts = np.bincount(codes, minlength=len(CLASSES))
     fr = {c: float(counts[i]) / n for i, c in enumerate(CLASSES)}
-    grains = {c: list(g) for c, g in cls.grains.items()}
-    if confirmed is False:
-        grains["ci16"] = []
+    if np.array_equal(codes, cls.codes):
+        grains, grain_ids = {c: list(g) for c, g in cls.grains.items()}, cls.grain_ids
+    else:  # the corrections above changed classes: grains of the final classes
+        grain_ids, grains = cls.grains_for(codes)
     coordination = phi = None
     if radius is not None:
         from ._box import knn
@@ -268,7 +279,7 @@ def identify(
             phi = float(n * 4.0 / 3.0 * np.pi * radius**3 / vol)
     ok = sym is not None and sym.number is not None
     return Verdict(
-        phase=_phase(fr, grains, sym, lro, broken),
+        phase=_phase(fr, grains, sym, lro, broken, n),
         fractions=fr,
         grains=grains,
         space_group=sym.number if ok else None,
@@ -285,7 +296,7 @@ def identify(
         phi=phi,
         labels=np.array(CLASSES, dtype=object)[codes].astype(str),
         codes=codes.astype(np.int8),
-        grain_ids=np.where(codes == other, -1, cls.grain_ids),
+        grain_ids=grain_ids,
     )
 
 

@@ -124,6 +124,8 @@ def test_yade_collapse_products(name, phase):
 PRODUCTS = {  # collapse products of `beadpress run` (configs next to them in validation/structure/data)
     "sc8_sigma1e6_final.extxyz": "defective cI8",
     "bcc10_sigma1e6_final.extxyz": "mixed hcp + fcc",
+    # coordination 10, phi 0.7269: locally cI16-like, but its cI16 reflections are a quarter of cI16's
+    "bcc12_sigma1e6_final.extxyz": "ordered crystal aP144 (P-1, 2)",
     "bcc12_ds0.03_sigma1e6_final.extxyz": "mixed hcp + fcc",
     "bcc12_ds0.05_sigma1e6_final.extxyz": "mixed hcp + fcc",
     "bcc12_ds0.2_sigma1e6_final.extxyz": "mixed fcc + hcp",
@@ -143,6 +145,7 @@ def test_collapse_products_verdicts_and_fcc_hcp_fractions_near_ptm(name):
     assert len(pos) == ref["beads"]
     v = identify(box, pos)
     assert v.phase == PRODUCTS[name], v.summary()
+    assert v.fractions["ci16"] == 0.0 and v.ci16_confirmed is not True
     if sum(ref["ptm"].get(c, 0.0) for c in ("fcc", "hcp", "bcc", "sc")) < 0.5:
         return  # a structure PTM has no template for (cI8: 100 % "other" with the default cutoff)
     for c in ("fcc", "hcp"):
