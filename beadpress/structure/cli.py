@@ -1,7 +1,7 @@
 """``beadpress identify FILE [FILE ...] [--json] [--write OUT.extxyz]``.
 
 Human output: one line per file, ``FILE: defect-free cI16 (100.0 % cI16, 1 grain, space group 220)``, or
-``FILE: ordered crystal tP8 (P4_2/mnm, 136) (100.0 % other, 0 grains, space group 136, 4 beads per primitive
+``FILE: ordered crystal tP8 (P4_2/mnm, 136) (100.0 % other, 0 grains, space group 136, 8 beads per primitive
 cell)``; with ``, Z = 11.00, phi = 0.7416`` (contacts per bead, packing fraction) where the file gives one
 bead radius (extended XYZ ``radius`` column).
 ``--json``: one JSON object {FILE: verdict} (phase, fractions, grains, space_group, ci16_signal, ...).
