@@ -2,7 +2,8 @@
 
 ``space_group(box, positions)`` returns the International Tables number or None where the search is not made:
 free boundaries, or more than ``max_beads`` beads left after folding (the big cell has no translation symmetry
-within the tolerance beyond its own cell vectors: noise or defects).  The work is bounded by size, never by
+within the tolerance beyond its own cell vectors: noise or defects) -- except a cell of at most
+MAX_SUPERCELL_BEADS beads that has another lattice translation (a centred supercell), which moyopy gets whole.  The work is bounded by size, never by
 time: folding is O(N log N) per trial divisor, and moyopy only ever sees at most ``max_beads`` beads, so the
 answer is the same on an idle and on a loaded machine.  moyopy is called in this process (no child process,
 nothing read from the working directory).
@@ -35,6 +36,12 @@ EXPECTED_GROUPS = {
     "ci8": {217, 121, 160, 44, 8},  # I-43m; I-42m, R3m, Imm2, Cm
 }
 
+#: largest cell (after folding) handed to moyopy: its cost grows about quadratically (0.2 s for 864 beads,
+#: 1 s for 2048, 3 s for 4000 on this machine), so this bounds the work of a verdict by size
+MAX_BEADS = 2048
+#: a cell of up to this many beads that does not fold along its cell vectors but has some other lattice
+#: translation (a centred supercell) is still handed to moyopy whole
+MAX_SUPERCELL_BEADS = 4096
 #: default tolerance of the symmetry search and of the folding: this fraction of the median nearest-neighbour
 #: distance (an absolute length, the same for every run)
 SYMPREC_REL = 0.01
@@ -125,6 +132,28 @@ def _quiet_stderr():
         os.close(saved)
 
 
+def _has_translation(frac: np.ndarray, tol_frac: np.ndarray) -> bool:
+    """Whether some translation r_j - r_0 (j != 0) maps every bead onto a bead within ``tol_frac``.
+
+    O(N * 64) probe queries first (64 beads), the full check only for the candidates that survive.
+    """
+    k = len(frac)
+    if k < 2:
+        return False
+    tree = cKDTree(frac, boxsize=1.0 + 1e-12)
+    bound = float(np.max(tol_frac)) * 3
+    probe = frac[:: max(1, k // 64)]
+    cand = np.mod(frac[1:] - frac[0], 1.0)
+    q = np.mod(probe[None, :, :] + cand[:, None, :], 1.0).reshape(-1, 3)
+    d, _ = tree.query(q, distance_upper_bound=bound)
+    ok = np.isfinite(d.reshape(len(cand), len(probe))).all(axis=1)
+    for t in cand[ok]:
+        d, _ = tree.query(np.mod(frac + t, 1.0), distance_upper_bound=bound)
+        if np.isfinite(d).all():
+            return True
+    return False
+
+
 def _nn_median(m: np.ndarray, frac: np.ndarray) -> float:
     from ._box import knn
 
@@ -132,7 +161,7 @@ def _nn_median(m: np.ndarray, frac: np.ndarray) -> float:
     return float(np.median(d[:, 0]))
 
 
-def symmetry(box, positions, *, symprec: float | None = None, max_beads: int = 4096) -> Symmetry:
+def symmetry(box, positions, *, symprec: float | None = None, max_beads: int = MAX_BEADS) -> Symmetry:
     """Space group, symbol, Pearson symbol and beads per primitive cell of a periodic cell.
 
     box: (3,) or 3x3 (rows = lattice vectors, either handedness); positions: (K, 3) absolute, same unit.
@@ -151,8 +180,10 @@ def symmetry(box, positions, *, symprec: float | None = None, max_beads: int = 4
         symprec = SYMPREC_REL * _nn_median(m, frac) if len(pos) > 1 else SYMPREC_REL * float(
             np.min(np.linalg.norm(m, axis=1)))
     if len(frac) > max_beads:
-        m, frac = _fold(m, frac, symprec / np.linalg.norm(m, axis=1))
-        if len(frac) > max_beads:
+        tol = symprec / np.linalg.norm(m, axis=1)
+        m, frac = _fold(m, frac, tol)
+        tol = symprec / np.linalg.norm(m, axis=1)
+        if len(frac) > max_beads and not (len(frac) <= MAX_SUPERCELL_BEADS and _has_translation(frac, tol)):
             return Symmetry(None, None, None, None, "not periodic on a sub-cell", len(frac))
     try:
         cell = moyopy.Cell(m.tolist(), frac.tolist(), [1] * len(frac))
@@ -167,7 +198,7 @@ def symmetry(box, positions, *, symprec: float | None = None, max_beads: int = 4
     return Symmetry(number, symbol, pearson, n_prim, "ok", len(frac))
 
 
-def space_group(box, positions, *, symprec: float | None = None, max_beads: int = 4096):
+def space_group(box, positions, *, symprec: float | None = None, max_beads: int = MAX_BEADS):
     """Space-group number (1-230) of the periodic cell, or None where not determined (see module docstring).
 
     box: (3,) or 3x3 (rows = lattice vectors); positions: (K, 3) absolute.  ``symprec`` is an absolute
@@ -176,7 +207,7 @@ def space_group(box, positions, *, symprec: float | None = None, max_beads: int 
     return symmetry(box, positions, symprec=symprec, max_beads=max_beads).number
 
 
-def space_group_status(box, positions, *, symprec=None, max_beads: int = 4096):
+def space_group_status(box, positions, *, symprec=None, max_beads: int = MAX_BEADS):
     """(number or None, status): status "ok", "free boundaries", "not periodic on a sub-cell" (more than
     ``max_beads`` beads remain after folding) or "failed"."""
     s = symmetry(box, positions, symprec=symprec, max_beads=max_beads)

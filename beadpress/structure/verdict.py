@@ -214,7 +214,7 @@ def identify(
     positions,
     *,
     symmetry: bool = True,
-    max_symmetry_beads: int = 4096,
+    max_symmetry_beads: int = _sym.MAX_BEADS,
     classifier: Classifier | None = None,
     radius: float | None = None,
 ) -> Verdict:
