@@ -6,7 +6,8 @@ class; long-range order and the space group from :mod:`._order` and :mod:`.symme
 
 * cI16 is claimed only where the long-range order agrees: the cell's space group is one of
   ``EXPECTED_GROUPS["ci16"]``, or its cI16 reflections ({310}, {211}, {332}) reach CI16_CONFIRM (half) of
-  those of ideal cI16 with the same x.  Otherwise the cI16 beads count as "other" (``ci16_confirmed`` False).
+  those of ideal cI16 with the same x and the cell is not an ordered one with an inversion centre (I-43d and
+  its subgroups have none).  Otherwise the cI16 beads count as "other" (``ci16_confirmed`` False).
 * In an ordered cell (space group >= 3, or fewer beads per primitive cell than in the cell: an ordered crystal
   without noise beyond the 1 % tolerance), beads matched
   only to the strongly noisy references (4-6 % noise) count as "other", unless they are FCC/HCP beads whose
@@ -46,6 +47,9 @@ MIXED_MIN = 0.15
 DEFECT_FREE_MIN = 0.999
 #: cI16 is confirmed by its reflections when their mean reaches this fraction of ideal cI16's (same x)
 CI16_CONFIRM = 0.5
+#: the centrosymmetric space groups (International Tables numbers)
+CENTROSYMMETRIC = frozenset([2, *range(10, 16), *range(47, 75), *range(83, 89), *range(123, 143), 147, 148,
+                             *range(162, 168), 175, 176, *range(191, 195), *range(200, 207), *range(221, 231)])
 
 DISPLAY = {"sc": "sc", "bcc": "bcc", "fcc": "fcc", "hcp": "hcp", "sh": "sh", "ci16": "cI16", "ci8": "cI8", "other": "other"}
 
@@ -256,7 +260,10 @@ def identify(
         xs = cls.parameter[codes == ci16]
         x = float(np.nanmedian(xs)) if np.isfinite(xs).any() else 0.04
         by_group = sym is not None and sym.number in EXPECTED_GROUPS["ci16"]
-        confirmed = bool(by_group or signal >= CI16_CONFIRM * _ci16_ideal_signal(x))
+        # an ordered cell with an inversion centre cannot be (distorted) cI16: I-43d and all its subgroups
+        # are non-centrosymmetric
+        excluded = _ordered(sym, n) and sym.number in CENTROSYMMETRIC
+        confirmed = bool(by_group or (not excluded and signal >= CI16_CONFIRM * _ci16_ideal_signal(x)))
         if not confirmed:
             codes[codes == ci16] = other
     counts = np.bincount(codes, minlength=len(CLASSES))

@@ -126,6 +126,8 @@ PRODUCTS = {  # collapse products of `beadpress run` (configs next to them in va
     "bcc10_sigma1e6_final.extxyz": "mixed hcp + fcc",
     # coordination 10, phi 0.7269: locally cI16-like, but its cI16 reflections are a quarter of cI16's
     "bcc12_sigma1e6_final.extxyz": "ordered crystal aP144 (P-1, 2)",
+    # coordination 10, phi 0.7264: strong cI16-like reflections, but centrosymmetric C2/m, so not cI16
+    "bcc16_sigma1e6_final.extxyz": "ordered crystal mC128 (C2/m, 12)",
     "bcc12_ds0.03_sigma1e6_final.extxyz": "mixed hcp + fcc",
     "bcc12_ds0.05_sigma1e6_final.extxyz": "mixed hcp + fcc",
     "bcc12_ds0.2_sigma1e6_final.extxyz": "mixed fcc + hcp",
@@ -150,3 +152,15 @@ def test_collapse_products_verdicts_and_fcc_hcp_fractions_near_ptm(name):
         return  # a structure PTM has no template for (cI8: 100 % "other" with the default cutoff)
     for c in ("fcc", "hcp"):
         assert abs(v.fractions[c] - ref["ptm_nocut"].get(c, 0.0)) <= 0.1, (c, v.fractions, ref)
+
+
+def test_centrosymmetric_groups_are_those_with_an_inversion():
+    """verdict.CENTROSYMMETRIC (used to rule out cI16) against moyopy's operations of all 230 groups."""
+    import moyopy
+
+    from beadpress.structure.verdict import CENTROSYMMETRIC
+
+    for n in range(1, 231):
+        rot = np.array(moyopy.operations_from_number(n).rotations)
+        has_inversion = bool(np.any(np.all(rot.reshape(len(rot), -1) == -np.eye(3).ravel(), axis=1)))
+        assert has_inversion == (n in CENTROSYMMETRIC), n
