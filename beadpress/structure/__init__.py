@@ -1,4 +1,5 @@
-"""Structure identification for crystals of beads: SC, BCC, FCC, HCP, SH, cI16 or "other" (disordered).
+"""Structure identification for crystals of beads: SC, BCC, FCC, HCP, SH, cI16, cI8 or "other" per bead; for the
+cell a verdict that also names unknown ordered crystals by space group and Pearson symbol.
 
 Takes a periodic box and bead positions (it never imports the simulation engine)::
 

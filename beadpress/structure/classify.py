@@ -1,4 +1,4 @@
-"""Per-bead structure classification: SC, BCC, FCC, HCP, SH, cI16 or "other".
+"""Per-bead structure classification: SC, BCC, FCC, HCP, SH, cI16, cI8 or "other".
 
 Method (details and measured accuracies in ``docs/structure.md``):
 
@@ -6,18 +6,24 @@ Method (details and measured accuracies in ``docs/structure.md``):
    free boundaries when ``box`` is None).
 2. Descriptors (``_features``): smooth coordination numbers, weighted Steinhardt q4, q6, w^4, w^6, the
    off-centre mean neighbour vector and a weighted centro-symmetry parameter, in two distance windows
-   (r/d < 1.09 and r/d < 1.30, d = mean of the 6 nearest distances) -- 14 numbers, invariant to rotation
-   and uniform compression; plus their neighbour averages (``smooth``).
-3. Nearest reference: every bead is compared with the descriptors of ideal (and noisy) reference crystals
+   (r/d < 1.09 and r/d < 1.30, d = mean of the 6 nearest distances), and the orientational coherence c4, c6
+   with the neighbours -- 16 numbers, invariant to rotation and uniform compression; plus their neighbour
+   averages (``smooth``).
+3. Nearest reference: every bead is compared with the descriptors of ideal and noisy reference crystals
    -- SC; the whole Bain path BCC -> FCC (body-centred tetragonal c/a = 0.90 ... 1.60, "bcc" below
    c/a = 2**0.25, "fcc" above); HCP c/a 1.50 ... 1.78; SH c/a 0.85 ... 1.20; cI16 x = 0.003 ... 0.09 ("bcc"
-   below x = 0.015).  The class c minimising the Gaussian score
-       S_c = min_r sum_f [(fbar_f - r_f) / s_cf]^2 + 2 sum_f ln s_cf
-   over the references r of class c (s_cf: standard deviation of descriptor f under 2 % noise in the
-   reference family of r: sc, bct (= bcc and fcc), hcp, sh, ci16)
-   is chosen, using the smoothed descriptors fbar.
-4. "other": a bead is "other" when the root-mean-square z-score of its smoothed descriptors to the chosen
-   reference exceeds ``max_smooth_z`` or that of its own (raw) descriptors exceeds ``max_raw_z``.
+   below x = 0.015); cI8 x = 0.252 ... 0.33 ("sc" below x = 0.265).  The class c minimising the Gaussian score
+       S_c = min_r sum_f [(fbar_f - r_f) / s_rf]^2 + 2 sum_f ln s_rf
+   over the references r of class c (s_rf: the spread of descriptor f for reference r: its family's spread
+   under 2 % noise for ideal references and those up to 3 % noise, the spread at its own noise level for the
+   4-6 % references) is chosen, using the smoothed descriptors fbar.  The 4-6 % references are used only in
+   a periodic cell with long-range order (largest Bragg peak, ``_order``) or of fewer than 200 beads.
+4. FCC or HCP (``_templates``): decided by the bead's own 12-neighbour shell, the lower template-matching
+   RMSD to the FCC or HCP template (PTM-style); also for "other"/cI16 beads whose own descriptors are nearest
+   to FCC/HCP, when their shell fits within CP_RMSD_MAX.
+5. "other": a bead is "other" when the root-mean-square z-score of its smoothed descriptors to the chosen
+   reference exceeds ``max_smooth_z`` or that of its own (raw) descriptors exceeds ``max_raw_z`` (unless its
+   own shell fits FCC/HCP, step 4).
 """
 
 from __future__ import annotations
@@ -317,7 +323,7 @@ class Classifier:
 
     @property
     def grains(self) -> dict:
-        """{class: [sizes of its grains, largest first]} for the six crystal classes."""
+        """{class: [sizes of its grains, largest first]} for the seven crystal classes."""
         self._need()
         if self._grain_ids is None:
             self._compute_grains()

@@ -16,7 +16,7 @@ class; long-range order and the space group from :mod:`._order` and :mod:`.symme
   cell has no long-range order (largest Bragg peak S/N below max(0.05, 20/N)) and is not ordered by its
   space group (number >= 3, or a supercell of a smaller primitive cell);
 * ``ordered crystal tP8 (P4_2/mnm, 136)`` -- as amorphous, but ordered by its space group: an ordered
-  structure outside the seven classes, named by its Pearson symbol, Hermann-Mauguin symbol and number;
+  structure outside the seven crystal classes, named by its Pearson symbol, Hermann-Mauguin symbol and number;
 * ``other crystal``    -- as amorphous, but with long-range order and no space group (noise or defects);
 * ``mixed X + Y [+ Z]`` -- at least one more crystal class with f >= MIXED_MIN (0.15), listed by
   decreasing fraction;
