@@ -18,10 +18,10 @@ import numpy as np
 from ._box import box_matrix, check_positions
 
 Q_MAX_D = 8.0
-#: a cell has long-range order when its largest peak S/N exceeds max(LRO_MIN, LRO_N / N): 20/N is about
-#: three times the largest peak of a random packing of N beads (measured: docs/structure.md)
+#: a cell has long-range order when its largest peak S/N exceeds max(LRO_MIN, LRO_N / N): random dense packings
+#: of N = 200-800 beads (16 of them) gave N * peak <= 34, crystals with 6 % noise a peak >= 0.5
 LRO_MIN = 0.05
-LRO_N = 20.0
+LRO_N = 60.0
 
 
 def _hmax(m: np.ndarray, n: int) -> np.ndarray:

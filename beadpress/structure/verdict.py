@@ -13,7 +13,7 @@ class; long-range order and the space group from :mod:`._order` and :mod:`.symme
   only to the strongly noisy references (4-6 % noise) count as "other", unless they are FCC/HCP beads whose
   own 12-neighbour shell fits the template within CP_RMSD_MAX (beads next to a stacking fault).
 * ``amorphous``        -- the crystal classes together hold less than AMORPHOUS_MAX (30 %) of the beads, the
-  cell has no long-range order (largest Bragg peak S/N below max(0.05, 20/N)) and is not ordered by its
+  cell has no long-range order (largest Bragg peak S/N below max(0.05, 60/N)) and is not ordered by its
   space group (number >= 3, or a supercell of a smaller primitive cell);
 * ``ordered crystal tP8 (P4_2/mnm, 136)`` -- as amorphous, but ordered by its space group: an ordered
   structure outside the seven crystal classes, named by its Pearson symbol, Hermann-Mauguin symbol and number;
@@ -72,7 +72,7 @@ class Verdict:
     space_group_symbol, pearson, beads_primitive: Hermann-Mauguin symbol ("P4_2/mnm"), Pearson symbol ("tP8")
         and beads per primitive cell where the space group was found, else None.
     bragg_peak: largest S(q)/N over 0 < |q| d <= 8 (:mod:`._order`); long_range_order: bragg_peak above
-        max(0.05, 20/N).
+        max(0.05, 60/N).
     ci16_confirmed: whether the long-range order confirms the cI16 beads (None: no cI16 beads).
     coordination: mean number of contacts (centre distance < 2 radius), phi: packing fraction N 4/3 pi R^3 / V;
         None unless ``radius`` was given.
