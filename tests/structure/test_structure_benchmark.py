@@ -164,3 +164,12 @@ def test_centrosymmetric_groups_are_those_with_an_inversion():
         rot = np.array(moyopy.operations_from_number(n).rotations)
         has_inversion = bool(np.any(np.all(rot.reshape(len(rot), -1) == -np.eye(3).ravel(), axis=1)))
         assert has_inversion == (n in CENTROSYMMETRIC), n
+
+
+@pytest.mark.parametrize("perm", list(itertools.permutations(range(3))))
+def test_sc4_hcp_collapse_product_in_any_axis_order(perm):
+    """SC 4^3 at 10 MPa collapses to (monoclinically strained) HCP: the same verdict in every axis order,
+    including the left-handed ones."""
+    box, pos = read_structure(os.path.join(ROOT, "tests", "structure", "data", "sc4_sigma1e7_final.extxyz"))
+    v = identify(*B.permute_axes(box, pos, perm))
+    assert v.phase == "defect-free hcp" and v.space_group == 15, v.summary()
