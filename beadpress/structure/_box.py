@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 
+import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -46,6 +47,18 @@ def widths(m: np.ndarray) -> np.ndarray:
     return np.array([vol / np.linalg.norm(np.cross(m[(i + 1) % 3], m[(i + 2) % 3])) for i in range(3)])
 
 
+@numba.njit(cache=True)
+def _min_image(x, idx, lengths, out):
+    """out[i, k] = x[idx[i, k]] - x[i], wrapped to the nearest image of the orthorhombic cell."""
+    for i in range(idx.shape[0]):
+        for kk in range(idx.shape[1]):
+            j = idx[i, kk]
+            for a in range(3):
+                d = x[j, a] - x[i, a]
+                d -= np.round(d / lengths[a]) * lengths[a]
+                out[i, kk, a] = d
+
+
 def knn(box, positions, k: int):
     """The ``k`` nearest neighbours of every bead (periodic images included, the bead itself excluded).
 
@@ -69,6 +82,19 @@ def knn(box, positions, k: int):
     frac = pos @ inv
     frac -= np.floor(frac)
     base = frac @ m
+    if np.allclose(m, np.diag(np.diag(m)), rtol=0, atol=1e-12 * np.abs(m).max()) and np.all(np.diag(m) > 0):
+        # orthorhombic: periodic k-d tree, minimum-image vectors (valid while the k-th neighbour is closer
+        # than half the smallest edge; otherwise the general path below)
+        lengths = np.diag(m).copy()
+        wrapped = np.minimum(np.mod(base, lengths), np.nextafter(lengths, 0))
+        tree = cKDTree(wrapped, boxsize=lengths)
+        if n > k:
+            d, i = tree.query(wrapped, k + 1, workers=-1)
+            if np.isfinite(d).all() and d[:, -1].max() < 0.5 * lengths.min() * (1 - 1e-9):
+                d, i = np.ascontiguousarray(d[:, 1:]), np.ascontiguousarray(i[:, 1:])
+                vec = np.empty(i.shape + (3,))
+                _min_image(wrapped, i, lengths, vec)
+                return d, i, vec
     vol = abs(np.linalg.det(m))
     d_est = (vol / n) ** (1.0 / 3.0)
     r_cut = 2.6 * d_est * (k / 18.0) ** (1.0 / 3.0)

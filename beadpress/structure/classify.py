@@ -1,4 +1,4 @@
-"""Per-bead structure classification: SC, BCC, FCC, HCP, SH, cI16 or "other".
+"""Per-bead structure classification: SC, BCC, FCC, HCP, SH, cI16, cI8 or "other".
 
 Method (details and measured accuracies in ``docs/structure.md``):
 
@@ -6,18 +6,24 @@ Method (details and measured accuracies in ``docs/structure.md``):
    free boundaries when ``box`` is None).
 2. Descriptors (``_features``): smooth coordination numbers, weighted Steinhardt q4, q6, w^4, w^6, the
    off-centre mean neighbour vector and a weighted centro-symmetry parameter, in two distance windows
-   (r/d < 1.09 and r/d < 1.30, d = mean of the 6 nearest distances) -- 14 numbers, invariant to rotation
-   and uniform compression; plus their neighbour averages (``smooth``).
-3. Nearest reference: every bead is compared with the descriptors of ideal (and noisy) reference crystals
+   (r/d < 1.09 and r/d < 1.30, d = mean of the 6 nearest distances), and the orientational coherence c4, c6
+   with the neighbours -- 16 numbers, invariant to rotation and uniform compression; plus their neighbour
+   averages (``smooth``).
+3. Nearest reference: every bead is compared with the descriptors of ideal and noisy reference crystals
    -- SC; the whole Bain path BCC -> FCC (body-centred tetragonal c/a = 0.90 ... 1.60, "bcc" below
    c/a = 2**0.25, "fcc" above); HCP c/a 1.50 ... 1.78; SH c/a 0.85 ... 1.20; cI16 x = 0.003 ... 0.09 ("bcc"
-   below x = 0.015).  The class c minimising the Gaussian score
-       S_c = min_r sum_f [(fbar_f - r_f) / s_cf]^2 + 2 sum_f ln s_cf
-   over the references r of class c (s_cf: standard deviation of descriptor f under 2 % noise in the
-   reference family of r: sc, bct (= bcc and fcc), hcp, sh, ci16)
-   is chosen, using the smoothed descriptors fbar.
-4. "other": a bead is "other" when the root-mean-square z-score of its smoothed descriptors to the chosen
-   reference exceeds ``max_smooth_z`` or that of its own (raw) descriptors exceeds ``max_raw_z``.
+   below x = 0.015); cI8 x = 0.252 ... 0.33 ("sc" below x = 0.265).  The class c minimising the Gaussian score
+       S_c = min_r sum_f [(fbar_f - r_f) / s_rf]^2 + 2 sum_f ln s_rf
+   over the references r of class c (s_rf: the spread of descriptor f for reference r: its family's spread
+   under 2 % noise for ideal references and those up to 3 % noise, the spread at its own noise level for the
+   4-6 % references) is chosen, using the smoothed descriptors fbar.  The 4-6 % references are used only in
+   a periodic cell with long-range order (largest Bragg peak, ``_order``) or of fewer than 200 beads.
+4. FCC or HCP (``_templates``): decided by the bead's own 12-neighbour shell, the lower template-matching
+   RMSD to the FCC or HCP template (PTM-style); also for "other"/cI16 beads whose own descriptors are nearest
+   to FCC/HCP, when their shell fits within CP_RMSD_MAX.
+5. "other": a bead is "other" when the root-mean-square z-score of its smoothed descriptors to the chosen
+   reference exceeds ``max_smooth_z`` or that of its own (raw) descriptors exceeds ``max_raw_z`` (unless its
+   own shell fits FCC/HCP, step 4).
 """
 
 from __future__ import annotations
@@ -30,27 +36,70 @@ from ._order import has_long_range_order, structure_factor_peak
 from ._references import CLASSES, CRYSTAL_CLASSES, NOISY_REFERENCE_LEVELS, tables
 from ._templates import CP_RMSD_MAX, close_packed_rmsd
 
-__all__ = ["Classifier", "CLASSES"]
+__all__ = ["CLASSES", "Classifier"]
 
 _CLASS_INDEX = {c: i for i, c in enumerate(CLASSES)}
 
 
-def _nearest(f: np.ndarray, refs: np.ndarray, scale_ref: np.ndarray, chunk: int = 8192):
-    """For rows of ``f`` (K, F): index of the best reference (Gaussian score) and its RMS z-score."""
-    logterm = 2.0 * np.log(scale_ref).sum(1)
-    inv2 = 1.0 / scale_ref**2  # (M, F)
-    a2 = (refs**2 * inv2).sum(1)  # (M,)
-    b = refs * inv2  # (M, F)
-    best = np.empty(len(f), dtype=int)
+@numba.njit(cache=True)
+def _nearest_kernel(f, refs, inv, logterm, best, rmsz):
+    n_f = f.shape[1]
+    for i in range(f.shape[0]):
+        b_score = np.inf
+        b_j = 0
+        b_z2 = 0.0
+        for j in range(refs.shape[0]):
+            z2 = 0.0
+            lt = logterm[j]
+            for c in range(n_f):
+                d = (f[i, c] - refs[j, c]) * inv[j, c]
+                z2 += d * d
+                if z2 + lt >= b_score:  # cannot win any more
+                    break
+            if z2 + lt < b_score:
+                b_score = z2 + lt
+                b_j = j
+                b_z2 = z2
+        best[i] = b_j
+        rmsz[i] = np.sqrt(b_z2 / n_f)
+
+
+def _nearest(f: np.ndarray, refs: np.ndarray, scale_ref: np.ndarray):
+    """For rows of ``f`` (K, F): index of the best reference (Gaussian score) and its RMS z-score.
+
+    score_r = sum_f ((f - r_f) / s_rf)^2 + 2 sum_f ln s_rf; the RMS z-score is sqrt(sum_f z_f^2 / F) of the best.
+    """
+    f = np.ascontiguousarray(f, dtype=np.float64)
+    best = np.empty(len(f), dtype=np.int64)
     rmsz = np.empty(len(f))
-    for s in range(0, len(f), chunk):
-        fa = f[s : s + chunk]
-        z2 = (fa**2) @ inv2.T - 2.0 * fa @ b.T + a2[None]  # (n, M) = sum_f ((f - r) / s)^2
-        np.maximum(z2, 0.0, out=z2)
-        j = np.argmin(z2 + logterm[None], axis=1)
-        best[s : s + chunk] = j
-        rmsz[s : s + chunk] = np.sqrt(z2[np.arange(len(fa)), j] / f.shape[1])
+    if len(f):
+        _nearest_kernel(f, np.ascontiguousarray(refs, dtype=np.float64),
+                        np.ascontiguousarray(1.0 / scale_ref, dtype=np.float64),
+                        np.ascontiguousarray(2.0 * np.log(scale_ref).sum(1)), best, rmsz)
     return best, rmsz
+
+
+@numba.njit(cache=True)
+def _neighbour_sum_kernel(q, idx, w, out):
+    for i in range(idx.shape[0]):
+        for m in range(q.shape[1]):
+            out[i, m] = q[i, m]
+        for kk in range(idx.shape[1]):
+            wt = w[i, kk]
+            if wt == 0.0:
+                continue
+            j = idx[i, kk]
+            for m in range(q.shape[1]):
+                out[i, m] += wt * q[j, m]
+
+
+def _neighbour_sum(q, idx, w):
+    """q_i + sum_j w_ij q_j for complex q (K, M), neighbours idx (K, k), weights w (K, k)."""
+    q = np.ascontiguousarray(q, dtype=np.complex128)
+    out = np.empty_like(q)
+    _neighbour_sum_kernel(q, np.ascontiguousarray(idx, dtype=np.int64), np.ascontiguousarray(w, dtype=np.float64),
+                          out)
+    return out
 
 
 @numba.njit(cache=True)
@@ -104,6 +153,7 @@ class Classifier:
         """
         t = tables()
         raw, smo, (dist, idx, vec, d_loc, wts), q4 = all_features(box, positions)
+        self.nn_median = float(np.median(dist[:, 0]))
         ref_cls = np.array([CRYSTAL_CLASSES.index(c) for c in t["labels"]])
         # high-noise references (4-6 % noise) only in a periodic cell with long-range order (or one too small
         # to tell): locally, a glass looks like a strongly noisy crystal
@@ -164,7 +214,7 @@ class Classifier:
         self._wts = wts
         self._vec = vec
         self._d_loc = d_loc
-        q4bar = q4 + np.einsum("ij,ijm->im", wts[-1], q4[idx])
+        q4bar = _neighbour_sum(q4, idx, wts[-1])
         self._q4bar = q4bar / np.maximum(np.linalg.norm(q4bar, axis=1), 1e-300)[:, None]
         self._grain_ids = None
         self._labels = np.array(CLASSES, dtype=object)[code].astype(str)
@@ -208,7 +258,7 @@ class Classifier:
 
     @property
     def descriptors(self) -> np.ndarray:
-        """(K, 14) raw descriptors, columns named by ``descriptor_names``."""
+        """(K, 16) raw descriptors, columns named by ``descriptor_names``."""
         self._need()
         return self._raw
 
@@ -221,15 +271,22 @@ class Classifier:
     grain_min_size = 10
 
     def _compute_grains(self):
+        self._grain_ids, self._grains = self.grains_for(self._codes)
+
+    def grains_for(self, codes: np.ndarray):
+        """(grain_ids (K,), {class: [sizes]}) for per-bead class indices ``codes`` (K,) instead of the
+        classifier's own (the verdict uses it after its corrections); same bonds as :attr:`grain_ids`."""
         from scipy.sparse import coo_matrix
         from scipy.sparse.csgraph import connected_components
 
-        k = len(self._codes)
+        self._need()
+        codes = np.asarray(codes)
+        k = len(codes)
         i = np.repeat(np.arange(k), self._idx.shape[1])
         j = self._idx.ravel()
         close = self._wts[-1].ravel() > 0.5
-        same = self._codes[i] == self._codes[j]
-        crystal = self._codes[i] != _CLASS_INDEX["other"]
+        same = codes[i] == codes[j]
+        crystal = codes[i] != _CLASS_INDEX["other"]
         overlap = _overlap(np.ascontiguousarray(self._q4bar), self._idx.astype(np.int64)).ravel()
         keep = close & same & crystal & (overlap > self.grain_orientation_min) & (i != j)
         g = coo_matrix((np.ones(keep.sum()), (i[keep], j[keep])), shape=(k, k))
@@ -244,14 +301,13 @@ class Classifier:
             if sizes[c_id] < min_size:
                 break
             members = np.nonzero(comp == c_id)[0]
-            code = self._codes[members[0]]
+            code = codes[members[0]]
             if code == _CLASS_INDEX["other"]:
                 continue
             ids[members] = gid
             grains[CLASSES[code]].append(int(sizes[c_id]))
             gid += 1
-        self._grain_ids = ids
-        self._grains = grains
+        return ids, grains
 
     @property
     def grain_ids(self) -> np.ndarray:
@@ -267,7 +323,7 @@ class Classifier:
 
     @property
     def grains(self) -> dict:
-        """{class: [sizes of its grains, largest first]} for the six crystal classes."""
+        """{class: [sizes of its grains, largest first]} for the seven crystal classes."""
         self._need()
         if self._grain_ids is None:
             self._compute_grains()

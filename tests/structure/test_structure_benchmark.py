@@ -6,10 +6,10 @@ from __future__ import annotations
 import itertools
 import os
 
+import bench_crystals as B
 import numpy as np
 import pytest
 
-import bench_crystals as B
 from beadpress.structure import identify
 from beadpress.structure.io import read_structure
 
@@ -119,3 +119,57 @@ def test_yade_collapse_products(name, phase):
     assert v.phase == phase, v.summary()
     if "cI16" in phase:
         assert v.ci16_confirmed
+
+
+PRODUCTS = {  # collapse products of `beadpress run` (configs next to them in validation/structure/data)
+    "sc8_sigma1e6_final.extxyz": "defective cI8",
+    "bcc10_sigma1e6_final.extxyz": "mixed hcp + fcc",
+    # coordination 10, phi 0.7269: locally cI16-like, but its cI16 reflections are a quarter of cI16's
+    "bcc12_sigma1e6_final.extxyz": "ordered crystal aP144 (P-1, 2)",
+    # coordination 10, phi 0.7264: strong cI16-like reflections, but centrosymmetric C2/m, so not cI16
+    "bcc16_sigma1e6_final.extxyz": "ordered crystal mC128 (C2/m, 12)",
+    "bcc12_ds0.03_sigma1e6_final.extxyz": "mixed hcp + fcc",
+    "bcc12_ds0.05_sigma1e6_final.extxyz": "mixed hcp + fcc",
+    "bcc12_ds0.2_sigma1e6_final.extxyz": "mixed fcc + hcp",
+}
+
+
+@pytest.mark.parametrize("name", list(PRODUCTS))
+def test_collapse_products_verdicts_and_fcc_hcp_fractions_near_ptm(name):
+    """Verdicts, and fcc/hcp fractions within 0.1 of OVITO PTM's (no RMSD cutoff; recorded by
+    validation/structure/validate.py in ptm_products.json) wherever PTM knows the structure."""
+    import json
+
+    path = os.path.join(ROOT, "validation", "structure", "data", name)
+    with open(os.path.join(ROOT, "validation", "structure", "ptm_products.json")) as f:
+        ref = json.load(f)["files"][os.path.join("validation", "structure", "data", name)]
+    box, pos = read_structure(path)
+    assert len(pos) == ref["beads"]
+    v = identify(box, pos)
+    assert v.phase == PRODUCTS[name], v.summary()
+    assert v.fractions["ci16"] == 0.0 and v.ci16_confirmed is not True
+    if sum(ref["ptm"].get(c, 0.0) for c in ("fcc", "hcp", "bcc", "sc")) < 0.5:
+        return  # a structure PTM has no template for (cI8: 100 % "other" with the default cutoff)
+    for c in ("fcc", "hcp"):
+        assert abs(v.fractions[c] - ref["ptm_nocut"].get(c, 0.0)) <= 0.1, (c, v.fractions, ref)
+
+
+def test_centrosymmetric_groups_are_those_with_an_inversion():
+    """verdict.CENTROSYMMETRIC (used to rule out cI16) against moyopy's operations of all 230 groups."""
+    import moyopy
+
+    from beadpress.structure.verdict import CENTROSYMMETRIC
+
+    for n in range(1, 231):
+        rot = np.array(moyopy.operations_from_number(n).rotations)
+        has_inversion = bool(np.any(np.all(rot.reshape(len(rot), -1) == -np.eye(3).ravel(), axis=1)))
+        assert has_inversion == (n in CENTROSYMMETRIC), n
+
+
+@pytest.mark.parametrize("perm", list(itertools.permutations(range(3))))
+def test_sc4_hcp_collapse_product_in_any_axis_order(perm):
+    """SC 4^3 at 10 MPa collapses to (monoclinically strained) HCP: the same verdict in every axis order,
+    including the left-handed ones."""
+    box, pos = read_structure(os.path.join(ROOT, "tests", "structure", "data", "sc4_sigma1e7_final.extxyz"))
+    v = identify(*B.permute_axes(box, pos, perm))
+    assert v.phase == "defect-free hcp" and v.space_group == 15, v.summary()

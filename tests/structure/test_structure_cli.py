@@ -10,9 +10,9 @@ import ase.io
 import gsd.hoomd
 import numpy as np
 import pytest
+from structure_helpers import crystal
 
 from beadpress.structure.cli import main
-from structure_helpers import crystal
 
 
 def _write_extxyz(path, box, pos, lattice=True):
@@ -24,11 +24,9 @@ def _write_dump(path, box, pos, frames=1):
     with open(path, "w") as f:
         for t in range(frames):
             f.write(f"ITEM: TIMESTEP\n{t}\nITEM: NUMBER OF ATOMS\n{len(pos)}\nITEM: BOX BOUNDS pp pp pp\n")
-            for L in box:
-                f.write(f"0 {L}\n")
+            f.writelines(f"0 {L}\n" for L in box)
             f.write("ITEM: ATOMS id type x y z\n")
-            for i, q in enumerate(pos):
-                f.write(f"{i + 1} 1 {q[0]:.12g} {q[1]:.12g} {q[2]:.12g}\n")
+            f.writelines(f"{i + 1} 1 {q[0]:.12g} {q[1]:.12g} {q[2]:.12g}\n" for i, q in enumerate(pos))
 
 
 def _write_gsd(path, box, pos):
@@ -196,3 +194,30 @@ def test_triclinic_extxyz_and_tilted_gsd(tmp_path, capsys):
         t.append(fr)
     assert main([str(g)]) == 0
     assert "defect-free" not in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("name", ["bcc4_sigma1e6_final.extxyz", "sc4_sigma1e7_final.extxyz"])
+def test_fast_extxyz_reader_equals_ase(name):
+    """The single-frame extended-XYZ fast path gives ASE's cell, positions and radius."""
+    from beadpress.structure.io import _read_extxyz_single_frame
+
+    path = os.path.join(os.path.dirname(__file__), "data", name)
+    fast = _read_extxyz_single_frame(path)
+    assert fast is not None
+    atoms = ase.io.read(path, format="extxyz")
+    np.testing.assert_array_equal(fast[0], atoms.cell.array)
+    np.testing.assert_array_equal(fast[1], atoms.positions)
+    assert fast[2] == float(atoms.arrays["radius"][0])
+
+
+def test_multi_frame_extxyz_uses_the_last_frame(tmp_path):
+    b, p, _ = crystal("bcc", 2)
+    path = tmp_path / "two.extxyz"
+    a1 = ase.Atoms(numbers=np.zeros(len(p), int), positions=p, cell=np.diag(b), pbc=True)
+    a2 = a1.copy()
+    a2.positions = p * 0.99
+    ase.io.write(path, [a1, a2], format="extxyz")
+    from beadpress.structure.io import read_structure
+
+    _, pos = read_structure(str(path))
+    np.testing.assert_allclose(pos, p * 0.99, atol=1e-7)  # written with 8 decimals

@@ -32,11 +32,11 @@ ROOT = os.path.abspath(os.path.join(HERE, "..", ".."))
 sys.path.insert(0, os.path.join(ROOT, "tests", "structure"))
 sys.path.insert(0, HERE)
 
-import bench_crystals as B  # noqa: E402
-import ovito_ref  # noqa: E402
+import bench_crystals as B
+import ovito_ref
 
-from beadpress.structure import identify  # noqa: E402
-from beadpress.structure.io import read_structure  # noqa: E402
+from beadpress.structure import identify
+from beadpress.structure.io import read_structure
 
 NOISES = (0.0, 0.02, 0.04, 0.06)
 SEEDS = (1, 2, 3)
@@ -101,6 +101,10 @@ def products():
         row["d_hcp"] = abs(v.fractions["hcp"] - float(np.mean(lp == "hcp")))
         rows.append(row)
         print(json.dumps(row), flush=True)
+    ref = {r["file"]: {"beads": r["beads"], "ptm": r["ptm"], "ptm_nocut": r["ptm_nocut"]} for r in rows}
+    with open(os.path.join(HERE, "ptm_products.json"), "w") as f:
+        json.dump({"generated_by": "validation/structure/validate.py --only products",
+                   "ovito": ".".join(map(str, __import__("ovito").version)), "files": ref}, f, indent=1)
     return rows
 
 
@@ -134,14 +138,17 @@ def load():
     return rows
 
 
-def timing(path=os.path.join(ROOT, "validation", "yade_reference", "bcc_N30_ds0_speed1000.json.xyz"), reps=3):
+BIG = os.path.join(ROOT, "validation", "yade_reference", "bcc_N30_ds0_speed1000.json.xyz")
+
+
+def timing(path=BIG, reps=5):
     from ovito.io import import_file
     from ovito.modifiers import PolyhedralTemplateMatchingModifier as PTM
 
-    # warm-up (numba's compiled kernels load from cache, OVITO loads its plugins)
-    b, p = read_structure(path)
-    identify(b[:1] * 0 + np.eye(3) * 2, np.zeros((1, 3)))
-    pipe = import_file(path)
+    # warm-up of both on a small file of the same format (numba loads its cached kernels, OVITO its plugins)
+    small = os.path.join(ROOT, "validation", "yade_reference", "bcc_N8_ds0.json.xyz")
+    identify(*read_structure(small))
+    pipe = import_file(small)
     pipe.modifiers.append(PTM())
     pipe.compute()
     rows = []
