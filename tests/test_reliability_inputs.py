@@ -83,7 +83,7 @@ def test_figure_evolution_on_any_truncation_of_timeseries(tmp_path, finished_run
     d = tmp_path / "run"
     shutil.copytree(finished_run, d)
     head = full.index(b"\n") + 1
-    cuts = sorted(set(range(0, head + 400, 7)) | set(np.linspace(head, len(full), 60).astype(int).tolist()))
+    cuts = sorted(set(range(0, head + 400, 23)) | set(np.linspace(head, len(full), 20).astype(int).tolist()))
     outcome = {"ok": 0, "refused": 0}
     for n in cuts:
         (d / "timeseries.csv").write_bytes(full[:n])

@@ -162,7 +162,10 @@ class TrajectoryWriter(Writer):
 
     def close(self) -> None:
         if self._fh:
-            self._fh.close()
+            try:
+                self._fh.close()
+            except OSError:  # the rest of a frame that failed to write (the failure was reported already)
+                pass
 
 
 class CheckpointWriter(Writer):
