@@ -71,8 +71,11 @@ def test_bad_sweep_table(tmp_path, bad):
         bsw.expand(bsw.load_sweep(f))
 
 
-def test_dead_scheduler_leaves_no_half_made_directory(tmp_path, monkeypatch, capsys):
+@pytest.mark.parametrize("probe", [True, False], ids=["refused-at-once", "distributed-timeout"])
+def test_dead_scheduler_leaves_no_half_made_directory(tmp_path, monkeypatch, capsys, probe):
     monkeypatch.setattr(bsw, "CONNECT_TIMEOUT", "2s")
+    if not probe:  # the path where distributed itself gives up (e.g. a host that drops packets)
+        monkeypatch.setattr(bsw, "_probe", lambda scheduler: None)
     f = tmp_path / "s.toml"
     f.write_text(TINY)
     out = tmp_path / "new" / "deeper" / "sw"

@@ -351,6 +351,26 @@ def _execute(todo: list, out: Path, workers: int, scheduler: str | None, bar: _B
     return results
 
 
+def _probe(scheduler: str, timeout: float = 5.0) -> None:
+    """SweepError at once when nothing listens at a ``tcp://HOST:PORT`` scheduler address (distributed would
+    retry a refused connection for the whole CONNECT_TIMEOUT); other addresses are left to distributed."""
+    import socket
+    from urllib.parse import urlsplit
+
+    try:
+        u = urlsplit(scheduler if "://" in scheduler else f"tcp://{scheduler}")
+        host, port = u.hostname, u.port
+    except ValueError:
+        return
+    if u.scheme != "tcp" or not host or not port:
+        return
+    try:
+        socket.create_connection((host, port), timeout=timeout).close()
+    except OSError as e:
+        why = e.strerror or type(e).__name__ if not isinstance(e, TimeoutError) else f"no answer in {timeout:g} s"
+        raise SweepError(f"--scheduler {scheduler!r}: cannot connect ({why}); is the scheduler running?") from None
+
+
 @contextlib.contextmanager
 def dask_client(workers: int, scheduler: str | None = None):
     """A ``distributed.Client``: connected to ``scheduler`` (an address) if given, else to a new
@@ -362,6 +382,7 @@ def dask_client(workers: int, scheduler: str | None = None):
 
     cluster = None
     if scheduler:
+        _probe(scheduler)
         try:
             client = Client(scheduler, timeout=CONNECT_TIMEOUT)
         except (OSError, TimeoutError, ValueError) as e:
