@@ -296,3 +296,25 @@ def test_not_converged_has_its_own_exit_status_and_one_line(tmp_path):
     ok = _bp("run", "--set", "packing.cells=2", "--set", "output.identify=false", "--out", str(tmp_path / "c"),
              "--quiet")
     assert ok.returncode == 0 and "not converged" not in ok.stderr, ok.stderr
+
+
+def test_lock_file_that_is_a_symlink_is_not_followed(tmp_path, capsys):
+    d = tmp_path / "run"
+    d.mkdir()
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep me\n")
+    (d / ".lock").symlink_to(victim)
+    assert cli.main(["run", *_sets(SMALL), "--out", str(d), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "lock file" in err[0], err
+    assert victim.read_text() == "keep me\n"
+
+
+def test_resume_of_a_directory_whose_config_is_too_large(tmp_path, capsys):
+    d = tmp_path / "run"
+    d.mkdir()
+    files.write_toml(d / "config.toml", Config().with_overrides(["packing.cells=400"]).to_dict())
+    assert cli.main(["run", "--resume", str(d), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "memory" in err[0], err
+    assert sorted(p.name for p in d.iterdir()) == ["config.toml"]

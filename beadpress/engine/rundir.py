@@ -82,7 +82,7 @@ class RunLock:
         import fcntl
 
         try:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o644)
         except OSError as e:
             raise ConfigError(f"run directory {str(self.path.parent)!r}: cannot create its lock file "
                               f"({e.strerror})") from None
