@@ -181,3 +181,20 @@ def test_run_and_identify_never_import_from_the_working_directory(tmp_path, fini
             "--quiet", cwd=tmp_path)
     assert p.returncode == 5, p.stderr
     assert not mark.exists(), mark.read_text()
+
+
+def test_figure_stress_sweep_with_damaged_run_timeseries(tmp_path):
+    import matplotlib.pyplot as plt
+
+    from beadpress.study import sweep as bsw
+
+    f = tmp_path / "s.toml"
+    f.write_text('[base.packing]\ncells = 1\n[base.output]\nidentify = false\n[base.loading]\nmax_steps = 300\n'
+                 '[grid]\n"loading.dsigma" = [0.0, 0.1, 0.2]\n')
+    out = tmp_path / "sw"
+    bsw.run_sweep(f, out=out, workers=0)
+    runs = sorted((out / "runs").iterdir())
+    (runs[0] / "timeseries.csv").write_text("")
+    (runs[1] / "timeseries.csv").write_text("step,time,ph")
+    figures.stress_sweep(out)
+    plt.close("all")

@@ -277,7 +277,12 @@ def stress_sweep(source):
         ts = root / "runs" / str(row["name"]) / "timeseries.csv"
         if not ts.exists():
             continue
-        d = pd.read_csv(ts, usecols=["time", "phi"])
+        try:  # a truncated or damaged run timeseries: draw its readable rows, skip it if none
+            d = pd.read_csv(ts, usecols=["time", "phi"]).apply(pd.to_numeric, errors="coerce").dropna()
+        except (OSError, ValueError, pd.errors.ParserError, pd.errors.EmptyDataError):
+            continue
+        if d.empty:
+            continue
         ax.plot(d["time"], d["phi"], color=cmap(norm(row["dsigma"])), lw=1)
         drawn += 1
     if drawn:
