@@ -19,7 +19,7 @@ from beadpress.engine.config import Config
 from beadpress.engine.simulate import resume, run
 
 SMALL = ["packing.cells=2", "output.identify=false", "loading.max_steps=3000"]
-VOLATILE = {"wall_s", "bead_steps_per_s"}
+VOLATILE = {"wall_s", "bead_steps_per_s", "provenance"}  # provenance holds the date
 
 
 def _bp(*args, **kw):
@@ -157,7 +157,7 @@ def test_two_concurrent_runs_on_one_directory(tmp_path):
 # ------------------------------------------------------------------------------ finished runs and final writes
 def test_rerunning_a_finished_directory_does_nothing_without_force(tmp_path, capsys):
     d = tmp_path / "run"
-    argv = ["run", *_sets(SMALL), "--out", str(d), "--quiet"]
+    argv = ["run", *_sets(SMALL), "--out", str(d), "--quiet", "--json"]
     assert cli.main(argv) == 5
     capsys.readouterr()
     before = _tree(d)
@@ -289,7 +289,7 @@ def test_failed_trajectory_append_says_which_checkpoint_is_intact(tmp_path, monk
 # ----------------------------------------------------------------------------------------- not converged
 def test_not_converged_has_its_own_exit_status_and_one_line(tmp_path):
     d = tmp_path / "run"
-    p = _bp("run", *_sets(SMALL), "--out", str(d), "--quiet")
+    p = _bp("run", *_sets(SMALL), "--out", str(d), "--quiet", "--json")
     nc = [ln for ln in p.stderr.splitlines() if "not converged" in ln]
     assert p.returncode == 5 and len(nc) == 1 and "loading.max_steps = 3000" in nc[0], p.stderr
     assert json.loads(p.stdout)["converged"] is False and (d / "summary.json").exists()
