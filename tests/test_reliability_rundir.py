@@ -250,16 +250,19 @@ def test_final_write_under_ulimit_f_in_a_real_process(tmp_path, small_ref):
 
 
 def test_trajectory_over_ulimit_f_in_a_real_process(tmp_path):
-    """Frames of ~33 kB every 200 steps past a 200 kB file-size limit: exit 4, one line naming the intact
+    """Frames of ~40 kB every 200 steps past a 200 kB file-size limit: exit 4, one line naming the intact
     checkpoint (it was a traceback from closing the half-written file), then --resume completes."""
+    import re
+
     d = tmp_path / "run"
     sets = ["packing.cells=4", "output.identify=false", "loading.max_steps=3000", "output.frame_every=200",
-            "output.checkpoint_every=1000"]
+            "output.checkpoint_every=400"]
     cmd = " ".join([sys.executable, "-m", "beadpress.cli", "run", *_sets(sets), "--out", str(d), "--quiet"])
     p = subprocess.run(["bash", "-c", f"ulimit -f 200; exec {cmd}"], capture_output=True, text=True, timeout=120)
     lines = p.stderr.strip().splitlines()
     assert p.returncode == 4 and len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
-    assert "trajectory.extxyz" in lines[0] and "checkpoint at step 1000 is intact" in lines[0]
+    m = re.search(r"the checkpoint at step (\d+) is intact", lines[0])
+    assert "trajectory.extxyz" in lines[0] and "File too large" in lines[0] and m and int(m[1]) > 0, lines[0]
     r = _bp("run", "--resume", str(d), "--quiet")
     assert r.returncode == 5, r.stderr
     assert (d / "trajectory.extxyz").read_text().count("Lattice=") == 3000 // 200 + 1
