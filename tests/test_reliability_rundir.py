@@ -231,7 +231,7 @@ def test_converged_run_resumed_from_its_final_checkpoint_takes_no_step(tmp_path,
         {k: v for k, v in ref.summary.items() if k not in VOLATILE}
 
 
-def test_final_write_under_ulimit_f_in_a_real_process(tmp_path, small_ref):
+def test_final_write_under_ulimit_f_in_a_real_process(tmp_path):
     """final.extxyz (~33 kB for 128 beads) over a 24 kB file-size limit: exit 4, one line, then --resume."""
     d = tmp_path / "run"
     sets = ["packing.cells=4", "output.identify=false", "loading.max_steps=600", "output.checkpoint_every=0",
@@ -242,10 +242,8 @@ def test_final_write_under_ulimit_f_in_a_real_process(tmp_path, small_ref):
     assert p.returncode == 4 and len(lines) == 1, p.stderr
     assert "final.extxyz" in lines[0] and "File too large" in lines[0] and "--resume" in lines[0]
     assert not (d / "summary.json").exists() and not (d / ".final.extxyz.tmp").exists()
-    st = _bp("status", str(d))
-    assert "resumable from the checkpoint at step 600" in st.stdout, st.stdout
-    r = _bp("run", "--resume", str(d), "--quiet")
-    assert r.returncode == 5 and (d / "summary.json").exists(), r.stderr
+    assert rundir.status(d) == {"state": "incomplete", "checkpoint_step": 600}
+    assert cli.main(["run", "--resume", str(d), "--quiet"]) == 5 and (d / "summary.json").exists()
     assert json.loads((d / "summary.json").read_text())["steps"] == 600
 
 
@@ -263,8 +261,7 @@ def test_trajectory_over_ulimit_f_in_a_real_process(tmp_path):
     assert p.returncode == 4 and len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
     m = re.search(r"the checkpoint at step (\d+) is intact", lines[0])
     assert "trajectory.extxyz" in lines[0] and "File too large" in lines[0] and m and int(m[1]) > 0, lines[0]
-    r = _bp("run", "--resume", str(d), "--quiet")
-    assert r.returncode == 5, r.stderr
+    assert cli.main(["run", "--resume", str(d), "--quiet"]) == 5
     assert (d / "trajectory.extxyz").read_text().count("Lattice=") == 3000 // 200 + 1
 
 
@@ -290,15 +287,17 @@ def test_failed_trajectory_append_says_which_checkpoint_is_intact(tmp_path, monk
 
 
 # ----------------------------------------------------------------------------------------- not converged
-def test_not_converged_has_its_own_exit_status_and_one_line(tmp_path):
+def test_not_converged_has_its_own_exit_status_and_one_line(tmp_path, capsys):
     d = tmp_path / "run"
     p = _bp("run", *_sets(SMALL), "--out", str(d), "--quiet", "--json")
     nc = [ln for ln in p.stderr.splitlines() if "not converged" in ln]
-    assert p.returncode == 5 and len(nc) == 1 and "loading.max_steps = 3000" in nc[0], p.stderr
+    assert p.returncode == 5 and p.stderr.strip().splitlines() == nc and "loading.max_steps = 3000" in nc[0], \
+        p.stderr
     assert json.loads(p.stdout)["converged"] is False and (d / "summary.json").exists()
-    ok = _bp("run", "--set", "packing.cells=2", "--set", "output.identify=false", "--out", str(tmp_path / "c"),
-             "--quiet")
-    assert ok.returncode == 0 and "not converged" not in ok.stderr, ok.stderr
+    capsys.readouterr()
+    assert cli.main(["run", "--set", "packing.cells=2", "--set", "output.identify=false", "--out",
+                     str(tmp_path / "c"), "--quiet"]) == 0
+    assert "not converged" not in capsys.readouterr().err
 
 
 def test_lock_file_that_is_a_symlink_is_not_followed(tmp_path, capsys):
