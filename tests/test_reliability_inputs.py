@@ -165,14 +165,6 @@ def test_bench_cold_start_child_ignores_the_working_directory(tmp_path, monkeypa
     assert not mark.exists()
 
 
-def _symmetry_has_a_child():
-    from beadpress.structure import symmetry
-
-    return "subprocess" in Path(symmetry.__file__).read_text()
-
-
-@pytest.mark.skipif(_symmetry_has_a_child(), reason="structure/symmetry.py still starts a moyopy child "
-                    "(removed on the structure branch, issue 12 item 1)")
 def test_run_and_identify_never_import_from_the_working_directory(tmp_path, finished_run):
     mark = _trap(tmp_path)
     p = _bp("identify", str(finished_run / "final.extxyz"), cwd=tmp_path)
