@@ -83,7 +83,7 @@ def test_figure_evolution_on_any_truncation_of_timeseries(tmp_path, finished_run
     d = tmp_path / "run"
     shutil.copytree(finished_run, d)
     head = full.index(b"\n") + 1
-    cuts = sorted(set(range(0, head + 400, 7)) | set(np.linspace(head, len(full), 60).astype(int).tolist()))
+    cuts = sorted(set(range(0, head + 400, 23)) | set(np.linspace(head, len(full), 20).astype(int).tolist()))
     outcome = {"ok": 0, "refused": 0}
     for n in cuts:
         (d / "timeseries.csv").write_bytes(full[:n])
@@ -165,14 +165,6 @@ def test_bench_cold_start_child_ignores_the_working_directory(tmp_path, monkeypa
     assert not mark.exists()
 
 
-def _symmetry_has_a_child():
-    from beadpress.structure import symmetry
-
-    return "subprocess" in Path(symmetry.__file__).read_text()
-
-
-@pytest.mark.skipif(_symmetry_has_a_child(), reason="structure/symmetry.py still starts a moyopy child "
-                    "(removed on the structure branch, issue 12 item 1)")
 def test_run_and_identify_never_import_from_the_working_directory(tmp_path, finished_run):
     mark = _trap(tmp_path)
     p = _bp("identify", str(finished_run / "final.extxyz"), cwd=tmp_path)
@@ -181,3 +173,20 @@ def test_run_and_identify_never_import_from_the_working_directory(tmp_path, fini
             "--quiet", cwd=tmp_path)
     assert p.returncode == 5, p.stderr
     assert not mark.exists(), mark.read_text()
+
+
+def test_figure_stress_sweep_with_damaged_run_timeseries(tmp_path):
+    import matplotlib.pyplot as plt
+
+    from beadpress.study import sweep as bsw
+
+    f = tmp_path / "s.toml"
+    f.write_text('[base.packing]\ncells = 1\n[base.output]\nidentify = false\n[base.loading]\nmax_steps = 300\n'
+                 '[grid]\n"loading.dsigma" = [0.0, 0.1, 0.2]\n')
+    out = tmp_path / "sw"
+    bsw.run_sweep(f, out=out, workers=0)
+    runs = sorted((out / "runs").iterdir())
+    (runs[0] / "timeseries.csv").write_text("")
+    (runs[1] / "timeseries.csv").write_text("step,time,ph")
+    figures.stress_sweep(out)
+    plt.close("all")

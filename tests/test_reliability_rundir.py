@@ -231,7 +231,7 @@ def test_converged_run_resumed_from_its_final_checkpoint_takes_no_step(tmp_path,
         {k: v for k, v in ref.summary.items() if k not in VOLATILE}
 
 
-def test_final_write_under_ulimit_f_in_a_real_process(tmp_path, small_ref):
+def test_final_write_under_ulimit_f_in_a_real_process(tmp_path):
     """final.extxyz (~39 kB for 128 beads) over a 32 kB file-size limit that the checkpoint (~24 kB) fits under:
     exit 4, one line, then --resume."""
     d = tmp_path / "run"
@@ -243,11 +243,27 @@ def test_final_write_under_ulimit_f_in_a_real_process(tmp_path, small_ref):
     assert p.returncode == 4 and len(lines) == 1, p.stderr
     assert "final.extxyz" in lines[0] and "File too large" in lines[0] and "--resume" in lines[0]
     assert not (d / "summary.json").exists() and not (d / ".final.extxyz.tmp").exists()
-    st = _bp("status", str(d))
-    assert "resumable from the checkpoint at step 600" in st.stdout, st.stdout
-    r = _bp("run", "--resume", str(d), "--quiet")
-    assert r.returncode == 5 and (d / "summary.json").exists(), r.stderr
+    assert rundir.status(d) == {"state": "incomplete", "checkpoint_step": 600}
+    assert cli.main(["run", "--resume", str(d), "--quiet"]) == 5 and (d / "summary.json").exists()
     assert json.loads((d / "summary.json").read_text())["steps"] == 600
+
+
+def test_trajectory_over_ulimit_f_in_a_real_process(tmp_path):
+    """Frames of ~40 kB every 200 steps past a 200 kB file-size limit: exit 4, one line naming the intact
+    checkpoint (it was a traceback from closing the half-written file), then --resume completes."""
+    import re
+
+    d = tmp_path / "run"
+    sets = ["packing.cells=4", "output.identify=false", "loading.max_steps=3000", "output.frame_every=200",
+            "output.checkpoint_every=400"]
+    cmd = " ".join([sys.executable, "-m", "beadpress.cli", "run", *_sets(sets), "--out", str(d), "--quiet"])
+    p = subprocess.run(["bash", "-c", f"ulimit -f 200; exec {cmd}"], capture_output=True, text=True, timeout=120)
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 4 and len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
+    m = re.search(r"the checkpoint at step (\d+) is intact", lines[0])
+    assert "trajectory.extxyz" in lines[0] and "File too large" in lines[0] and m and int(m[1]) > 0, lines[0]
+    assert cli.main(["run", "--resume", str(d), "--quiet"]) == 5
+    assert (d / "trajectory.extxyz").read_text().count("Lattice=") == 3000 // 200 + 1
 
 
 def test_failed_trajectory_append_says_which_checkpoint_is_intact(tmp_path, monkeypatch):
@@ -272,12 +288,36 @@ def test_failed_trajectory_append_says_which_checkpoint_is_intact(tmp_path, monk
 
 
 # ----------------------------------------------------------------------------------------- not converged
-def test_not_converged_has_its_own_exit_status_and_one_line(tmp_path):
+def test_not_converged_has_its_own_exit_status_and_one_line(tmp_path, capsys):
     d = tmp_path / "run"
     p = _bp("run", *_sets(SMALL), "--out", str(d), "--quiet", "--json")
     nc = [ln for ln in p.stderr.splitlines() if "not converged" in ln]
-    assert p.returncode == 5 and len(nc) == 1 and "loading.max_steps = 3000" in nc[0], p.stderr
+    assert p.returncode == 5 and p.stderr.strip().splitlines() == nc and "loading.max_steps = 3000" in nc[0], \
+        p.stderr
     assert json.loads(p.stdout)["converged"] is False and (d / "summary.json").exists()
-    ok = _bp("run", "--set", "packing.cells=2", "--set", "output.identify=false", "--out", str(tmp_path / "c"),
-             "--quiet")
-    assert ok.returncode == 0 and "not converged" not in ok.stderr, ok.stderr
+    capsys.readouterr()
+    assert cli.main(["run", "--set", "packing.cells=2", "--set", "output.identify=false", "--out",
+                     str(tmp_path / "c"), "--quiet"]) == 0
+    assert "not converged" not in capsys.readouterr().err
+
+
+def test_lock_file_that_is_a_symlink_is_not_followed(tmp_path, capsys):
+    d = tmp_path / "run"
+    d.mkdir()
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep me\n")
+    (d / ".lock").symlink_to(victim)
+    assert cli.main(["run", *_sets(SMALL), "--out", str(d), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "lock file" in err[0], err
+    assert victim.read_text() == "keep me\n"
+
+
+def test_resume_of_a_directory_whose_config_is_too_large(tmp_path, capsys):
+    d = tmp_path / "run"
+    d.mkdir()
+    files.write_toml(d / "config.toml", Config().with_overrides(["packing.cells=400"]).to_dict())
+    assert cli.main(["run", "--resume", str(d), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "memory" in err[0], err
+    assert sorted(p.name for p in d.iterdir()) == ["config.toml"]
