@@ -154,16 +154,16 @@ def test_results_table_carries_a_stability_certificate(tmp_path):
     out = tmp_path / "sw"
     (out / "runs").mkdir(parents=True)
     (out / "sweep.toml").write_text(f.read_text())
-    certs = [{"verdict": "stable", "min_eigenvalue": 1.0}, {"verdict": "unstable"}, None]
+    certs = [{"stable": True, "negative_modes": 0}, {"stable": False, "negative_modes": 2}, None]
     for pt, cert in zip(pts, certs):
         rd = out / "runs" / pt.name
         rd.mkdir()
         s = {"steps": 10, "converged": True, "phi": 0.7, "energy_per_bead": 0.1, "enthalpy_per_bead": 5.0,
              "phase": "defect-free cI16"}
         if cert is not None:
-            s["certificate"] = cert
+            s["stability"] = cert  # the engine's certificate (engine.stability)
         (rd / "summary.json").write_text(json.dumps(s))
     df = results_table(out, pts)
-    assert df["certificate"].tolist()[:2] == ["stable", "unstable"] and pd.isna(df["certificate"].iloc[2])
+    assert df["stability"].tolist()[:2] == ["stable", "unstable"] and pd.isna(df["stability"].iloc[2])
     labels = sorted(o.outcome for g in outcomes.table(df) for o in g.outcomes)
-    assert labels == ["defect-free cI16 / no certificate", "defect-free cI16 / stable", "defect-free cI16 / unstable"]
+    assert labels == ["defect-free cI16", "defect-free cI16 / not certified", "defect-free cI16 / unstable"]

@@ -8,7 +8,8 @@ this holds the first Bragg peaks of every structure here: SC (100) at q d = 6.3,
 Debye-Waller factor exp(-q^2 <u^2>): 0.7-0.8 at 6 % noise); a glass gives ~ln(M)/N over M vectors.
 
 Computed with an FFT of the density on a grid of the fractional coordinates (cloud-in-cell assignment,
-corrected by its window; 2 h_max + 2 grid points along every cell vector, so |h| <= h_max stays below the Nyquist index), so the cost is O(N + G log G).
+corrected by its window; 2 h_max + 2 grid points along every cell vector, so |h| <= h_max stays below the Nyquist
+index), so the cost is O(N + G log G).
 """
 
 from __future__ import annotations

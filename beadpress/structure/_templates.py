@@ -12,7 +12,8 @@ pi an injective map of the 12 template vectors onto the 14 neighbours
 from seeds: the nearest neighbour a, with each of the two neighbours b closest to 60 degrees from it, is
 mapped onto every 60-degree pair of template vectors that represents a distinct orientation (4 for FCC, 8 for
 HCP); the candidate rotation whose template vectors lie closest to neighbours is kept, every template
-vector is assigned to a distinct neighbour, and the fit is refined by Kabsch's least-squares rotation and re-assigned twice (nearest template vector, or a greedy
+vector is assigned to a distinct neighbour, and the fit is refined by Kabsch's least-squares rotation and
+re-assigned twice (nearest template vector, or a greedy
 one-to-one assignment where two neighbours pick the same one).  Deterministic; no thresholds inside.
 
 Only the FCC/HCP decision uses it (``Classifier``): it is exact at stacking faults, twin planes and FCC/HCP

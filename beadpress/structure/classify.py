@@ -232,7 +232,8 @@ class Classifier:
 
     @property
     def codes(self) -> np.ndarray:
-        """(K,) int8: index of every bead's class in ``CLASSES`` (sc 0, bcc 1, fcc 2, hcp 3, sh 4, ci16 5, ci8 6, other 7)."""
+        """(K,) int8: index of every bead's class in ``CLASSES`` (sc 0, bcc 1, fcc 2, hcp 3, sh 4, ci16 5, ci8 6,
+        other 7)."""
         self._need()
         return self._codes
 

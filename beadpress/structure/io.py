@@ -51,7 +51,7 @@ def _read_gsd(path: str):
             box = np.asarray(frame.configuration.box, dtype=np.float64)
     except StructureFileError:
         raise
-    except Exception as e:  # noqa: BLE001 -- gsd raises RuntimeError/OSError/KeyError on truncated files
+    except Exception as e:
         raise StructureFileError(f"cannot read GSD file ({type(e).__name__}: {e})") from None
     if pos.size == 0:
         raise StructureFileError("GSD frame has no particles")
@@ -68,7 +68,7 @@ def _check_lammps_dump(path: str) -> None:
     n_lines = 0
     in_atoms = False
     expect_n = False
-    with open(path, "r", errors="replace") as fh:
+    with open(path, errors="replace") as fh:
         for line in fh:
             if line.startswith("ITEM:"):
                 expect_n = line.startswith("ITEM: NUMBER OF ATOMS")
@@ -130,7 +130,7 @@ def _read_ase(path: str, fmt: str):
 
     try:
         atoms = ase.io.read(path, index=-1, format=fmt)
-    except Exception as e:  # noqa: BLE001 -- ASE's readers raise anything on foreign files
+    except Exception as e:
         kind = "extended XYZ" if fmt == "extxyz" else "LAMMPS dump"
         msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise StructureFileError(f"cannot read as {kind} (truncated or not a particle file: {msg})") from None

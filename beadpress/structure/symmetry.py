@@ -3,7 +3,8 @@
 ``space_group(box, positions)`` returns the International Tables number or None where the search is not made:
 free boundaries, or more than ``max_beads`` beads left after folding (the big cell has no translation symmetry
 within the tolerance beyond its own cell vectors: noise or defects) -- except a cell of at most
-MAX_SUPERCELL_BEADS beads that has another lattice translation (a centred supercell), which moyopy gets whole.  The work is bounded by size, never by
+MAX_SUPERCELL_BEADS beads that has another lattice translation (a centred supercell), which moyopy gets whole.
+The work is bounded by size, never by
 time: folding is O(N log N) per trial divisor, and moyopy only ever sees at most ``max_beads`` beads, so the
 answer is the same on an idle and on a loaded machine.  moyopy is called in this process (no child process,
 nothing read from the working directory).
@@ -193,7 +194,7 @@ def symmetry(box, positions, *, symprec: float | None = None, max_beads: int = M
         symbol = moyopy.SpaceGroupType(number).hm_short.replace(" ", "")
         pearson = str(ds.pearson_symbol)
         n_prim = len(ds.prim_std_cell.numbers)
-    except Exception:  # noqa: BLE001 -- moyopy raises on cells it cannot standardise (e.g. overlapping beads)
+    except Exception:
         return Symmetry(None, None, None, None, "failed", len(frac))
     return Symmetry(number, symbol, pearson, n_prim, "ok", len(frac))
 

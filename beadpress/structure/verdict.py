@@ -51,7 +51,8 @@ CI16_CONFIRM = 0.5
 CENTROSYMMETRIC = frozenset([2, *range(10, 16), *range(47, 75), *range(83, 89), *range(123, 143), 147, 148,
                              *range(162, 168), 175, 176, *range(191, 195), *range(200, 207), *range(221, 231)])
 
-DISPLAY = {"sc": "sc", "bcc": "bcc", "fcc": "fcc", "hcp": "hcp", "sh": "sh", "ci16": "cI16", "ci8": "cI8", "other": "other"}
+DISPLAY = {"sc": "sc", "bcc": "bcc", "fcc": "fcc", "hcp": "hcp", "sh": "sh", "ci16": "cI16", "ci8": "cI8",
+           "other": "other"}
 
 #: cubic cI16 reflection families, forbidden in BCC (h + k + l odd or not all-even in BCC units)
 CI16_FAMILIES = ("310", "211", "332")
@@ -128,7 +129,8 @@ class Verdict:
             parts = [f"{100 * self.fractions['other']:.1f} % other"]
             ng = sum(len(v) for v in self.grains.values())
         else:
-            shown = [c for c in sorted(CRYSTAL_CLASSES, key=lambda c: -self.fractions[c]) if self.fractions[c] >= MIXED_MIN]
+            shown = [c for c in sorted(CRYSTAL_CLASSES, key=lambda c: -self.fractions[c])
+                     if self.fractions[c] >= MIXED_MIN]
             shown = shown or [self.dominant]
             parts = [f"{100 * self.fractions[c]:.1f} % {DISPLAY[c]}" for c in shown]
             ng = sum(len(self.grains[c]) for c in shown)

@@ -13,7 +13,8 @@
 * ``outcome-map RESULTS [RESULTS ...]`` -- stacked outcome probabilities over seeds against N (one panel per
   lattice) and against dsigma (one panel per lattice and N), from :mod:`beadpress.study.outcomes`.
 
-Strains are log strains ln(L/L0), the unit of the engine's files and of the report's tables.  Every figure function returns a matplotlib Figure; :func:`save`
+Strains are log strains ln(L/L0), the unit of the engine's files and of the report's tables.  Every figure
+function returns a matplotlib Figure; :func:`save`
 writes it as PNG (200 dpi) or PDF by the file suffix.
 """
 
@@ -406,7 +407,8 @@ def _outcome_order(groups) -> list:
 
 def outcome_map(source):
     """Stacked outcome probabilities (over the seeds of each point; the Wilson 95 % interval of the bottom
-    segment's outcome as an error bar at its top; the run count above each bar): against N, one panel per lattice (and per other
+    segment's outcome as an error bar at its top; the run count above each bar): against N, one panel per lattice
+    (and per other
     group value), and against Δσ0/σ0, one panel per lattice and N where Δσ0/σ0 varies."""
     plt = _plt()
     from beadpress.study import outcomes as bo

@@ -143,10 +143,12 @@ def outcome_labels(df, columns=None) -> list:
         for col in columns:
             v = row[col]
             if col in STABILITY_COLUMNS:
-                # a certified-stable (or uncertified) end state is its verdict alone; an unstable one is marked
+                # a certified-stable end state is its verdict alone; an unstable or uncertified one is marked
                 if any(v is u or (isinstance(v, str) and v == u) for u in (False, "unstable")) \
                         or (type(v).__name__ == "bool_" and not v):
                     parts.append("unstable")
+                elif v is None or (isinstance(v, float) and math.isnan(v)):
+                    parts.append("not certified")
                 continue
             if isinstance(v, str):
                 parts.append(v or "not identified")

@@ -405,7 +405,8 @@ def _report(out, quick, src, results, timing, info, phases_txt, wall, ev_run, se
         lines += ["### Structure along the trajectory of every deviatoric run", "",
                   (f"Class fractions of every trajectory frame (`structure_timeseries.csv` in each run directory).  "
                   f"A run *passed through cI16 on the way to FCC* when at least "
-                  f"{100 * sts.PASSAGE_THRESHOLD:.0f} % of its beads were cI16 in a frame before the last and its last frame is "
+                  f"{100 * sts.PASSAGE_THRESHOLD:.0f} % of its beads were cI16 in a frame before the last and its "
+                  "last frame is "
                   "FCC (its final verdict names fcc)."), "", passage_table(items), ""]
         n_fcc = sum(1 for _, p, _ in items if p["ends_in_to"])
         n_pass = sum(1 for _, p, _ in items if p["passed"])

@@ -69,7 +69,8 @@ def test_bain_switch_is_sharp():
 @pytest.mark.parametrize("name", ["sc", "bcc", "fcc", "hcp", "sh", "ci16"])
 def test_random_rotation_free_cluster(name):
     """A randomly rotated ball cut from the crystal, free boundaries: every interior bead correct."""
-    box, pos, expected = crystal(name, {"sc": 6, "bcc": 5, "fcc": 4, "hcp": (6, 4, 4), "sh": (6, 4, 6), "ci16": 3}[name])
+    cells = {"sc": 6, "bcc": 5, "fcc": 4, "hcp": (6, 4, 4), "sh": (6, 4, 6), "ci16": 3}[name]
+    box, pos, expected = crystal(name, cells)
     for seed in (1, 2):
         ball, interior = rotated_cluster(box, pos, seed)
         assert interior.sum() > 50

@@ -16,7 +16,8 @@ from beadpress.structure.cli import main
 
 
 def _write_extxyz(path, box, pos, lattice=True):
-    atoms = ase.Atoms(numbers=np.zeros(len(pos), int), positions=pos, cell=np.diag(box) if lattice else None, pbc=lattice)
+    atoms = ase.Atoms(numbers=np.zeros(len(pos), int), positions=pos, cell=np.diag(box) if lattice else None,
+                      pbc=lattice)
     ase.io.write(path, atoms, format="extxyz" if lattice else "xyz")
 
 

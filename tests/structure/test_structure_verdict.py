@@ -14,7 +14,8 @@ PHASE_NAME = {"sc": "sc", "bcc": "bcc", "fcc": "fcc", "hcp": "hcp", "sh": "sh", 
 IDEAL_GROUP = {"sc": 221, "bcc": 229, "fcc": 225, "hcp": 194, "sh": 191, "ci16": 220}
 
 
-@pytest.mark.parametrize("name,cells", [("sc", 3), ("bcc", 3), ("fcc", 2), ("hcp", 2), ("sh", 2), ("ci16", 1), ("ci16", 2)])
+@pytest.mark.parametrize("name,cells", [("sc", 3), ("bcc", 3), ("fcc", 2), ("hcp", 2), ("sh", 2), ("ci16", 1),
+                                        ("ci16", 2)])
 def test_ideal_cells_are_defect_free_with_their_space_group(name, cells):
     box, pos, _ = crystal(name, cells)
     v = identify(box, pos)
@@ -22,7 +23,8 @@ def test_ideal_cells_are_defect_free_with_their_space_group(name, cells):
     assert v.space_group == IDEAL_GROUP[name]
     assert v.fractions[name] == 1.0
     assert v.grains[name] == [len(pos)]
-    assert v.summary() == f"defect-free {PHASE_NAME[name]} (100.0 % {PHASE_NAME[name]}, 1 grain, space group {IDEAL_GROUP[name]})"
+    want = f"defect-free {PHASE_NAME[name]} (100.0 % {PHASE_NAME[name]}, 1 grain, space group {IDEAL_GROUP[name]})"
+    assert v.summary() == want
 
 
 @pytest.mark.parametrize("x", [0.02, 0.0366, 0.05])
