@@ -31,6 +31,9 @@ import math
 
 import numpy as np
 
+# the crystal geometry is the structure package's (one supercell builder, one cI16 orbit)
+from beadpress.structure.reference import ci16_fractional, nn_distance, supercell
+
 LATTICES = ("sc", "bcc", "fcc", "hcp", "sh", "ci16")
 
 def unit_cell(lattice: str, radius: float = 0.01, *, c_over_a: float | None = None, x: float = 0.05):
@@ -67,35 +70,11 @@ def unit_cell(lattice: str, radius: float = 0.01, *, c_over_a: float | None = No
         frac = np.array([[0, 0, 0], [0.5, 0.5, 0]])
         return edges, frac
     if lattice == "ci16":
-        frac = _ci16_fractional(x)
-        dmin = _min_image_distance(np.ones(3), frac)
+        frac = ci16_fractional(x)
+        dmin = nn_distance(np.ones(3), frac)
         a = d / dmin
         return np.full(3, a), frac
     raise ValueError(f"unknown lattice {lattice!r}; allowed: {', '.join(LATTICES)}")
-
-
-def _ci16_fractional(x: float) -> np.ndarray:
-    """Fractional coordinates (16, 3) of the 16c orbit (x, x, x) of I-43d (No. 220), from ASE's tables."""
-    from ase.spacegroup import crystal
-
-    atoms = crystal("X", [(x, x, x)], spacegroup=220, cellpar=[1, 1, 1, 90, 90, 90], symprec=1e-6)
-    frac = np.mod(atoms.get_scaled_positions(wrap=True), 1.0)
-    frac[np.isclose(frac, 1.0, atol=1e-12)] = 0.0
-    if len(frac) != 16:
-        raise ValueError(f"ci16 x={x}: the 16c orbit degenerates ({len(frac)} sites); use 0 < x < 0.125")
-    return frac
-
-
-def _min_image_distance(edges: np.ndarray, frac: np.ndarray) -> float:
-    """Smallest distance between distinct beads (any periodic image) of a small cell; O(n^2 * 27)."""
-    best = math.inf
-    shifts = np.array([[i, j, k] for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)], dtype=float)
-    for i in range(len(frac)):
-        dd = (frac[None, :, :] - frac[i][None, None, :] + shifts[:, None, :]) * edges
-        r = np.sqrt((dd**2).sum(-1))
-        r[r < 1e-12] = math.inf
-        best = min(best, float(r.min()))
-    return best
 
 
 def build(
@@ -120,10 +99,7 @@ def build(
     if n.shape != (3,) or (n < 1).any():
         raise ValueError(f"cells must be an int >= 1 or three ints >= 1, got {cells!r}")
     edges, frac = unit_cell(lattice, radius, c_over_a=c_over_a, x=x)
-    grid = np.stack(np.meshgrid(*(np.arange(k) for k in n), indexing="ij"), -1).reshape(-1, 3)
-    scaled = (grid[:, None, :] + frac[None, :, :]).reshape(-1, 3) / n
-    box = edges * n
-    pos = scaled * box
+    box, pos = supercell(edges, frac, n)
     if perturbation:
         rng = np.random.default_rng(seed)
         pos = pos + rng.uniform(-1.0, 1.0, size=pos.shape) * perturbation * radius

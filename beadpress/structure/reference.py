@@ -51,7 +51,10 @@ def ci8_fractional(x: float) -> np.ndarray:
     return _orbit(217, x, 8)
 
 
-def _supercell(edges, frac, cells):
+def supercell(edges, frac, cells):
+    """(box (3,), positions (K, 3) wrapped into [0, L)) of ``cells`` (N or (nx, ny, nz)) copies of the cell
+    ``edges`` (3,) [m] with fractional sites ``frac`` (n, 3); K = n nx ny nz, cell-major order.  The one
+    supercell builder of beadpress (the engine's starting lattices use it too)."""
     n = np.array([cells] * 3 if np.isscalar(cells) else list(cells), dtype=int)
     grid = np.stack(np.meshgrid(*(np.arange(k) for k in n), indexing="ij"), -1).reshape(-1, 3)
     scaled = (grid[:, None, :] + frac[None, :, :]).reshape(-1, 3) / n
@@ -59,7 +62,8 @@ def _supercell(edges, frac, cells):
     return box, np.ascontiguousarray(np.mod(scaled * box, box))
 
 
-def _nn_distance(edges, frac) -> float:
+def nn_distance(edges, frac) -> float:
+    """Smallest distance [m] between distinct sites (any periodic image) of a small cell."""
     shifts = np.array([[i, j, k] for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)], float)
     best = math.inf
     for f in frac:
@@ -72,8 +76,8 @@ def _nn_distance(edges, frac) -> float:
 def ci16(cells=1, x: float = 0.05, d: float = 0.02):
     """cI16 supercell of ``cells`` conventional cubic cells (16 beads each), nearest neighbours at ``d``."""
     frac = ci16_fractional(x)
-    a = d / _nn_distance(np.ones(3), frac)
-    return _supercell(np.full(3, a), frac, cells)
+    a = d / nn_distance(np.ones(3), frac)
+    return supercell(np.full(3, a), frac, cells)
 
 
 def ci8(cells=1, x: float = 0.31, d: float = 0.02):
@@ -82,36 +86,36 @@ def ci8(cells=1, x: float = 0.31, d: float = 0.02):
     x = 1/4 is SC (cubic edge 2 d); 1/4 < x < 5/16 gives 6 + 3 neighbours (the 3 extra at 1.018 d for x = 0.31).
     """
     frac = ci8_fractional(x)
-    a = d / _nn_distance(np.ones(3), frac)
-    return _supercell(np.full(3, a), frac, cells)
+    a = d / nn_distance(np.ones(3), frac)
+    return supercell(np.full(3, a), frac, cells)
 
 
 def bct(cells=1, c_over_a: float = 1.0, d: float = 0.02):
     """Body-centred tetragonal supercell (2 beads per cell, axis z); nearest neighbours at ``d``."""
     edges = np.array([1.0, 1.0, c_over_a])
     frac = np.array([[0.0, 0.0, 0.0], [0.5, 0.5, 0.5]])
-    edges = edges * d / _nn_distance(edges, frac)
-    return _supercell(edges, frac, cells)
+    edges = edges * d / nn_distance(edges, frac)
+    return supercell(edges, frac, cells)
 
 
 def sh(cells=1, c_over_a: float = 1.0, d: float = 0.02):
     """Simple hexagonal supercell in an orthorhombic a x a*sqrt(3) x c cell (2 beads per cell)."""
     edges = np.array([1.0, math.sqrt(3.0), c_over_a])
     frac = np.array([[0.0, 0.0, 0.0], [0.5, 0.5, 0.0]])
-    edges = edges * d / _nn_distance(edges, frac)
-    return _supercell(edges, frac, cells)
+    edges = edges * d / nn_distance(edges, frac)
+    return supercell(edges, frac, cells)
 
 
 def hcp(cells=1, c_over_a: float = math.sqrt(8.0 / 3.0), d: float = 0.02):
     """Hexagonal close packed (ABAB along z) in an a x a*sqrt(3) x c cell (4 beads per cell)."""
     edges = np.array([1.0, math.sqrt(3.0), c_over_a])
     frac = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 1.0 / 6.0, 0.5], [0.0, 2.0 / 3.0, 0.5]])
-    edges = edges * d / _nn_distance(edges, frac)
-    return _supercell(edges, frac, cells)
+    edges = edges * d / nn_distance(edges, frac)
+    return supercell(edges, frac, cells)
 
 
 def sc(cells=1, d: float = 0.02):
-    return _supercell(np.full(3, d), np.zeros((1, 3)), cells)
+    return supercell(np.full(3, d), np.zeros((1, 3)), cells)
 
 
 def fcc(cells=1, d: float = 0.02):
