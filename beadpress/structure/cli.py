@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
         results[path] = v
         if args.write:
             try:
-                write_classes(args.write, box, pos, v.labels, v.codes, v.grain_ids)
+                write_classes(args.write, box, pos, v.labels, v.codes, v.grain_ids, source=path)
             except OSError as e:
                 print(f"{args.write}: error: cannot write ({e.strerror or e})", file=sys.stderr)
                 status = 2

@@ -244,9 +244,40 @@ def _check_distinct(pos) -> None:
         raise StructureFileError(f"{same} beads sit exactly on another bead (coincident positions: not a packing)")
 
 
-def write_classes(path: str, box, positions, labels, codes=None, grain_ids=None) -> None:
+def _extxyz_text(atoms) -> str:
+    """Extended XYZ of ``atoms`` with every per-atom array (and calculator forces) at full precision (%.17g;
+    ASE's own writer keeps 8 decimals)."""
+    cols = [("species", "S", np.asarray(atoms.get_chemical_symbols(), dtype=object)[:, None]),
+            ("pos", "R", atoms.positions)]
+    arrays = dict(atoms.arrays)
+    if atoms.calc is not None and "forces" in getattr(atoms.calc, "results", {}):
+        arrays.setdefault("forces", atoms.calc.results["forces"])
+    for name, a in arrays.items():
+        if name in ("numbers", "positions"):
+            continue
+        a = np.asarray(a)
+        kind = "R" if a.dtype.kind == "f" else "I" if a.dtype.kind in "iu" else "L" if a.dtype.kind == "b" else "S"
+        cols.append((name, kind, a.reshape(len(atoms), -1)))
+    props = ":".join(f"{n}:{k}:{a.shape[1]}" for n, k, a in cols)
+    cell = " ".join(f"{v:.17g}" for v in atoms.cell.array.reshape(-1))
+    info = " ".join(f"{k}={v}" if not isinstance(v, str) or " " not in v else f'{k}="{v}"'
+                    for k, v in atoms.info.items() if isinstance(v, (int, float, str)))
+
+    def fmt(kind, v):
+        return f"{v:.17g}" if kind == "R" else ("T" if v else "F") if kind == "L" else str(v)
+    lines = [str(len(atoms)), f'Lattice="{cell}" Properties={props} pbc="T T T"' + (f" {info}" if info else "")]
+    for i in range(len(atoms)):
+        lines.append(" ".join(fmt(k, v) for _, k, a in cols for v in a[i]))
+    return "\n".join(lines) + "\n"
+
+
+def write_classes(path: str, box, positions, labels, codes=None, grain_ids=None, source=None) -> None:
     """Write an extended XYZ file with per-bead columns ``structure`` (str), ``structure_id`` (int:
     sc 0, bcc 1, fcc 2, hcp 3, sh 4, ci16 5, ci8 6, other 7) and ``grain`` (int, -1 = none).
+
+    ``source``: the file the positions were read from; its last frame's columns (velocities, forces, radius,
+    masses, ...) and header entries are kept beside the new ones (extended XYZ and LAMMPS dumps; a GSD
+    source gives positions only).
 
     The file is written to a temporary name in the same folder and renamed, so a failure never leaves a
     partial file behind.
@@ -257,7 +288,19 @@ def write_classes(path: str, box, positions, labels, codes=None, grain_ids=None)
     from ._box import box_matrix
 
     m = box_matrix(box)
-    atoms = ase.Atoms(numbers=np.zeros(len(positions), dtype=int), positions=positions, cell=m, pbc=True)
+    atoms = None
+    if source is not None and _detect(source) != "gsd":
+        try:
+            atoms = ase.io.read(source, index=-1, format=_detect(source))
+        except Exception:  # keep what can be kept; the classes are written regardless
+            atoms = None
+        if atoms is not None and len(atoms) != len(positions):
+            atoms = None
+    if atoms is None:
+        atoms = ase.Atoms(numbers=np.zeros(len(positions), dtype=int), positions=positions, cell=m, pbc=True)
+    for name in ("structure", "structure_id", "grain"):
+        if name in atoms.arrays:
+            del atoms.arrays[name]
     atoms.new_array("structure", np.asarray(labels).astype("U5"))
     if codes is not None:
         atoms.new_array("structure_id", np.asarray(codes, dtype=int))
@@ -267,7 +310,8 @@ def write_classes(path: str, box, positions, labels, codes=None, grain_ids=None)
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".extxyz", dir=folder)
     os.close(fd)
     try:
-        ase.io.write(tmp, atoms, format="extxyz")
+        with open(tmp, "w") as fh:
+            fh.write(_extxyz_text(atoms))
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -222,3 +222,19 @@ def test_multi_frame_extxyz_uses_the_last_frame(tmp_path):
 
     _, pos = read_structure(str(path))
     np.testing.assert_allclose(pos, p * 0.99, atol=1e-7)  # written with 8 decimals
+
+
+def test_write_keeps_every_input_column(tmp_path, capsys):
+    """--write adds the class columns to the input's own (velocities, forces, radius, ... are kept)."""
+    import ase.io
+
+    src = os.path.join(os.path.dirname(__file__), "data", "bcc2_sigma1e6_final.extxyz")
+    out = tmp_path / "classes.extxyz"
+    assert main([src, "--write", str(out)]) == 0
+    a, b = ase.io.read(src), ase.io.read(out)
+    kept = set(a.arrays) | ({"forces"} if a.calc is not None and "forces" in a.calc.results else set())
+    got = set(b.arrays) | ({"forces"} if b.calc is not None and "forces" in b.calc.results else set())
+    assert kept <= got and {"structure", "structure_id", "grain"} <= got
+    for k in a.arrays:
+        np.testing.assert_array_equal(a.arrays[k], b.arrays[k])
+    assert set(b.arrays["structure"]) == {"ci16"}
