@@ -52,6 +52,10 @@ def test_reproduce_writes_figures_renders_movie_report(study):
     assert "| 2 | " in rep and "| 3 | " in rep  # the per-N rows
     assert "defect-free cI16 2/2" in rep  # BCC 2^3, both seeds
     assert "skipped" not in rep.lower()
+    # provenance: the report's own and that of the runs (results tables carry prov_* columns)
+    from beadpress import __version__
+
+    assert "## Provenance" in rep and f"beadpress {__version__}" in rep and "Runs made by" in rep
     # the published outcomes, point by point, with a probability
     assert "## Comparison with the study's published outcomes" in rep
     row = next(ln for ln in rep.splitlines() if ln.startswith("| BCC 2³ | defect-free cI16"))

@@ -359,6 +359,25 @@ def _deviatoric_example(out, items):
     return out / "sweeps" / "stress" / "runs" / str(pick[0]["name"])
 
 
+def provenance_lines(results: dict) -> list:
+    """The report's provenance section: this process's versions and machine, and every distinct
+    (version, commit, numba) that made the runs (the ``prov_*`` columns of the results tables)."""
+    from beadpress.provenance import provenance
+
+    p = provenance(None)
+    out = ["## Provenance", "", f"Report written {p['date']} by beadpress {p['beadpress']} (commit {p['commit']}), "
+           f"Python {p['python']}, numpy {p['numpy']}, numba {p['numba']}, on {p['cpu']} ({p['system']}).", ""]
+    cols = ["prov_beadpress", "prov_commit", "prov_numba", "prov_cpu", "threads"]
+    made = set()
+    for df in results.values():
+        if df is not None and all(c in df for c in cols[:3]):
+            made |= {tuple(r) for r in df[[c for c in cols if c in df]].astype(str).itertuples(index=False)}
+    if made:
+        out += ["Runs made by (version, commit, numba, CPU, threads):", ""]
+        out += [f"- {', '.join(m)}" for m in sorted(made)] + [""]
+    return out
+
+
 def _report(out, quick, src, results, timing, info, phases_txt, wall, ev_run, series, dev_run) -> str:
     import platform
 
@@ -426,6 +445,7 @@ def _report(out, quick, src, results, timing, info, phases_txt, wall, ev_run, se
                   "![render class](figures/render-class.png)", "", "![render speed](figures/render-speed.png)", "",
                   "Movie: [figures/evolution.mp4](figures/evolution.mp4)", ""]
     lines += ["## Reference crystals at σ0 (`beadpress phases`)", "", "```", phases_txt, "```", ""]
+    lines += provenance_lines(results)
     if info.get("skipped"):
         lines += ["## Skipped", ""] + [f"- {s}" for s in info["skipped"]] + [""]
     return "\n".join(lines)

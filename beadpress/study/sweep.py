@@ -567,6 +567,9 @@ def results_table(out, points: list | None = None):
         for c in CLASSES:
             row[f"frac_{c}"] = float(fr.get(c, np.nan))
         row.update(wall_s=g("wall_s"), bead_steps_per_s=g("bead_steps_per_s"))
+        prov = g("provenance", {}) or {}
+        for k in ("beadpress", "commit", "python", "numpy", "numba", "cpu", "date"):  # what made this run
+            row[f"prov_{k}"] = prov.get(k, "")
         for k in EXTRA_SUMMARY_KEYS:  # e.g. the engine's stability certificate, when its summary has one
             if s and k in s:
                 row[k] = _scalar(s[k])
