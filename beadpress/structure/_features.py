@@ -130,19 +130,30 @@ def smooth(f: np.ndarray, idx: np.ndarray, wts: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _smooth(f, idx, w, out):
-    for i in range(f.shape[0]):
-        ws = 1.0
-        for c in range(f.shape[1]):
-            out[i, c] = f[i, c]
-        for k in range(idx.shape[1]):
-            wt = w[i, k]
+def neighbour_sum(q, idx, w, out):
+    """out_i = q_i + sum_k w_ik q_(idx_ik) for q (K, M) (float or complex), neighbours idx (K, k), weights w
+    (K, k); zero weights are skipped."""
+    for i in range(idx.shape[0]):
+        for m in range(q.shape[1]):
+            out[i, m] = q[i, m]
+        for kk in range(idx.shape[1]):
+            wt = w[i, kk]
             if wt == 0.0:
                 continue
-            ws += wt
-            j = idx[i, k]
-            for c in range(f.shape[1]):
-                out[i, c] += wt * f[j, c]
+            j = idx[i, kk]
+            for m in range(q.shape[1]):
+                out[i, m] += wt * q[j, m]
+
+
+@numba.njit(cache=True)
+def _smooth(f, idx, w, out):
+    """The weighted neighbourhood mean (f_i + sum_k w_ik f_j) / (1 + sum_k w_ik)."""
+    neighbour_sum(f, idx, w, out)
+    for i in range(f.shape[0]):
+        ws = 1.0
+        for k in range(idx.shape[1]):
+            if w[i, k] != 0.0:
+                ws += w[i, k]
         for c in range(f.shape[1]):
             out[i, c] /= ws
 

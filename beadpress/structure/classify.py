@@ -31,7 +31,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from ._features import NAMES, all_features
+from ._features import NAMES, all_features, neighbour_sum
 from ._order import has_long_range_order, structure_factor_peak
 from ._references import CLASSES, CRYSTAL_CLASSES, NOISY_REFERENCE_LEVELS, tables
 from ._templates import CP_RMSD_MAX, close_packed_rmsd
@@ -79,25 +79,11 @@ def _nearest(f: np.ndarray, refs: np.ndarray, scale_ref: np.ndarray):
     return best, rmsz
 
 
-@numba.njit(cache=True)
-def _neighbour_sum_kernel(q, idx, w, out):
-    for i in range(idx.shape[0]):
-        for m in range(q.shape[1]):
-            out[i, m] = q[i, m]
-        for kk in range(idx.shape[1]):
-            wt = w[i, kk]
-            if wt == 0.0:
-                continue
-            j = idx[i, kk]
-            for m in range(q.shape[1]):
-                out[i, m] += wt * q[j, m]
-
-
 def _neighbour_sum(q, idx, w):
     """q_i + sum_j w_ij q_j for complex q (K, M), neighbours idx (K, k), weights w (K, k)."""
     q = np.ascontiguousarray(q, dtype=np.complex128)
     out = np.empty_like(q)
-    _neighbour_sum_kernel(q, np.ascontiguousarray(idx, dtype=np.int64), np.ascontiguousarray(w, dtype=np.float64),
+    neighbour_sum(q, np.ascontiguousarray(idx, dtype=np.int64), np.ascontiguousarray(w, dtype=np.float64),
                           out)
     return out
 

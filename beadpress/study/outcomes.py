@@ -292,7 +292,7 @@ def format_markdown(groups, columns=None) -> str:
 
 # ----------------------------------------------------------------------------------------------- CLI
 def main(argv=None) -> int:
-    from beadpress.cli import OneLineParser, parse
+    from beadpress.cli import OneLineParser, guarded, parse
 
     argv = list(sys.argv[1:] if argv is None else argv)
     p = OneLineParser(prog="beadpress outcomes",
@@ -307,16 +307,12 @@ def main(argv=None) -> int:
     args, rc = parse(p, argv)
     if args is None:
         return rc
-    try:
+    def show() -> int:
         groups = outcomes(args.results, by=args.by, outcome=args.outcome)
-    except OutcomesError as e:
-        print(f"beadpress outcomes: error: {e}", file=sys.stderr)
-        return 2
-    if args.json:
-        print(json.dumps([g.to_dict() for g in groups], indent=2))
-    else:
-        print(format_text(groups))
-    return 0
+        print(json.dumps([g.to_dict() for g in groups], indent=2) if args.json else format_text(groups))
+        return 0
+
+    return guarded("beadpress outcomes", show, {OutcomesError: (2, "error: ")})
 
 
 if __name__ == "__main__":

@@ -282,7 +282,7 @@ def _material_from(args) -> tuple:
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    from beadpress.cli import OneLineParser, parse
+    from beadpress.cli import OneLineParser, guarded, parse
 
     p = OneLineParser(prog="beadpress phases",
                                 description="Energy E, enthalpy H = E + sigma0 V_p / phi and density phi per bead "
@@ -297,7 +297,8 @@ def main(argv=None) -> int:
     args, rc = parse(p, argv)
     if args is None:
         return rc
-    try:
+
+    def show() -> int:
         mat, cfg = _material_from(args)
         sigma0 = cfg.loading.sigma0 if args.sigma0 is None else args.sigma0
         dsigma = cfg.loading.dsigma if args.dsigma is None else args.dsigma
@@ -313,16 +314,15 @@ def main(argv=None) -> int:
             raise PhaseError(f"--sigma0 {sigma0:g}: must be <= 0.1 * young = {0.1 * mat.young:g} Pa "
                              "(overlaps would exceed 0.2 R)")
         refs = table(sigma0, dsigma, mat, lats)
-    except PhaseError as e:
-        print(f"beadpress phases: error: {e}", file=sys.stderr)
-        return 2
-    if args.json:
-        print(json.dumps([r.to_dict() for r in refs], indent=2))
-    else:
-        print(f"sigma0 = {sigma0:g} Pa ({sigma0 / mat.young:g} Y), dsigma = {dsigma:g}; "
-              f"R = {mat.radius:g} m, Y = {mat.young:g} Pa, nu = {mat.poisson:g}")
-        print(format_table(refs))
-    return 0
+        if args.json:
+            print(json.dumps([r.to_dict() for r in refs], indent=2))
+        else:
+            print(f"sigma0 = {sigma0:g} Pa ({sigma0 / mat.young:g} Y), dsigma = {dsigma:g}; "
+                  f"R = {mat.radius:g} m, Y = {mat.young:g} Pa, nu = {mat.poisson:g}")
+            print(format_table(refs))
+        return 0
+
+    return guarded("beadpress phases", show, {PhaseError: (2, "error: ")})
 
 
 if __name__ == "__main__":

@@ -140,9 +140,19 @@ def load_sweep(path) -> dict:
     return data
 
 
+def _config(data: dict, where: str):
+    """``Config.from_dict(data)``; a ConfigError becomes a SweepError that says where in the sweep file."""
+    from beadpress.engine.config import Config, ConfigError
+
+    try:
+        return Config.from_dict(data)
+    except ConfigError as e:
+        raise SweepError(f"{where}: {e}") from None
+
+
 def expand(data: dict) -> list:
     """Validated grid points of a parsed sweep file (all configs checked before anything runs)."""
-    from beadpress.engine.config import SECTIONS, Config, ConfigError
+    from beadpress.engine.config import SECTIONS
     from beadpress.errors import short
 
     unknown = set(data) - {"base", "grid", "sweep", "_text", "_stem"}
@@ -153,10 +163,7 @@ def expand(data: dict) -> list:
     grid = data.get("grid", {})
     if not isinstance(base, dict) or not isinstance(grid, dict):
         raise SweepError("[base] and [grid] must be tables")
-    try:
-        base_cfg = Config.from_dict(base)
-    except ConfigError as e:
-        raise SweepError(f"[base]: {e}") from None
+    base_cfg = _config(base, "[base]")
     keys = list(grid)
     for k in keys:
         if k.count(".") != 1:
@@ -183,10 +190,7 @@ def expand(data: dict) -> list:
         for k, v in params.items():
             sec, key = k.split(".")
             d[sec][key] = v
-        try:
-            cfg = Config.from_dict(d)
-        except ConfigError as e:
-            raise SweepError(f"[grid] point {run_name(params)}: {e}") from None
+        cfg = _config(d, f"[grid] point {run_name(params)}")
         name = run_name(params)
         if name in seen:
             raise SweepError(f"[grid]: two grid points are both named {name!r}; remove duplicate values")
