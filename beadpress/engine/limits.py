@@ -9,7 +9,8 @@ The estimate, measured with ``ru_maxrss`` on BCC 30x30x30 (54 000 beads, one thr
 * the run itself: about 1 kB per bead at its peak (the state and pair-list arrays, ~116 B per bead as
   ``beadpress bench`` reports, plus the lattice build's temporaries and the text of an extended-XYZ frame),
   plus one force buffer of 24 B per bead per thread;
-* structure identification of the final state (``output.identify``): about 11 kB per bead.
+* structure identification of the final state (``output.identify``): about 4 kB per bead (measured 3.9 kB on
+  the 54 000-bead BCC 30^3 file with the current classifier), budgeted at 5 kB.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ RUN_BYTES_PER_BEAD = 1100
 #: Bytes per bead per thread of the force buffers.
 THREAD_BYTES_PER_BEAD = 24
 #: Peak bytes per bead of structure identification (measured, rounded up).
-IDENTIFY_BYTES_PER_BEAD = 11_000
+IDENTIFY_BYTES_PER_BEAD = 5_000
 #: Most beads the engine can index (uint32 pair indices).
 MAX_BEADS = 2**32 - 1
 
@@ -115,7 +116,7 @@ def check(config) -> None:
         return
     need, have = estimate(config), available()
     if have is not None and need > have:
-        ident = " (with output.identify, ~11 kB per bead; output.identify = false needs ~1 kB)" \
+        ident = " (with output.identify, ~5 kB per bead; output.identify = false needs ~1 kB)" \
             if config.output.identify else ""
         raise SizeError(f"packing.cells = {cells}: {K} {config.packing.lattice} beads need about {_gb(need)} of "
                         f"memory{ident}, but only {_gb(have)} is available; choose fewer cells, or set "
