@@ -10,6 +10,8 @@ Quick use::
 __version__ = "0.1.0"
 
 _LAZY = {"Config": "beadpress.engine.config", "ConfigError": "beadpress.engine.config",
+         "Packing": "beadpress.engine.config", "Material": "beadpress.engine.config",
+         "Loading": "beadpress.engine.config", "Output": "beadpress.engine.config", "Engine": "beadpress.engine.config",
          "Result": "beadpress.engine.simulate", "Simulation": "beadpress.engine.simulate",
          "SimulationError": "beadpress.engine.simulate", "run": "beadpress.engine.simulate",
          "resume": "beadpress.engine.simulate", "load": "beadpress.engine.simulate",
@@ -24,5 +26,5 @@ def __getattr__(name):
         return getattr(importlib.import_module(_LAZY[name]), name)
     raise AttributeError(f"module 'beadpress' has no attribute {name!r}")
 
-__all__ = ["BeadpressError", "Config", "ConfigError", "Result", "Simulation", "SimulationError", "__version__",
-           "load", "resume", "run"]
+__all__ = ["BeadpressError", "Config", "ConfigError", "Engine", "Loading", "Material", "Output", "Packing", "Result",
+           "Simulation", "SimulationError", "__version__", "load", "resume", "run"]
