@@ -259,7 +259,7 @@ def format_text(groups) -> str:
             lines.append(f"  {o.outcome:<{w}}  {f'{o.count}/{g.n}':>7}  {o.p:5.3f}  "
                          f"[{o.ci[0]:.3f}, {o.ci[1]:.3f}]  {_pm(*st['phi']):<17}  {_pm(*st['E/E0']):<17}  "
                          f"{_pm(*st['H/H0']):<17}")
-    return "\n".join(lines)
+    return "\n".join(ln.rstrip() for ln in lines)
 
 
 def format_markdown(groups, columns=None) -> str:
