@@ -19,7 +19,7 @@ few minutes on two cores; ``--sweeps DIR`` any directory with the same files), t
   and the wall time of every step.
 
 Every point of the sweeps is an ensemble over the perturbation seed (``packing.seed`` in ``[grid]``: 5 seeds
-in ``examples/paper/`` and ``examples/paper/quick/``).
+in ``beadpress/study/paper/`` and its ``quick/``).
 
 Sweep files: ``size.toml`` (SC and BCC against N), ``stress.toml`` (BCC against dsigma), ``evolution.toml``
 (one run with trajectory frames) and, optional, ``seeds.toml`` (ensembles over the perturbation seed).
