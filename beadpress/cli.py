@@ -201,6 +201,7 @@ def main(argv=None) -> int:
     sub.add_parser("render", help="picture of a packing coloured by structure or speed")
     sub.add_parser("movie", help="movie of a run's trajectory")
     sub.add_parser("reproduce", help="run the whole study and write figures and report.md")
+    sub.add_parser("outcomes", help="outcome probabilities of a seed sweep, with Wilson 95 %% intervals")
     sub.add_parser("stability", help="stability certificate of a packing at the goal stress (see stability --help)")
     b = sub.add_parser("bench", help="bead-steps/s of the real run loop for BCC N x N x N")
     b.add_argument("--sizes", default="4,8,16,30", help="comma-separated N (default 4,8,16,30)")

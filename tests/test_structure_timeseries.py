@@ -5,8 +5,8 @@ import json
 import pandas as pd
 import pytest
 
+from beadpress.engine.writers import StructureFractionsWriter
 from beadpress.study import structure_timeseries as sts
-from beadpress.study.structure_writer import StructureFractionsWriter, add_to
 
 
 @pytest.fixture(scope="module")
@@ -19,10 +19,13 @@ def run_with_writer(tmp_path_factory):
     out = tmp_path_factory.mktemp("run") / "bcc2_ds03"
     cfg = Config().with_overrides(["packing.lattice=bcc", "packing.cells=2", "loading.dsigma=0.3",
                                    "output.frame_every=20000"])
-    w = StructureFractionsWriter(out, period=20000)
-    ws = add_to(default_writers(cfg, out, 16, progress=False), w)
-    assert ws.index(w) == next(i for i, x in enumerate(ws) if isinstance(x, SummaryWriter)) - 1
-    beadpress.run(cfg, out=out, writers=ws)
+    # a run that writes frames (with output.identify) identifies every frame as it writes it
+    ws = default_writers(cfg, out, 16, progress=False)
+    sw = [i for i, w in enumerate(ws) if isinstance(w, StructureFractionsWriter)]
+    assert len(sw) == 1 and sw[0] < next(i for i, x in enumerate(ws) if isinstance(x, SummaryWriter))
+    no_id = cfg.with_overrides(["output.identify=false"])
+    assert not any(isinstance(w, StructureFractionsWriter) for w in default_writers(no_id, out, 16, False))
+    beadpress.run(cfg, out=out)
     return out
 
 

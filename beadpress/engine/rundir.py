@@ -28,8 +28,8 @@ LAST_GOOD = "last_good.extxyz"
 LOCK = ".lock"
 
 #: Files a fresh run removes from its directory (a resume rewrites or removes them itself).
-RUN_FILES = (SUMMARY, TIMESERIES, FINAL, TRAJECTORY, "trajectory.gsd", "trajectory.dump", CHECKPOINT, ERROR,
-             LAST_GOOD)
+RUN_FILES = (SUMMARY, TIMESERIES, FINAL, TRAJECTORY, "trajectory.gsd", "trajectory.dump", "structure_timeseries.csv",
+             CHECKPOINT, ERROR, LAST_GOOD)
 
 
 def default_outdir(config: Config) -> Path:

@@ -392,6 +392,92 @@ def _finite(x) -> bool:
     return x == x and x not in (float("inf"), float("-inf"))
 
 
+#: structure fractions along the run (see :class:`StructureFractionsWriter`)
+STRUCTURE_TIMESERIES = "structure_timeseries.csv"
+
+
+def structure_row(step, time, box, positions) -> dict:
+    """One row of structure_timeseries.csv: step, time, frac_<class> for every class of
+    ``beadpress.structure.CLASSES`` (and any other the classifier reports), dominant class."""
+    from beadpress.structure import CLASSES, Classifier
+
+    fr = dict(Classifier().compute(box, positions).fractions)
+    names = list(CLASSES) + [c for c in fr if c not in CLASSES]
+    out = {"step": int(step), "time": float(time)}
+    for c in names:
+        out[f"frac_{c}"] = float(fr.get(c, 0.0))
+    out["dominant"] = max(names, key=lambda c: fr.get(c, 0.0))
+    return out
+
+
+class StructureFractionsWriter(Writer):
+    """structure_timeseries.csv: the structure class fractions (``beadpress.structure.Classifier``) every
+    ``period`` steps from step 0 and after the last step; flushed at every checkpoint; on resume cut back to the
+    rows up to the checkpoint's step.  In the default writers of every run that writes frames with
+    ``output.identify`` on."""
+
+    def __init__(self, outdir, period: int):
+        if int(period) <= 0:
+            raise ValueError(f"period {period!r}: must be > 0")
+        self.path = Path(outdir) / STRUCTURE_TIMESERIES
+        self.trigger = Periodic(int(period))
+        self._fh = None
+        self._columns = None
+        self._last = None
+
+    def _header(self, r: dict) -> None:
+        self._columns = list(r)
+        self._fh.write(",".join(self._columns) + "\n")
+
+    def start(self, run: Run) -> None:
+        keep = []
+        if run.resumed is not None and self.path.exists():
+            lines = self.path.read_text().splitlines()
+            if lines:
+                keep = [lines[0]] + [ln for ln in lines[1:] if ln and int(ln.split(",", 1)[0]) <= run.step]
+        self._fh = open(self.path, "w")  # noqa: SIM115 -- appended to through the run
+        if keep:
+            self._fh.write("\n".join(keep) + "\n")
+            self._columns = keep[0].split(",")
+            self._last = int(keep[-1].split(",", 1)[0]) if len(keep) > 1 else None
+
+    def _row(self, run: Run) -> None:
+        if self._last == run.step:
+            return
+        st = run.sim.state
+        r = structure_row(st.step, st.time, st.lengths, st.positions)
+        if self._columns is None:
+            self._header(r)
+        self._fh.write(",".join(_fmt_cell(r.get(c, 0.0)) for c in self._columns) + "\n")
+        self._fh.flush()
+        self._last = run.step
+
+    def write(self, run: Run) -> None:
+        self._row(run)
+
+    def finish(self, run: Run) -> None:
+        self._row(run)
+
+    def sync(self, run: Run) -> dict:
+        import os
+
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+        return {}
+
+    def close(self) -> None:
+        if self._fh:
+            self._fh.close()
+
+
+def _fmt_cell(v) -> str:
+    if isinstance(v, str):
+        return v
+    if isinstance(v, int):
+        return str(v)
+    return f"{float(v):.10g}"
+
+
 def default_writers(config, outdir: Path, beads: int, progress: bool) -> list:
     """The writers of ``beadpress run``, in the order their ``finish`` must run."""
     from beadpress.engine.observables import COLUMNS
@@ -403,6 +489,8 @@ def default_writers(config, outdir: Path, beads: int, progress: bool) -> list:
     if o.frame_every:
         fmt = o.trajectory_format
         ws.append(TrajectoryWriter(outdir / ("trajectory" + TRAJECTORY_FORMATS[fmt]), o.frame_every, fmt))
+        if o.identify:  # the structure of every frame, as the run writes it
+            ws.append(StructureFractionsWriter(outdir, o.frame_every))
     ck = CheckpointWriter(outdir / rundir.CHECKPOINT, o.checkpoint_every)
     ws += [FailureWriter(outdir), FinalCheckpointWriter(ck), FinalFrameWriter(outdir / rundir.FINAL),
            SummaryWriter(outdir / rundir.SUMMARY), ck]

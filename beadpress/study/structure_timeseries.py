@@ -8,7 +8,7 @@ when its step is not the last frame's) with :class:`beadpress.structure.Classifi
 
 one row per frame (the class columns are those the classifier names; ``dominant`` the class with the
 largest fraction).  The same file is written *during* a run by
-:class:`beadpress.study.structure_writer.StructureFractionsWriter`.  :func:`load` returns the file, computing
+:class:`beadpress.engine.writers.StructureFractionsWriter`.  :func:`load` returns the file, computing
 it first when it is missing or older than the trajectory; :func:`passage` says whether a run passed through
 one structure (by default cI16) on its way to another (by default FCC).
 """
@@ -41,13 +41,10 @@ def fractions(box, positions) -> dict:
 
 
 def row(step, time, box, positions) -> dict:
-    fr = fractions(box, positions)
-    out = {"step": int(step), "time": float(time)}
-    names = classes() + [c for c in fr if c not in classes()]
-    for c in names:
-        out[f"frac_{c}"] = float(fr.get(c, 0.0))
-    out["dominant"] = max(names, key=lambda c: fr.get(c, 0.0))
-    return out
+    """One row of structure_timeseries.csv (the run loop's writer computes the same rows as it goes)."""
+    from beadpress.engine.writers import structure_row
+
+    return structure_row(step, time, box, positions)
 
 
 def _frames(path):
