@@ -7,7 +7,8 @@
 ``run`` appends one JSON line per (case, seed) (beadpress API, write=False, one thread); ``table`` names
 YADE's final frames (``<lattice>_N<N>_ds<d>.json.xyz``) with the same structure verdict
 (:func:`beadpress.structure.phase_summary`) and prints, per case, YADE's outcome, beadpress's outcomes per
-seed and whether the most frequent one equals YADE's (verdict equal and phi within 1e-3 relative).
+seed, whether the most frequent one equals YADE's (verdict equal and phi within 1e-3 relative) and the
+largest strain difference (axes sorted: a collapse picks its axes at random) of its closest seed.
 """
 
 from __future__ import annotations
@@ -78,8 +79,8 @@ def table(out, dirs) -> str:
     by = collections.defaultdict(list)
     for r in rows:
         by[(r["lattice"], r["cells"], r["dsigma"])].append(r)
-    lines = ["| case | YADE: verdict (φ), strain | beadpress per seed: verdict (φ) [status] | most frequent = YADE? |",
-             "|---|---|---|---|"]
+    lines = ["| case | YADE: verdict (φ), mean strain | beadpress per seed: verdict (φ) [status] | most frequent = YADE? "
+             "| strain Δ |", "|---|---|---|---|---|"]
     agree = total = 0
     for (lat, n, ds) in sorted(by, key=lambda k: (k[0], k[2], k[1])):
         rs = sorted(by[(lat, n, ds)], key=lambda r: r["seed"])
@@ -88,9 +89,15 @@ def table(out, dirs) -> str:
         top, k = cnt.most_common(1)[0]
         per = "; ".join(f"s{r['seed']}: {_label(r['phase'], r['phi'])}"
                         + ("" if r["status"] == "converged" else f" [{r['status']}]") for r in rs)
+        dstrain = "–"
         if y is None:
             ycell, verdict = "(no YADE run)", "–"
         else:
+            # largest |strain difference| over the axes (sorted: a collapse picks its axes at random), for the
+            # seed of the most frequent verdict closest to YADE
+            ys = sorted(y["strain"])
+            dd = [max(abs(a - b) for a, b in zip(sorted(r["strain"]), ys)) for r in rs if r["phase"] == top]
+            dstrain = f"{min(dd):.1e}"
             ycell = f"{_label(y['phase'], y['phi'])}, ε = {sum(y['strain']) / 3:.5f}"
             phis = [r["phi"] for r in rs if r["phase"] == top]
             same = top == y["phase"] and abs(sorted(phis)[len(phis) // 2] / y["phi"] - 1) < 1e-3
@@ -98,7 +105,7 @@ def table(out, dirs) -> str:
             agree += same
             total += 1
         case = f"{lat.upper()} {n}³" + (f" dσ={ds:g}" if ds else "")
-        lines.append(f"| {case} | {ycell} | {per} | {verdict} |")
+        lines.append(f"| {case} | {ycell} | {per} | {verdict} | {dstrain} |")
     lines.append("")
     lines.append(f"Most frequent outcome equals YADE's in {agree} of {total} cases.")
     return "\n".join(lines)
