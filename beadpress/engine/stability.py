@@ -30,8 +30,9 @@ M omega^2 of the undamped vibration at fixed cell).  The three rigid translation
 moved to the top of the spectrum (H + c T T^T).  The matrix is sparse (scipy.sparse, ~9 (Z + 1) entries per
 bead row); up to :data:`DENSE_MAX` unknowns its whole spectrum is taken (``numpy.linalg.eigh``; every
 negative mode is counted),
-above that the lowest eigenvalues come from ``scipy.sparse.linalg.eigsh`` (Lanczos, which="SA") on the
-sparse matrix, whose cost per iteration grows linearly with the beads.
+above that the lowest eigenvalues come from ``scipy.sparse.linalg.eigsh`` in shift-invert mode about
+:data:`SHIFT` x scale (a sparse LU factorisation of H - sigma I, then Lanczos; the factorisation of a 3-d
+contact network grows a little faster than linearly with the beads).
 
 The packing is *stable* when no eigenvalue is below -:data:`NEGATIVE_TOL` x the mean diagonal stiffness
 (zero modes of beads without contacts are counted as zero, not negative).  The softest mode is described by
@@ -56,6 +57,9 @@ DENSE_MAX = 400
 NEGATIVE_TOL = 1e-7
 #: Eigenvalues reported (lowest first).
 REPORTED = 6
+#: Shift of the sparse solver's shift-invert mode, in units of the mean diagonal stiffness (below every
+#: negative eigenvalue seen in compressed crystals, -0.08 at most, and close to the lowest positive ones).
+SHIFT = -0.05
 
 ENTHALPY = ("H = U + p V - V' sum_a (sigma_goal_a + p) eps_a, p = -mean(sigma_goal); DOFs: bead displacements "
             "and the 3 diagonal log-strains (as lengths eps_a L_a sqrt(K/12)); translations removed")
@@ -188,19 +192,25 @@ def certify(box, positions, radius: float, k: float, goal, *, cell: bool = True,
         w = w[:n - 3]  # the whole spectrum but the translations: the negative modes are all counted
         method = "dense (numpy.linalg.eigh)"
     else:
-        from scipy.sparse.linalg import LinearOperator, eigsh
+        from scipy.sparse.linalg import eigsh
 
-        def mv(x):
-            x = np.asarray(x).reshape(-1)
-            return H @ x + top * (T @ (T.T @ x))
-
-        A = LinearOperator((n, n), matvec=mv, dtype=np.float64)
+        # shift-invert Lanczos about sigma = SHIFT * scale, below the eigenvalues wanted: the ones nearest to it
+        # are the lowest (the translations, exact zeros, among them: removed below by their overlap with T)
         rng = np.random.default_rng(0)  # fixed start vector: the certificate is deterministic
-        w, v = eigsh(A, k=nev, which="SA", tol=1e-10, v0=rng.standard_normal(n), maxiter=max(20 * n, 10000),
-                     ncv=min(n - 1, max(4 * nev, 40)))
+        k = min(nev + 3, n - 2)
+        import scipy.sparse as sp
+        from scipy.sparse.linalg import LinearOperator, splu
+
+        lu = splu((H - SHIFT * scale * sp.identity(n)).tocsc())  # our own factorisation: eigsh's is far slower
+        op = LinearOperator((n, n), matvec=lu.solve, dtype=np.float64)
+        w, v = eigsh(H, k=k, sigma=SHIFT * scale, which="LM", OPinv=op, v0=rng.standard_normal(n), tol=1e-10,
+                     ncv=min(n - 1, max(2 * k + 1, 40)))
+        overlap = np.sqrt(((T.T @ v) ** 2).sum(0))
+        keep = np.sort(np.argsort(overlap)[:k - 3])
+        w, v = w[keep], v[:, keep]
         order = np.argsort(w)
         w, v = w[order], v[:, order]
-        method = "sparse (scipy.sparse.linalg.eigsh, Lanczos, which='SA')"
+        method = "sparse (scipy.sparse.linalg.eigsh, shift-invert Lanczos about -0.05 x scale)"
     tol = NEGATIVE_TOL * scale
     neg = int((w < -tol).sum())
     zero = int((np.abs(w) <= tol).sum())
