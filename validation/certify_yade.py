@@ -19,7 +19,8 @@ d = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).resolve().parent 
 M = Hertz()
 print("| YADE run | verdict | stable | lowest λ/scale | negative modes | softest n | strain share |")
 print("|---|---|---|---|---|---|---|")
-files = sorted(d.glob("*_N*_ds*.json.xyz"), key=lambda p: (p.name.split("_")[0], float(re.search(r"ds([0-9.]+)\.json",
+files = sorted([p for p in d.glob("*_N*_ds*.json.xyz") if re.fullmatch(r"(sc|bcc)_N\d+_ds[0-9.]+\.json\.xyz", p.name)],
+               key=lambda p: (p.name.split("_")[0], float(re.search(r"ds([0-9.]+)\.json",
                p.name).group(1)), int(re.search(r"_N(\d+)_", p.name).group(1))))
 for f in files:
     ds = float(re.search(r"ds([0-9.]+)\.json", f.name).group(1))

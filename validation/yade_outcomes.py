@@ -79,8 +79,8 @@ def table(out, dirs) -> str:
     by = collections.defaultdict(list)
     for r in rows:
         by[(r["lattice"], r["cells"], r["dsigma"])].append(r)
-    lines = ["| case | YADE: verdict (φ), mean strain | beadpress per seed: verdict (φ) [status] | most frequent = YADE? "
-             "| strain Δ |", "|---|---|---|---|---|"]
+    lines = ["| case | YADE: verdict (φ), mean strain | beadpress per seed: verdict (φ) [status] "
+             "| most frequent = YADE? | strain Δ |", "|---|---|---|---|---|"]
     agree = total = 0
     for (lat, n, ds) in sorted(by, key=lambda k: (k[0], k[2], k[1])):
         rs = sorted(by[(lat, n, ds)], key=lambda r: r["seed"])
