@@ -1,9 +1,10 @@
 """Command line: ``beadpress run``, ``beadpress identify``, ``beadpress bench``.
 
 Bad input exits with status 2 and a one-line message (no traceback); a numerical blow-up exits with 3; a
-file that cannot be written (full disk) with 4; a run that ends in a state its stability certificate finds
-unstable (``loading.on_unstable = "stop"``, or ``max_kicks`` used up) with 5; SIGINT/SIGTERM write a
-checkpoint and exit with 128 + signal.
+file that cannot be written (full disk) with 4; a run that reached loading.max_steps without converging with 5
+(its summary.json is written); a run that ends in a state its stability certificate finds unstable
+(``loading.on_unstable = "stop"``, or ``max_kicks`` used up) with 6; SIGINT/SIGTERM write a checkpoint and exit
+with 128 + signal.
 """
 
 from __future__ import annotations
@@ -12,6 +13,11 @@ import argparse
 import json
 import sys
 from pathlib import Path
+
+#: Exit status of ``beadpress run`` when it stopped at loading.max_steps without converging (summary written).
+NOT_CONVERGED = 5
+#: Exit status of ``beadpress run`` when the final state is unstable (``loading.on_unstable``; summary written).
+UNSTABLE = 6
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -32,6 +38,22 @@ def parse(parser: argparse.ArgumentParser, argv):
         return None, (int(e.code) if isinstance(e.code, int) else 2)
 
 
+def guarded(prog: str, call, errors: dict, interrupted: str = "interrupted") -> int:
+    """``call()``'s exit status, or: for an exception of a type in ``errors`` (type -> (status, prefix)), one
+    line ``PROG: PREFIX message`` on stderr and that status; for Ctrl-C, ``PROG: INTERRUPTED`` and 130."""
+    try:
+        return call()
+    except KeyboardInterrupt:
+        print(f"{prog}: {interrupted}", file=sys.stderr)
+        return 130
+    except tuple(errors) as e:
+        from beadpress.errors import one_line
+
+        status, prefix = next(v for cls, v in errors.items() if isinstance(e, cls))
+        print(f"{prog}: {prefix}{one_line(e)}", file=sys.stderr)
+        return status
+
+
 def _cmd_run(args) -> int:
     from beadpress.engine.config import Config
     from beadpress.engine.simulate import AlreadyComplete, Interrupted, resume, run
@@ -40,30 +62,85 @@ def _cmd_run(args) -> int:
     progress = sys.stderr.isatty() and not args.quiet
     try:
         if args.resume is not None:
-            if args.config or args.set or args.out or args.start:
-                print("beadpress: error: --resume DIR takes no CONFIG, --set or --out (the run directory's "
-                      "config.toml is used)", file=sys.stderr)
+            if args.config or args.set or args.out or args.force or args.start:
+                print("beadpress: error: --resume DIR takes no CONFIG, --set, --out, --force or --from (the run "
+                      "directory's config.toml is used)", file=sys.stderr)
                 return 2
             try:
                 res = resume(args.resume, progress=progress)
             except AlreadyComplete as e:
-                print(f"beadpress: {e}", file=sys.stderr)
-                print((args.resume / "summary.json").read_text(), end="")
-                return 0
+                return _already_complete(e, args.resume, args.json)
         else:
             cfg = Config.from_toml(args.config) if args.config else Config()
             cfg = cfg.with_overrides(args.set or [])
-            res = run(cfg, out=args.out, progress=progress, start=args.start, frame=args.frame)
+            try:
+                res = run(cfg, out=args.out, progress=progress, force=args.force, start=args.start,
+                          frame=args.frame)
+            except AlreadyComplete as e:  # a finished run is never redone without --force
+                from beadpress.engine.rundir import default_outdir
+
+                return _already_complete(e, Path(args.out or default_outdir(cfg)), args.json)
     except Interrupted as e:
         print(f"beadpress: {e}", file=sys.stderr)
         return 128 + e.signum
     except OutputError as e:
-        print(f"beadpress: error: {e}", file=sys.stderr)
+        from beadpress.errors import one_line
+
+        print(f"beadpress: error: {one_line(e)}", file=sys.stderr)
         return 4
     s = res.summary
-    print(json.dumps(s, indent=2))
-    print(f"wrote {res.outdir}/summary.json", file=sys.stderr)
-    return 5 if s.get("unstable") else 0  # 5: ended in an unstable state (loading.on_unstable)
+    if args.json:
+        print(json.dumps(s, indent=2))
+    else:
+        print(human_summary(s, res.outdir))
+    if s.get("unstable"):
+        st = s.get("stability") or {}
+        print(f"beadpress: unstable: the final state has {st.get('negative_modes', '?')} unstable mode(s) "
+              f"(lowest eigenvalue {st.get('lowest', float('nan')):.3g}); see loading.on_unstable", file=sys.stderr)
+        return UNSTABLE
+    if not res.converged:
+        print(f"beadpress: not converged: loading.max_steps = {res.config.loading.max_steps} reached "
+              f"(unbalanced {s.get('unbalanced', float('nan')):.3g}); summary.json is written; raise "
+              f"loading.max_steps and run again with --force for a converged result", file=sys.stderr)
+        return NOT_CONVERGED
+    return 0
+
+
+def _already_complete(e, outdir: Path, as_json: bool) -> int:
+    """A finished run asked for again: say so, print its summary (JSON or human), exit 0."""
+    from beadpress.engine.rundir import SUMMARY
+
+    print(f"beadpress: {e}", file=sys.stderr)
+    text = (outdir / SUMMARY).read_text()
+    print(text, end="") if as_json else print(human_summary(json.loads(text), outdir))
+    return 0
+
+
+def human_summary(s: dict, outdir) -> str:
+    """A one-screen summary of a run's summary.json dict (``beadpress run`` without ``--json``)."""
+    nx, ny, nz = s["cells"]
+    st = s.get("stability") or {}
+    lines = [
+        f"{s['lattice'].upper()} {nx}x{ny}x{nz} ({s['beads']} beads), dsigma/sigma0 = {s['dsigma']:g}, "
+        f"seed {s['seed']}",
+        f"  status       {s['status']} after {s['steps']} steps",
+        f"  wall time    {s['wall_s']:.1f} s ({s['bead_steps_per_s']:.3g} bead-steps/s, {s['threads']} threads)",
+        f"  structure    {s.get('phase') or 'not identified'}",
+        f"  phi          {s['phi']:.6f}      coordination {s['coordination']:.3f}",
+        f"  E per bead   {s['energy_per_bead']:.6g} J   H per bead {s['enthalpy_per_bead']:.6g} J",
+        "  stress [Pa]  " + "  ".join(f"{v:.5g}" for v in s["stress"]),
+        "  strain ln    " + "  ".join(f"{v:+.6f}" for v in s["strain"]),
+        f"  unbalanced   {s['unbalanced']:.3g}",
+    ]
+    if st:
+        lines.append(f"  stability    {st.get('verdict', st)}")
+    fr = s.get("phase_fractions") or {}
+    if fr:
+        lines.append("  classes      " + "  ".join(f"{k} {v:.1%}" for k, v in sorted(fr.items(), key=lambda kv: -kv[1])
+                                                if v > 0))
+    if outdir is not None:
+        lines.append(f"  wrote        {outdir}/ (summary.json has every number; --json prints it)")
+    return "\n".join(lines)
 
 
 def _cmd_identify(argv) -> int:
@@ -81,14 +158,17 @@ def _cmd_bench(args) -> int:
 #: subcommand -> module whose ``main(argv) -> int`` implements it
 _DELEGATED = {"sweep": "beadpress.study.sweep", "phases": "beadpress.study.phases", "status": "beadpress.study.status",
               "figure": "beadpress.study.figures", "render": "beadpress.study.render", "movie": "beadpress.study.movie",
-              "reproduce": "beadpress.study.reproduce", "stability": "beadpress.engine.stability"}
+              "reproduce": "beadpress.study.reproduce", "stability": "beadpress.engine.stability",
+              "outcomes": "beadpress.study.outcomes"}
 
 
 def main(argv=None) -> int:
-    from beadpress.engine.config import ConfigError
-    from beadpress.engine.simulate import SimulationError
-
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] in (["--version"], ["-V"]):
+        from beadpress import __version__
+
+        print(f"beadpress {__version__}")
+        return 0
     if argv and argv[0] == "identify":
         return _cmd_identify(argv[1:])
     if argv and argv[0] in _DELEGATED:
@@ -97,14 +177,18 @@ def main(argv=None) -> int:
 
         return importlib.import_module(_DELEGATED[argv[0]]).main(argv[1:])
     p = OneLineParser(prog="beadpress", description="Compress periodic crystals of frictionless Hertzian beads.")
+    p.add_argument("-V", "--version", action="store_true", help="print the version and exit")
     sub = p.add_subparsers(dest="cmd", required=True, parser_class=OneLineParser)
     r = sub.add_parser("run", help="run one compression (default: BCC 4x4x4, hydrostatic, 1e-3 Y)")
     r.add_argument("config", nargs="?", help="TOML config file ([packing] [material] [loading] [output] [engine])")
     r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a config key")
     r.add_argument("--out", type=Path, help="run directory (default runs/<lattice>_<cells>_ds<dsigma>_seed<seed>)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--json", action="store_true", help="print summary.json instead of the human summary")
     r.add_argument("--resume", type=Path, metavar="DIR",
                    help="continue the killed or interrupted run in DIR from its checkpoint")
+    r.add_argument("--force", action="store_true",
+                   help="redo the run even if the output directory holds it finished")
     r.add_argument("--from", dest="start", type=Path, metavar="FILE",
                    help="start from this structure (extended XYZ, LAMMPS dump, GSD, or a run directory's final "
                         "state) instead of the lattice; strains are measured from its cell")
@@ -124,22 +208,15 @@ def main(argv=None) -> int:
     b.add_argument("--threads", type=int, default=0, help="threads (0: all cores)")
     b.add_argument("--json", type=Path, help="write the results as a JSON list")
     b.add_argument("--skip-cold-start", action="store_true", help="do not measure the cold-start compile time")
-    args = p.parse_args(argv)
-    try:
-        if args.cmd == "run":
-            return _cmd_run(args)
-        if args.cmd == "bench":
-            return _cmd_bench(args)
-    except ConfigError as e:
-        print(f"beadpress: error: {e}", file=sys.stderr)
-        return 2
-    except SimulationError as e:
-        print(f"beadpress: {e}", file=sys.stderr)
-        return 3
-    except KeyboardInterrupt:
-        print("beadpress: interrupted", file=sys.stderr)
-        return 130
-    return 0
+    args, rc = parse(p, argv)
+    if args is None:
+        return rc
+    # imported only now: --help and usage errors answer without loading numba
+    from beadpress.engine.config import ConfigError
+    from beadpress.engine.simulate import SimulationError
+
+    command = _cmd_run if args.cmd == "run" else _cmd_bench
+    return guarded("beadpress", lambda: command(args), {ConfigError: (2, "error: "), SimulationError: (3, "")})
 
 
 if __name__ == "__main__":

@@ -28,7 +28,7 @@ def test_from_final_frame_with_deviatoric_load_runs_and_converges(first_stage, t
     d, r1 = first_stage
     out = tmp_path / "stage2"
     rc = main(["run", "--from", str(d / "final.extxyz"), "--set", "loading.dsigma=0.15", "--set",
-               "output.identify=false", "--out", str(out), "--quiet"])
+               "output.identify=false", "--out", str(out), "--quiet", "--json"])
     s = json.loads(capsys.readouterr().out)
     assert rc == 0 and s["converged"] and s["stability"]["stable"]
     assert s["start"]["source"] == str((d / "final.extxyz").resolve()) and s["beads"] == 16

@@ -17,7 +17,7 @@ import numpy as np
 from beadpress import files
 from beadpress.engine import io as bio
 from beadpress.engine import lattice as blat
-from beadpress.engine import rundir
+from beadpress.engine import limits, rundir
 from beadpress.engine import start as bstart
 from beadpress.engine._kernels import engine as _k
 from beadpress.engine._kernels import layout as _layout
@@ -30,6 +30,7 @@ from beadpress.engine.observables import evaluate, sample
 from beadpress.engine.state import State
 from beadpress.engine.writers import Periodic, ProgressWriter, Run, default_writers
 from beadpress.errors import BeadpressError
+from beadpress.provenance import provenance
 
 #: Below this many beads one thread chunk is used (the parallel split costs more than it gains).
 PARALLEL_MIN_BEADS = 4000
@@ -60,6 +61,30 @@ class Result:
     @property
     def converged(self) -> bool:
         return bool(self.summary["converged"])
+
+    @property
+    def timeseries(self):
+        """The samples as a pandas DataFrame, one row per sample, columns as timeseries.csv."""
+        import pandas as pd
+
+        from beadpress.engine.observables import COLUMNS
+
+        return pd.DataFrame(self.samples, columns=list(COLUMNS))
+
+    def atoms(self):
+        """The final state as ASE ``Atoms``: positions [m] in the periodic cell, non-affine velocities (as
+        momenta with the bead mass), ``info`` with step, time and strain_rate, per-bead radius array."""
+        import ase
+
+        m = self.config.material
+        st = self.state
+        o = np.argsort(st.ids, kind="stable")
+        a = ase.Atoms(symbols=["X"] * len(o), positions=st.positions[o], cell=np.diag(st.lengths), pbc=True)
+        a.set_masses(np.full(len(o), m.mass))
+        a.set_velocities(st.velocity[o])
+        a.new_array("radius", np.full(len(o), m.radius))
+        a.info.update(step=st.step, time=st.time, strain_rate=st.strain_rate.tolist())
+        return a
 
     def __getitem__(self, key):
         return self.summary[key]
@@ -97,6 +122,7 @@ class Simulation:
                 raise ConfigError(f"packing.noise = {p.noise!r}: must be 0 or in [{low:.2g}, 1e-3] for this cell "
                                   "(units of R; smaller displacements are lost to round-off in scaled coordinates)")
         else:
+            limits.check(config)  # a size the machine cannot hold is refused before the lattice is built
             box, pos = blat.build(p.lattice, p.cells, m.radius, perturbation=p.perturbation, seed=p.seed,
                                   x=p.ci16_x)
         return cls.from_arrays(config, box, pos, m, ld.controller())
@@ -195,14 +221,10 @@ class Simulation:
     def lean_force_pass(self):
         """A function that runs one forces-only pass of the step kernel's variant at the current state into
         scratch buffers (no state change): the benchmark's way to split the step's time."""
-        kern = _k.variants(self.material.law, self.threads > 1)["force_pass"]
-        work = _k.new_work(self.threads, self.beads)
-        st, pl, m = self.state, self.pairs, self.material
-
-        def run():
-            kern(st.scaled, st.lengths, pl.i, pl.j, pl.shift, m.radius, m.k, m.kso, work.fbuf, work.acc, False,
-                 pl.minimum_image)  # forces pile up in the scratch buffers: only the time matters here
-        return run
+        kern = _k.variants(self.material.law, self.threads > 1)["lean_pass"]
+        system, pairs, _, _ = self._kernel_args()
+        work = _k.new_work(self.threads, self.beads)  # forces pile up in scratch buffers: only the time matters
+        return lambda: kern(system, pairs, work)
 
     def _sort_beads(self) -> None:
         """Reorder beads by spatial bin (cache locality of the pair pass); ``state.ids`` keeps who is who."""
@@ -217,9 +239,9 @@ class Simulation:
         """Mean |i - j| of the pair list when the bead order was last good (decides re-sorting; checkpointed)."""
         return self._spread
 
-    def frame(self, state: State | None = None, pairs=None, comment: str = "") -> str:
-        """Extended-XYZ frame of ``state`` (default: now) with pair list ``pairs`` = (i, j, shift), beads in
-        their original order (``state.ids``), absolute velocities, forces."""
+    def frame_data(self, state: State | None = None, pairs=None, note: str = "") -> bio.Frame:
+        """The :class:`~beadpress.engine.io.Frame` of ``state`` (default: now) with pair list ``pairs`` =
+        (i, j, shift): beads in their original order (``state.ids``), non-affine velocities, forces."""
         st = self.state if state is None else state
         if pairs is None:
             pl = self.pairs
@@ -227,10 +249,13 @@ class Simulation:
         m = self.material
         fp = evaluate(st.lengths, st.scaled, m.radius, m.k, m.kso, pairs=pairs, law=m.law)
         o = np.argsort(st.ids, kind="stable")
-        pos = st.positions[o]
-        vel = st.velocity[o] + st.strain_rate * pos
-        head = f"step={st.step} time={st.time:.17g}" + (f" note={comment!r}" if comment else "")
-        return bio.extxyz_frame(st.lengths, pos, vel, fp.forces[o], m.radius, comment=head)
+        return bio.Frame(box=st.lengths.copy(), positions=st.positions[o], velocities=st.velocity[o],
+                         forces=fp.forces[o], radius=m.radius, mass=m.mass, step=st.step, time=st.time,
+                         strain_rate=st.strain_rate, note=note)
+
+    def frame(self, state: State | None = None, pairs=None, comment: str = "") -> str:
+        """Extended-XYZ text of :meth:`frame_data`."""
+        return bio.extxyz_frame(self.frame_data(state, pairs, comment))
 
     def snapshot(self):
         """(State copy, (i, j, shift)) of now: the last good state kept while a chunk runs."""
@@ -310,8 +335,41 @@ def _index_spread(pl: PairList) -> float:
     return float(np.abs(pl.i.astype(np.int64) - pl.j.astype(np.int64)).mean())
 
 
-class AlreadyComplete(ConfigError):
-    """``resume`` on a run directory whose summary.json exists (nothing to do)."""
+def load(run_dir) -> Result:
+    """The :class:`Result` of a finished run directory (summary.json, timeseries.csv, final.extxyz).
+
+    The state is rebuilt from final.extxyz (positions, non-affine velocities, cell; the reference cell from
+    the summary's strain); bead order is the file's.  ConfigError when ``run_dir`` is not a finished run."""
+    import json
+
+    import ase.io
+
+    d = Path(run_dir)
+    config = rundir.load_config(d)
+    try:
+        summary = json.loads((d / rundir.SUMMARY).read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{str(d)!r} is not a finished run (no summary.json)") from None
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"{str(d)!r}: summary.json unreadable ({e})") from None
+    samples = []
+    with open(d / rundir.TIMESERIES) as fh:
+        cols = fh.readline().strip().split(",")
+        for line in fh:
+            vals = line.strip().split(",")
+            if len(vals) == len(cols):
+                samples.append({c: (int(v) if c == "step" else float(v)) for c, v in zip(cols, vals)})
+    a = ase.io.read(d / rundir.FINAL)
+    box = a.cell.lengths()
+    state = State.from_positions(box, a.get_positions())
+    state.velocity[:] = a.get_velocities()
+    state.reference = box / np.exp(np.asarray(summary["strain"]))
+    state.step, state.time = int(summary["steps"]), float(summary["time"])
+    return Result(summary=summary, samples=samples, state=state, config=config, outdir=d)
+
+
+#: ``resume`` (or ``run`` without ``force``) on a run directory whose summary.json exists (nothing to do).
+AlreadyComplete = rundir.AlreadyComplete
 
 
 class Interrupted(KeyboardInterrupt):
@@ -330,7 +388,7 @@ class Interrupted(KeyboardInterrupt):
 
 
 def run(config: Config | None = None, out=None, progress: bool = False, write: bool = True,
-        writers: list | None = None, start=None, frame: int = -1) -> Result:
+        writers: list | None = None, force: bool = False, start=None, frame: int = -1) -> Result:
     """Run one compression to convergence (or ``loading.max_steps``).
 
     ``out``: run directory (default :func:`beadpress.engine.rundir.default_outdir`); ``write=False`` runs
@@ -339,7 +397,9 @@ def run(config: Config | None = None, out=None, progress: bool = False, write: b
     config's lattice -- a file or run directory (frame ``frame``), ASE Atoms or a ``(box, positions)``
     pair (:mod:`beadpress.engine.start`); the run directory keeps a copy (``start.extxyz``) that
     ``packing.start`` then names, so it resumes.  Returns a :class:`Result`; raises ConfigError on bad
-    input, SimulationError on blow-up, OutputError (an OSError) when a file cannot be written and
+    input (a run too large for the memory available: ``limits.SizeError``; a directory in use by another
+    process: ``rundir.Locked``; a finished run in ``out``: :class:`AlreadyComplete`, unless ``force``),
+    SimulationError on blow-up, OutputError (an OSError) when a file cannot be written and
     :class:`Interrupted` after SIGINT/SIGTERM (checkpoint written).
     """
     import dataclasses
@@ -352,41 +412,72 @@ def run(config: Config | None = None, out=None, progress: bool = False, write: b
         source = dict(source=str(Path(start).resolve()) if isinstance(start, (str, Path)) else type(start).__name__,
                       frame=int(frame))
         start = bstart.read(start, frame)  # read before the run directory is prepared (it may be the source)
+    else:
+        limits.check(config)  # before anything is allocated or written
     outdir = Path(out) if out is not None else rundir.default_outdir(config)
-    if write:
-        rundir.prepare(outdir, config)
+    if not write:
+        sim = Simulation.from_config(config, start=start)
+        sim.start_source = source
+        return _drive(sim, None, _writers(sim, outdir, progress, write, writers), None)
+    with rundir.prepare(outdir, config, force=force), _ResumeHint(outdir):
         if start is not None:
             copy = (outdir / bstart.START_FILE).resolve()
             bstart.write(copy, *start, config.material.radius)
             config = dataclasses.replace(config, packing=dataclasses.replace(config.packing, start=str(copy),
                                                                              start_frame=-1))
         files.write_toml(outdir / rundir.CONFIG, config.to_dict())
-    sim = Simulation.from_config(config, start=start)
-    sim.start_source = source
-    return _drive(sim, outdir if write else None, _writers(sim, outdir, progress, write, writers), None)
+        sim = Simulation.from_config(config, start=start)
+        sim.start_source = source
+        return _drive(sim, outdir, _writers(sim, outdir, progress, write, writers), None)
 
 
 def resume(out, progress: bool = False) -> Result:
     """Continue the run in directory ``out`` from its checkpoint (from step 0 if it has none yet).
 
     The final state equals, bit for bit, that of the same run never stopped (same ``engine.threads``
-    above :data:`PARALLEL_MIN_BEADS` beads).  ConfigError when ``out`` is not a run directory or its
-    checkpoint is unusable; :class:`AlreadyComplete` when its summary.json exists."""
-    from beadpress.engine import checkpoint as bck
-
+    above :data:`PARALLEL_MIN_BEADS` beads).  ConfigError when ``out`` is not a run directory, its
+    checkpoint is unusable, its summary.json is corrupt or another process holds it; :class:`AlreadyComplete`
+    when its summary.json exists."""
     outdir = Path(out)
     config = rundir.load_config(outdir)
-    if (outdir / rundir.SUMMARY).exists():
+    if rundir.read_summary(outdir) is not None:
         raise AlreadyComplete(f"run {str(outdir)!r} is already complete (summary.json exists); nothing to resume")
+    limits.check(config)
     rundir.probe_writable(outdir, False)
+    with rundir.lock(outdir), _ResumeHint(outdir):
+        if rundir.read_summary(outdir) is not None:  # finished while we waited for the lock
+            raise AlreadyComplete(f"run {str(outdir)!r} is already complete (summary.json exists); nothing to "
+                                  "resume")
+        return _resume_locked(outdir, config, progress)
+
+
+class _ResumeHint:
+    """Context: an OutputError leaving the run says which checkpoint is intact and how to resume."""
+
+    def __init__(self, outdir: Path):
+        self.outdir = outdir
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, err, tb):
+        if isinstance(err, files.OutputError) and "--resume" not in str(err):
+            raise files.OutputError(err.errno, f"{err}; {rundir.resume_hint(self.outdir)}") from None
+        return False
+
+
+def _resume_locked(outdir: Path, config: Config, progress: bool) -> Result:
+    from beadpress.engine import checkpoint as bck
+
     ckpath = outdir / rundir.CHECKPOINT
-    sim = Simulation.from_config(config)
     ck = None
     if ckpath.exists():
-        ck = bck.load(ckpath)
+        ck = bck.load(ckpath)  # every field validated before anything is built from it
         if ck.config != config.to_dict():
             raise bck.CheckpointError(f"checkpoint {str(ckpath)!r} belongs to another config than "
                                       f"{str(outdir / rundir.CONFIG)!r}; remove it to restart the run")
+    sim = Simulation.from_config(config)
+    if ck is not None:
         sim.restore(ck)
         if ck.threads != sim.threads:
             print(f"beadpress: warning: checkpoint written with {ck.threads} threads, resuming with "
@@ -400,7 +491,7 @@ def _writers(sim: Simulation, outdir: Path, progress: bool, write: bool, writers
     if write:
         return default_writers(sim.config, outdir, sim.beads, progress)
     o = sim.config.output
-    return [ProgressWriter(o.sample_every, sim.config.loading.max_steps, sim.beads)] if progress else []
+    return [ProgressWriter(o.sample_every, sim.config, sim.beads)] if progress else []
 
 
 def _install_signal_handlers(stop: list):
@@ -456,7 +547,8 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
 
     stop: list = []
     old_handlers = _install_signal_handlers(stop) if outdir is not None else {}
-    status = _k.CHUNK_DONE
+    # a checkpoint written after the last step (before the final files): only the final files are left to write
+    status = _k.CONVERGED if ck is not None and ck.done and ck.converged else _k.CHUNK_DONE
     certificate = None  # the stability certificate of the final state (output.stability)
     try:
         for w in writers:
@@ -544,7 +636,7 @@ def _summary(sim: Simulation, final: dict, converged: bool, wall: float, unstabl
         coordination=final["coordination"], max_overlap_over_R=final["max_overlap_over_R"],
         kinetic_per_bead=final["kinetic_per_bead"], dt=sim.dt, time=st.time, wall_s=wall,
         bead_steps_per_s=sim.beads * steps / wall if wall > 0 else 0.0, threads=sim.threads,
-        pair_list_builds=sim.rebuilds + 1, version=_version(),
+        pair_list_builds=sim.rebuilds + 1, version=_version(), provenance=provenance(sim.threads),
         **({"start": sim.start_source or {"source": c.packing.start, "frame": c.packing.start_frame}}
            if (sim.start_source or c.packing.start) else {}),
     )

@@ -104,6 +104,9 @@ def _check(box, pos, what: str):
 
 def write(path, box, positions, radius: float) -> None:
     """Save a start structure given as an object into a file :func:`read` reads back exactly."""
+    from beadpress import files
     from beadpress.engine import io as bio
 
-    bio.atomic_write(path, bio.extxyz_frame(box, positions, radius=radius, comment="note='start structure'"))
+    frame = bio.Frame(box=np.asarray(box, float), positions=np.asarray(positions, float), radius=radius,
+                      note="start structure")
+    files.atomic_write(path, bio.extxyz_frame(frame))

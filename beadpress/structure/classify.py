@@ -1,4 +1,4 @@
-"""Per-bead structure classification: SC, BCC, FCC, HCP, SH, cI16 or "other".
+"""Per-bead structure classification: SC, BCC, FCC, HCP, SH, cI16, cI8 or "other".
 
 Method (details and measured accuracies in ``docs/structure.md``):
 
@@ -6,49 +6,100 @@ Method (details and measured accuracies in ``docs/structure.md``):
    free boundaries when ``box`` is None).
 2. Descriptors (``_features``): smooth coordination numbers, weighted Steinhardt q4, q6, w^4, w^6, the
    off-centre mean neighbour vector and a weighted centro-symmetry parameter, in two distance windows
-   (r/d < 1.09 and r/d < 1.30, d = mean of the 6 nearest distances) -- 14 numbers, invariant to rotation
-   and uniform compression; plus their neighbour averages (``smooth``).
-3. Nearest reference: every bead is compared with the descriptors of ideal (and noisy) reference crystals
+   (r/d < 1.09 and r/d < 1.30, d = mean of the 6 nearest distances), and the orientational coherence c4, c6
+   with the neighbours -- 16 numbers, invariant to rotation and uniform compression; plus their neighbour
+   averages (``smooth``).
+3. Nearest reference: every bead is compared with the descriptors of ideal and noisy reference crystals
    -- SC; the whole Bain path BCC -> FCC (body-centred tetragonal c/a = 0.90 ... 1.60, "bcc" below
    c/a = 2**0.25, "fcc" above); HCP c/a 1.50 ... 1.78; SH c/a 0.85 ... 1.20; cI16 x = 0.003 ... 0.09 ("bcc"
-   below x = 0.015).  The class c minimising the Gaussian score
-       S_c = min_r sum_f [(fbar_f - r_f) / s_cf]^2 + 2 sum_f ln s_cf
-   over the references r of class c (s_cf: standard deviation of descriptor f under 2 % noise in the
-   reference family of r: sc, bct (= bcc and fcc), hcp, sh, ci16)
-   is chosen, using the smoothed descriptors fbar.
-4. "other": a bead is "other" when the root-mean-square z-score of its smoothed descriptors to the chosen
-   reference exceeds ``max_smooth_z`` or that of its own (raw) descriptors exceeds ``max_raw_z``.
+   below x = 0.015); cI8 x = 0.252 ... 0.33 ("sc" below x = 0.265).  The class c minimising the Gaussian score
+       S_c = min_r sum_f [(fbar_f - r_f) / s_rf]^2 + 2 sum_f ln s_rf
+   over the references r of class c (s_rf: the spread of descriptor f for reference r: its family's spread
+   under 2 % noise for ideal references and those up to 3 % noise, the spread at its own noise level for the
+   4-6 % references) is chosen, using the smoothed descriptors fbar.  The 4-6 % references are used only in
+   a periodic cell with long-range order (largest Bragg peak, ``_order``) or of fewer than 200 beads.
+4. FCC or HCP (``_templates``): decided by the bead's own 12-neighbour shell, the lower template-matching
+   RMSD to the FCC or HCP template (PTM-style); also for "other"/cI16 beads whose own descriptors are nearest
+   to FCC/HCP, when their shell fits within CP_RMSD_MAX.
+5. "other": a bead is "other" when the root-mean-square z-score of its smoothed descriptors to the chosen
+   reference exceeds ``max_smooth_z`` or that of its own (raw) descriptors exceeds ``max_raw_z`` (unless its
+   own shell fits FCC/HCP, step 4).
 """
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
-from ._features import NAMES, features_from, neighbour_data, smooth
-from ._references import CLASSES, CRYSTAL_CLASSES, tables
+from ._features import NAMES, all_features, neighbour_sum
+from ._order import has_long_range_order, structure_factor_peak
+from ._references import CLASSES, CRYSTAL_CLASSES, NOISY_REFERENCE_LEVELS, tables
+from ._templates import CP_RMSD_MAX, close_packed_rmsd
 
-__all__ = ["Classifier", "CLASSES"]
+__all__ = ["CLASSES", "Classifier"]
 
 _CLASS_INDEX = {c: i for i, c in enumerate(CLASSES)}
-_CHUNK = 32768
 
 
-def _nearest(f: np.ndarray, refs: np.ndarray, scale_ref: np.ndarray, chunk: int = 8192):
-    """For rows of ``f`` (K, F): index of the best reference (Gaussian score) and its RMS z-score."""
-    logterm = 2.0 * np.log(scale_ref).sum(1)
-    inv2 = 1.0 / scale_ref**2  # (M, F)
-    a2 = (refs**2 * inv2).sum(1)  # (M,)
-    b = refs * inv2  # (M, F)
-    best = np.empty(len(f), dtype=int)
+@numba.njit(cache=True)
+def _nearest_kernel(f, refs, inv, logterm, best, rmsz):
+    n_f = f.shape[1]
+    for i in range(f.shape[0]):
+        b_score = np.inf
+        b_j = 0
+        b_z2 = 0.0
+        for j in range(refs.shape[0]):
+            z2 = 0.0
+            lt = logterm[j]
+            for c in range(n_f):
+                d = (f[i, c] - refs[j, c]) * inv[j, c]
+                z2 += d * d
+                if z2 + lt >= b_score:  # cannot win any more
+                    break
+            if z2 + lt < b_score:
+                b_score = z2 + lt
+                b_j = j
+                b_z2 = z2
+        best[i] = b_j
+        rmsz[i] = np.sqrt(b_z2 / n_f)
+
+
+def _nearest(f: np.ndarray, refs: np.ndarray, scale_ref: np.ndarray):
+    """For rows of ``f`` (K, F): index of the best reference (Gaussian score) and its RMS z-score.
+
+    score_r = sum_f ((f - r_f) / s_rf)^2 + 2 sum_f ln s_rf; the RMS z-score is sqrt(sum_f z_f^2 / F) of the best.
+    """
+    f = np.ascontiguousarray(f, dtype=np.float64)
+    best = np.empty(len(f), dtype=np.int64)
     rmsz = np.empty(len(f))
-    for s in range(0, len(f), chunk):
-        fa = f[s : s + chunk]
-        z2 = (fa**2) @ inv2.T - 2.0 * fa @ b.T + a2[None]  # (n, M) = sum_f ((f - r) / s)^2
-        np.maximum(z2, 0.0, out=z2)
-        j = np.argmin(z2 + logterm[None], axis=1)
-        best[s : s + chunk] = j
-        rmsz[s : s + chunk] = np.sqrt(z2[np.arange(len(fa)), j] / f.shape[1])
+    if len(f):
+        _nearest_kernel(f, np.ascontiguousarray(refs, dtype=np.float64),
+                        np.ascontiguousarray(1.0 / scale_ref, dtype=np.float64),
+                        np.ascontiguousarray(2.0 * np.log(scale_ref).sum(1)), best, rmsz)
     return best, rmsz
+
+
+def _neighbour_sum(q, idx, w):
+    """q_i + sum_j w_ij q_j for complex q (K, M), neighbours idx (K, k), weights w (K, k)."""
+    q = np.ascontiguousarray(q, dtype=np.complex128)
+    out = np.empty_like(q)
+    neighbour_sum(q, np.ascontiguousarray(idx, dtype=np.int64), np.ascontiguousarray(w, dtype=np.float64),
+                          out)
+    return out
+
+
+@numba.njit(cache=True)
+def _overlap(q, idx):
+    """(K, k) Re(q_i . conj(q_j)) for the neighbours j = idx[i, :] of every bead."""
+    out = np.empty(idx.shape)
+    for i in range(idx.shape[0]):
+        for kk in range(idx.shape[1]):
+            j = idx[i, kk]
+            acc = 0.0
+            for m in range(q.shape[1]):
+                acc += (q[i, m] * np.conj(q[j, m])).real
+            out[i, kk] = acc
+    return out
 
 
 class Classifier:
@@ -58,8 +109,8 @@ class Classifier:
 
         cls = Classifier()
         cls.compute(box, positions)
-        cls.labels      # (K,) str class of every bead ("sc", "bcc", "fcc", "hcp", "sh", "ci16", "other")
-        cls.fractions   # {class: fraction of beads}, all 7 classes, sums to 1
+        cls.labels      # (K,) str class of every bead ("sc", "bcc", "fcc", "hcp", "sh", "ci16", "ci8", "other")
+        cls.fractions   # {class: fraction of beads}, all 8 classes, sums to 1
 
     Parameters
     ----------
@@ -74,6 +125,11 @@ class Classifier:
         self.max_smooth_z = float(max_smooth_z)
         self.max_raw_z = float(max_raw_z)
         self._labels = None
+        self.long_range_order = None
+
+    #: cells with fewer beads are not tested for long-range order (too few for a structure-factor peak to
+    #: stand out); they are treated as crystals
+    lro_min_beads = 200
 
     def compute(self, box, positions):
         """Classify every bead.
@@ -82,37 +138,69 @@ class Classifier:
         rows, in any length unit; positions: (K, 3) absolute coordinates in the same unit.  Returns self.
         """
         t = tables()
-        dist, idx, vec, d_loc, wts = neighbour_data(box, positions)
-        raw = np.empty((len(dist), len(NAMES)))
-        q4 = np.empty((len(dist), 9), dtype=np.complex128)
-        for a in range(0, len(dist), _CHUNK):  # bounded memory for millions of beads
-            sl = slice(a, a + _CHUNK)
-            raw[sl], qs = features_from(dist[sl], vec[sl], d_loc[sl], wts[:, sl])
-            q4[sl] = qs[4][0]  # window 1, l = 4 (grain orientation)
-        smo = smooth(raw, idx, wts)
+        raw, smo, (dist, idx, vec, d_loc, wts), q4 = all_features(box, positions)
+        self.nn_median = float(np.median(dist[:, 0]))
         ref_cls = np.array([CRYSTAL_CLASSES.index(c) for c in t["labels"]])
-        fam = t["family"]
-        j_s, z_s = _nearest(smo, t["smooth"], t["scale_smooth"][fam])
+        # high-noise references (4-6 % noise) only in a periodic cell with long-range order (or one too small
+        # to tell): locally, a glass looks like a strongly noisy crystal
+        n = len(raw)
+        self.long_range_order = None
+        self.bragg_peak = None
+        use = np.ones(len(ref_cls), dtype=bool)
+        if box is not None and n >= self.lro_min_beads:
+            self.bragg_peak = structure_factor_peak(box, positions)
+            self.long_range_order = has_long_range_order(box, positions, self.bragg_peak)
+        if box is None or self.long_range_order is False:
+            use = t["noise"] <= max(NOISY_REFERENCE_LEVELS) + 1e-12
+        cols_all = np.nonzero(use)[0]
+        j_s, z_s = _nearest(smo, t["smooth"][cols_all], t["row_scale_smooth"][cols_all])
+        j_s = cols_all[j_s]
         cls = ref_cls[j_s]
         # raw check against the references of the chosen class only
-        z_r = np.empty(len(raw))
+        z_r = np.empty(n)
         for c in np.unique(cls):
             rows = np.nonzero(cls == c)[0]
-            cols = np.nonzero(ref_cls == c)[0]
-            _, z_r[rows] = _nearest(raw[rows], t["raw"][cols], t["scale_raw"][fam[cols]])
+            cols = np.nonzero((ref_cls == c) & use)[0]
+            _, z_r[rows] = _nearest(raw[rows], t["raw"][cols], t["row_scale_raw"][cols])
         other = (z_s > self.max_smooth_z) | (z_r > self.max_raw_z)
+        # FCC or HCP: decided by the bead's own 12-neighbour shell (exact at faults, twins and interfaces); a bead
+        # whose neighbour-averaged descriptors are out of range ("other": next to a fault, mixed averages) but
+        # whose own shell fits FCC or HCP within CP_RMSD_MAX keeps the close-packed class
+        close = (cls == _CLASS_INDEX["fcc"]) | (cls == _CLASS_INDEX["hcp"])
+        # beads ("other" or cI16) whose own (raw) descriptors are nearest to FCC or HCP while their neighbour
+        # averages are not (an HCP plane between FCC layers: the averages of the two look like noisy cI16)
+        rest = np.nonzero(~close & (other | (cls == _CLASS_INDEX["ci16"])))[0]
+        if len(rest):
+            j_raw, _ = _nearest(raw[rest], t["raw"][cols_all], t["row_scale_raw"][cols_all])
+            c_raw = ref_cls[cols_all[j_raw]]
+            close[rest] = (c_raw == _CLASS_INDEX["fcc"]) | (c_raw == _CLASS_INDEX["hcp"])
+        cp = np.nonzero(close)[0]
+        self._rmsd_cp = np.full((n, 2), np.nan)
+        cls_before = cls.copy()
+        if len(cp):
+            r = close_packed_rmsd(vec, cp)
+            self._rmsd_cp[cp] = r
+            cls = cls.copy()
+            cls[cp] = np.where(r[:, 1] < r[:, 0], _CLASS_INDEX["hcp"], _CLASS_INDEX["fcc"])
+            fits = r.min(axis=1) < CP_RMSD_MAX
+            was_cp = (cls_before[cp] == _CLASS_INDEX["fcc"]) | (cls_before[cp] == _CLASS_INDEX["hcp"])
+            keep = was_cp | fits  # a bead moved here by its raw descriptors must fit the template
+            cls[cp[~keep]] = cls_before[cp[~keep]]
+            other = other.copy()
+            other[cp[keep]] &= ~fits[keep]
         code = np.where(other, _CLASS_INDEX["other"], cls)
         self._codes = code.astype(np.int8)
         self._z_smooth = z_s
         self._z_raw = z_r
-        self._param = np.where(other, np.nan, t["params"][j_s])
+        self._ref_index = j_s
+        self._param = np.where(code == _CLASS_INDEX["other"], np.nan, t["params"][j_s])
         self._raw = raw
         self._smooth = smo
         self._idx = idx
         self._wts = wts
         self._vec = vec
         self._d_loc = d_loc
-        q4bar = q4 + np.einsum("ij,ijm->im", wts[-1], q4[idx])
+        q4bar = _neighbour_sum(q4, idx, wts[-1])
         self._q4bar = q4bar / np.maximum(np.linalg.norm(q4bar, axis=1), 1e-300)[:, None]
         self._grain_ids = None
         self._labels = np.array(CLASSES, dtype=object)[code].astype(str)
@@ -130,13 +218,14 @@ class Classifier:
 
     @property
     def codes(self) -> np.ndarray:
-        """(K,) int8: index of every bead's class in ``CLASSES`` (sc 0, bcc 1, fcc 2, hcp 3, sh 4, ci16 5, other 6)."""
+        """(K,) int8: index of every bead's class in ``CLASSES`` (sc 0, bcc 1, fcc 2, hcp 3, sh 4, ci16 5, ci8 6,
+        other 7)."""
         self._need()
         return self._codes
 
     @property
     def fractions(self) -> dict:
-        """{class: fraction of beads in it} for all seven classes (floats summing to 1)."""
+        """{class: fraction of beads in it} for all eight classes (floats summing to 1)."""
         self._need()
         counts = np.bincount(self._codes, minlength=len(CLASSES))
         return {c: float(counts[i]) / len(self._codes) for i, c in enumerate(CLASSES)}
@@ -156,7 +245,7 @@ class Classifier:
 
     @property
     def descriptors(self) -> np.ndarray:
-        """(K, 14) raw descriptors, columns named by ``descriptor_names``."""
+        """(K, 16) raw descriptors, columns named by ``descriptor_names``."""
         self._need()
         return self._raw
 
@@ -169,16 +258,23 @@ class Classifier:
     grain_min_size = 10
 
     def _compute_grains(self):
+        self._grain_ids, self._grains = self.grains_for(self._codes)
+
+    def grains_for(self, codes: np.ndarray):
+        """(grain_ids (K,), {class: [sizes]}) for per-bead class indices ``codes`` (K,) instead of the
+        classifier's own (the verdict uses it after its corrections); same bonds as :attr:`grain_ids`."""
         from scipy.sparse import coo_matrix
         from scipy.sparse.csgraph import connected_components
 
-        k = len(self._codes)
+        self._need()
+        codes = np.asarray(codes)
+        k = len(codes)
         i = np.repeat(np.arange(k), self._idx.shape[1])
         j = self._idx.ravel()
         close = self._wts[-1].ravel() > 0.5
-        same = self._codes[i] == self._codes[j]
-        crystal = self._codes[i] != _CLASS_INDEX["other"]
-        overlap = np.real(np.einsum("im,im->i", self._q4bar[i], np.conj(self._q4bar[j])))
+        same = codes[i] == codes[j]
+        crystal = codes[i] != _CLASS_INDEX["other"]
+        overlap = _overlap(np.ascontiguousarray(self._q4bar), self._idx.astype(np.int64)).ravel()
         keep = close & same & crystal & (overlap > self.grain_orientation_min) & (i != j)
         g = coo_matrix((np.ones(keep.sum()), (i[keep], j[keep])), shape=(k, k))
         n, comp = connected_components(g, directed=False)
@@ -192,14 +288,13 @@ class Classifier:
             if sizes[c_id] < min_size:
                 break
             members = np.nonzero(comp == c_id)[0]
-            code = self._codes[members[0]]
+            code = codes[members[0]]
             if code == _CLASS_INDEX["other"]:
                 continue
             ids[members] = gid
             grains[CLASSES[code]].append(int(sizes[c_id]))
             gid += 1
-        self._grain_ids = ids
-        self._grains = grains
+        return ids, grains
 
     @property
     def grain_ids(self) -> np.ndarray:
@@ -215,7 +310,7 @@ class Classifier:
 
     @property
     def grains(self) -> dict:
-        """{class: [sizes of its grains, largest first]} for the six crystal classes."""
+        """{class: [sizes of its grains, largest first]} for the seven crystal classes."""
         self._need()
         if self._grain_ids is None:
             self._compute_grains()

@@ -113,9 +113,9 @@ class _Cell:
         resid = 0.0
         if fp.contacts:
             resid = float(np.abs(fp.forces).max() / (fp.sum_contact_force / fp.contacts))
-        return dict(phi=phi, energy_per_bead=E, enthalpy_per_bead=E + sigma0 * self.mat.volume / phi,
-                    stress=(np.diag(fp.virial) / V).tolist(), coordination=2.0 * fp.contacts / self.K,
-                    max_overlap_over_R=fp.max_overlap / self.mat.radius, residual_force=resid)
+        return {"phi": phi, "energy_per_bead": E, "enthalpy_per_bead": E + sigma0 * self.mat.volume / phi,
+                    "stress": (np.diag(fp.virial) / V).tolist(), "coordination": 2.0 * fp.contacts / self.K,
+                    "max_overlap_over_R": fp.max_overlap / self.mat.radius, "residual_force": resid}
 
 
 def _uniform_scale(cell: _Cell, sigma0: float) -> float:
@@ -258,8 +258,8 @@ def table(sigma0: float = 1e6, dsigma: float = 0.0, material: Hertz | None = Non
 
 
 def format_table(refs) -> str:
-    lines = [f"{'rank':>4}  {'lattice':<7} {'phi':>9} {'E [J/bead]':>12} {'H [J/bead]':>12} "
-             f"{'H-Hmin':>10} {'Z':>5}  notes"]
+    lines = [(f"{'rank':>4}  {'lattice':<7} {'phi':>9} {'E [J/bead]':>12} {'H [J/bead]':>12} "
+             f"{'H-Hmin':>10} {'Z':>5}  notes")]
     hmin = refs[0].enthalpy_per_bead
     for i, r in enumerate(refs, 1):
         note = r.notes + (f" (x={r.ci16_x:.5f})" if r.ci16_x is not None else "")
@@ -282,7 +282,7 @@ def _material_from(args) -> tuple:
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    from beadpress.cli import OneLineParser, parse
+    from beadpress.cli import OneLineParser, guarded, parse
 
     p = OneLineParser(prog="beadpress phases",
                                 description="Energy E, enthalpy H = E + sigma0 V_p / phi and density phi per bead "
@@ -297,7 +297,8 @@ def main(argv=None) -> int:
     args, rc = parse(p, argv)
     if args is None:
         return rc
-    try:
+
+    def show() -> int:
         mat, cfg = _material_from(args)
         sigma0 = cfg.loading.sigma0 if args.sigma0 is None else args.sigma0
         dsigma = cfg.loading.dsigma if args.dsigma is None else args.dsigma
@@ -313,16 +314,15 @@ def main(argv=None) -> int:
             raise PhaseError(f"--sigma0 {sigma0:g}: must be <= 0.1 * young = {0.1 * mat.young:g} Pa "
                              "(overlaps would exceed 0.2 R)")
         refs = table(sigma0, dsigma, mat, lats)
-    except PhaseError as e:
-        print(f"beadpress phases: error: {e}", file=sys.stderr)
-        return 2
-    if args.json:
-        print(json.dumps([r.to_dict() for r in refs], indent=2))
-    else:
-        print(f"sigma0 = {sigma0:g} Pa ({sigma0 / mat.young:g} Y), dsigma = {dsigma:g}; "
-              f"R = {mat.radius:g} m, Y = {mat.young:g} Pa, nu = {mat.poisson:g}")
-        print(format_table(refs))
-    return 0
+        if args.json:
+            print(json.dumps([r.to_dict() for r in refs], indent=2))
+        else:
+            print(f"sigma0 = {sigma0:g} Pa ({sigma0 / mat.young:g} Y), dsigma = {dsigma:g}; "
+                  f"R = {mat.radius:g} m, Y = {mat.young:g} Pa, nu = {mat.poisson:g}")
+            print(format_table(refs))
+        return 0
+
+    return guarded("beadpress phases", show, {PhaseError: (2, "error: ")})
 
 
 if __name__ == "__main__":

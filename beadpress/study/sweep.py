@@ -87,11 +87,47 @@ def run_name(params: dict) -> str:
     for k, short in zip(params, shorts):
         label = short if shorts.count(short) == 1 else k
         parts.append(f"{label}={_fmt_value(params[k])}")
-    name = "_".join(parts) or "run"
-    bad = set(name) & set('/\\:*?"<>| \t\n')
-    for c in bad:
-        name = name.replace(c, "-")
-    return name
+    return safe_name("_".join(parts) or "run")
+
+
+def safe_name(name: str) -> str:
+    """``name`` as one plain directory name: path separators, shell-special and control characters become
+    ``-``, and a name of dots only (``.``, ``..``) becomes dashes, so it never leaves its parent directory."""
+    name = "".join("-" if c in '/\\:*?"<>| ' or ord(c) < 32 or ord(c) == 127 else c for c in str(name))
+    return "-" * len(name) if set(name) <= {"."} else name
+
+
+#: A grid with more points than this is refused unless ``[sweep] max_points`` allows it.
+MAX_POINTS = 10_000
+#: How long ``--scheduler ADDRESS`` is tried before the sweep gives up (nothing is made before it connects).
+CONNECT_TIMEOUT = "20s"
+
+
+def grid_size(data: dict):
+    """The number of points of a parsed sweep file's [grid] (None when [grid] is malformed)."""
+    grid = data.get("grid", {})
+    if not isinstance(grid, dict) or not all(isinstance(v, list) for v in grid.values()):
+        return None
+    return math.prod(len(v) for v in grid.values())
+
+
+def sweep_options(data: dict) -> dict:
+    """The validated ``[sweep]`` table: {"name": a safe directory name, "max_points": int}."""
+    from beadpress.errors import short
+
+    meta = data.get("sweep", {})
+    if not isinstance(meta, dict):
+        raise SweepError(f"[sweep] must be a table, got {short(meta)}")
+    unknown = set(meta) - {"name", "max_points"}
+    if unknown:
+        raise SweepError(f"unknown key [sweep] {short(sorted(unknown)[0])}; allowed: name, max_points")
+    name = meta.get("name", data.get("_stem", "sweep"))
+    if not isinstance(name, str) or not name.strip() or len(name) > 200:
+        raise SweepError(f"[sweep] name = {short(name)}: must be a non-empty string of at most 200 characters")
+    limit = meta.get("max_points", MAX_POINTS)
+    if isinstance(limit, bool) or not isinstance(limit, int) or limit < 1:
+        raise SweepError(f"[sweep] max_points = {short(limit)}: must be an integer >= 1")
+    return {"name": safe_name(name.strip()), "max_points": limit}
 
 
 def load_sweep(path) -> dict:
@@ -104,31 +140,45 @@ def load_sweep(path) -> dict:
     return data
 
 
+def _config(data: dict, where: str):
+    """``Config.from_dict(data)``; a ConfigError becomes a SweepError that says where in the sweep file."""
+    from beadpress.engine.config import Config, ConfigError
+
+    try:
+        return Config.from_dict(data)
+    except ConfigError as e:
+        raise SweepError(f"{where}: {e}") from None
+
+
 def expand(data: dict) -> list:
     """Validated grid points of a parsed sweep file (all configs checked before anything runs)."""
-    from beadpress.engine.config import SECTIONS, Config, ConfigError
+    from beadpress.engine.config import SECTIONS
+    from beadpress.errors import short
 
     unknown = set(data) - {"base", "grid", "sweep", "_text", "_stem"}
     if unknown:
-        raise SweepError(f"unknown table [{sorted(unknown)[0]}] in the sweep file; allowed: [base], [grid], [sweep]")
+        raise SweepError(f"unknown table [{short(sorted(unknown)[0])[1:-1]}] in the sweep file; allowed: [base], "
+                         "[grid], [sweep]")
     base = data.get("base", {})
     grid = data.get("grid", {})
     if not isinstance(base, dict) or not isinstance(grid, dict):
         raise SweepError("[base] and [grid] must be tables")
-    try:
-        base_cfg = Config.from_dict(base)
-    except ConfigError as e:
-        raise SweepError(f"[base]: {e}") from None
+    base_cfg = _config(base, "[base]")
     keys = list(grid)
     for k in keys:
         if k.count(".") != 1:
-            raise SweepError(f"[grid] key {k!r}: must be a dotted config key section.key, e.g. \"packing.cells\"")
+            raise SweepError(f"[grid] key {short(k)}: must be a dotted config key section.key, e.g. \"packing.cells\"")
         sec, key = k.split(".")
         if sec not in SECTIONS or key not in getattr(base_cfg, sec).__dataclass_fields__:
-            raise SweepError(f"[grid] key {k!r}: no such config key")
+            raise SweepError(f"[grid] key {short(k)}: no such config key")
         vals = grid[k]
         if not isinstance(vals, list) or not vals:
-            raise SweepError(f"[grid] {k!r} = {vals!r}: must be a non-empty list of values")
+            raise SweepError(f"[grid] {short(k)} = {short(vals)}: must be a non-empty list of values")
+    count = math.prod(len(grid[k]) for k in keys)
+    limit = sweep_options(data)["max_points"]
+    if count > limit:
+        raise SweepError(f"[grid] has {count} points, more than the limit of {limit}; set [sweep] max_points = "
+                         f"{count} to run them all")
     threads_set = "threads" in base.get("engine", {}) or "engine.threads" in grid
     points = []
     seen = set()
@@ -140,10 +190,7 @@ def expand(data: dict) -> list:
         for k, v in params.items():
             sec, key = k.split(".")
             d[sec][key] = v
-        try:
-            cfg = Config.from_dict(d)
-        except ConfigError as e:
-            raise SweepError(f"[grid] point {run_name(params)}: {e}") from None
+        cfg = _config(d, f"[grid] point {run_name(params)}")
         name = run_name(params)
         if name in seen:
             raise SweepError(f"[grid]: two grid points are both named {name!r}; remove duplicate values")
@@ -182,8 +229,14 @@ def run_point(config: dict, rundir: str) -> dict:
             run(cfg, out=rd, progress=False)
         out.update(ok=True, resumed=resumed)
     except BaseException as e:
-        msg = " ".join(str(e).split()) or type(e).__name__
+        from beadpress.engine.rundir import Locked
+        from beadpress.errors import one_line
+
+        msg = one_line(e, 500) or type(e).__name__
         out["error"] = f"{type(e).__name__}: {msg}"
+        if isinstance(e, Locked):  # another process runs it: its files are not ours to touch
+            out["wall_s"] = time.perf_counter() - t0
+            return out
         try:
             (rd / "summary.json").unlink(missing_ok=True)
             (rd / "error.txt").write_text(out["error"] + "\n")
@@ -286,7 +339,7 @@ def _execute(todo: list, out: Path, workers: int, scheduler: str | None, bar: _B
         for fut in as_completed(futs):
             try:
                 r = fut.result()
-            except Exception as e:  # worker died (e.g. killed, out of memory)
+            except Exception as e:
                 name = fut.key.split("beadpress-run-", 1)[-1].rsplit("-", 2)[0]
                 r = {"name": name, "ok": False, "error": f"{type(e).__name__}: {' '.join(str(e).split())}"}
                 try:
@@ -302,6 +355,26 @@ def _execute(todo: list, out: Path, workers: int, scheduler: str | None, bar: _B
     return results
 
 
+def _probe(scheduler: str, timeout: float = 5.0) -> None:
+    """SweepError at once when nothing listens at a ``tcp://HOST:PORT`` scheduler address (distributed would
+    retry a refused connection for the whole CONNECT_TIMEOUT); other addresses are left to distributed."""
+    import socket
+    from urllib.parse import urlsplit
+
+    try:
+        u = urlsplit(scheduler if "://" in scheduler else f"tcp://{scheduler}")
+        host, port = u.hostname, u.port
+    except ValueError:
+        return
+    if u.scheme != "tcp" or not host or not port:
+        return
+    try:
+        socket.create_connection((host, port), timeout=timeout).close()
+    except OSError as e:
+        why = e.strerror or type(e).__name__ if not isinstance(e, TimeoutError) else f"no answer in {timeout:g} s"
+        raise SweepError(f"--scheduler {scheduler!r}: cannot connect ({why}); is the scheduler running?") from None
+
+
 @contextlib.contextmanager
 def dask_client(workers: int, scheduler: str | None = None):
     """A ``distributed.Client``: connected to ``scheduler`` (an address) if given, else to a new
@@ -313,8 +386,9 @@ def dask_client(workers: int, scheduler: str | None = None):
 
     cluster = None
     if scheduler:
+        _probe(scheduler)
         try:
-            client = Client(scheduler, timeout="20s")
+            client = Client(scheduler, timeout=CONNECT_TIMEOUT)
         except (OSError, TimeoutError, ValueError) as e:
             raise SweepError(f"--scheduler {scheduler!r}: cannot connect ({' '.join(str(e).split())})") from None
     else:
@@ -334,19 +408,27 @@ def run_sweep(sweep_file, out=None, workers: int | None = None, scheduler: str |
     """Run (or resume) a sweep; returns {"out", "points", "ran", "failed", "wall_s", "table"}."""
     log = log or (lambda msg: None)
     data = load_sweep(sweep_file)
+    opts = sweep_options(data)
+    name = opts["name"]
+    if workers is not None and workers < 0:
+        raise SweepError(f"--workers {workers}: must be >= 0")
+    count = grid_size(data)
+    if count is not None and 1000 <= count <= opts["max_points"]:
+        log(f"checking the configs of {count} grid points ...")
     points = expand(data)
-    meta = data.get("sweep", {})
-    name = meta.get("name", data["_stem"]) if isinstance(meta, dict) else data["_stem"]
-    out = Path(out) if out is not None else Path("sweeps") / str(name)
+    out = Path(out) if out is not None else Path("sweeps") / name
     if workers is None:
         workers = max(1, min(os.cpu_count() or 1, len(points)))
-    if workers < 0:
-        raise SweepError(f"--workers {workers}: must be >= 0")
+    made = _missing_ancestor(out)
     todo = prepare_dir(out, points, data["_text"])
     t0 = time.perf_counter()
     bar = _Bar(len(points), len(points) - len(todo), progress)
     try:
         res = _execute(todo, out, workers, scheduler, bar, log)
+    except BaseException:
+        if made is not None:
+            _unmake(out, made)  # e.g. --scheduler unreachable: leave no half-made sweep directory
+        raise
     finally:
         bar.close()
     wall = time.perf_counter() - t0
@@ -354,6 +436,38 @@ def run_sweep(sweep_file, out=None, workers: int | None = None, scheduler: str |
     write_table(out, df)
     failed = [r["name"] for r in res if not r["ok"]]
     return {"out": out, "points": len(points), "ran": len(todo), "failed": failed, "wall_s": wall, "table": df}
+
+
+def _missing_ancestor(out: Path):
+    """The outermost of ``out`` and its parents that does not exist yet (None if ``out`` exists)."""
+    out = Path(out).absolute()
+    if out.exists():
+        return None
+    top = out
+    while not top.parent.exists():
+        top = top.parent
+    return top
+
+
+def _unmake(out: Path, top: Path) -> None:
+    """Remove what this sweep made (``sweep.toml``, an empty ``runs/``, empty directories up to ``top``),
+    only if no run directory was started in it."""
+    out = Path(out).absolute()
+    runs = out / "runs"
+    try:
+        if runs.exists() and any(runs.iterdir()):
+            return
+        if runs.exists():
+            runs.rmdir()
+        (out / "sweep.toml").unlink(missing_ok=True)
+        d = out
+        while True:
+            d.rmdir()
+            if d == top:
+                break
+            d = d.parent
+    except OSError:
+        pass
 
 
 # ----------------------------------------------------------------------------------------------- table
@@ -376,6 +490,24 @@ def _reference(cfg: dict):
     return _REF_CACHE[key]
 
 
+#: summary.json keys copied into the results table when a run's summary has them (the stability certificate
+#: and noise model of newer engines); a dict value gives its "verdict" / "status" / "name" entry
+EXTRA_SUMMARY_KEYS = ("stability", "certificate", "certified", "stable", "noise", "noise_model", "noise_amplitude")
+
+
+def _scalar(v):
+    if isinstance(v, dict):
+        if isinstance(v.get("stable"), bool):  # the engine's stability certificate
+            return "stable" if v["stable"] else "unstable"
+        for k in ("verdict", "status", "name", "label"):
+            if k in v:
+                return _scalar(v[k])
+        return json.dumps(v, sort_keys=True)
+    if isinstance(v, (list, tuple)):
+        return json.dumps(v)
+    return v
+
+
 def _grid_column(values):
     if any(isinstance(v, (list, tuple)) for v in values):
         return [_fmt_value(v) for v in values]
@@ -389,7 +521,8 @@ def results_table(out, points: list | None = None):
     ``N`` (cells per edge when cubic), ``beads``, ``steps``, ``converged``, ``phi``, ``E``, ``H`` (J/bead),
     ``phi0``, ``E0``, ``H0`` (exact ideal reference, :mod:`beadpress.study.phases`), ``E/E0``, ``H/H0``,
     ``phi/phi0``, ``ex ey ez`` (log strains), ``sxx syy szz`` (Pa), ``unbalanced``, ``coordination``,
-    ``phase`` and ``frac_<class>`` (structure identification), ``wall_s``, ``bead_steps_per_s``.
+    ``phase`` and ``frac_<class>`` (structure identification), ``wall_s``, ``bead_steps_per_s``, and the
+    :data:`EXTRA_SUMMARY_KEYS` (stability certificate, noise model) where a run's summary has them.
     """
     import numpy as np
     import pandas as pd
@@ -438,6 +571,12 @@ def results_table(out, points: list | None = None):
         for c in CLASSES:
             row[f"frac_{c}"] = float(fr.get(c, np.nan))
         row.update(wall_s=g("wall_s"), bead_steps_per_s=g("bead_steps_per_s"))
+        prov = g("provenance", {}) or {}
+        for k in ("beadpress", "commit", "python", "numpy", "numba", "cpu", "date"):  # what made this run
+            row[f"prov_{k}"] = prov.get(k, "")
+        for k in EXTRA_SUMMARY_KEYS:  # e.g. the engine's stability certificate, when its summary has one
+            if s and k in s:
+                row[k] = _scalar(s[k])
         rows.append(row)
     df = pd.DataFrame(rows)
     for k in (points[0].params if points else {}):
@@ -482,7 +621,7 @@ def read_results(path):
 # ----------------------------------------------------------------------------------------------- CLI
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    from beadpress.cli import OneLineParser, parse
+    from beadpress.cli import OneLineParser, guarded, parse
 
     p = OneLineParser(prog="beadpress sweep",
                                 description="Run the product of a [grid] of config values on Dask; resumes.")
@@ -498,20 +637,16 @@ def main(argv=None) -> int:
     def log(msg):
         print(f"beadpress sweep: {msg}", file=sys.stderr)
 
-    try:
+    def sweep() -> int:
         r = run_sweep(args.sweep, out=args.out, workers=args.workers, scheduler=args.scheduler,
                       progress=sys.stderr.isatty() and not args.quiet, log=log)
-    except SweepError as e:
-        print(f"beadpress sweep: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("beadpress sweep: interrupted; rerun the same command to resume", file=sys.stderr)
-        return 130
-    df = r["table"]
-    done = int((df["status"] == "done").sum())
-    print(f"{r['out']}: {done}/{r['points']} runs done ({r['ran']} run now, {len(r['failed'])} failed) "
-          f"in {r['wall_s']:.1f} s; table {r['out'] / RESULTS_PARQUET}")
-    return 1 if r["failed"] else 0
+        done = int((r["table"]["status"] == "done").sum())
+        print(f"{r['out']}: {done}/{r['points']} runs done ({r['ran']} run now, {len(r['failed'])} failed) "
+              f"in {r['wall_s']:.1f} s; table {r['out'] / RESULTS_PARQUET}")
+        return 1 if r["failed"] else 0
+
+    return guarded("beadpress sweep", sweep, {SweepError: (2, "error: ")},
+                   interrupted="interrupted; rerun the same command to resume")
 
 
 if __name__ == "__main__":

@@ -35,17 +35,19 @@ def test_compressed_bcc_runs_are_defect_free_ci16(name, n):
 def test_cli_on_run_frame(capsys):
     f = os.path.join(DATA, "bcc4_sigma1e6_final.extxyz")
     assert main([f]) == 0
-    assert capsys.readouterr().out.strip() == f"{f}: defect-free cI16 (100.0 % cI16, 1 grain, space group 220)"
+    out = capsys.readouterr().out.strip()
+    # the file's radius column (R = 1 cm) gives the contacts per bead and the packing fraction
+    assert out.startswith(f"{f}: defect-free cI16 (100.0 % cI16, 1 grain, space group 220, Z = 11.00, phi = 0.735")
 
 
 def test_compressed_sc_runs():
     """SC 4x4x4 (same defaults): at 1 MPa it becomes cI8 (I-43m, 8c, coordination 6 + 3: SC with tetrahedral
-    <111> displacements, outside the six classes) -- "other crystal", not amorphous; at 10 MPa a monoclinically
-    strained HCP (C2/c, one orbit) -- "defect-free hcp"."""
+    <111> displacements) -- "defect-free cI8"; at 10 MPa a monoclinically strained HCP (C2/c, one orbit) --
+    "defect-free hcp"."""
     box, pos = read_structure(os.path.join(DATA, "sc4_sigma1e6_final.extxyz"))
     v = identify(box, pos)
-    assert v.phase == "other crystal" and v.space_group == 217
-    assert v.fractions["other"] == 1.0
+    assert v.phase == "defect-free cI8" and v.space_group == 217 and v.pearson == "cI8"
+    assert v.fractions["ci8"] == 1.0
     box, pos = read_structure(os.path.join(DATA, "sc4_sigma1e7_final.extxyz"))
     v = identify(box, pos)
     assert v.phase == "defect-free hcp" and v.space_group == 15

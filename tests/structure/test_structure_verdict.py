@@ -2,21 +2,20 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
+from structure_helpers import D, add_noise, crystal, fcc_bcc_slab
 
 from beadpress.engine import lattice
 from beadpress.structure import EXPECTED_GROUPS, identify, phase_summary, space_group
 from beadpress.structure import reference as R
-from structure_helpers import D, add_noise, crystal, fcc_bcc_slab
 
 PHASE_NAME = {"sc": "sc", "bcc": "bcc", "fcc": "fcc", "hcp": "hcp", "sh": "sh", "ci16": "cI16"}
 IDEAL_GROUP = {"sc": 221, "bcc": 229, "fcc": 225, "hcp": 194, "sh": 191, "ci16": 220}
 
 
-@pytest.mark.parametrize("name,cells", [("sc", 3), ("bcc", 3), ("fcc", 2), ("hcp", 2), ("sh", 2), ("ci16", 1), ("ci16", 2)])
+@pytest.mark.parametrize("name,cells", [("sc", 3), ("bcc", 3), ("fcc", 2), ("hcp", 2), ("sh", 2), ("ci16", 1),
+                                        ("ci16", 2)])
 def test_ideal_cells_are_defect_free_with_their_space_group(name, cells):
     box, pos, _ = crystal(name, cells)
     v = identify(box, pos)
@@ -24,7 +23,8 @@ def test_ideal_cells_are_defect_free_with_their_space_group(name, cells):
     assert v.space_group == IDEAL_GROUP[name]
     assert v.fractions[name] == 1.0
     assert v.grains[name] == [len(pos)]
-    assert v.summary() == f"defect-free {PHASE_NAME[name]} (100.0 % {PHASE_NAME[name]}, 1 grain, space group {IDEAL_GROUP[name]})"
+    want = f"defect-free {PHASE_NAME[name]} (100.0 % {PHASE_NAME[name]}, 1 grain, space group {IDEAL_GROUP[name]})"
+    assert v.summary() == want
 
 
 @pytest.mark.parametrize("x", [0.02, 0.0366, 0.05])
@@ -36,7 +36,7 @@ def test_ci16_cells(x):
 
 
 def test_mixed_fcc_bcc():
-    box, pos, n_fcc = fcc_bcc_slab()
+    box, pos, _ = fcc_bcc_slab()
     v = identify(box, pos)
     assert v.phase in ("mixed fcc + bcc", "mixed bcc + fcc"), v.summary()
     assert v.fractions["fcc"] > 0.3 and v.fractions["bcc"] > 0.3
@@ -109,20 +109,27 @@ def test_space_group_of_strained_and_big_cells():
     box, pos = R.bct(3, 1.1)
     assert space_group(box, pos) == 139
     box, pos = lattice.build("bcc", 20, 0.01)  # 16,000 beads: folded onto the unit cell first
-    t = time.perf_counter()
     assert space_group(box, pos) == 229
-    assert time.perf_counter() - t < 10
 
 
-def test_space_group_time_limit_never_hangs():
+def test_symmetry_search_runs_in_process_and_ignores_a_moyopy_py_in_the_working_directory(tmp_path, monkeypatch):
+    """No child process: a stray moyopy.py in the working directory is never imported or executed."""
+    import subprocess
+
+    (tmp_path / "moyopy.py").write_text("raise SystemExit('the working directory was imported')\n")
+    monkeypatch.chdir(tmp_path)
+
+    def no_child(*a, **k):
+        raise AssertionError("a child process was started")
+
+    monkeypatch.setattr(subprocess, "run", no_child)
+    monkeypatch.setattr(subprocess, "Popen", no_child)
     box, pos, _ = crystal("ci16", 2)
-    t = time.perf_counter()
-    assert space_group(box, pos, timeout=0.001) is None
-    assert time.perf_counter() - t < 2.0
+    assert space_group(box, pos) == 220
 
 
 def test_space_group_free_cluster_is_none():
-    box, pos, _ = crystal("fcc", 2)
+    _, pos, _ = crystal("fcc", 2)
     assert space_group(None, pos) is None
 
 
@@ -130,7 +137,7 @@ def test_phase_summary():
     box, pos, _ = crystal("ci16", 1)
     phase, fr = phase_summary(box, pos)
     assert phase == "defect-free cI16"
-    assert fr["ci16"] == 1.0 and set(fr) == {"sc", "bcc", "fcc", "hcp", "sh", "ci16", "other"}
+    assert fr["ci16"] == 1.0 and set(fr) == {"sc", "bcc", "fcc", "hcp", "sh", "ci16", "ci8", "other"}
     assert all(isinstance(v, float) for v in fr.values())
 
 

@@ -127,17 +127,13 @@ def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full, mic):
         for start in range(p0, p1, BLOCK):
             nb = min(BLOCK, p1 - start)
             i = pi[start]
-            si0 = s[i, 0]
-            si1 = s[i, 1]
-            si2 = s[i, 2]
+            si0, si1, si2 = s[i, 0], s[i, 1], s[i, 2]
             if mic:
                 for q in range(nb):  # gather (pairs sorted by i: s_i is reloaded only when i changes)
                     p = start + q
                     if pi[p] != i:
                         i = pi[p]
-                        si0 = s[i, 0]
-                        si1 = s[i, 1]
-                        si2 = s[i, 2]
+                        si0, si1, si2 = s[i, 0], s[i, 1], s[i, 2]
                     j = pj[p]
                     b0a[q] = s[j, 0] - si0
                     b1a[q] = s[j, 1] - si1
@@ -149,9 +145,7 @@ def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full, mic):
                     p = start + q
                     if pi[p] != i:
                         i = pi[p]
-                        si0 = s[i, 0]
-                        si1 = s[i, 1]
-                        si2 = s[i, 2]
+                        si0, si1, si2 = s[i, 0], s[i, 1], s[i, 2]
                     j = pj[p]
                     b0a[q] = s[j, 0] + ps[p, 0] - si0
                     b1a[q] = s[j, 1] + ps[p, 1] - si1
@@ -577,6 +571,12 @@ def run_chunk_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps):
     return CHUNK_DONE, nsteps
 
 
+def lean_pass_py(sy: System, pr: Pairs, wk: Work):
+    """One forces-only pass (as on the controller's prediction steps) of the variant, into ``wk.fbuf``."""
+    force_pass(sy.s, sy.L, pr.i, pr.j, pr.shift, sy.radius, sy.k, sy.kso, wk.fbuf, wk.acc, False,
+               pr.minimum_image)
+
+
 def _compile(parallel: bool, law) -> dict:
     """Compile the templates ``*_py`` into serial or parallel (prange) variants, for the contact law ``law``.
 
@@ -600,7 +600,7 @@ def _compile(parallel: bool, law) -> dict:
         return c
 
     ns["_pair_law"] = njit(cache=True, inline="always")(clone(_pair_law_py, "_pair_law" + suffix))
-    for name in ("force_pass", "sum_forces", "kick_drift", "run_chunk"):  # sum_forces: for evaluate()
+    for name in ("force_pass", "sum_forces", "kick_drift", "run_chunk", "lean_pass"):  # sum_forces: evaluate()
         fm = FASTMATH if name in ("force_pass", "kick_drift") else set()
         # error_model="numpy": x / 0 gives inf (caught as a failure) instead of a Python exception check,
         # which would stop LLVM from vectorising the law
