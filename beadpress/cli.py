@@ -96,7 +96,8 @@ def _cmd_run(args) -> int:
     if s.get("unstable"):
         st = s.get("stability") or {}
         print(f"beadpress: unstable: the final state has {st.get('negative_modes', '?')} unstable mode(s) "
-              f"(lowest eigenvalue {st.get('lowest', float('nan')):.3g}); see loading.on_unstable", file=sys.stderr)
+              f"(lowest eigenvalue {(st.get('lowest') or [float('nan')])[0]:.3g} N/m); see loading.on_unstable",
+              file=sys.stderr)
         return UNSTABLE
     if not res.converged:
         print(f"beadpress: not converged: loading.max_steps = {res.config.loading.max_steps} reached "

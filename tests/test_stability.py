@@ -97,3 +97,14 @@ def test_run_does_not_call_an_unstable_state_converged():
     s = run(Config().with_overrides(base), write=False).summary
     assert s["converged"] and s["stability"]["stable"] and s["kicks"] >= 1
     assert s["coordination"] > 8
+
+
+def test_unstable_end_exits_6_with_one_line(tmp_path, capsys):
+    from beadpress.cli import main
+
+    rc = main(["run", "--set", "packing.cells=2", "--set", "packing.perturbation=0.0", "--set",
+               "loading.on_unstable='stop'", "--set", "output.identify=false", "--out", str(tmp_path / "r"),
+               "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 6 and "unstable mode(s)" in err and (tmp_path / "r" / "summary.json").exists()
+    assert main(["stability", str(tmp_path / "r")]) == 6

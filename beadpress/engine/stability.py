@@ -267,7 +267,7 @@ def main(argv=None) -> int:
     """``beadpress stability FILE [--frame K] [CONFIG] [--set ...]``: the certificate of any packing, as JSON.
 
     Material and goal stress come from CONFIG/--set (a run directory: its config.toml); exit 0 when stable,
-    5 when unstable, 2 on bad input."""
+    6 when unstable (as ``beadpress run``), 2 on bad input."""
     import argparse
     import json
     import sys
@@ -304,4 +304,4 @@ def main(argv=None) -> int:
         print(f"beadpress stability: error: {e}", file=sys.stderr)
         return 2
     print(json.dumps(c.to_dict(), indent=2))
-    return 0 if c.stable else 5
+    return 0 if c.stable else 6
