@@ -288,6 +288,7 @@ def main(argv=None) -> int:
                     "run directory's config.toml, else the defaults)")
     ap.add_argument("--frame", type=int, default=-1, help="frame of FILE (default -1: the last)")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a key")
+    ap.add_argument("--json", action="store_true", help="print JSON (the only output format; accepted for symmetry)")
     args = ap.parse_args(argv)
     try:
         src = args.file
