@@ -121,9 +121,10 @@ def human_summary(s: dict, outdir) -> str:
     """A one-screen summary of a run's summary.json dict (``beadpress run`` without ``--json``)."""
     nx, ny, nz = s["cells"]
     st = s.get("stability") or {}
+    start = (s.get("start") or {}).get("source")
+    what = f"start structure {start}" if start else f"{s['lattice'].upper()} {nx}x{ny}x{nz}"
     lines = [
-        f"{s['lattice'].upper()} {nx}x{ny}x{nz} ({s['beads']} beads), dsigma/sigma0 = {s['dsigma']:g}, "
-        f"seed {s['seed']}",
+        f"{what} ({s['beads']} beads), dsigma/sigma0 = {s['dsigma']:g}, seed {s['seed']}",
         f"  status       {s['status']} after {s['steps']} steps",
         f"  wall time    {s['wall_s']:.1f} s ({s['bead_steps_per_s']:.3g} bead-steps/s, {s['threads']} threads)",
         f"  structure    {s.get('phase') or 'not identified'}",
@@ -164,6 +165,19 @@ _DELEGATED = {"sweep": "beadpress.study.sweep", "phases": "beadpress.study.phase
 
 
 def main(argv=None) -> int:
+    """``beadpress`` on the command line: the exit status (a closed output pipe, as in ``| head``, is 141 with
+    no traceback)."""
+    try:
+        return _main(argv)
+    except BrokenPipeError:
+        import os
+
+        # the reader went away: say nothing more (Python would complain again when flushing stdout at exit)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
+
+
+def _main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] in (["--version"], ["-V"]):
         from beadpress import __version__

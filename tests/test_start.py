@@ -37,6 +37,13 @@ def test_from_final_frame_with_deviatoric_load_runs_and_converges(first_stage, t
     assert abs(s["strain"][1] - s["strain"][2]) < 1e-3 and s["strain"][0] > 0
     cfg = Config.from_toml(out / "config.toml")
     assert cfg.packing.start == str((out / bstart.START_FILE).resolve())
+    # the same command again finds the run finished (not "a different run"), and redoes nothing
+    before = (out / "summary.json").read_bytes()
+    rc = main(["run", "--from", str(d / "final.extxyz"), "--set", "loading.dsigma=0.15", "--set",
+               "output.identify=false", "--out", str(out), "--quiet"])
+    cap = capsys.readouterr()
+    assert rc == 0 and "already complete" in cap.err and (out / "summary.json").read_bytes() == before
+    assert cap.out.startswith(f"start structure {(d / 'final.extxyz').resolve()} (16 beads)")
 
 
 def test_start_is_read_exactly_and_the_api_takes_atoms(first_stage):

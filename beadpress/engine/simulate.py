@@ -419,12 +419,13 @@ def run(config: Config | None = None, out=None, progress: bool = False, write: b
         sim = Simulation.from_config(config, start=start)
         sim.start_source = source
         return _drive(sim, None, _writers(sim, outdir, progress, write, writers), None)
+    if start is not None:  # the run directory keeps a copy of the start, which its config names (for resume)
+        copy = (outdir / bstart.START_FILE).resolve()
+        config = dataclasses.replace(config, packing=dataclasses.replace(config.packing, start=str(copy),
+                                                                         start_frame=-1))
     with rundir.prepare(outdir, config, force=force), _ResumeHint(outdir):
         if start is not None:
-            copy = (outdir / bstart.START_FILE).resolve()
             bstart.write(copy, *start, config.material.radius)
-            config = dataclasses.replace(config, packing=dataclasses.replace(config.packing, start=str(copy),
-                                                                             start_frame=-1))
         files.write_toml(outdir / rundir.CONFIG, config.to_dict())
         sim = Simulation.from_config(config, start=start)
         sim.start_source = source
