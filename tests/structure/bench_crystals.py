@@ -138,23 +138,10 @@ def permute_axes(box, pos, perm):
 
 
 def random_dense_packing(n: int = 800, phi: float = 0.64, seed: int = 0, steps: int = 400):
-    """Disordered jammed packing of n spheres of diameter D: random points relaxed under a harmonic repulsion."""
-    from scipy.spatial import cKDTree
+    """Disordered jammed packing of n spheres of diameter D (structure_helpers' relaxation), all "other"."""
+    from structure_helpers import random_dense_packing as relaxed
 
-    rng = np.random.default_rng(seed)
-    L = (n * math.pi * D**3 / 6 / phi) ** (1 / 3)
-    box = np.full(3, L)
-    x = rng.uniform(0, L, (n, 3))
-    for _ in range(steps):
-        pairs = cKDTree(x, boxsize=box).query_pairs(D, output_type="ndarray")
-        d = x[pairs[:, 1]] - x[pairs[:, 0]]
-        d -= np.round(d / box) * box
-        r = np.linalg.norm(d, axis=1)
-        f = ((1 - r / D) / np.maximum(r, 1e-12))[:, None] * d
-        g = np.zeros_like(x)
-        np.add.at(g, pairs[:, 0], -f)
-        np.add.at(g, pairs[:, 1], f)
-        x = np.mod(x + 0.3 * g, box)
+    box, x = relaxed(n, phi, seed, steps, d=D)
     return np.diag(box), x, np.full(n, "other")
 
 

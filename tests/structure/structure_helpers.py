@@ -61,10 +61,11 @@ def rotated_periodic(box, pos, seed: int):
     return m, pos @ rot.T
 
 
-def random_dense_packing(n: int = 500, phi: float = 0.66, seed: int = 0, steps: int = 300):
-    """Disordered jammed packing: random points relaxed under a harmonic soft-sphere repulsion."""
+def random_dense_packing(n: int = 500, phi: float = 0.66, seed: int = 0, steps: int = 300, d: float = D):
+    """Disordered jammed packing of spheres of diameter ``d``: random points relaxed under a harmonic
+    soft-sphere repulsion.  Returns (box (3,), positions (n, 3))."""
     rng = np.random.default_rng(seed)
-    sigma = D
+    sigma = d
     L = (n * math.pi * sigma**3 / 6 / phi) ** (1 / 3)
     box = np.full(3, L)
     x = rng.uniform(0, L, (n, 3))
