@@ -239,3 +239,15 @@ def test_movie_frames_and_errors(study, tmp_path):
 def test_reproduce_bad_sweeps_dir(tmp_path):
     p = _bp("reproduce", "--sweeps", str(tmp_path), "--out", str(tmp_path / "o"))
     assert p.returncode == 2 and "size.toml" in p.stderr and not (tmp_path / "o").exists()
+
+
+def test_provenance_section_without_a_git_commit():
+    """Installed from a wheel there is no commit (None, NaN in a table): the report still lists the runs."""
+    import pandas as pd
+
+    from beadpress.study.reproduce import provenance_lines
+
+    df = pd.DataFrame({"prov_beadpress": ["0.1.0", "0.1.0"], "prov_commit": [None, np.nan],
+                       "prov_numba": ["0.68.1", "0.68.1"]})
+    lines = provenance_lines({"size": df, "stress": None})
+    assert lines[0] == "## Provenance" and "- 0.1.0, -, 0.68.1" in lines

@@ -371,7 +371,9 @@ def provenance_lines(results: dict) -> list:
     made = set()
     for df in results.values():
         if df is not None and all(c in df for c in cols[:3]):
-            made |= {tuple(r) for r in df[[c for c in cols if c in df]].astype(str).itertuples(index=False)}
+            # str() of each value: a missing one (no git checkout: commit None, NaN in the table) prints as such
+            made |= {tuple("-" if v is None or v != v else str(v) for v in r)
+                     for r in df[[c for c in cols if c in df]].itertuples(index=False)}
     if made:
         out += ["Runs made by (version, commit, numba, CPU, threads):", ""]
         out += [f"- {', '.join(m)}" for m in sorted(made)] + [""]

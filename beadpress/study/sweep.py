@@ -573,7 +573,7 @@ def results_table(out, points: list | None = None):
         row.update(wall_s=g("wall_s"), bead_steps_per_s=g("bead_steps_per_s"))
         prov = g("provenance", {}) or {}
         for k in ("beadpress", "commit", "python", "numpy", "numba", "cpu", "date"):  # what made this run
-            row[f"prov_{k}"] = prov.get(k, "")
+            row[f"prov_{k}"] = prov.get(k) or ""  # commit is None outside a git checkout
         for k in EXTRA_SUMMARY_KEYS:  # e.g. the engine's stability certificate, when its summary has one
             if s and k in s:
                 row[k] = _scalar(s[k])
