@@ -1,5 +1,6 @@
-"""Issue 14's acceptance benchmark: crystals built independently of beadpress (ASE's space-group generator,
-explicit stacking sequences; tests/structure/bench_crystals.py), Gaussian noise 0-6 %, per-bead truth."""
+"""The acceptance benchmark of structure identification: crystals built independently of beadpress (ASE's
+space-group generator, explicit stacking sequences; tests/structure/bench_crystals.py), Gaussian noise 0-6 %,
+per-bead truth."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from beadpress.structure import identify
 from beadpress.structure.io import read_structure
 
 DISPLAY = {"sc": "sc", "bcc": "bcc", "fcc": "fcc", "hcp": "hcp", "sh": "sh", "ci16": "cI16", "ci8": "cI8"}
-#: issue 14: >= 95 % up to 4 % noise, >= 90 % at 6 % (>= 80 % for cI16, cI8 and SH)
+#: required per-bead accuracy: >= 95 % up to 4 % noise, >= 90 % at 6 % (>= 80 % for cI16, cI8 and SH)
 THRESHOLD = {0.02: 0.95, 0.04: 0.95, 0.06: 0.90}
 LOOSE = {"ci16", "ci8", "sh"}
 ROOT = os.path.join(os.path.dirname(__file__), "..", "..")

@@ -1,4 +1,4 @@
-"""Per-bead classification: the "Done when" items of issue 3."""
+"""Per-bead classification: accuracy on ideal, noisy and rotated crystals, and on amorphous packings."""
 
 from __future__ import annotations
 
