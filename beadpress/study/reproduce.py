@@ -365,14 +365,15 @@ def provenance_lines(results: dict) -> list:
     from beadpress.provenance import provenance
 
     p = provenance(None)
-    out = ["## Provenance", "", f"Report written {p['date']} by beadpress {p['beadpress']} (commit {p['commit']}), "
+    commit = p["commit"] or "unknown: not a git checkout"
+    out = ["## Provenance", "", f"Report written {p['date']} by beadpress {p['beadpress']} (commit {commit}), "
            f"Python {p['python']}, numpy {p['numpy']}, numba {p['numba']}, on {p['cpu']} ({p['system']}).", ""]
     cols = ["prov_beadpress", "prov_commit", "prov_numba", "prov_cpu", "threads"]
     made = set()
     for df in results.values():
         if df is not None and all(c in df for c in cols[:3]):
             # str() of each value: a missing one (no git checkout: commit None, NaN in the table) prints as such
-            made |= {tuple("-" if v is None or v != v else str(v) for v in r)
+            made |= {tuple("-" if v is None or v != v or v == "" else str(v) for v in r)
                      for r in df[[c for c in cols if c in df]].itertuples(index=False)}
     if made:
         out += ["Runs made by (version, commit, numba, CPU, threads):", ""]
