@@ -9,6 +9,7 @@ import beadpress
 from beadpress.engine.config import Config
 from beadpress.engine.contact import Hertz
 from beadpress.engine.simulate import Simulation, SimulationError, run
+from beadpress.engine.writers import Periodic, Writer
 
 SUMMARY_KEYS = {"lattice", "cells", "beads", "steps", "converged", "phi", "energy_per_bead", "enthalpy_per_bead",
                 "stress", "strain", "unbalanced", "wall_s", "bead_steps_per_s"}
@@ -165,20 +166,11 @@ def test_python_api_result_dataframe_atoms_and_load(tmp_path):
         beadpress.load(tmp_path)
 
 
-class _SigintAt:
+class _SigintAt(Writer):
     """A writer that sends this process SIGINT once, at ``step`` (the run then checkpoints and stops)."""
 
     def __init__(self, step):
-        from beadpress.engine.writers import Periodic
-
         self.trigger, self.step_at = Periodic(step), step
-
-    def start(self, run): pass
-    def sync(self, run): return {}
-    def interrupted(self, run): pass
-    def failed(self, run, err, good): return ""
-    def finish(self, run): pass
-    def close(self): pass
 
     def write(self, run):
         import signal

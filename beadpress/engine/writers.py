@@ -459,10 +459,7 @@ class StructureFractionsWriter(Writer):
         self._row(run)
 
     def sync(self, run: Run) -> dict:
-        import os
-
-        self._fh.flush()
-        os.fsync(self._fh.fileno())
+        files.sync(self._fh)
         return {}
 
     def close(self) -> None:

@@ -33,13 +33,6 @@ def classes() -> list:
     return list(CLASSES)
 
 
-def fractions(box, positions) -> dict:
-    """{class: fraction} of one configuration (box: (3,) edges or 3x3 rows)."""
-    from beadpress.structure import Classifier
-
-    return dict(Classifier().compute(box, positions).fractions)
-
-
 def row(step, time, box, positions) -> dict:
     """One row of structure_timeseries.csv (the run loop's writer computes the same rows as it goes)."""
     from beadpress.engine.writers import structure_row
