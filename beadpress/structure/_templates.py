@@ -57,6 +57,13 @@ CP_RMSD_MAX = 0.2
 #: the 12 template vectors are matched to 12 of the 14 nearest neighbours (at 6 % noise the first and second
 #: FCC shells, at 1 and sqrt 2, overlap for a few per cent of the beads)
 N_CANDIDATES = 14
+#: seeds of the correspondence search: the nearest neighbour with its 2 partners nearest to 60 degrees; where
+#: the better fit of the two templates is no better than SEED_RETRY (PTM RMSD), again from each of the SEED_A
+#: nearest neighbours with each of its SEED_B partners nearest to 60 degrees (in a strongly distorted shell
+#: the nearest pair is not always a template edge)
+SEED_RETRY = 0.07
+SEED_A = 4
+SEED_B = 4
 FCC = _fcc_template()
 HCP = _hcp_template()
 
@@ -76,15 +83,19 @@ HCP_PAIRS = _pairs(HCP, [0, 6])  # in-plane and out-of-plane orbit: 8 distinct o
 
 @numba.njit(cache=True)
 def _triad(a, b):
-    e1 = a / np.sqrt(np.sum(a * a))
-    c = np.cross(a, b)
-    e3 = c / max(np.sqrt(np.sum(c * c)), 1e-300)
-    e2 = np.cross(e3, e1)
+    """Orthonormal frame (rows e1, e2, e3): e1 along a, e3 along a x b."""
     m = np.empty((3, 3))
-    m[0] = e1
-    m[1] = e2
-    m[2] = e3
-    return m  # rows: orthonormal frame
+    na = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+    c0 = a[1] * b[2] - a[2] * b[1]
+    c1 = a[2] * b[0] - a[0] * b[2]
+    c2 = a[0] * b[1] - a[1] * b[0]
+    nc = max(math.sqrt(c0 * c0 + c1 * c1 + c2 * c2), 1e-300)
+    m[0, 0], m[0, 1], m[0, 2] = a[0] / na, a[1] / na, a[2] / na
+    m[2, 0], m[2, 1], m[2, 2] = c0 / nc, c1 / nc, c2 / nc
+    m[1, 0] = m[2, 1] * m[0, 2] - m[2, 2] * m[0, 1]
+    m[1, 1] = m[2, 2] * m[0, 0] - m[2, 0] * m[0, 2]
+    m[1, 2] = m[2, 0] * m[0, 1] - m[2, 1] * m[0, 0]
+    return m
 
 
 @numba.njit(cache=True)
@@ -131,35 +142,87 @@ def _assign(v, t, rot, perm):
 
 
 @numba.njit(cache=True)
-def _screen(v, t, rot):
-    """Sum over template vectors of the squared distance to the nearest rotated neighbour (not one-to-one)."""
+def _screen(v, t, rot, bound):
+    """Sum over template vectors of the squared distance to the nearest rotated neighbour (not one-to-one);
+    stops early (returning a value >= bound) once the partial sum reaches ``bound``."""
+    # the template vector taken into the sample frame (R^T t_j), one at a time, so an early stop is cheap
     res = 0.0
     for j in range(t.shape[0]):
+        y0 = rot[0, 0] * t[j, 0] + rot[1, 0] * t[j, 1] + rot[2, 0] * t[j, 2]
+        y1 = rot[0, 1] * t[j, 0] + rot[1, 1] * t[j, 1] + rot[2, 1] * t[j, 2]
+        y2 = rot[0, 2] * t[j, 0] + rot[1, 2] * t[j, 1] + rot[2, 2] * t[j, 2]
         best = 1e300
         for k in range(v.shape[0]):
-            x0 = rot[0, 0] * v[k, 0] + rot[0, 1] * v[k, 1] + rot[0, 2] * v[k, 2] - t[j, 0]
-            x1 = rot[1, 0] * v[k, 0] + rot[1, 1] * v[k, 1] + rot[1, 2] * v[k, 2] - t[j, 1]
-            x2 = rot[2, 0] * v[k, 0] + rot[2, 1] * v[k, 1] + rot[2, 2] * v[k, 2] - t[j, 2]
-            d = x0 * x0 + x1 * x1 + x2 * x2
-            best = min(best, d)
+            d0 = v[k, 0] - y0
+            d1 = v[k, 1] - y1
+            d2 = v[k, 2] - y2
+            best = min(best, d0 * d0 + d1 * d1 + d2 * d2)
         res += best
+        if res >= bound:
+            return res
     return res
 
 
 @numba.njit(cache=True)
-def _kabsch(v, t, perm):
-    h = np.zeros((3, 3))
-    for j in range(t.shape[0]):
-        h += np.outer(t[j], v[perm[j]])
-    u, _, vt = np.linalg.svd(h)
-    d = np.linalg.det(u @ vt)
-    dm = np.eye(3)
-    dm[2, 2] = 1.0 if d > 0 else -1.0
-    return u @ dm @ vt
+def _det3(m):
+    return (m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]) - m[0, 1] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
+            + m[0, 2] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]))
 
 
 @numba.njit(cache=True)
-def _match_one(v, t, pairs):
+def _rotation(h):
+    """The proper rotation R maximising trace(R^T h) (the orthogonal polar factor of h, made proper), and
+    that maximum (sum of the singular values of h, the smallest with the sign of det h).
+
+    Newton's iteration for the polar factor, R <- (R + R^-T) / 2, converges quadratically when det h > 0
+    (the usual case: a shell near its template); otherwise, or if it does not converge, the SVD."""
+    if _det3(h) > 1e-12 * max(np.abs(h).max(), 1e-300) ** 3:
+        r = h / max(np.abs(h).max(), 1e-300)
+        nxt = np.empty((3, 3))
+        for _ in range(30):
+            d = _det3(r)
+            # R^-T = cofactor(R) / det R
+            nxt[0, 0] = 0.5 * (r[0, 0] + (r[1, 1] * r[2, 2] - r[1, 2] * r[2, 1]) / d)
+            nxt[0, 1] = 0.5 * (r[0, 1] + (r[1, 2] * r[2, 0] - r[1, 0] * r[2, 2]) / d)
+            nxt[0, 2] = 0.5 * (r[0, 2] + (r[1, 0] * r[2, 1] - r[1, 1] * r[2, 0]) / d)
+            nxt[1, 0] = 0.5 * (r[1, 0] + (r[0, 2] * r[2, 1] - r[0, 1] * r[2, 2]) / d)
+            nxt[1, 1] = 0.5 * (r[1, 1] + (r[0, 0] * r[2, 2] - r[0, 2] * r[2, 0]) / d)
+            nxt[1, 2] = 0.5 * (r[1, 2] + (r[0, 1] * r[2, 0] - r[0, 0] * r[2, 1]) / d)
+            nxt[2, 0] = 0.5 * (r[2, 0] + (r[0, 1] * r[1, 2] - r[0, 2] * r[1, 1]) / d)
+            nxt[2, 1] = 0.5 * (r[2, 1] + (r[0, 2] * r[1, 0] - r[0, 0] * r[1, 2]) / d)
+            nxt[2, 2] = 0.5 * (r[2, 2] + (r[0, 0] * r[1, 1] - r[0, 1] * r[1, 0]) / d)
+            change = np.abs(nxt - r).max()
+            r[:] = nxt
+            if change < 1e-15:
+                tr = 0.0
+                for a in range(3):
+                    for b in range(3):
+                        tr += r[a, b] * h[a, b]
+                return r, tr
+    u, sv, vt = np.linalg.svd(h)
+    flip = np.linalg.det(u) * np.linalg.det(vt) < 0
+    if flip:
+        for a in range(3):
+            u[a, 2] = -u[a, 2]
+    return u @ vt, sv[0] + sv[1] + (-sv[2] if flip else sv[2])
+
+
+@numba.njit(cache=True)
+def _kabsch(v, t, perm):
+    """The proper rotation R minimising sum_j |R v_perm(j) - t_j|^2 (Kabsch)."""
+    h = np.zeros((3, 3))
+    for j in range(t.shape[0]):
+        k = perm[j]
+        for a in range(3):
+            for b in range(3):
+                h[a, b] += t[j, a] * v[k, b]
+    return _rotation(h)[0]
+
+
+@numba.njit(cache=True)
+def _match_one(v, t, frames, seed_a, seed_b):
+    """(own RMSD, PTM RMSD) of the neighbour vectors v (N_CANDIDATES, 3) to template t (12, 3); frames: the
+    orthonormal frames (P, 3, 3) of the template's seed pairs."""
     m = t.shape[0]
     lens = np.sqrt((v * v).sum(1))
     scale = lens[:m].mean()
@@ -169,19 +232,24 @@ def _match_one(v, t, pairs):
     best_perm = np.empty(m, dtype=np.int64)
     best = np.inf
     best_rot = np.eye(3)
-    for ia in range(1):  # seeds: the nearest neighbour, with its two partners nearest to 60 degrees
-        dev = np.abs(u[:m] @ u[ia] - 0.5)
+    rot = np.empty((3, 3))
+    dev = np.empty(m)
+    for ia in range(seed_a):
+        for k in range(m):
+            dev[k] = abs(u[k, 0] * u[ia, 0] + u[k, 1] * u[ia, 1] + u[k, 2] * u[ia, 2] - 0.5)
         dev[ia] = 1e300
         order = np.argsort(dev)
-        for ib in range(2):
+        for ib in range(seed_b):
             fs = _triad(vs[ia], vs[order[ib]])
-            for p in range(pairs.shape[0]):
-                ft = _triad(t[pairs[p, 0]], t[pairs[p, 1]])
-                rot = ft.T @ fs  # maps the sample frame onto the template frame
-                r = _screen(vs, t, rot)
+            for p in range(frames.shape[0]):
+                ft = frames[p]
+                for r0 in range(3):  # rot = ft.T @ fs: maps the sample frame onto the template frame
+                    for r1 in range(3):
+                        rot[r0, r1] = ft[0, r0] * fs[0, r1] + ft[1, r0] * fs[1, r1] + ft[2, r0] * fs[2, r1]
+                r = _screen(vs, t, rot, best)
                 if r < best:
                     best = r
-                    best_rot = rot
+                    best_rot[:] = rot
     best = _assign(vs, t, best_rot, best_perm)
     for _ in range(2):
         rot = _kabsch(vs, t, best_perm)
@@ -189,14 +257,69 @@ def _match_one(v, t, pairs):
         if r < best:
             best_perm[:] = perm
             best = r
-    return math.sqrt(best / m)
+    return math.sqrt(best / m), _ptm_rmsd(v, t, best_perm)
 
 
 @numba.njit(cache=True)
-def _match_all(vec, rows, t, pairs, out):
-    for q in range(rows.shape[0]):
-        i = rows[q]
-        out[q] = _match_one(vec[i], t, pairs)
+def _ptm_rmsd(v, t, perm):
+    """PTM's RMSD for the correspondence perm: the centre bead and its 12 neighbours, normalised
+    (barycentre, unit mean norm), against the centre and the 12 unit template vectors (PTM's templates are
+    not rescaled), with the optimal rotation R and scale s of the sample,
+
+        rmsd = min_{s, R} sqrt( (1/13) sum_i |s R p_i - q_i|^2 ) = sqrt( (G_q - k0^2 / G_p) / 13 ),
+
+    G = sum |.|^2, k0 = max_R sum_i q_i . R p_i (Kabsch: the singular values of sum q p^T, the last with
+    the sign of det).  Larsen, Schmidt & Schiotz (2016), eqs. 2-4."""
+    m = t.shape[0]
+    n = m + 1
+    # barycentre (the centre bead at the origin counts) and mean norm of the sample
+    c0 = c1 = c2 = 0.0
+    for j in range(m):
+        k = perm[j]
+        c0 += v[k, 0]
+        c1 += v[k, 1]
+        c2 += v[k, 2]
+    c0 /= n
+    c1 /= n
+    c2 /= n
+    mean_norm = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)  # the centre bead, shifted
+    for j in range(m):
+        k = perm[j]
+        mean_norm += math.sqrt((v[k, 0] - c0) ** 2 + (v[k, 1] - c1) ** 2 + (v[k, 2] - c2) ** 2)
+    sc = 1.0 / max(mean_norm / n, 1e-300)
+    # h = sum_i q_i p_i^T; the template's centre is at the origin, so the centre bead adds nothing to h
+    h = np.zeros((3, 3))
+    g_p = (c0 * c0 + c1 * c1 + c2 * c2) * sc * sc
+    g_q = 0.0
+    for j in range(m):
+        k = perm[j]
+        p0 = (v[k, 0] - c0) * sc
+        p1 = (v[k, 1] - c1) * sc
+        p2 = (v[k, 2] - c2) * sc
+        g_p += p0 * p0 + p1 * p1 + p2 * p2
+        g_q += t[j, 0] * t[j, 0] + t[j, 1] * t[j, 1] + t[j, 2] * t[j, 2]
+        for a in range(3):
+            h[a, 0] += t[j, a] * p0
+            h[a, 1] += t[j, a] * p1
+            h[a, 2] += t[j, a] * p2
+    k0 = _rotation(h)[1]
+    return math.sqrt(max(g_q - k0 * k0 / g_p, 0.0) / n)
+
+
+@numba.njit(cache=True, parallel=True)
+def _match_all(vec, rows, t_fcc, f_fcc, t_hcp, f_hcp, out, out_ptm):
+    for q in numba.prange(rows.shape[0]):
+        v = vec[rows[q]]
+        out[q, 0], out_ptm[q, 0] = _match_one(v, t_fcc, f_fcc, 1, 2)
+        out[q, 1], out_ptm[q, 1] = _match_one(v, t_hcp, f_hcp, 1, 2)
+        if min(out_ptm[q, 0], out_ptm[q, 1]) >= SEED_RETRY:
+            out[q, 0], out_ptm[q, 0] = _match_one(v, t_fcc, f_fcc, SEED_A, SEED_B)
+            out[q, 1], out_ptm[q, 1] = _match_one(v, t_hcp, f_hcp, SEED_A, SEED_B)
+
+
+def _frames(t, pairs):
+    """(P, 3, 3): the orthonormal frame (rows) of every template seed pair."""
+    return np.array([_triad(t[a], t[b]) for a, b in pairs])
 
 
 def close_packed_rmsd(vec: np.ndarray, rows: np.ndarray) -> np.ndarray:
@@ -204,12 +327,21 @@ def close_packed_rmsd(vec: np.ndarray, rows: np.ndarray) -> np.ndarray:
 
     vec: (K, k >= 12, 3) neighbour vectors sorted by distance (any length unit); rows: bead indices.
     """
+    return close_packed_fit(vec, rows)[0]
+
+
+def close_packed_fit(vec: np.ndarray, rows: np.ndarray):
+    """(own, ptm): two (len(rows), 2) arrays, columns FCC and HCP.  ``own`` is the own-shell RMSD above;
+    ``ptm`` is PTM's RMSD of the same correspondence (centre included, both point sets normalised, optimal
+    scale; :func:`_ptm_rmsd`), the number OVITO's PolyhedralTemplateMatchingModifier reports and cuts at
+    its RMSD cutoff.
+
+    vec: (K, k >= 12, 3) neighbour vectors sorted by distance (any length unit); rows: bead indices.
+    """
     rows = np.ascontiguousarray(rows, dtype=np.int64)
     v = np.ascontiguousarray(vec[:, :N_CANDIDATES], dtype=np.float64)
     out = np.empty((len(rows), 2))
-    for col, (t, pairs) in enumerate(((FCC, FCC_PAIRS), (HCP, HCP_PAIRS))):
-        tmp = np.empty(len(rows))
-        if len(rows):
-            _match_all(v, rows, t, pairs, tmp)
-        out[:, col] = tmp
-    return out
+    out_ptm = np.empty((len(rows), 2))
+    if len(rows):
+        _match_all(v, rows, FCC, _frames(FCC, FCC_PAIRS), HCP, _frames(HCP, HCP_PAIRS), out, out_ptm)
+    return out, out_ptm

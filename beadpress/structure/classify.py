@@ -34,7 +34,7 @@ import numpy as np
 from ._features import NAMES, all_features, neighbour_sum
 from ._order import has_long_range_order, structure_factor_peak
 from ._references import CLASSES, CRYSTAL_CLASSES, NOISY_REFERENCE_LEVELS, tables
-from ._templates import CP_RMSD_MAX, close_packed_rmsd
+from ._templates import CP_RMSD_MAX, close_packed_fit
 
 __all__ = ["CLASSES", "Classifier"]
 
@@ -119,11 +119,24 @@ class Classifier:
         descriptors to the nearest reference for a crystalline label; beyond it the bead is "other".
     max_raw_z : float
         the same for the bead's own descriptors (catches isolated defects that averaging would hide).
+    ptm_rmsd_max : float
+        PTM's RMSD cutoff for the fcc/hcp beads (OVITO's default 0.1; the RMSD is PTM's, see
+        ``_templates._ptm_rmsd``): a close-packed bead fitting its template worse is "other".
+    noise_floor_factor : float
+        the cutoff actually used (``rmsd_cutoff`` after ``compute``) is
+        ``max(ptm_rmsd_max, noise_floor_factor * p25)``, p25 the 25th percentile of the fcc/hcp beads' RMSD:
+        in a crystal with Gaussian noise the RMSD distribution is narrow (99th percentile 1.4 x p25), so
+        the cutoff follows the noise of a noisy cell (above about 4.7 % of the neighbour distance) while a
+        quenched collapse product, whose best beads fit to ~0.01, gets PTM's own cutoff.
     """
 
-    def __init__(self, max_smooth_z: float = 6.0, max_raw_z: float = 5.0):
+    def __init__(self, max_smooth_z: float = 6.0, max_raw_z: float = 5.0, ptm_rmsd_max: float = 0.1,
+                 noise_floor_factor: float = 1.6):
         self.max_smooth_z = float(max_smooth_z)
         self.max_raw_z = float(max_raw_z)
+        self.ptm_rmsd_max = float(ptm_rmsd_max)
+        self.noise_floor_factor = float(noise_floor_factor)
+        self.rmsd_cutoff = None
         self._labels = None
         self.long_range_order = None
 
@@ -175,13 +188,16 @@ class Classifier:
             c_raw = ref_cls[cols_all[j_raw]]
             close[rest] = (c_raw == _CLASS_INDEX["fcc"]) | (c_raw == _CLASS_INDEX["hcp"])
         cp = np.nonzero(close)[0]
-        self._rmsd_cp = np.full((n, 2), np.nan)
+        self._rmsd_cp = np.full((n, 2), np.nan)  # own-shell RMSD to FCC, HCP
+        self._rmsd_ptm2 = np.full((n, 2), np.nan)  # PTM's RMSD to FCC, HCP (same correspondence)
+        self._vec = vec
         cls_before = cls.copy()
         if len(cp):
-            r = close_packed_rmsd(vec, cp)
+            r, r_ptm = close_packed_fit(vec, cp)
             self._rmsd_cp[cp] = r
+            self._rmsd_ptm2[cp] = r_ptm
             cls = cls.copy()
-            cls[cp] = np.where(r[:, 1] < r[:, 0], _CLASS_INDEX["hcp"], _CLASS_INDEX["fcc"])
+            cls[cp] = np.where(r_ptm[:, 1] < r_ptm[:, 0], _CLASS_INDEX["hcp"], _CLASS_INDEX["fcc"])
             fits = r.min(axis=1) < CP_RMSD_MAX
             was_cp = (cls_before[cp] == _CLASS_INDEX["fcc"]) | (cls_before[cp] == _CLASS_INDEX["hcp"])
             keep = was_cp | fits  # a bead moved here by its raw descriptors must fit the template
@@ -189,6 +205,8 @@ class Classifier:
             other = other.copy()
             other[cp[keep]] &= ~fits[keep]
         code = np.where(other, _CLASS_INDEX["other"], cls)
+        self.rmsd_cutoff = self._noise_cutoff(code)
+        code = self.close_packed(code)
         self._codes = code.astype(np.int8)
         self._z_smooth = z_s
         self._z_raw = z_r
@@ -205,6 +223,45 @@ class Classifier:
         self._grain_ids = None
         self._labels = np.array(CLASSES, dtype=object)[code].astype(str)
         return self
+
+    #: the cell's noise floor (``noise_floor_factor``) is estimated from its fcc/hcp beads when they are at least
+    #: this many and at least half of the cell (a close-packed crystal)
+    noise_floor_min_beads = 20
+
+    def _noise_cutoff(self, code) -> float:
+        """PTM's cutoff ``ptm_rmsd_max``, raised to ``noise_floor_factor`` x the 25th percentile of the fcc/hcp
+        beads' PTM RMSD where that is higher (a noisy crystal)."""
+        cp = (code == _CLASS_INDEX["fcc"]) | (code == _CLASS_INDEX["hcp"])
+        if cp.sum() < max(self.noise_floor_min_beads, 0.5 * len(code)):  # not a close-packed crystal
+            return self.ptm_rmsd_max
+        floor = float(np.percentile(np.nanmin(self._rmsd_ptm2[cp], axis=1), 25))
+        return max(self.ptm_rmsd_max, self.noise_floor_factor * floor)
+
+    def close_packed(self, codes: np.ndarray) -> np.ndarray:
+        """PTM's rule for FCC and HCP applied to per-bead class indices ``codes`` (K,): an fcc/hcp bead whose
+        PTM RMSD to its template exceeds ``rmsd_cutoff`` becomes "other"; an "other" bead whose better fit
+        (FCC or HCP) lies within it becomes fcc or hcp.  Returns the new codes; the verdict applies it again
+        after its own corrections, so a bead it takes away from cI16 is still found by its shell.
+        """
+        self._need_fit()
+        codes = np.asarray(codes).copy()
+        fcc, hcp, other = _CLASS_INDEX["fcc"], _CLASS_INDEX["hcp"], _CLASS_INDEX["other"]
+        todo = np.nonzero((codes == other) & np.isnan(self._rmsd_ptm2[:, 0]))[0]
+        if len(todo):
+            r, r_ptm = close_packed_fit(self._vec, todo)
+            self._rmsd_cp[todo] = r
+            self._rmsd_ptm2[todo] = r_ptm
+        best = np.nanargmin(np.where(np.isnan(self._rmsd_ptm2), np.inf, self._rmsd_ptm2), axis=1)
+        fit = np.where(best == 1, self._rmsd_ptm2[:, 1], self._rmsd_ptm2[:, 0])
+        cp = (codes == fcc) | (codes == hcp)
+        codes[cp & ~(fit <= self.rmsd_cutoff)] = other
+        rescue = (codes == other) & (fit <= self.rmsd_cutoff)
+        codes[rescue] = np.where(best[rescue] == 1, hcp, fcc)
+        return codes
+
+    def _need_fit(self):
+        if getattr(self, "_rmsd_ptm2", None) is None:
+            raise RuntimeError("call compute(box, positions) first")
 
     def _need(self):
         if self._labels is None:
@@ -236,6 +293,13 @@ class Classifier:
         1 for sc; NaN for "other" and for matches to noisy references)."""
         self._need()
         return self._param
+
+    @property
+    def rmsd(self) -> np.ndarray:
+        """(K,) float: PTM's RMSD of every fcc/hcp bead to its template (NaN for the other classes)."""
+        self._need()
+        best = np.where(self._codes == _CLASS_INDEX["hcp"], self._rmsd_ptm2[:, 1], self._rmsd_ptm2[:, 0])
+        return np.where((self._codes == _CLASS_INDEX["fcc"]) | (self._codes == _CLASS_INDEX["hcp"]), best, np.nan)
 
     @property
     def scores(self) -> tuple:

@@ -268,6 +268,8 @@ def identify(
         confirmed = bool(by_group or (not excluded and signal >= CI16_CONFIRM * _ci16_ideal_signal(x)))
         if not confirmed:
             codes[codes == ci16] = other
+    if not np.array_equal(codes, cls.codes):
+        codes = cls.close_packed(codes)  # a bead taken away from a class may still fit FCC or HCP (PTM's rule)
     counts = np.bincount(codes, minlength=len(CLASSES))
     fr = {c: float(counts[i]) / n for i, c in enumerate(CLASSES)}
     if np.array_equal(codes, cls.codes):

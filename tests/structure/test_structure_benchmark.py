@@ -129,7 +129,8 @@ PRODUCTS = {  # collapse products of `beadpress run` (configs next to them in va
     "bcc12_sigma1e6_final.extxyz": "ordered crystal aP144 (P-1, 2)",
     # coordination 10, phi 0.7264: strong cI16-like reflections, but centrosymmetric C2/m, so not cI16
     "bcc16_sigma1e6_final.extxyz": "ordered crystal mC128 (C2/m, 12)",
-    "bcc12_ds0.03_sigma1e6_final.extxyz": "mixed hcp + fcc",
+    # PTM (cutoff 0.1) too finds fcc 0.10, hcp 0.59: the rest are distorted (other)
+    "bcc12_ds0.03_sigma1e6_final.extxyz": "defective hcp",
     "bcc12_ds0.05_sigma1e6_final.extxyz": "mixed hcp + fcc",
     "bcc12_ds0.2_sigma1e6_final.extxyz": "mixed fcc + hcp",
 }
@@ -137,7 +138,7 @@ PRODUCTS = {  # collapse products of `beadpress run` (configs next to them in va
 
 @pytest.mark.parametrize("name", list(PRODUCTS))
 def test_collapse_products_verdicts_and_fcc_hcp_fractions_near_ptm(name):
-    """Verdicts, and fcc/hcp fractions within 0.1 of OVITO PTM's (no RMSD cutoff; recorded by
+    """Verdicts, and fcc/hcp fractions within 0.1 of OVITO PTM's at its default RMSD cutoff 0.1 (recorded by
     validation/structure/validate.py in ptm_products.json) wherever PTM knows the structure."""
     import json
 
@@ -152,7 +153,7 @@ def test_collapse_products_verdicts_and_fcc_hcp_fractions_near_ptm(name):
     if sum(ref["ptm"].get(c, 0.0) for c in ("fcc", "hcp", "bcc", "sc")) < 0.5:
         return  # a structure PTM has no template for (cI8: 100 % "other" with the default cutoff)
     for c in ("fcc", "hcp"):
-        assert abs(v.fractions[c] - ref["ptm_nocut"].get(c, 0.0)) <= 0.1, (c, v.fractions, ref)
+        assert abs(v.fractions[c] - ref["ptm"].get(c, 0.0)) <= 0.1, (c, v.fractions, ref)
 
 
 def test_centrosymmetric_groups_are_those_with_an_inversion():
