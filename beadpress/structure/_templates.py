@@ -266,10 +266,11 @@ def _ptm_rmsd(v, t, perm):
     (barycentre, unit mean norm), against the centre and the 12 unit template vectors (PTM's templates are
     not rescaled), with the optimal rotation R and scale s of the sample,
 
-        rmsd = min_{s, R} sqrt( (1/13) sum_i |s R p_i - q_i|^2 ) = sqrt( (G_q - k0^2 / G_p) / 13 ),
+        rmsd = min_{s, R} sqrt( (1/13) sum_i |s R p_i - q_i|^2 ),
 
-    G = sum |.|^2, k0 = max_R sum_i q_i . R p_i (Kabsch: the singular values of sum q p^T, the last with
-    the sign of det).  Larsen, Schmidt & Schiotz (2016), eqs. 2-4."""
+    R the proper rotation maximising k0 = sum_i q_i . R p_i (:func:`_rotation`), s = k0 / sum_i |p_i|^2.
+    Larsen, Schmidt & Schiotz, Modelling Simul. Mater. Sci. Eng. 24, 055007 (2016), eqs. 2-4; equal to
+    OVITO 3.17's per-atom RMSD to 1e-14 where both use the same correspondence."""
     m = t.shape[0]
     n = m + 1
     # barycentre (the centre bead at the origin counts) and mean norm of the sample
@@ -290,20 +291,32 @@ def _ptm_rmsd(v, t, perm):
     # h = sum_i q_i p_i^T; the template's centre is at the origin, so the centre bead adds nothing to h
     h = np.zeros((3, 3))
     g_p = (c0 * c0 + c1 * c1 + c2 * c2) * sc * sc
-    g_q = 0.0
     for j in range(m):
         k = perm[j]
         p0 = (v[k, 0] - c0) * sc
         p1 = (v[k, 1] - c1) * sc
         p2 = (v[k, 2] - c2) * sc
         g_p += p0 * p0 + p1 * p1 + p2 * p2
-        g_q += t[j, 0] * t[j, 0] + t[j, 1] * t[j, 1] + t[j, 2] * t[j, 2]
         for a in range(3):
             h[a, 0] += t[j, a] * p0
             h[a, 1] += t[j, a] * p1
             h[a, 2] += t[j, a] * p2
-    k0 = _rotation(h)[1]
-    return math.sqrt(max(g_q - k0 * k0 / g_p, 0.0) / n)
+    rot, k0 = _rotation(h)
+    # the residual summed directly (g_q - k0^2 / g_p cancels badly for a near-perfect fit)
+    s = k0 / g_p
+    res = 0.0
+    for j in range(-1, m):
+        if j < 0:  # the centre bead against the template's centre (the origin)
+            p0, p1, p2 = -c0 * sc, -c1 * sc, -c2 * sc
+            t0 = t1 = t2 = 0.0
+        else:
+            k = perm[j]
+            p0, p1, p2 = (v[k, 0] - c0) * sc, (v[k, 1] - c1) * sc, (v[k, 2] - c2) * sc
+            t0, t1, t2 = t[j, 0], t[j, 1], t[j, 2]
+        for a in range(3):
+            d = s * (rot[a, 0] * p0 + rot[a, 1] * p1 + rot[a, 2] * p2) - (t0, t1, t2)[a]
+            res += d * d
+    return math.sqrt(res / n)
 
 
 @numba.njit(cache=True, parallel=True)

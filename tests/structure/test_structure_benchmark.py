@@ -133,6 +133,8 @@ PRODUCTS = {  # collapse products of `beadpress run` (configs next to them in va
     "bcc12_ds0.03_sigma1e6_final.extxyz": "defective hcp",
     "bcc12_ds0.05_sigma1e6_final.extxyz": "mixed hcp + fcc",
     "bcc12_ds0.2_sigma1e6_final.extxyz": "mixed fcc + hcp",
+    # perturbation 1e-14 R: every bead has 11 contacts, phi 0.7416, certified stable; PTM: 100 % "other"
+    "bcc12_ds0.03_p1e-14_sigma1e6_final.extxyz": "ordered crystal tP4 (P4_2/mnm, 136)",
 }
 
 
@@ -154,6 +156,26 @@ def test_collapse_products_verdicts_and_fcc_hcp_fractions_near_ptm(name):
         return  # a structure PTM has no template for (cI8: 100 % "other" with the default cutoff)
     for c in ("fcc", "hcp"):
         assert abs(v.fractions[c] - ref["ptm"].get(c, 0.0)) <= 0.1, (c, v.fractions, ref)
+
+
+def _ptm_reference():
+    import json
+
+    with open(os.path.join(ROOT, "validation", "structure", "ptm_products.json")) as f:
+        return json.load(f)["files"]
+
+
+@pytest.mark.parametrize("path", sorted(_ptm_reference()))
+def test_every_collapse_product_fcc_hcp_fractions_within_0_1_of_ptm(path):
+    """beadpress's and YADE's collapse products: fcc and hcp fractions within 0.1 of OVITO 3.17 PTM's at its
+    default RMSD cutoff 0.1.  (YADE's BCC 9^3 is the hardest: 1152 of its beads fit HCP at RMSD 0.0995-0.1003,
+    so PTM's own hcp fraction is 0.05 at cutoff 0.0995, 0.40 at 0.1 and 0.79 at 0.1005.)"""
+    ref = _ptm_reference()[path]
+    box, pos = read_structure(os.path.join(ROOT, path))
+    assert len(pos) == ref["beads"]
+    v = identify(box, pos)
+    for c in ("fcc", "hcp"):
+        assert abs(v.fractions[c] - ref["ptm"].get(c, 0.0)) <= 0.1, (c, v.fractions, ref["ptm"])
 
 
 def test_centrosymmetric_groups_are_those_with_an_inversion():
