@@ -33,6 +33,7 @@ import itertools
 
 import numpy as np
 
+from . import _axes
 from . import reference as R
 from . import symmetry as _sym
 from ._box import box_matrix, check_positions
@@ -184,6 +185,20 @@ def ci16_structure_factor(box, positions) -> dict:
     return out
 
 
+def _rotated_ci16_reflections(box, positions, refl: dict, signal: float):
+    """(reflections, mean) along the cubic axes found from the cell's {220} Bragg peaks (:mod:`._axes`),
+    where they exceed those along the cell vectors; otherwise the given ones."""
+    m = box_matrix(box)
+    pos = check_positions(positions)
+    a = (16.0 * abs(np.linalg.det(m)) / len(pos)) ** (1.0 / 3.0)
+    axes = _axes.cubic_axes(m, pos, a)
+    if axes is None:
+        return refl, signal
+    rot = _axes.reflections(m, pos, a, axes, CI16_FAMILIES)
+    s = float(np.mean(list(rot.values())))
+    return (rot, s) if s > signal else (refl, signal)
+
+
 def _ci16_ideal_signal(x: float) -> float:
     x = float(np.clip(x, 0.005, 0.12))
     box, pos = R.ci16(1, x)
@@ -265,7 +280,11 @@ def identify(
         # an ordered cell with an inversion centre cannot be (distorted) cI16: I-43d and all its subgroups
         # are non-centrosymmetric
         excluded = _ordered(sym, n) and sym.number in CENTROSYMMETRIC
-        confirmed = bool(by_group or (not excluded and signal >= CI16_CONFIRM * _ci16_ideal_signal(x)))
+        need = CI16_CONFIRM * _ci16_ideal_signal(x)
+        if not (by_group or excluded or signal >= need) and box is not None:
+            # the cubic axes may not lie along the cell vectors: find them from the {220} peaks
+            refl, signal = _rotated_ci16_reflections(box, positions, refl, signal)
+        confirmed = bool(by_group or (not excluded and signal >= need))
         if not confirmed:
             codes[codes == ci16] = other
     if not np.array_equal(codes, cls.codes):

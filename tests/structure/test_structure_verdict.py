@@ -148,3 +148,33 @@ def test_verdict_to_dict_is_json_ready():
     d = identify(box, pos).to_dict()
     json.dumps(d)
     assert d["phase"] == "defect-free hcp" and d["space_group"] == 194 and d["grains"]["hcp"] == [len(pos)]
+
+
+def _rotated_ci16(noise, seed=0, n=2, x=0.04):
+    """cI16 in a cell with vectors n [110], n [-110], n [001] (cubic units), the whole cell rotated at random:
+    its cubic axes lie along no cell vector."""
+    from scipy.spatial.transform import Rotation
+
+    from beadpress.structure import reference as R
+
+    box, pos = R.ci16(1, x)
+    a = box[0]
+    cell = np.array([[n, n, 0], [-n, n, 0], [0, 0, n]], float) * a
+    block = np.concatenate([pos + np.array([i, j, k]) * a for i in range(-2 * n, 2 * n + 1)
+                            for j in range(-2 * n, 2 * n + 1) for k in range(n)])
+    f = block @ np.linalg.inv(cell)
+    pts = block[np.all((f >= -1e-9) & (f < 1 - 1e-9), axis=1)]
+    rot = Rotation.random(random_state=seed).as_matrix()
+    rng = np.random.default_rng(seed)
+    return cell @ rot.T, pts @ rot.T + rng.normal(0.0, noise * 0.02, pts.shape)
+
+
+@pytest.mark.parametrize("noise", [0.02, 0.04])
+def test_ci16_reflections_found_whatever_the_cubic_axes(noise):
+    """A noisy cI16 whose cubic axes are rotated against the cell: no space group within the 1 % tolerance, so
+    only its reflections can confirm it; they are looked for along the axes found from its {220} peaks."""
+    box, pos = _rotated_ci16(noise)
+    assert len(pos) == 256
+    v = identify(box, pos)
+    assert v.ci16_confirmed and v.phase == "defective cI16", v.summary()
+    assert v.ci16_signal > 0.1
