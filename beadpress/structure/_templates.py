@@ -62,6 +62,10 @@ N_CANDIDATES = 14
 #: nearest neighbours with each of its SEED_B partners nearest to 60 degrees (in a strongly distorted shell
 #: the nearest pair is not always a template edge)
 SEED_RETRY = 0.07
+#: the worse template is refined too only when its best candidate's screen residual is within
+#: AMBIGUOUS x the better one's + AMBIGUOUS_SLACK (a clear FCC shell screens ~1 against HCP, 0-0.15 against FCC)
+AMBIGUOUS = 3.0
+AMBIGUOUS_SLACK = 0.05
 SEED_A = 4
 SEED_B = 4
 FCC = _fcc_template()
@@ -220,16 +224,11 @@ def _kabsch(v, t, perm):
 
 
 @numba.njit(cache=True)
-def _match_one(v, t, frames, seed_a, seed_b):
-    """(own RMSD, PTM RMSD) of the neighbour vectors v (N_CANDIDATES, 3) to template t (12, 3); frames: the
-    orthonormal frames (P, 3, 3) of the template's seed pairs."""
+def _search(vs, u, t, frames, seed_a, seed_b):
+    """(screen residual, rotation) of the best seeded candidate (see the module docstring) for the scaled
+    neighbour vectors vs and their unit vectors u (N_CANDIDATES, 3), template t (12, 3), template frames
+    (P, 3, 3)."""
     m = t.shape[0]
-    lens = np.sqrt((v * v).sum(1))
-    scale = lens[:m].mean()
-    vs = v / scale
-    u = v / lens.reshape(-1, 1)
-    perm = np.empty(m, dtype=np.int64)
-    best_perm = np.empty(m, dtype=np.int64)
     best = np.inf
     best_rot = np.eye(3)
     rot = np.empty((3, 3))
@@ -250,14 +249,46 @@ def _match_one(v, t, frames, seed_a, seed_b):
                 if r < best:
                     best = r
                     best_rot[:] = rot
-    best = _assign(vs, t, best_rot, best_perm)
+    return best, best_rot
+
+
+@numba.njit(cache=True)
+def _refine(v, vs, t, rot):
+    """(own RMSD, PTM RMSD) from the candidate rotation: one-to-one assignment, then up to two rounds of
+    Kabsch rotation and re-assignment (stopping when the assignment no longer changes)."""
+    m = t.shape[0]
+    perm = np.empty(m, dtype=np.int64)
+    best_perm = np.empty(m, dtype=np.int64)
+    best = _assign(vs, t, rot, best_perm)
     for _ in range(2):
-        rot = _kabsch(vs, t, best_perm)
-        r = _assign(vs, t, rot, perm)
+        r = _assign(vs, t, _kabsch(vs, t, best_perm), perm)
+        same = True
+        for j in range(m):
+            if perm[j] != best_perm[j]:
+                same = False
         if r < best:
             best_perm[:] = perm
             best = r
+        if same:
+            break
     return math.sqrt(best / m), _ptm_rmsd(v, t, best_perm)
+
+
+@numba.njit(cache=True)
+def _match_one(v, t_fcc, f_fcc, t_hcp, f_hcp, seed_a, seed_b, out, out_ptm):
+    """Own and PTM RMSD (out[0], out_ptm[0]: FCC; [1]: HCP) of the neighbour vectors v (N_CANDIDATES, 3).
+    A template whose best candidate screens far worse than the other's (AMBIGUOUS) is not refined: inf."""
+    m = t_fcc.shape[0]
+    lens = np.sqrt((v * v).sum(1))
+    vs = v / lens[:m].mean()
+    u = v / lens.reshape(-1, 1)
+    s_f, rot_f = _search(vs, u, t_fcc, f_fcc, seed_a, seed_b)
+    s_h, rot_h = _search(vs, u, t_hcp, f_hcp, seed_a, seed_b)
+    out[0] = out[1] = out_ptm[0] = out_ptm[1] = np.inf
+    if s_f <= AMBIGUOUS * s_h + AMBIGUOUS_SLACK:
+        out[0], out_ptm[0] = _refine(v, vs, t_fcc, rot_f)
+    if s_h <= AMBIGUOUS * s_f + AMBIGUOUS_SLACK:
+        out[1], out_ptm[1] = _refine(v, vs, t_hcp, rot_h)
 
 
 @numba.njit(cache=True)
@@ -323,11 +354,9 @@ def _ptm_rmsd(v, t, perm):
 def _match_all(vec, rows, t_fcc, f_fcc, t_hcp, f_hcp, out, out_ptm):
     for q in numba.prange(rows.shape[0]):
         v = vec[rows[q]]
-        out[q, 0], out_ptm[q, 0] = _match_one(v, t_fcc, f_fcc, 1, 2)
-        out[q, 1], out_ptm[q, 1] = _match_one(v, t_hcp, f_hcp, 1, 2)
+        _match_one(v, t_fcc, f_fcc, t_hcp, f_hcp, 1, 2, out[q], out_ptm[q])
         if min(out_ptm[q, 0], out_ptm[q, 1]) >= SEED_RETRY:
-            out[q, 0], out_ptm[q, 0] = _match_one(v, t_fcc, f_fcc, SEED_A, SEED_B)
-            out[q, 1], out_ptm[q, 1] = _match_one(v, t_hcp, f_hcp, SEED_A, SEED_B)
+            _match_one(v, t_fcc, f_fcc, t_hcp, f_hcp, SEED_A, SEED_B, out[q], out_ptm[q])
 
 
 def _frames(t, pairs):
