@@ -225,14 +225,14 @@ class Classifier:
         return self
 
     #: the cell's noise floor (``noise_floor_factor``) is estimated from its fcc/hcp beads when they are at least
-    #: this many and at least half of the cell (a close-packed crystal)
-    noise_floor_min_beads = 20
+    #: this many
+    noise_floor_min_beads = 8
 
     def _noise_cutoff(self, code) -> float:
         """PTM's cutoff ``ptm_rmsd_max``, raised to ``noise_floor_factor`` x the 25th percentile of the fcc/hcp
         beads' PTM RMSD where that is higher (a noisy crystal)."""
         cp = (code == _CLASS_INDEX["fcc"]) | (code == _CLASS_INDEX["hcp"])
-        if cp.sum() < max(self.noise_floor_min_beads, 0.5 * len(code)):  # not a close-packed crystal
+        if cp.sum() < self.noise_floor_min_beads:
             return self.ptm_rmsd_max
         floor = float(np.percentile(np.nanmin(self._rmsd_ptm2[cp], axis=1), 25))
         return max(self.ptm_rmsd_max, self.noise_floor_factor * floor)
@@ -255,7 +255,10 @@ class Classifier:
         fit = np.where(best == 1, self._rmsd_ptm2[:, 1], self._rmsd_ptm2[:, 0])
         cp = (codes == fcc) | (codes == hcp)
         codes[cp & ~(fit <= self.rmsd_cutoff)] = other
-        rescue = (codes == other) & (fit <= self.rmsd_cutoff)
+        # the noise floor only keeps beads the descriptors call close-packed; a bead they do not is taken at
+        # PTM's own cutoff (else a few distorted close-packed beads in an unknown crystal would raise the
+        # floor and take the whole cell)
+        rescue = (codes == other) & (fit <= min(self.rmsd_cutoff, self.ptm_rmsd_max))
         codes[rescue] = np.where(best[rescue] == 1, hcp, fcc)
         return codes
 
