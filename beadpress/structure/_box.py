@@ -8,6 +8,8 @@ import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
+from . import _parallel
+
 
 def box_matrix(box) -> np.ndarray | None:
     """Return the 3x3 cell matrix (rows = lattice vectors, m) of ``box``, or None for free boundaries.
@@ -59,6 +61,182 @@ def _min_image(x, idx, lengths, out):
                 out[i, kk, a] = d
 
 
+@numba.njit(cache=True, nogil=True)
+def _bin(x, lengths, nc):
+    """Counting sort of the beads into nc[0] x nc[1] x nc[2] cells: (cell of every bead (K, 3), start (C + 1,),
+    beads ordered by cell (K,))."""
+    n = x.shape[0]
+    cell = np.empty((n, 3), dtype=np.int64)
+    ncell = nc[0] * nc[1] * nc[2]
+    count = np.zeros(ncell + 1, dtype=np.int64)
+    for i in range(n):
+        for a in range(3):
+            c = int(x[i, a] / lengths[a] * nc[a])
+            cell[i, a] = min(max(c, 0), nc[a] - 1)
+        count[(cell[i, 0] * nc[1] + cell[i, 1]) * nc[2] + cell[i, 2] + 1] += 1
+    for c in range(ncell):
+        count[c + 1] += count[c]
+    fill = count[:-1].copy()
+    order = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        c = (cell[i, 0] * nc[1] + cell[i, 1]) * nc[2] + cell[i, 2]
+        order[fill[c]] = i
+        fill[c] += 1
+    return cell, count, order
+
+
+@numba.njit(cache=True, nogil=True)
+def _cell_knn(lo, hi, x, xs, lengths, nc, offsets, cell, start, order, dist, idx, vec, ok):
+    """k nearest neighbours (minimum image, self excluded) of the beads order[lo:hi] from the cells at
+    ``offsets`` (M, 3) (a cube of 2 R + 1 cells per edge around the bead's own, nearest first); ok[i] is False
+    where the k-th neighbour is not certainly inside that cube (or fewer than k beads are in it).  Ties in
+    distance are broken by index.  xs = x[order]; vectors as :func:`_min_image`."""
+    k = dist.shape[1]
+    n = x.shape[0]
+    r = 0
+    for t in range(offsets.shape[0]):
+        r = max(r, offsets[t, 0])
+    bd = np.empty(k)
+    bj = np.empty(k, dtype=np.int64)
+    w = np.empty(3)
+    glo = np.empty(3)
+    ghi = np.empty(3)
+    for a in range(3):
+        w[a] = lengths[a] / nc[a]
+    for oi in range(lo, hi):
+        i = order[oi]
+        x0 = x[i, 0]
+        x1 = x[i, 1]
+        x2 = x[i, 2]
+        # every bead closer than the nearest face of the cube is in it
+        reach = np.inf
+        for a in range(3):
+            glo[a] = x[i, a] - cell[i, a] * w[a]
+            ghi[a] = (cell[i, a] + 1) * w[a] - x[i, a]
+            reach = min(reach, glo[a] + r * w[a], ghi[a] + r * w[a])
+        reach *= 1.0 - 1e-9
+        nfound = 0
+        for t in range(k):
+            bd[t] = reach * reach
+            bj[t] = n
+        for t in range(offsets.shape[0]):
+            dxyz0 = offsets[t, 0]
+            dxyz1 = offsets[t, 1]
+            dxyz2 = offsets[t, 2]
+            # smallest distance from the bead to that cell
+            g = 0.0
+            if dxyz0 > 0:
+                g += (ghi[0] + (dxyz0 - 1) * w[0]) ** 2
+            elif dxyz0 < 0:
+                g += (glo[0] + (-dxyz0 - 1) * w[0]) ** 2
+            if dxyz1 > 0:
+                g += (ghi[1] + (dxyz1 - 1) * w[1]) ** 2
+            elif dxyz1 < 0:
+                g += (glo[1] + (-dxyz1 - 1) * w[1]) ** 2
+            if dxyz2 > 0:
+                g += (ghi[2] + (dxyz2 - 1) * w[2]) ** 2
+            elif dxyz2 < 0:
+                g += (glo[2] + (-dxyz2 - 1) * w[2]) ** 2
+            if g > bd[k - 1]:
+                continue
+            cx = cell[i, 0] + dxyz0
+            s0 = 0.0
+            if cx < 0:
+                cx += nc[0]
+                s0 = -lengths[0]
+            elif cx >= nc[0]:
+                cx -= nc[0]
+                s0 = lengths[0]
+            cy = cell[i, 1] + dxyz1
+            s1 = 0.0
+            if cy < 0:
+                cy += nc[1]
+                s1 = -lengths[1]
+            elif cy >= nc[1]:
+                cy -= nc[1]
+                s1 = lengths[1]
+            cz = cell[i, 2] + dxyz2
+            s2 = 0.0
+            if cz < 0:
+                cz += nc[2]
+                s2 = -lengths[2]
+            elif cz >= nc[2]:
+                cz -= nc[2]
+                s2 = lengths[2]
+            c = (cx * nc[1] + cy) * nc[2] + cz
+            for s in range(start[c], start[c + 1]):
+                d0 = (xs[s, 0] - x0) + s0
+                d1 = (xs[s, 1] - x1) + s1
+                d2 = (xs[s, 2] - x2) + s2
+                r2 = d0 * d0 + d1 * d1 + d2 * d2
+                if r2 > bd[k - 1] or s == oi:
+                    continue
+                j = order[s]
+                if r2 == bd[k - 1] and j > bj[k - 1]:
+                    continue
+                nfound += 1
+                q = k - 1
+                while q > 0 and (bd[q - 1] > r2 or (bd[q - 1] == r2 and bj[q - 1] > j)):
+                    bd[q] = bd[q - 1]
+                    bj[q] = bj[q - 1]
+                    q -= 1
+                bd[q] = r2
+                bj[q] = j
+        ok[i] = nfound >= k
+        if not ok[i]:
+            continue
+        for t in range(k):
+            j = bj[t]
+            dist[i, t] = np.sqrt(bd[t])
+            idx[i, t] = j
+            for a in range(3):
+                d = x[j, a] - x[i, a]
+                d -= np.round(d / lengths[a]) * lengths[a]
+                vec[i, t, a] = d
+
+
+def _offsets(r: int) -> np.ndarray:
+    """Cell offsets of the cube |d_a| <= r, nearest first."""
+    o = np.array(list(itertools.product(range(-r, r + 1), repeat=3)), dtype=np.int64)
+    key = (np.maximum(np.abs(o) - 1, 0) ** 2).sum(1) * 100 + (o != 0).sum(1)
+    return np.ascontiguousarray(o[np.argsort(key, kind="stable")])
+
+
+_CELL_R = 1
+
+
+def _knn_cells(wrapped, lengths, k):
+    """Cell-list k nearest neighbours in an orthorhombic cell, or None where the cells would be too few (fewer
+    than 3 along an axis); beads whose k-th neighbour may lie outside their 3 x 3 x 3 block are redone with a
+    periodic k-d tree."""
+    n = len(wrapped)
+    rho = n / float(np.prod(lengths))
+    # a cube of 2 R + 1 cells per edge with R cells ~ the radius of a sphere holding 1.5 k beads on average: the
+    # k-th neighbour is inside it
+    edge = (1.5 * k / (4.0 / 3.0 * np.pi * rho)) ** (1.0 / 3.0) / _CELL_R
+    nc = np.floor(lengths / edge).astype(np.int64)
+    if np.any(nc < 2 * _CELL_R + 1) or n <= k:
+        return None
+    cell, start, order = _bin(wrapped, lengths, nc)
+    dist = np.empty((n, k))
+    idx = np.empty((n, k), dtype=np.int64)
+    vec = np.empty((n, k, 3))
+    ok = np.empty(n, dtype=np.bool_)
+    xs = np.ascontiguousarray(wrapped[order])
+    _parallel.run(_cell_knn, n, wrapped, xs, lengths, nc, _offsets(_CELL_R), cell, start, order, dist, idx, vec, ok)
+    bad = np.nonzero(~ok)[0]
+    if len(bad):
+        tree = cKDTree(wrapped, boxsize=lengths)
+        d, i = tree.query(wrapped[bad], k + 1)
+        if not (np.isfinite(d).all() and d[:, -1].max() < 0.5 * lengths.min() * (1 - 1e-9)):
+            return None
+        d, i = np.ascontiguousarray(d[:, 1:]), np.ascontiguousarray(i[:, 1:])
+        v = wrapped[i] - wrapped[bad][:, None, :]
+        v -= np.round(v / lengths) * lengths  # as _min_image
+        dist[bad], idx[bad], vec[bad] = d, i, v
+    return dist, idx, vec
+
+
 def knn(box, positions, k: int):
     """The ``k`` nearest neighbours of every bead (periodic images included, the bead itself excluded).
 
@@ -87,6 +265,9 @@ def knn(box, positions, k: int):
         # than half the smallest edge; otherwise the general path below)
         lengths = np.diag(m).copy()
         wrapped = np.minimum(np.mod(base, lengths), np.nextafter(lengths, 0))
+        res = _knn_cells(wrapped, lengths, k)
+        if res is not None:
+            return res
         tree = cKDTree(wrapped, boxsize=lengths)
         if n > k:
             d, i = tree.query(wrapped, k + 1, workers=-1)
