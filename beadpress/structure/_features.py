@@ -34,11 +34,14 @@ Everything is invariant to rotation and to uniform scaling (compression).
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 
+from . import _parallel
 from ._box import knn
-from ._steinhardt import ql_wl, qlm
+from ._steinhardt import _wigner3j_table, ql_wl, qlm
 
 K_NN = 20
 WINDOWS = (1.09, 1.30)
@@ -46,7 +49,6 @@ DELTA = 0.03
 W_MIN = 1e-3
 NAMES = tuple(f"{n}@{rho}" for rho in WINDOWS for n in ("n", "q4", "q6", "w4", "w6", "m", "csp")) + (
     f"c4@{WINDOWS[0]}", f"c6@{WINDOWS[0]}")
-_CHUNK = 32768
 
 
 def neighbour_data(box, positions, k: int = K_NN):
@@ -57,6 +59,205 @@ def neighbour_data(box, positions, k: int = K_NN):
     wts = np.stack([1.0 / (1.0 + np.exp(np.clip((rel - rho) / DELTA, -60, 60))) for rho in WINDOWS])
     wts[wts < W_MIN] = 0.0  # neighbours beyond the 20 listed would only carry weights below W_MIN
     return dist, idx, vec, d_loc, wts
+
+
+@numba.njit(cache=True, nogil=True)
+def _pairwise_sum(a, n):
+    """sum(a[:n]) in numpy's order (pairwise summation: 8 partial sums from 8 elements on), so that the
+    compiled kernels give the same bits as ``ndarray.sum(-1)``."""
+    if n < 8:
+        s = 0.0
+        for j in range(n):
+            s += a[j]
+        return s
+    r0, r1, r2, r3, r4, r5, r6, r7 = a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7]
+    m = n - n % 8
+    for j in range(8, m, 8):
+        r0 += a[j]
+        r1 += a[j + 1]
+        r2 += a[j + 2]
+        r3 += a[j + 3]
+        r4 += a[j + 4]
+        r5 += a[j + 5]
+        r6 += a[j + 6]
+        r7 += a[j + 7]
+    s = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    for j in range(m, n):
+        s += a[j]
+    return 0.0 + s
+
+
+@numba.njit(cache=True, nogil=True)
+def _ylm_add(l, x, y, z, norm, pmm, wts_k, qp):
+    """qp[w, m] += wts_k[w] Y_lm(x, y, z) for m = 0..l (the recursion of _steinhardt._qlm_kernel)."""
+    nw = wts_k.shape[0]
+    xy = complex(x, y)
+    pw = complex(1.0, 0.0)
+    for m in range(l + 1):
+        if l == m:
+            pl = pmm[m]
+        else:
+            p_prev = pmm[m]
+            p_cur = (2 * m + 1) * z * pmm[m]
+            for ll in range(m + 2, l + 1):
+                nxt = ((2 * ll - 1) * z * p_cur - (ll + m - 1) * p_prev) / (ll - m)
+                p_prev = p_cur
+                p_cur = nxt
+            pl = p_cur
+        r = norm[m] * pl  # real times complex: the same bits as numba's complex product, half the work
+        yr = r * pw.real
+        yi = r * pw.imag
+        for w in range(nw):
+            qp[w, m] += complex(wts_k[w] * yr, wts_k[w] * yi)
+        pw = pw * xy
+
+
+@numba.njit(cache=True, nogil=True)
+def _ql_wl_one(qp, wsum, l, i1, i2, i3, c, qfull, sq):
+    """From the accumulated qp (m = 0..l) and the weight sum: the full q_lm (m = -l..l) into qfull, and
+    (q_l, w^_l) as _steinhardt.ql_wl."""
+    ws = wsum if wsum > 0 else 1.0
+    scl = 1.0 / ws  # numpy's complex / real: times the reciprocal
+    for m in range(l + 1):
+        qfull[l + m] = complex(qp[m].real * scl, qp[m].imag * scl)
+    for m in range(1, l + 1):
+        sgn = -1.0 if m % 2 else 1.0
+        qfull[l - m] = complex(sgn * qfull[l + m].real, -(sgn * qfull[l + m].imag))
+    for m in range(2 * l + 1):
+        a = math.hypot(qfull[m].real, qfull[m].imag)
+        sq[m] = a * a
+    p = _pairwise_sum(sq, 2 * l + 1)
+    ql = np.sqrt(4.0 * np.pi / (2 * l + 1) * p)
+    acc = 0.0
+    for t in range(c.shape[0]):
+        a12 = qfull[i1[t]] * qfull[i2[t]]
+        b3 = qfull[i3[t]]
+        acc += c[t] * (a12.real * b3.real - a12.imag * b3.imag)
+    wl = acc / max(p, 1e-30) ** 1.5 if p > 1e-30 else 0.0
+    return ql, wl
+
+
+@numba.njit(cache=True, nogil=True)
+def _bead_features(lo, hi, dist, vec, rhos, delta, w_min, norm4, pmm4, norm6, pmm6, a4, b4, e4, c4, a6, b6, e6,
+                   c6, d_loc, wts, raw, q4_out, q6_out):
+    """Everything per bead for beads lo..hi-1: d_i, the window weights, and the 14 descriptors n/12, q4, q6, w4,
+    w6, m, csp per window (raw[:, 7 w + ...]); the full q_4m and q_6m of window 1.  The same arithmetic as
+    the numpy steps it replaces (neighbour_data, features_from), bead by bead."""
+    nw = rhos.shape[0]
+    k = dist.shape[1]
+    unit = np.empty((k, 3))
+    wk = np.empty(nw)
+    wrow = np.empty(k)
+    qp4 = np.empty((nw, 5), dtype=np.complex128)
+    qp6 = np.empty((nw, 7), dtype=np.complex128)
+    qf4 = np.empty(9, dtype=np.complex128)
+    qf6 = np.empty(13, dtype=np.complex128)
+    sq = np.empty(13)
+    best = np.empty(k)
+    for i in range(lo, hi):
+        s6 = 0.0
+        for j in range(6):
+            s6 += dist[i, j]
+        dl = s6 / 6.0
+        if not dl > 0:
+            dl = 1.0
+        d_loc[i] = dl
+        for w in range(nw):
+            for j in range(k):
+                e = (dist[i, j] / dl - rhos[w]) / delta
+                e = min(max(e, -60.0), 60.0)
+                v = 1.0 / (1.0 + np.exp(e))
+                wts[w, i, j] = v if v >= w_min else 0.0
+        for j in range(k):
+            if dist[i, j] > 0:
+                unit[j, 0] = vec[i, j, 0] / dist[i, j]
+                unit[j, 1] = vec[i, j, 1] / dist[i, j]
+                unit[j, 2] = vec[i, j, 2] / dist[i, j]
+            else:
+                unit[j, 0] = 0.0
+                unit[j, 1] = 0.0
+                unit[j, 2] = 1.0
+        qp4[:] = 0.0
+        qp6[:] = 0.0
+        for j in range(k):
+            wany = False
+            for w in range(nw):
+                wk[w] = wts[w, i, j]
+                if wk[w] != 0.0:
+                    wany = True
+            if not wany:
+                continue
+            _ylm_add(4, unit[j, 0], unit[j, 1], unit[j, 2], norm4, pmm4, wk, qp4)
+            _ylm_add(6, unit[j, 0], unit[j, 1], unit[j, 2], norm6, pmm6, wk, qp6)
+        # centro-symmetry: best[j] = min_{kk != j} |r_ij + r_ik|^2 / d_i^2 (as _m_csp)
+        for j in range(k):
+            b = 1e300
+            for kk in range(k):
+                if kk == j:
+                    continue
+                dx = vec[i, j, 0] + vec[i, kk, 0]
+                dy = vec[i, j, 1] + vec[i, kk, 1]
+                dz = vec[i, j, 2] + vec[i, kk, 2]
+                b = min(b, dx * dx + dy * dy + dz * dz)
+            best[j] = b / dl ** 2
+        for w in range(nw):
+            for j in range(k):
+                wrow[j] = wts[w, i, j]
+            wsum = _pairwise_sum(wrow, k)
+            q4, w4 = _ql_wl_one(qp4[w], wsum, 4, a4, b4, e4, c4, qf4, sq)
+            if w == 0:
+                q4_out[i, :] = qf4
+            q6, w6 = _ql_wl_one(qp6[w], wsum, 6, a6, b6, e6, c6, qf6, sq)
+            if w == 0:
+                q6_out[i, :] = qf6
+            sx = 0.0
+            sy = 0.0
+            sz = 0.0
+            ws = 0.0
+            cs = 0.0
+            for j in range(k):
+                wt = wrow[j]
+                sx += wt * vec[i, j, 0]
+                sy += wt * vec[i, j, 1]
+                sz += wt * vec[i, j, 2]
+                ws += wt
+                cs += wt * best[j]
+            ws = max(ws, 1e-12)
+            c0 = 7 * w
+            raw[i, c0] = wsum / 12.0
+            raw[i, c0 + 1] = q4
+            raw[i, c0 + 2] = q6
+            raw[i, c0 + 3] = w4
+            raw[i, c0 + 4] = w6
+            raw[i, c0 + 5] = np.sqrt(sx * sx + sy * sy + sz * sz) / ws / dl
+            raw[i, c0 + 6] = cs / ws
+
+
+def _ylm_tables(l: int):
+    norm = np.array([math.sqrt((2 * l + 1) / (4 * math.pi) * math.factorial(l - m) / math.factorial(l + m))
+                     for m in range(l + 1)])
+    pmm = np.array([(-1) ** m * float(np.prod(np.arange(1, 2 * m, 2))) if m else 1.0 for m in range(l + 1)])
+    i1, i2, i3, c = _wigner3j_table(l)
+    return tuple(np.ascontiguousarray(a) for a in (norm, pmm, i1.astype(np.int64), i2.astype(np.int64),
+                                                   i3.astype(np.int64), c.astype(np.float64)))
+
+
+def bead_features(dist, vec):
+    """(d_loc (K,), wts (2, K, k), raw (K, 16) with the 14 per-window columns filled, q4 (K, 9), q6 (K, 13)) in
+    one compiled pass over the beads (split over threads)."""
+    dist = np.ascontiguousarray(dist, dtype=np.float64)
+    vec = np.ascontiguousarray(vec, dtype=np.float64)
+    n, k = dist.shape
+    d_loc = np.empty(n)
+    wts = np.empty((len(WINDOWS), n, k))
+    raw = np.empty((n, len(NAMES)))
+    q4 = np.empty((n, 9), dtype=np.complex128)
+    q6 = np.empty((n, 13), dtype=np.complex128)
+    n4, p4, *t4 = _ylm_tables(4)
+    n6, p6, *t6 = _ylm_tables(6)
+    _parallel.run(_bead_features, n, dist, vec, np.array(WINDOWS, dtype=np.float64), DELTA, W_MIN,
+                  n4, p4, n6, p6, *t4, *t6, d_loc, wts, raw, q4, q6)
+    return d_loc, wts, raw, q4, q6
 
 
 @numba.njit(cache=True)
@@ -124,16 +325,16 @@ def smooth(f: np.ndarray, idx: np.ndarray, wts: np.ndarray) -> np.ndarray:
     J. Chem. Phys. 129, 114707 (2008).  It halves the noise of every descriptor.
     """
     out = np.empty_like(f, dtype=np.float64)
-    _smooth(np.ascontiguousarray(f, dtype=np.float64), np.ascontiguousarray(idx, dtype=np.int64),
-            np.ascontiguousarray(wts[-1], dtype=np.float64), out)
+    _parallel.run(_smooth_rows, len(f), np.ascontiguousarray(f, dtype=np.float64),
+                  np.ascontiguousarray(idx, dtype=np.int64), np.ascontiguousarray(wts[-1], dtype=np.float64), out)
     return out
 
 
-@numba.njit(cache=True)
-def neighbour_sum(q, idx, w, out):
-    """out_i = q_i + sum_k w_ik q_(idx_ik) for q (K, M) (float or complex), neighbours idx (K, k), weights w
-    (K, k); zero weights are skipped."""
-    for i in range(idx.shape[0]):
+@numba.njit(cache=True, nogil=True)
+def neighbour_sum_rows(lo, hi, q, idx, w, out):
+    """out_i = q_i + sum_k w_ik q_(idx_ik) for rows lo..hi-1 of q (K, M) (float or complex), neighbours idx
+    (K, k), weights w (K, k); zero weights are skipped."""
+    for i in range(lo, hi):
         for m in range(q.shape[1]):
             out[i, m] = q[i, m]
         for kk in range(idx.shape[1]):
@@ -145,11 +346,11 @@ def neighbour_sum(q, idx, w, out):
                 out[i, m] += wt * q[j, m]
 
 
-@numba.njit(cache=True)
-def _smooth(f, idx, w, out):
-    """The weighted neighbourhood mean (f_i + sum_k w_ik f_j) / (1 + sum_k w_ik)."""
-    neighbour_sum(f, idx, w, out)
-    for i in range(f.shape[0]):
+@numba.njit(cache=True, nogil=True)
+def _smooth_rows(lo, hi, f, idx, w, out):
+    """The weighted neighbourhood mean (f_i + sum_k w_ik f_j) / (1 + sum_k w_ik), rows lo..hi-1."""
+    neighbour_sum_rows(lo, hi, f, idx, w, out)
+    for i in range(lo, hi):
         ws = 1.0
         for k in range(idx.shape[1]):
             if w[i, k] != 0.0:
@@ -158,9 +359,9 @@ def _smooth(f, idx, w, out):
             out[i, c] /= ws
 
 
-@numba.njit(cache=True)
-def _coherence(qh, idx, w, out):
-    for i in range(idx.shape[0]):
+@numba.njit(cache=True, nogil=True)
+def _coherence_rows(lo, hi, qh, idx, w, out):
+    for i in range(lo, hi):
         acc = 0.0
         ws = 0.0
         for k in range(idx.shape[1]):
@@ -179,31 +380,23 @@ def coherence(q: np.ndarray, idx: np.ndarray, w: np.ndarray) -> np.ndarray:
     """c_i = sum_j w_ij Re(qhat_i . conj(qhat_j)) / sum_j w_ij for q (K, 2l+1) complex, idx/w (K, k)."""
     qh = np.ascontiguousarray(q / np.maximum(np.linalg.norm(q, axis=1), 1e-300)[:, None])
     out = np.empty(len(q))
-    _coherence(qh, np.ascontiguousarray(idx, dtype=np.int64), np.ascontiguousarray(w, dtype=np.float64), out)
+    _parallel.run(_coherence_rows, len(q), qh, np.ascontiguousarray(idx, dtype=np.int64),
+                  np.ascontiguousarray(w, dtype=np.float64), out)
     return out
 
 
 def all_features(box, positions):
     """Every descriptor of every bead: returns (raw (K, F), smoothed (K, F), neighbour data, q4 window 1 (K, 9)).
 
-    neighbour data = (dist, idx, vec, d_loc, wts) of :func:`neighbour_data`.  Memory is bounded by working
-    in chunks of 32768 beads for the per-bead part.
+    neighbour data = (dist, idx, vec, d_loc, wts) as from :func:`neighbour_data`; the per-bead descriptors come
+    from one compiled pass (:func:`bead_features`, the same numbers as :func:`features_from`).
     """
-    nd = neighbour_data(box, positions)
-    dist, idx, vec, d_loc, wts = nd
-    k = len(dist)
-    raw = np.empty((k, len(NAMES)))
-    q4 = np.empty((k, 9), dtype=np.complex128)
-    q6 = np.empty((k, 13), dtype=np.complex128)
+    dist, idx, vec = knn(box, positions, K_NN)
+    d_loc, wts, raw, q4, q6 = bead_features(dist, vec)
     nbase = len(NAMES) - 2
-    for a in range(0, k, _CHUNK):
-        sl = slice(a, a + _CHUNK)
-        raw[sl, :nbase], qs = features_from(dist[sl], vec[sl], d_loc[sl], wts[:, sl])
-        q4[sl] = qs[4][0]
-        q6[sl] = qs[6][0]
     raw[:, nbase] = coherence(q4, idx, wts[0])
     raw[:, nbase + 1] = coherence(q6, idx, wts[0])
-    return raw, smooth(raw, idx, wts), nd, q4
+    return raw, smooth(raw, idx, wts), (dist, idx, vec, d_loc, wts), q4
 
 
 def features(box, positions):

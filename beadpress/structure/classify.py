@@ -31,7 +31,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from ._features import NAMES, all_features, neighbour_sum
+from . import _parallel
+from ._features import NAMES, all_features, neighbour_sum_rows
 from ._order import has_long_range_order, structure_factor_peak
 from ._references import CLASSES, CRYSTAL_CLASSES, NOISY_REFERENCE_LEVELS, tables
 from ._templates import CP_RMSD_MAX, close_packed_rmsd
@@ -83,8 +84,8 @@ def _neighbour_sum(q, idx, w):
     """q_i + sum_j w_ij q_j for complex q (K, M), neighbours idx (K, k), weights w (K, k)."""
     q = np.ascontiguousarray(q, dtype=np.complex128)
     out = np.empty_like(q)
-    neighbour_sum(q, np.ascontiguousarray(idx, dtype=np.int64), np.ascontiguousarray(w, dtype=np.float64),
-                          out)
+    _parallel.run(neighbour_sum_rows, len(q), q, np.ascontiguousarray(idx, dtype=np.int64),
+                  np.ascontiguousarray(w, dtype=np.float64), out)
     return out
 
 

@@ -58,3 +58,27 @@ def test_descriptors_invariant_to_rotation_and_scale():
     g, gs = features(m * 0.97, p * 0.97)
     np.testing.assert_allclose(f, g, atol=1e-9)
     np.testing.assert_allclose(fs, gs, atol=1e-9)
+
+
+@pytest.mark.parametrize("name,cells", [("hcp", 6), ("ci16", 3), ("bcc", 13)])
+def test_compiled_features_match_the_numpy_steps(name, cells):
+    """The one-pass compiled kernel (and the cell-list neighbours, on threads from 4096 beads on) gives the
+    numbers of the step-by-step numpy path (k-d tree, neighbour_data, features_from, qlm, ql_wl)."""
+    from scipy.spatial import cKDTree
+
+    from beadpress.structure._features import bead_features, features_from, neighbour_data
+
+    box, pos, _ = crystal(name, cells)
+    pos = np.mod(pos + np.random.default_rng(1).normal(0, 0.03 * 0.02, pos.shape), box)
+    dist, idx, vec, d_loc, wts = neighbour_data(box, pos)
+    tree = cKDTree(pos, boxsize=box)
+    d_ref, i_ref = tree.query(pos, 21)
+    np.testing.assert_array_equal(idx, i_ref[:, 1:])
+    np.testing.assert_allclose(dist, d_ref[:, 1:], rtol=1e-14)
+    ref, qs = features_from(dist, vec, d_loc, wts)
+    d2, w2, raw, q4, q6 = bead_features(dist, vec)
+    np.testing.assert_allclose(d2, d_loc, rtol=1e-14)
+    np.testing.assert_allclose(w2, wts, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(raw[:, : ref.shape[1]], ref, rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(q4, qs[4][0], rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(q6, qs[6][0], rtol=1e-10, atol=1e-14)
