@@ -42,10 +42,10 @@ __all__ = ["CLASSES", "Classifier"]
 _CLASS_INDEX = {c: i for i, c in enumerate(CLASSES)}
 
 
-@numba.njit(cache=True)
-def _nearest_kernel(f, refs, inv, logterm, best, rmsz):
+@numba.njit(cache=True, nogil=True)
+def _nearest_kernel(lo, hi, f, refs, inv, logterm, best, rmsz):
     n_f = f.shape[1]
-    for i in range(f.shape[0]):
+    for i in range(lo, hi):
         b_score = np.inf
         b_j = 0
         b_z2 = 0.0
@@ -74,9 +74,9 @@ def _nearest(f: np.ndarray, refs: np.ndarray, scale_ref: np.ndarray):
     best = np.empty(len(f), dtype=np.int64)
     rmsz = np.empty(len(f))
     if len(f):
-        _nearest_kernel(f, np.ascontiguousarray(refs, dtype=np.float64),
-                        np.ascontiguousarray(1.0 / scale_ref, dtype=np.float64),
-                        np.ascontiguousarray(2.0 * np.log(scale_ref).sum(1)), best, rmsz)
+        _parallel.run(_nearest_kernel, len(f), f, np.ascontiguousarray(refs, dtype=np.float64),
+                      np.ascontiguousarray(1.0 / scale_ref, dtype=np.float64),
+                      np.ascontiguousarray(2.0 * np.log(scale_ref).sum(1)), best, rmsz)
     return best, rmsz
 
 
@@ -89,18 +89,20 @@ def _neighbour_sum(q, idx, w):
     return out
 
 
-@numba.njit(cache=True)
-def _overlap(q, idx):
-    """(K, k) Re(q_i . conj(q_j)) for the neighbours j = idx[i, :] of every bead."""
-    out = np.empty(idx.shape)
-    for i in range(idx.shape[0]):
+@numba.njit(cache=True, nogil=True)
+def _grain_bonds(lo, hi, codes, idx, w, q, overlap_min, other, keep):
+    """keep[i, kk]: bead i and its neighbour j = idx[i, kk] are bonded in a grain (window-2 weight > 0.5, the
+    same crystal class, Re(q_i . conj(q_j)) above overlap_min, j != i)."""
+    for i in range(lo, hi):
         for kk in range(idx.shape[1]):
             j = idx[i, kk]
-            acc = 0.0
-            for m in range(q.shape[1]):
-                acc += (q[i, m] * np.conj(q[j, m])).real
-            out[i, kk] = acc
-    return out
+            ok = w[i, kk] > 0.5 and codes[i] == codes[j] and codes[i] != other and i != j
+            if ok:
+                acc = 0.0
+                for m in range(q.shape[1]):
+                    acc += (q[i, m] * np.conj(q[j, m])).real
+                ok = acc > overlap_min
+            keep[i, kk] = ok
 
 
 class Classifier:
@@ -268,33 +270,35 @@ class Classifier:
         from scipy.sparse.csgraph import connected_components
 
         self._need()
-        codes = np.asarray(codes)
+        codes = np.ascontiguousarray(codes, dtype=np.int64)
         k = len(codes)
-        i = np.repeat(np.arange(k), self._idx.shape[1])
-        j = self._idx.ravel()
-        close = self._wts[-1].ravel() > 0.5
-        same = codes[i] == codes[j]
-        crystal = codes[i] != _CLASS_INDEX["other"]
-        overlap = _overlap(np.ascontiguousarray(self._q4bar), self._idx.astype(np.int64)).ravel()
-        keep = close & same & crystal & (overlap > self.grain_orientation_min) & (i != j)
-        g = coo_matrix((np.ones(keep.sum()), (i[keep], j[keep])), shape=(k, k))
+        idx = np.ascontiguousarray(self._idx, dtype=np.int64)
+        keep = np.empty(idx.shape, dtype=np.bool_)
+        # bonds: window-2 neighbours (w > 0.5) of one crystal class with overlapping orientation, not the bead itself
+        _parallel.run(_grain_bonds, k, codes, idx, np.ascontiguousarray(self._wts[-1], dtype=np.float64),
+                      np.ascontiguousarray(self._q4bar), float(self.grain_orientation_min), _CLASS_INDEX["other"], keep)
+        nz = np.flatnonzero(keep)
+        i, j = nz // idx.shape[1], idx.ravel()[nz]
+        g = coo_matrix((np.ones(len(nz)), (i, j)), shape=(k, k))
         n, comp = connected_components(g, directed=False)
         sizes = np.bincount(comp, minlength=n)
+        first = np.full(n, k, dtype=np.int64)
+        np.minimum.at(first, comp, np.arange(k))  # the lowest bead of every component
         min_size = min(self.grain_min_size, k)
-        ids = np.full(k, -1, dtype=np.int64)
+        gid_of = np.full(n, -1, dtype=np.int64)
         grains = {c: [] for c in CRYSTAL_CLASSES}
         order = np.argsort(-sizes, kind="stable")
         gid = 0
         for c_id in order:
             if sizes[c_id] < min_size:
                 break
-            members = np.nonzero(comp == c_id)[0]
-            code = codes[members[0]]
+            code = codes[first[c_id]]
             if code == _CLASS_INDEX["other"]:
                 continue
-            ids[members] = gid
+            gid_of[c_id] = gid
             grains[CLASSES[code]].append(int(sizes[c_id]))
             gid += 1
+        ids = gid_of[comp]
         return ids, grains
 
     @property
