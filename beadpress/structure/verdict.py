@@ -33,6 +33,7 @@ import itertools
 
 import numpy as np
 
+from . import _parallel
 from . import reference as R
 from . import symmetry as _sym
 from ._box import box_matrix, check_positions
@@ -162,7 +163,7 @@ def ci16_structure_factor(box, positions) -> dict:
     n = len(pos)
     vol = abs(np.linalg.det(m))
     a = (16.0 * vol / n) ** (1.0 / 3.0)
-    out = {}
+    todo = []  # (family, q): one of every pair q, -q (S(-q) = S(q) for real positions)
     for fam in CI16_FAMILIES:
         hkl = np.array([int(c) for c in fam], dtype=float)
         qs = set()
@@ -173,15 +174,28 @@ def ci16_structure_factor(box, positions) -> dict:
         # integer reciprocal coordinates in the cell basis (q = 2 pi inv(m) @ nvec)
         nvec = np.round(qs * (np.linalg.norm(m, axis=1) / a)[None, :])
         qv = 2.0 * np.pi * nvec @ np.linalg.inv(m).T
-        best = 0.0
-        for q in qv:
-            if not np.any(q):
+        seen = set()
+        for nv, q in zip(nvec, qv):
+            key = tuple(nv)
+            if not np.any(q) or key in seen:
                 continue
-            phase = pos @ q
-            s = (np.cos(phase).sum() ** 2 + np.sin(phase).sum() ** 2) / n**2
-            best = max(best, float(s))
-        out[fam] = best
+            seen.add(key)
+            seen.add(tuple(-nv))
+            todo.append((fam, q))
+    out = {fam: 0.0 for fam in CI16_FAMILIES}
+    if n >= _parallel.MIN_PARALLEL:
+        values = _parallel.map_threads(lambda t: _s_over_n(pos, t[1]), todo)
+    else:
+        values = [_s_over_n(pos, q) for _, q in todo]
+    for (fam, _), s in zip(todo, values):
+        out[fam] = max(out[fam], s)
     return out
+
+
+def _s_over_n(pos: np.ndarray, q: np.ndarray) -> float:
+    """S(q)/N = |sum_j exp(i q.r_j)|^2 / N^2 (numpy, which releases the GIL: run on threads)."""
+    phase = pos @ q
+    return float((np.cos(phase).sum() ** 2 + np.sin(phase).sum() ** 2) / len(pos) ** 2)
 
 
 def _ci16_ideal_signal(x: float) -> float:
