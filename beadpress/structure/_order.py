@@ -14,6 +14,7 @@ index), so the cost is O(N + G log G).
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from ._box import box_matrix, check_positions
@@ -31,6 +32,32 @@ def _hmax(m: np.ndarray, n: int) -> np.ndarray:
     return np.floor(Q_MAX_D / d * np.linalg.norm(m, axis=1) / (2 * np.pi)).astype(int)
 
 
+@numba.njit(cache=True, nogil=True)
+def _cloud_in_cell(frac, g, rho):
+    """rho (prod(g),) += the cloud-in-cell weights of every bead (fractional coordinates frac (K, 3)) on the
+    g[0] x g[1] x g[2] grid, corner by corner, bead by bead (the order of numpy.bincount over the 8 corners)."""
+    n = frac.shape[0]
+    i0 = np.empty((n, 3), dtype=np.int64)
+    w1 = np.empty((n, 3))
+    for i in range(n):
+        for a in range(3):
+            x = frac[i, a] * g[a]
+            c = np.floor(x)
+            i0[i, a] = int(c)
+            w1[i, a] = x - i0[i, a]
+    for dx in range(2):
+        for dy in range(2):
+            for dz in range(2):
+                for i in range(n):
+                    ix = (i0[i, 0] + dx) % g[0]
+                    iy = (i0[i, 1] + dy) % g[1]
+                    iz = (i0[i, 2] + dz) % g[2]
+                    wx = w1[i, 0] if dx else 1 - w1[i, 0]
+                    wy = w1[i, 1] if dy else 1 - w1[i, 1]
+                    wz = w1[i, 2] if dz else 1 - w1[i, 2]
+                    rho[(ix * g[1] + iy) * g[2] + iz] += wx * wy * wz
+
+
 def structure_factor_peak(box, positions) -> float:
     """Largest S(q)/N over reciprocal vectors 0 < |q| d <= Q_MAX_D (see module docstring); 0 for box None."""
     m = box_matrix(box)
@@ -45,20 +72,8 @@ def structure_factor_peak(box, positions) -> float:
         return 0.0
     g = np.maximum(2 * hmax + 2, 8)
     g = g + (g % 2)
-    x = frac * g
-    i0 = np.floor(x).astype(np.int64)
-    w1 = x - i0
-    idx, wts = [], []
-    for dx in (0, 1):
-        for dy in (0, 1):
-            for dz in (0, 1):
-                ix = (i0[:, 0] + dx) % g[0]
-                iy = (i0[:, 1] + dy) % g[1]
-                iz = (i0[:, 2] + dz) % g[2]
-                idx.append((ix * g[1] + iy) * g[2] + iz)
-                wts.append((w1[:, 0] if dx else 1 - w1[:, 0]) * (w1[:, 1] if dy else 1 - w1[:, 1])
-                           * (w1[:, 2] if dz else 1 - w1[:, 2]))
-    rho = np.bincount(np.concatenate(idx), weights=np.concatenate(wts), minlength=int(np.prod(g)))
+    rho = np.zeros(int(np.prod(g)))
+    _cloud_in_cell(np.ascontiguousarray(frac), g.astype(np.int64), rho)
     f = np.fft.rfftn(rho.reshape(g))
     hs = [np.r_[0 : hmax[0] + 1, -hmax[0] : 0], np.r_[0 : hmax[1] + 1, -hmax[1] : 0], np.arange(hmax[2] + 1)]
     sub = f[np.ix_(hs[0] % g[0], hs[1] % g[1], hs[2])]
@@ -66,9 +81,9 @@ def structure_factor_peak(box, positions) -> float:
     hkl = np.stack(hh, -1).astype(float)
     d = (abs(np.linalg.det(m)) / n) ** (1 / 3)
     qd = np.linalg.norm(2 * np.pi * hkl @ np.linalg.inv(m).T, axis=-1) * d  # q = 2 pi inv(m) @ hkl
-    win = np.ones_like(qd)
-    for a in range(3):  # cloud-in-cell window: sinc^2 per axis
-        win = win * np.sinc(hh[a] / g[a]) ** 2
+    # cloud-in-cell window: sinc^2 per axis (per axis on the 1-d indices, then the outer product)
+    sw = [np.sinc(hs[a] / g[a]) ** 2 for a in range(3)]
+    win = (np.ones_like(qd) * sw[0][:, None, None]) * sw[1][None, :, None] * sw[2][None, None, :]
     ok = (qd > 1e-9) & (qd <= Q_MAX_D)
     if not ok.any():
         return 0.0
