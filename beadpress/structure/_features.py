@@ -34,6 +34,7 @@ Everything is invariant to rotation and to uniform scaling (compression).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numba
@@ -88,27 +89,42 @@ def _pairwise_sum(a, n):
 
 
 @numba.njit(cache=True, nogil=True)
-def _ylm_add(l, x, y, z, norm, pmm, wts_k, qp):
-    """qp[w, m] += wts_k[w] Y_lm(x, y, z) for m = 0..l (the recursion of _steinhardt._qlm_kernel)."""
+def _ylm_add46(x, y, z, norm4, norm6, pmm, wts_k, qp4, qp6):
+    """qp[w, m] += wts_k[w] Y_lm(x, y, z), m = 0..l, for l = 4 (qp4) and l = 6 (qp6), by the recursion of
+    _steinhardt._qlm_kernel; for both l at once: (x + i y)^m and the recursion in l are shared (the l = 4 values are
+    the same steps of the same recursion, so the same bits)."""
     nw = wts_k.shape[0]
     xy = complex(x, y)
     pw = complex(1.0, 0.0)
-    for m in range(l + 1):
-        if l == m:
-            pl = pmm[m]
+    for m in range(7):
+        p4 = 0.0
+        if m == 6:
+            p6 = pmm[6]
         else:
             p_prev = pmm[m]
             p_cur = (2 * m + 1) * z * pmm[m]
-            for ll in range(m + 2, l + 1):
+            if m == 4:
+                p4 = pmm[4]
+            elif m == 3:
+                p4 = p_cur
+            for ll in range(m + 2, 7):
                 nxt = ((2 * ll - 1) * z * p_cur - (ll + m - 1) * p_prev) / (ll - m)
                 p_prev = p_cur
                 p_cur = nxt
-            pl = p_cur
-        r = norm[m] * pl  # real times complex: the same bits as numba's complex product, half the work
+                if ll == 4:
+                    p4 = p_cur
+            p6 = p_cur
+        if m <= 4:
+            r = norm4[m] * p4
+            yr = r * pw.real
+            yi = r * pw.imag
+            for w in range(nw):
+                qp4[w, m] += complex(wts_k[w] * yr, wts_k[w] * yi)
+        r = norm6[m] * p6
         yr = r * pw.real
         yi = r * pw.imag
         for w in range(nw):
-            qp[w, m] += complex(wts_k[w] * yr, wts_k[w] * yi)
+            qp6[w, m] += complex(wts_k[w] * yr, wts_k[w] * yi)
         pw = pw * xy
 
 
@@ -138,13 +154,14 @@ def _ql_wl_one(qp, wsum, l, i1, i2, i3, c, qfull, sq):
 
 
 @numba.njit(cache=True, nogil=True)
-def _bead_features(lo, hi, dist, vec, rhos, delta, w_min, norm4, pmm4, norm6, pmm6, a4, b4, e4, c4, a6, b6, e6,
+def _bead_features(lo, hi, dist, vec, rhos, delta, w_min, norm4, norm6, pmm6, a4, b4, e4, c4, a6, b6, e6,
                    c6, d_loc, wts, raw, q4_out, q6_out):
     """Everything per bead for beads lo..hi-1: d_i, the window weights, and the 14 descriptors n/12, q4, q6, w4,
     w6, m, csp per window (raw[:, 7 w + ...]); the full q_4m and q_6m of window 1.  The same arithmetic as
     the numpy steps it replaces (neighbour_data, features_from), bead by bead."""
     nw = rhos.shape[0]
     k = dist.shape[1]
+    e_cut = np.log(1.0 / w_min - 1.0) + 0.5  # beyond: 1 / (1 + exp(e)) < w_min with room to spare
     unit = np.empty((k, 3))
     wk = np.empty(nw)
     wrow = np.empty(k)
@@ -165,6 +182,9 @@ def _bead_features(lo, hi, dist, vec, rhos, delta, w_min, norm4, pmm4, norm6, pm
         for w in range(nw):
             for j in range(k):
                 e = (dist[i, j] / dl - rhos[w]) / delta
+                if e > e_cut:  # the weight would be below w_min anyway: no exp needed
+                    wts[w, i, j] = 0.0
+                    continue
                 e = min(max(e, -60.0), 60.0)
                 v = 1.0 / (1.0 + np.exp(e))
                 wts[w, i, j] = v if v >= w_min else 0.0
@@ -187,19 +207,20 @@ def _bead_features(lo, hi, dist, vec, rhos, delta, w_min, norm4, pmm4, norm6, pm
                     wany = True
             if not wany:
                 continue
-            _ylm_add(4, unit[j, 0], unit[j, 1], unit[j, 2], norm4, pmm4, wk, qp4)
-            _ylm_add(6, unit[j, 0], unit[j, 1], unit[j, 2], norm6, pmm6, wk, qp6)
+            _ylm_add46(unit[j, 0], unit[j, 1], unit[j, 2], norm4, norm6, pmm6, wk, qp4, qp6)
         # centro-symmetry: best[j] = min_{kk != j} |r_ij + r_ik|^2 / d_i^2 (as _m_csp)
         for j in range(k):
-            b = 1e300
-            for kk in range(k):
-                if kk == j:
-                    continue
+            best[j] = 1e300
+        for j in range(k):  # each pair once (|r_j + r_k|^2 is symmetric, bit for bit)
+            for kk in range(j + 1, k):
                 dx = vec[i, j, 0] + vec[i, kk, 0]
                 dy = vec[i, j, 1] + vec[i, kk, 1]
                 dz = vec[i, j, 2] + vec[i, kk, 2]
-                b = min(b, dx * dx + dy * dy + dz * dz)
-            best[j] = b / dl ** 2
+                b = dx * dx + dy * dy + dz * dz
+                best[j] = min(best[j], b)
+                best[kk] = min(best[kk], b)
+        for j in range(k):
+            best[j] = best[j] / dl ** 2
         for w in range(nw):
             for j in range(k):
                 wrow[j] = wts[w, i, j]
@@ -233,11 +254,25 @@ def _bead_features(lo, hi, dist, vec, rhos, delta, w_min, norm4, pmm4, norm6, pm
             raw[i, c0 + 6] = cs / ws
 
 
+@functools.cache
 def _ylm_tables(l: int):
     norm = np.array([math.sqrt((2 * l + 1) / (4 * math.pi) * math.factorial(l - m) / math.factorial(l + m))
                      for m in range(l + 1)])
     pmm = np.array([(-1) ** m * float(np.prod(np.arange(1, 2 * m, 2))) if m else 1.0 for m in range(l + 1)])
     i1, i2, i3, c = _wigner3j_table(l)
+    # (l l l; m1 m2 m3) and q_m1 q_m2 q_m3 are symmetric in (m1, m2, m3) (l even), and the real part of the term
+    # is the same for (-m1, -m2, -m3) (q_l,-m = (-1)^m conj(q_lm), the symbol is even): one term per class, its
+    # coefficient the sum over the class in the table
+    red = {}
+    for a, b, e, v in zip(i1, i2, i3, c):
+        t = tuple(sorted((int(a), int(b), int(e))))
+        key = min(t, tuple(sorted(2 * l - x for x in t)))
+        red[key] = red.get(key, 0.0) + float(v)
+    keys = sorted(red)
+    i1 = np.array([t[0] for t in keys])
+    i2 = np.array([t[1] for t in keys])
+    i3 = np.array([t[2] for t in keys])
+    c = np.array([red[t] for t in keys])
     return tuple(np.ascontiguousarray(a) for a in (norm, pmm, i1.astype(np.int64), i2.astype(np.int64),
                                                    i3.astype(np.int64), c.astype(np.float64)))
 
@@ -256,7 +291,7 @@ def bead_features(dist, vec):
     n4, p4, *t4 = _ylm_tables(4)
     n6, p6, *t6 = _ylm_tables(6)
     _parallel.run(_bead_features, n, dist, vec, np.array(WINDOWS, dtype=np.float64), DELTA, W_MIN,
-                  n4, p4, n6, p6, *t4, *t6, d_loc, wts, raw, q4, q6)
+                  n4, n6, p6, *t4, *t6, d_loc, wts, raw, q4, q6)
     return d_loc, wts, raw, q4, q6
 
 

@@ -49,7 +49,8 @@ def test_structure_package_does_not_import_the_engine():
     import beadpress.structure as pkg
 
     allowed = {"numpy", "scipy", "moyopy", "ase", "gsd", "freud", "__future__", "argparse", "contextlib", "dataclasses",
-               "functools", "itertools", "json", "math", "numba", "os", "re", "sys", "tempfile"}
+               "functools", "itertools", "json", "math", "numba", "os", "re", "sys", "tempfile", "concurrent",
+               "threading"}
     for path in pathlib.Path(pkg.__file__).parent.glob("*.py"):
         tree = ast.parse(path.read_text())
         for node in ast.walk(tree):
