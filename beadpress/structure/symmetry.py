@@ -23,6 +23,7 @@ import sys
 import numpy as np
 from scipy.spatial import cKDTree
 
+from . import _parallel
 from ._box import box_matrix, check_positions
 
 #: space groups accepted as "the symmetry of class X": the ideal structure's group and the groups it has
@@ -85,9 +86,11 @@ def _fold(m: np.ndarray, frac: np.ndarray, tol_frac: np.ndarray, max_n: int = 64
     (= just below 0) is then counted in the right slab.  Returns (m_folded, frac_folded).
     """
     frac = np.mod(frac, 1.0)
+    workers = _parallel.n_threads()
     for a in range(3):
         k = len(frac)
-        tree = cKDTree(frac, boxsize=1.0 + 1e-12)
+        # (the tree's layout changes how fast it is built and searched, never the distances found)
+        tree = cKDTree(frac, boxsize=1.0 + 1e-12, balanced_tree=False, compact_nodes=False)
         bound = float(np.max(tol_frac)) * 3
         probe = frac[:: max(1, k // 64)]
         for n in range(max_n, 1, -1):
@@ -98,7 +101,7 @@ def _fold(m: np.ndarray, frac: np.ndarray, tol_frac: np.ndarray, max_n: int = 64
             d, _ = tree.query(np.mod(probe + t, 1.0), distance_upper_bound=bound)
             if not np.isfinite(d).all():
                 continue
-            d, _ = tree.query(np.mod(frac + t, 1.0), distance_upper_bound=bound)
+            d, _ = tree.query(np.mod(frac + t, 1.0), distance_upper_bound=bound, workers=workers)
             if not np.isfinite(d).all():
                 continue
             fr = frac.copy()
