@@ -44,23 +44,38 @@ _CLASS_INDEX = {c: i for i, c in enumerate(CLASSES)}
 
 @numba.njit(cache=True, nogil=True)
 def _nearest_kernel(lo, hi, f, refs, inv, logterm, best, rmsz):
+    """best[i] = the reference j of lowest score z2_ij + logterm_j (the first of equal ones), rmsz[i] its RMS
+    z-score.  The previous bead's best is scored first, so that most references are out after a few features
+    (the answer does not depend on it)."""
     n_f = f.shape[1]
     for i in range(lo, hi):
         b_score = np.inf
-        b_j = 0
+        b_j = refs.shape[0]
         b_z2 = 0.0
+        if i > lo:
+            j = best[i - 1]
+            z2 = 0.0
+            for c in range(n_f):
+                d = (f[i, c] - refs[j, c]) * inv[j, c]
+                z2 += d * d
+            if z2 + logterm[j] < np.inf:  # (not for NaN or infinite scores: then as without it)
+                b_score = z2 + logterm[j]
+                b_j = j
+                b_z2 = z2
         for j in range(refs.shape[0]):
             z2 = 0.0
             lt = logterm[j]
             for c in range(n_f):
                 d = (f[i, c] - refs[j, c]) * inv[j, c]
                 z2 += d * d
-                if z2 + lt >= b_score:  # cannot win any more
+                if z2 + lt > b_score:  # cannot win any more
                     break
-            if z2 + lt < b_score:
+            if z2 + lt < b_score or (z2 + lt == b_score and b_score < np.inf and j < b_j):
                 b_score = z2 + lt
                 b_j = j
                 b_z2 = z2
+        if b_j == refs.shape[0]:  # no finite score (NaN descriptors): the first reference, as before
+            b_j = 0
         best[i] = b_j
         rmsz[i] = np.sqrt(b_z2 / n_f)
 
