@@ -92,7 +92,6 @@ def _cell_knn(lo, hi, x, xs, lengths, nc, offsets, cell, start, order, dist, idx
     where the k-th neighbour is not certainly inside that cube (or fewer than k beads are in it).  Ties in
     distance are broken by index.  xs = x[order]; vectors as :func:`_min_image`."""
     k = dist.shape[1]
-    n = x.shape[0]
     r = 0
     for t in range(offsets.shape[0]):
         r = max(r, offsets[t, 0])
@@ -103,6 +102,8 @@ def _cell_knn(lo, hi, x, xs, lengths, nc, offsets, cell, start, order, dist, idx
     ghi = np.empty(3)
     for a in range(3):
         w[a] = lengths[a] / nc[a]
+    prev = 0.0
+    nfound = 0
     for oi in range(lo, hi):
         i = order[oi]
         x0 = x[i, 0]
@@ -115,76 +116,23 @@ def _cell_knn(lo, hi, x, xs, lengths, nc, offsets, cell, start, order, dist, idx
             ghi[a] = (cell[i, a] + 1) * w[a] - x[i, a]
             reach = min(reach, glo[a] + r * w[a], ghi[a] + r * w[a])
         reach *= 1.0 - 1e-9
-        nfound = 0
-        for t in range(k):
-            bd[t] = reach * reach
-            bj[t] = n
-        for t in range(offsets.shape[0]):
-            dxyz0 = offsets[t, 0]
-            dxyz1 = offsets[t, 1]
-            dxyz2 = offsets[t, 2]
-            # smallest distance from the bead to that cell
-            g = 0.0
-            if dxyz0 > 0:
-                g += (ghi[0] + (dxyz0 - 1) * w[0]) ** 2
-            elif dxyz0 < 0:
-                g += (glo[0] + (-dxyz0 - 1) * w[0]) ** 2
-            if dxyz1 > 0:
-                g += (ghi[1] + (dxyz1 - 1) * w[1]) ** 2
-            elif dxyz1 < 0:
-                g += (glo[1] + (-dxyz1 - 1) * w[1]) ** 2
-            if dxyz2 > 0:
-                g += (ghi[2] + (dxyz2 - 1) * w[2]) ** 2
-            elif dxyz2 < 0:
-                g += (glo[2] + (-dxyz2 - 1) * w[2]) ** 2
-            if g > bd[k - 1]:
-                continue
-            cx = cell[i, 0] + dxyz0
-            s0 = 0.0
-            if cx < 0:
-                cx += nc[0]
-                s0 = -lengths[0]
-            elif cx >= nc[0]:
-                cx -= nc[0]
-                s0 = lengths[0]
-            cy = cell[i, 1] + dxyz1
-            s1 = 0.0
-            if cy < 0:
-                cy += nc[1]
-                s1 = -lengths[1]
-            elif cy >= nc[1]:
-                cy -= nc[1]
-                s1 = lengths[1]
-            cz = cell[i, 2] + dxyz2
-            s2 = 0.0
-            if cz < 0:
-                cz += nc[2]
-                s2 = -lengths[2]
-            elif cz >= nc[2]:
-                cz -= nc[2]
-                s2 = lengths[2]
-            c = (cx * nc[1] + cy) * nc[2] + cz
-            for s in range(start[c], start[c + 1]):
-                d0 = (xs[s, 0] - x0) + s0
-                d1 = (xs[s, 1] - x1) + s1
-                d2 = (xs[s, 2] - x2) + s2
-                r2 = d0 * d0 + d1 * d1 + d2 * d2
-                if r2 > bd[k - 1] or s == oi:
+        # first try within a little more than the previous bead's k-th distance (neighbouring beads have similar
+        # ones): fewer candidates to sort in; the whole block if that does not hold k beads
+        for attempt in range(2):
+            bound = reach
+            if attempt == 0:
+                if oi == lo:
                     continue
-                j = order[s]
-                if r2 == bd[k - 1] and j > bj[k - 1]:
-                    continue
-                nfound += 1
-                q = k - 1
-                while q > 0 and (bd[q - 1] > r2 or (bd[q - 1] == r2 and bj[q - 1] > j)):
-                    bd[q] = bd[q - 1]
-                    bj[q] = bj[q - 1]
-                    q -= 1
-                bd[q] = r2
-                bj[q] = j
+                bound = min(reach, 1.02 * prev)
+            nfound = _cell_scan(i, oi, x0, x1, x2, bound * bound, xs, lengths, nc, offsets, cell, start, order, w,
+                                glo, ghi, bd, bj)
+            if nfound >= k:
+                break
         ok[i] = nfound >= k
         if not ok[i]:
+            prev = reach
             continue
+        prev = np.sqrt(bd[k - 1])
         for t in range(k):
             j = bj[t]
             dist[i, t] = np.sqrt(bd[t])
@@ -193,6 +141,82 @@ def _cell_knn(lo, hi, x, xs, lengths, nc, offsets, cell, start, order, dist, idx
                 d = x[j, a] - x[i, a]
                 d -= np.round(d / lengths[a]) * lengths[a]
                 vec[i, t, a] = d
+
+
+@numba.njit(cache=True, nogil=True)
+def _cell_scan(i, oi, x0, x1, x2, bound2, xs, lengths, nc, offsets, cell, start, order, w, glo, ghi, bd, bj):
+    """The k nearest of bead i (at sorted position oi) within squared distance bound2 into bd/bj (ties by
+    index); returns how many were sorted in (>= k: bd/bj hold the k nearest)."""
+    k = bd.shape[0]
+    n = order.shape[0]
+    nfound = 0
+    for t in range(k):
+        bd[t] = bound2
+        bj[t] = n
+    for t in range(offsets.shape[0]):
+        dxyz0 = offsets[t, 0]
+        dxyz1 = offsets[t, 1]
+        dxyz2 = offsets[t, 2]
+        # smallest distance from the bead to that cell
+        g = 0.0
+        if dxyz0 > 0:
+            g += (ghi[0] + (dxyz0 - 1) * w[0]) ** 2
+        elif dxyz0 < 0:
+            g += (glo[0] + (-dxyz0 - 1) * w[0]) ** 2
+        if dxyz1 > 0:
+            g += (ghi[1] + (dxyz1 - 1) * w[1]) ** 2
+        elif dxyz1 < 0:
+            g += (glo[1] + (-dxyz1 - 1) * w[1]) ** 2
+        if dxyz2 > 0:
+            g += (ghi[2] + (dxyz2 - 1) * w[2]) ** 2
+        elif dxyz2 < 0:
+            g += (glo[2] + (-dxyz2 - 1) * w[2]) ** 2
+        if g > bd[k - 1]:
+            continue
+        cx = cell[i, 0] + dxyz0
+        s0 = 0.0
+        if cx < 0:
+            cx += nc[0]
+            s0 = -lengths[0]
+        elif cx >= nc[0]:
+            cx -= nc[0]
+            s0 = lengths[0]
+        cy = cell[i, 1] + dxyz1
+        s1 = 0.0
+        if cy < 0:
+            cy += nc[1]
+            s1 = -lengths[1]
+        elif cy >= nc[1]:
+            cy -= nc[1]
+            s1 = lengths[1]
+        cz = cell[i, 2] + dxyz2
+        s2 = 0.0
+        if cz < 0:
+            cz += nc[2]
+            s2 = -lengths[2]
+        elif cz >= nc[2]:
+            cz -= nc[2]
+            s2 = lengths[2]
+        c = (cx * nc[1] + cy) * nc[2] + cz
+        for s in range(start[c], start[c + 1]):
+            d0 = (xs[s, 0] - x0) + s0
+            d1 = (xs[s, 1] - x1) + s1
+            d2 = (xs[s, 2] - x2) + s2
+            r2 = d0 * d0 + d1 * d1 + d2 * d2
+            if r2 > bd[k - 1] or s == oi:
+                continue
+            j = order[s]
+            if r2 == bd[k - 1] and j > bj[k - 1]:
+                continue
+            nfound += 1
+            q = k - 1
+            while q > 0 and (bd[q - 1] > r2 or (bd[q - 1] == r2 and bj[q - 1] > j)):
+                bd[q] = bd[q - 1]
+                bj[q] = bj[q - 1]
+                q -= 1
+            bd[q] = r2
+            bj[q] = j
+    return nfound
 
 
 def _offsets(r: int) -> np.ndarray:
