@@ -42,6 +42,7 @@ import numpy as np
 
 from . import _parallel
 from ._box import knn
+from ._numeric import cabs, pairwise_sum
 from ._steinhardt import _wigner3j_table, ql_wl, qlm
 
 K_NN = 20
@@ -60,32 +61,6 @@ def neighbour_data(box, positions, k: int = K_NN):
     wts = np.stack([1.0 / (1.0 + np.exp(np.clip((rel - rho) / DELTA, -60, 60))) for rho in WINDOWS])
     wts[wts < W_MIN] = 0.0  # neighbours beyond the 20 listed would only carry weights below W_MIN
     return dist, idx, vec, d_loc, wts
-
-
-@numba.njit(cache=True, nogil=True)
-def _pairwise_sum(a, n):
-    """sum(a[:n]) in numpy's order (pairwise summation: 8 partial sums from 8 elements on), so that the
-    compiled kernels give the same bits as ``ndarray.sum(-1)``."""
-    if n < 8:
-        s = 0.0
-        for j in range(n):
-            s += a[j]
-        return s
-    r0, r1, r2, r3, r4, r5, r6, r7 = a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7]
-    m = n - n % 8
-    for j in range(8, m, 8):
-        r0 += a[j]
-        r1 += a[j + 1]
-        r2 += a[j + 2]
-        r3 += a[j + 3]
-        r4 += a[j + 4]
-        r5 += a[j + 5]
-        r6 += a[j + 6]
-        r7 += a[j + 7]
-    s = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    for j in range(m, n):
-        s += a[j]
-    return 0.0 + s
 
 
 @numba.njit(cache=True, nogil=True)
@@ -140,9 +115,9 @@ def _ql_wl_one(qp, wsum, l, i1, i2, i3, c, qfull, sq):
         sgn = -1.0 if m % 2 else 1.0
         qfull[l - m] = complex(sgn * qfull[l + m].real, -(sgn * qfull[l + m].imag))
     for m in range(2 * l + 1):
-        a = math.hypot(qfull[m].real, qfull[m].imag)
+        a = cabs(qfull[m])
         sq[m] = a * a
-    p = _pairwise_sum(sq, 2 * l + 1)
+    p = pairwise_sum(sq, 2 * l + 1)
     ql = np.sqrt(4.0 * np.pi / (2 * l + 1) * p)
     acc = 0.0
     for t in range(c.shape[0]):
@@ -224,7 +199,7 @@ def _bead_features(lo, hi, dist, vec, rhos, delta, w_min, norm4, norm6, pmm6, a4
         for w in range(nw):
             for j in range(k):
                 wrow[j] = wts[w, i, j]
-            wsum = _pairwise_sum(wrow, k)
+            wsum = pairwise_sum(wrow, k)
             q4, w4 = _ql_wl_one(qp4[w], wsum, 4, a4, b4, e4, c4, qf4, sq)
             if w == 0:
                 q4_out[i, :] = qf4

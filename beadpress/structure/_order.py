@@ -18,6 +18,7 @@ import numba
 import numpy as np
 
 from ._box import box_matrix, check_positions
+from ._numeric import cabs
 
 Q_MAX_D = 8.0
 #: a cell has long-range order when its largest peak S/N exceeds max(LRO_MIN, LRO_N / N): random dense packings
@@ -76,19 +77,46 @@ def structure_factor_peak(box, positions) -> float:
     _cloud_in_cell(np.ascontiguousarray(frac), g.astype(np.int64), rho)
     f = np.fft.rfftn(rho.reshape(g))
     hs = [np.r_[0 : hmax[0] + 1, -hmax[0] : 0], np.r_[0 : hmax[1] + 1, -hmax[1] : 0], np.arange(hmax[2] + 1)]
-    sub = f[np.ix_(hs[0] % g[0], hs[1] % g[1], hs[2])]
-    hh = np.meshgrid(*hs, indexing="ij")
-    hkl = np.stack(hh, -1).astype(float)
     d = (abs(np.linalg.det(m)) / n) ** (1 / 3)
-    qd = np.linalg.norm(2 * np.pi * hkl @ np.linalg.inv(m).T, axis=-1) * d  # q = 2 pi inv(m) @ hkl
-    # cloud-in-cell window: sinc^2 per axis (per axis on the 1-d indices, then the outer product)
-    sw = [np.sinc(hs[a] / g[a]) ** 2 for a in range(3)]
-    win = (np.ones_like(qd) * sw[0][:, None, None]) * sw[1][None, :, None] * sw[2][None, None, :]
-    ok = (qd > 1e-9) & (qd <= Q_MAX_D)
-    if not ok.any():
+    # cloud-in-cell window: sinc^2 per axis
+    sw = [np.ascontiguousarray(np.sinc(hs[a] / g[a]) ** 2) for a in range(3)]
+    best = _peak(f, [np.ascontiguousarray(h, dtype=np.int64) for h in hs], sw,
+                 np.ascontiguousarray(np.linalg.inv(m)), d, float(n**2), Q_MAX_D)
+    if best < 0:
         return 0.0
-    s = np.abs(sub[ok]) ** 2 / win[ok] ** 2 / n**2
-    return float(min(s.max(), 1.0))
+    return float(min(best, 1.0))
+
+
+@numba.njit(cache=True, nogil=True)
+def _peak_kernel(f, h0, h1, h2, s0, s1, s2, inv, d, n2, qmax):
+    """max over (h, k, l) with 1e-9 < |q| d <= qmax of |f|^2 / window^2 / N^2 (-1 if none), q = 2 pi inv(m) hkl."""
+    g0 = f.shape[0]
+    g1 = f.shape[1]
+    best = -1.0
+    tp = 2 * np.pi
+    for a in range(h0.shape[0]):
+        for b in range(h1.shape[0]):
+            for c in range(h2.shape[0]):
+                x = tp * h0[a]
+                y = tp * h1[b]
+                z = tp * h2[c]
+                q0 = x * inv[0, 0] + y * inv[0, 1] + z * inv[0, 2]
+                q1 = x * inv[1, 0] + y * inv[1, 1] + z * inv[1, 2]
+                q2 = x * inv[2, 0] + y * inv[2, 1] + z * inv[2, 2]
+                qd = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2) * d
+                if not (qd > 1e-9 and qd <= qmax):
+                    continue
+                v = f[h0[a] % g0, h1[b] % g1, h2[c]]
+                ab = cabs(v)
+                win = ((1.0 * s0[a]) * s1[b]) * s2[c]
+                s = ab**2 / win**2 / n2
+                if s > best:
+                    best = s
+    return best
+
+
+def _peak(f, hs, sw, inv, d, n2, qmax):
+    return _peak_kernel(f, hs[0], hs[1], hs[2], sw[0], sw[1], sw[2], inv, d, n2, qmax)
 
 
 def has_long_range_order(box, positions, peak: float | None = None) -> bool:
