@@ -42,7 +42,7 @@ import numpy as np
 
 from . import _parallel
 from ._box import knn
-from ._numeric import cabs, pairwise_sum
+from ._numeric import cabs, fma, pairwise_sum
 from ._steinhardt import _wigner3j_table, ql_wl, qlm
 
 K_NN = 20
@@ -386,9 +386,25 @@ def _coherence_rows(lo, hi, qh, idx, w, out):
         out[i] = acc / max(ws, 1e-12)
 
 
+@numba.njit(cache=True, nogil=True)
+def _normalise_rows(lo, hi, q, out):
+    """out_i = q_i / max(|q_i|, 1e-300) for rows lo..hi-1 of complex q (K, M), with numpy's bits (as
+    ``q / np.maximum(np.linalg.norm(q, axis=1), 1e-300)[:, None]``: |z|^2 = fma(re, re, im^2), pairwise sum,
+    and division by a real as a product with its reciprocal)."""
+    sq = np.empty(q.shape[1])
+    for i in range(lo, hi):
+        for m in range(q.shape[1]):
+            sq[m] = fma(q[i, m].real, q[i, m].real, q[i, m].imag * q[i, m].imag)
+        scl = 1.0 / max(np.sqrt(pairwise_sum(sq, q.shape[1])), 1e-300)
+        for m in range(q.shape[1]):
+            out[i, m] = complex(q[i, m].real * scl, q[i, m].imag * scl)
+
+
 def coherence(q: np.ndarray, idx: np.ndarray, w: np.ndarray) -> np.ndarray:
     """c_i = sum_j w_ij Re(qhat_i . conj(qhat_j)) / sum_j w_ij for q (K, 2l+1) complex, idx/w (K, k)."""
-    qh = np.ascontiguousarray(q / np.maximum(np.linalg.norm(q, axis=1), 1e-300)[:, None])
+    q = np.ascontiguousarray(q, dtype=np.complex128)
+    qh = np.empty_like(q)
+    _parallel.run(_normalise_rows, len(q), q, qh)
     out = np.empty(len(q))
     _parallel.run(_coherence_rows, len(q), qh, np.ascontiguousarray(idx, dtype=np.int64),
                   np.ascontiguousarray(w, dtype=np.float64), out)
