@@ -120,6 +120,44 @@ def _grain_bonds(lo, hi, codes, idx, w, q, overlap_min, other, keep):
             keep[i, kk] = ok
 
 
+@numba.njit(cache=True, nogil=True)
+def _components(idx, keep, comp, first):
+    """Connected components of the graph with the bonds i -- idx[i, kk] where keep[i, kk] (union-find): comp[i]
+    the component of bead i, numbered in the order of their lowest bead (as scipy's connected_components),
+    first[c] that bead; returns the number of components."""
+    k = idx.shape[0]
+    parent = np.arange(k)
+    for i in range(k):
+        for kk in range(idx.shape[1]):
+            if not keep[i, kk]:
+                continue
+            a = i
+            while parent[a] != a:
+                parent[a] = parent[parent[a]]
+                a = parent[a]
+            b = idx[i, kk]
+            while parent[b] != b:
+                parent[b] = parent[parent[b]]
+                b = parent[b]
+            if a != b:
+                if a < b:
+                    parent[b] = a
+                else:
+                    parent[a] = b
+    label = np.full(k, -1, dtype=np.int64)
+    n = 0
+    for i in range(k):
+        a = i
+        while parent[a] != a:
+            a = parent[a]
+        if label[a] < 0:
+            label[a] = n
+            first[n] = i
+            n += 1
+        comp[i] = label[a]
+    return n
+
+
 class Classifier:
     """Per-bead structure classifier.
 
@@ -281,9 +319,6 @@ class Classifier:
     def grains_for(self, codes: np.ndarray):
         """(grain_ids (K,), {class: [sizes]}) for per-bead class indices ``codes`` (K,) instead of the
         classifier's own (the verdict uses it after its corrections); same bonds as :attr:`grain_ids`."""
-        from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import connected_components
-
         self._need()
         codes = np.ascontiguousarray(codes, dtype=np.int64)
         k = len(codes)
@@ -292,13 +327,11 @@ class Classifier:
         # bonds: window-2 neighbours (w > 0.5) of one crystal class with overlapping orientation, not the bead itself
         _parallel.run(_grain_bonds, k, codes, idx, np.ascontiguousarray(self._wts[-1], dtype=np.float64),
                       np.ascontiguousarray(self._q4bar), float(self.grain_orientation_min), _CLASS_INDEX["other"], keep)
-        nz = np.flatnonzero(keep)
-        i, j = nz // idx.shape[1], idx.ravel()[nz]
-        g = coo_matrix((np.ones(len(nz)), (i, j)), shape=(k, k))
-        n, comp = connected_components(g, directed=False)
+        comp = np.empty(k, dtype=np.int64)
+        first = np.empty(k, dtype=np.int64)
+        n = _components(idx, keep, comp, first)
+        first = first[:n]
         sizes = np.bincount(comp, minlength=n)
-        first = np.full(n, k, dtype=np.int64)
-        np.minimum.at(first, comp, np.arange(k))  # the lowest bead of every component
         min_size = min(self.grain_min_size, k)
         gid_of = np.full(n, -1, dtype=np.int64)
         grains = {c: [] for c in CRYSTAL_CLASSES}
