@@ -61,7 +61,7 @@ def _min_image(x, idx, lengths, out):
                 out[i, kk, a] = d
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _bin(x, lengths, nc):
     """Counting sort of the beads into nc[0] x nc[1] x nc[2] cells: (cell of every bead (K, 3), start (C + 1,),
     beads ordered by cell (K,))."""
@@ -85,7 +85,7 @@ def _bin(x, lengths, nc):
     return cell, count, order
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _cell_knn(lo, hi, x, xs, lengths, nc, offsets, cell, start, order, dist, idx, vec, ok):
     """k nearest neighbours (minimum image, self excluded) of the beads order[lo:hi] from the cells at
     ``offsets`` (M, 3) (a cube of 2 R + 1 cells per edge around the bead's own, nearest first); ok[i] is False
@@ -139,11 +139,16 @@ def _cell_knn(lo, hi, x, xs, lengths, nc, offsets, cell, start, order, dist, idx
             idx[i, t] = j
             for a in range(3):
                 d = x[j, a] - x[i, a]
-                d -= np.round(d / lengths[a]) * lengths[a]
+                # = d - round(d / L) L of _min_image (|d| < L: round is -1, 0 or 1; |d| is far from L / 2 for a
+                # neighbour closer than L / 3), in a form that compiles faster
+                if d > 0.5 * lengths[a]:
+                    d -= lengths[a]
+                elif d < -0.5 * lengths[a]:
+                    d += lengths[a]
                 vec[i, t, a] = d
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _cell_scan(i, oi, x0, x1, x2, bound2, xs, lengths, nc, offsets, cell, start, order, w, glo, ghi, bd, bj):
     """The k nearest of bead i (at sorted position oi) within squared distance bound2 into bd/bj (ties by
     index); returns how many were sorted in (>= k: bd/bj hold the k nearest)."""

@@ -63,9 +63,9 @@ def neighbour_data(box, positions, k: int = K_NN):
     return dist, idx, vec, d_loc, wts
 
 
-@numba.njit(cache=True, nogil=True)
-def _ylm_add46(x, y, z, norm4, norm6, pmm, wts_k, qp4, qp6):
-    """qp[w, m] += wts_k[w] Y_lm(x, y, z), m = 0..l, for l = 4 (qp4) and l = 6 (qp6), by the recursion of
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _ylm_add46(x, y, z, norm4, norm6, pmm, wts_k, qp):
+    """qp[li, w, m] += wts_k[w] Y_lm(x, y, z), m = 0..l, for l = 4 (li 0) and l = 6 (li 1), by the recursion of
     _steinhardt._qlm_kernel; for both l at once: (x + i y)^m and the recursion in l are shared (the l = 4 values are
     the same steps of the same recursion, so the same bits)."""
     nw = wts_k.shape[0]
@@ -94,23 +94,24 @@ def _ylm_add46(x, y, z, norm4, norm6, pmm, wts_k, qp4, qp6):
             yr = r * pw.real
             yi = r * pw.imag
             for w in range(nw):
-                qp4[w, m] += complex(wts_k[w] * yr, wts_k[w] * yi)
+                qp[0, w, m] += complex(wts_k[w] * yr, wts_k[w] * yi)
         r = norm6[m] * p6
         yr = r * pw.real
         yi = r * pw.imag
         for w in range(nw):
-            qp6[w, m] += complex(wts_k[w] * yr, wts_k[w] * yi)
+            qp[1, w, m] += complex(wts_k[w] * yr, wts_k[w] * yi)
         pw = pw * xy
 
 
-@numba.njit(cache=True, nogil=True)
-def _ql_wl_one(qp, wsum, l, i1, i2, i3, c, qfull, sq):
-    """From the accumulated qp (m = 0..l) and the weight sum: the full q_lm (m = -l..l) into qfull, and
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _ql_wl_one(qp, li, w, wsum, l, i1, i2, i3, c, qf, sq):
+    """From the accumulated qp[li, w] (m = 0..l) and the weight sum: the full q_lm (m = -l..l) into qf[li], and
     (q_l, w^_l) as _steinhardt.ql_wl."""
+    qfull = qf[li]
     ws = wsum if wsum > 0 else 1.0
     scl = 1.0 / ws  # numpy's complex / real: times the reciprocal
     for m in range(l + 1):
-        qfull[l + m] = complex(qp[m].real * scl, qp[m].imag * scl)
+        qfull[l + m] = complex(qp[li, w, m].real * scl, qp[li, w, m].imag * scl)
     for m in range(1, l + 1):
         sgn = -1.0 if m % 2 else 1.0
         qfull[l - m] = complex(sgn * qfull[l + m].real, -(sgn * qfull[l + m].imag))
@@ -128,7 +129,7 @@ def _ql_wl_one(qp, wsum, l, i1, i2, i3, c, qfull, sq):
     return ql, wl
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _bead_features(lo, hi, dist, vec, rhos, delta, w_min, norm4, norm6, pmm6, a4, b4, e4, c4, a6, b6, e6,
                    c6, d_loc, wts, raw, q4_out, q6_out):
     """Everything per bead for beads lo..hi-1: d_i, the window weights, and the 14 descriptors n/12, q4, q6, w4,
@@ -140,10 +141,8 @@ def _bead_features(lo, hi, dist, vec, rhos, delta, w_min, norm4, norm6, pmm6, a4
     unit = np.empty((k, 3))
     wk = np.empty(nw)
     wrow = np.empty(k)
-    qp4 = np.empty((nw, 5), dtype=np.complex128)
-    qp6 = np.empty((nw, 7), dtype=np.complex128)
-    qf4 = np.empty(9, dtype=np.complex128)
-    qf6 = np.empty(13, dtype=np.complex128)
+    qp = np.empty((2, nw, 7), dtype=np.complex128)  # [l = 4, 6][window][m = 0..l]
+    qf = np.empty((2, 13), dtype=np.complex128)  # [l = 4, 6][m = -l..l]
     sq = np.empty(13)
     best = np.empty(k)
     for i in range(lo, hi):
@@ -172,8 +171,10 @@ def _bead_features(lo, hi, dist, vec, rhos, delta, w_min, norm4, norm6, pmm6, a4
                 unit[j, 0] = 0.0
                 unit[j, 1] = 0.0
                 unit[j, 2] = 1.0
-        qp4[:] = 0.0
-        qp6[:] = 0.0
+        for w in range(nw):
+            for m in range(7):
+                qp[0, w, m] = 0.0
+                qp[1, w, m] = 0.0
         for j in range(k):
             wany = False
             for w in range(nw):
@@ -182,7 +183,7 @@ def _bead_features(lo, hi, dist, vec, rhos, delta, w_min, norm4, norm6, pmm6, a4
                     wany = True
             if not wany:
                 continue
-            _ylm_add46(unit[j, 0], unit[j, 1], unit[j, 2], norm4, norm6, pmm6, wk, qp4, qp6)
+            _ylm_add46(unit[j, 0], unit[j, 1], unit[j, 2], norm4, norm6, pmm6, wk, qp)
         # centro-symmetry: best[j] = min_{kk != j} |r_ij + r_ik|^2 / d_i^2 (as _m_csp)
         for j in range(k):
             best[j] = 1e300
@@ -200,12 +201,22 @@ def _bead_features(lo, hi, dist, vec, rhos, delta, w_min, norm4, norm6, pmm6, a4
             for j in range(k):
                 wrow[j] = wts[w, i, j]
             wsum = pairwise_sum(wrow, k)
-            q4, w4 = _ql_wl_one(qp4[w], wsum, 4, a4, b4, e4, c4, qf4, sq)
+            q4 = w4 = q6 = w6 = 0.0
+            for li in range(2):  # one call site: compiled (and inlined) once
+                if li == 0:
+                    l, ta, tb, te, tc = 4, a4, b4, e4, c4
+                else:
+                    l, ta, tb, te, tc = 6, a6, b6, e6, c6
+                ql, wl = _ql_wl_one(qp, li, w, wsum, l, ta, tb, te, tc, qf, sq)
+                if li == 0:
+                    q4, w4 = ql, wl
+                else:
+                    q6, w6 = ql, wl
             if w == 0:
-                q4_out[i, :] = qf4
-            q6, w6 = _ql_wl_one(qp6[w], wsum, 6, a6, b6, e6, c6, qf6, sq)
-            if w == 0:
-                q6_out[i, :] = qf6
+                for m in range(13):
+                    if m < 9:
+                        q4_out[i, m] = qf[0, m]
+                    q6_out[i, m] = qf[1, m]
             sx = 0.0
             sy = 0.0
             sz = 0.0
@@ -340,7 +351,7 @@ def smooth(f: np.ndarray, idx: np.ndarray, wts: np.ndarray) -> np.ndarray:
     return out
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def neighbour_sum_rows(lo, hi, q, idx, w, out):
     """out_i = q_i + sum_k w_ik q_(idx_ik) for rows lo..hi-1 of q (K, M) (float or complex), neighbours idx
     (K, k), weights w (K, k); zero weights are skipped."""
@@ -356,7 +367,7 @@ def neighbour_sum_rows(lo, hi, q, idx, w, out):
                 out[i, m] += wt * q[j, m]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _smooth_rows(lo, hi, f, idx, w, out):
     """The weighted neighbourhood mean (f_i + sum_k w_ik f_j) / (1 + sum_k w_ik), rows lo..hi-1."""
     neighbour_sum_rows(lo, hi, f, idx, w, out)
@@ -369,7 +380,7 @@ def _smooth_rows(lo, hi, f, idx, w, out):
             out[i, c] /= ws
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _coherence_rows(lo, hi, qh, idx, w, out):
     for i in range(lo, hi):
         acc = 0.0
@@ -386,7 +397,7 @@ def _coherence_rows(lo, hi, qh, idx, w, out):
         out[i] = acc / max(ws, 1e-12)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _normalise_rows(lo, hi, q, out):
     """out_i = q_i / max(|q_i|, 1e-300) for rows lo..hi-1 of complex q (K, M), with numpy's bits (as
     ``q / np.maximum(np.linalg.norm(q, axis=1), 1e-300)[:, None]``: |z|^2 = fma(re, re, im^2), pairwise sum,

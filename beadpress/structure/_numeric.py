@@ -29,7 +29,7 @@ def fma(typingctx, a, b, c):
     return sig, codegen
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def cabs(z):
     """|z| for finite complex z, as numpy.abs."""
     a = abs(z.real)
@@ -42,7 +42,7 @@ def cabs(z):
     return hi * np.sqrt(fma(r, r, 1.0))
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def pairwise_sum(a, n):
     """sum(a[:n]) in numpy's order."""
     if n < 8:

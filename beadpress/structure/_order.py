@@ -33,7 +33,7 @@ def _hmax(m: np.ndarray, n: int) -> np.ndarray:
     return np.floor(Q_MAX_D / d * np.linalg.norm(m, axis=1) / (2 * np.pi)).astype(int)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _cloud_in_cell(frac, g, rho):
     """rho (prod(g),) += the cloud-in-cell weights of every bead (fractional coordinates frac (K, 3)) on the
     g[0] x g[1] x g[2] grid, corner by corner, bead by bead (the order of numpy.bincount over the 8 corners)."""
@@ -87,7 +87,7 @@ def structure_factor_peak(box, positions) -> float:
     return float(min(best, 1.0))
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _peak_kernel(f, h0, h1, h2, s0, s1, s2, inv, d, n2, qmax):
     """max over (h, k, l) with 1e-9 < |q| d <= qmax of |f|^2 / window^2 / N^2 (-1 if none), q = 2 pi inv(m) hkl."""
     g0 = f.shape[0]

@@ -42,7 +42,7 @@ __all__ = ["CLASSES", "Classifier"]
 _CLASS_INDEX = {c: i for i, c in enumerate(CLASSES)}
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _nearest_kernel(lo, hi, f, refs, inv, logterm, best, rmsz):
     """best[i] = the reference j of lowest score z2_ij + logterm_j (the first of equal ones), rmsz[i] its RMS
     z-score.  The previous bead's best is scored first, so that most references are out after a few features
@@ -104,7 +104,7 @@ def _neighbour_sum(q, idx, w):
     return out
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _grain_bonds(lo, hi, codes, idx, w, q, overlap_min, other, keep):
     """keep[i, kk]: bead i and its neighbour j = idx[i, kk] are bonded in a grain (window-2 weight > 0.5, the
     same crystal class, Re(q_i . conj(q_j)) above overlap_min, j != i)."""
@@ -120,13 +120,15 @@ def _grain_bonds(lo, hi, codes, idx, w, q, overlap_min, other, keep):
             keep[i, kk] = ok
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _components(idx, keep, comp, first):
     """Connected components of the graph with the bonds i -- idx[i, kk] where keep[i, kk] (union-find): comp[i]
     the component of bead i, numbered in the order of their lowest bead (as scipy's connected_components),
     first[c] that bead; returns the number of components."""
     k = idx.shape[0]
-    parent = np.arange(k)
+    parent = np.empty(k, dtype=np.int64)
+    for i in range(k):
+        parent[i] = i
     for i in range(k):
         for kk in range(idx.shape[1]):
             if not keep[i, kk]:
@@ -144,7 +146,11 @@ def _components(idx, keep, comp, first):
                     parent[b] = a
                 else:
                     parent[a] = b
-    label = np.full(k, -1, dtype=np.int64)
+    # the root of a component is its lowest bead (the lower root wins every union), so comp can hold the roots'
+    # labels: comp[root] is set before any other bead of the component reads it
+    label = comp
+    for i in range(k):
+        label[i] = -1
     n = 0
     for i in range(k):
         a = i
