@@ -9,6 +9,7 @@ The number of threads is numba's (``numba.get_num_threads()``, i.e. ``NUMBA_NUM_
 from __future__ import annotations
 
 import concurrent.futures
+import os
 import threading
 
 import numba
@@ -20,6 +21,7 @@ CHUNKS_PER_THREAD = 4
 
 _pool = None
 _pool_size = 0
+_pool_pid = 0
 _lock = threading.Lock()
 
 
@@ -28,13 +30,15 @@ def n_threads() -> int:
 
 
 def _get_pool(nt: int):
-    global _pool, _pool_size
+    """The pool for nt threads; a new one after a fork (a forked child has the pool but not its threads)."""
+    global _pool, _pool_size, _pool_pid
     with _lock:
-        if _pool is None or _pool_size != nt:
-            if _pool is not None:
+        if _pool is None or _pool_size != nt or _pool_pid != os.getpid():
+            if _pool is not None and _pool_pid == os.getpid():
                 _pool.shutdown(wait=False)
             _pool = concurrent.futures.ThreadPoolExecutor(max_workers=nt, thread_name_prefix="beadpress-structure")
             _pool_size = nt
+            _pool_pid = os.getpid()
         return _pool
 
 

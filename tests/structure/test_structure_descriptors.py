@@ -82,3 +82,17 @@ def test_compiled_features_match_the_numpy_steps(name, cells):
     np.testing.assert_allclose(raw[:, : ref.shape[1]], ref, rtol=1e-10, atol=1e-14)
     np.testing.assert_allclose(q4, qs[4][0], rtol=1e-10, atol=1e-14)
     np.testing.assert_allclose(q6, qs[6][0], rtol=1e-10, atol=1e-14)
+
+
+def test_threaded_kernels_work_in_a_forked_child():
+    """The thread pool of the kernels is remade in a forked child (which inherits the pool but not its threads)."""
+    import multiprocessing
+
+    from beadpress.structure._features import features
+
+    box, pos, _ = crystal("bcc", 13)  # 4394 beads: on threads
+    f, _ = features(box, pos)
+    ctx = multiprocessing.get_context("fork")
+    with ctx.Pool(1) as pool:
+        g = pool.apply_async(features, (box, pos)).get(timeout=120)[0]
+    np.testing.assert_array_equal(f, g)
