@@ -27,6 +27,8 @@ import math
 import numba
 import numpy as np
 
+from . import _parallel
+
 
 def _fcc_template():
     v = []
@@ -350,9 +352,9 @@ def _ptm_rmsd(v, t, perm):
     return math.sqrt(res / n)
 
 
-@numba.njit(cache=True, parallel=True)
-def _match_all(vec, rows, t_fcc, f_fcc, t_hcp, f_hcp, out, out_ptm):
-    for q in numba.prange(rows.shape[0]):
+@numba.njit(cache=True, nogil=True)
+def _match_all(lo, hi, vec, rows, t_fcc, f_fcc, t_hcp, f_hcp, out, out_ptm):
+    for q in range(lo, hi):
         v = vec[rows[q]]
         _match_one(v, t_fcc, f_fcc, t_hcp, f_hcp, 1, 2, out[q], out_ptm[q])
         if min(out_ptm[q, 0], out_ptm[q, 1]) >= SEED_RETRY:
@@ -385,5 +387,6 @@ def close_packed_fit(vec: np.ndarray, rows: np.ndarray):
     out = np.empty((len(rows), 2))
     out_ptm = np.empty((len(rows), 2))
     if len(rows):
-        _match_all(v, rows, FCC, _frames(FCC, FCC_PAIRS), HCP, _frames(HCP, HCP_PAIRS), out, out_ptm)
+        _parallel.run(_match_all, len(rows), v, rows, FCC, _frames(FCC, FCC_PAIRS), HCP, _frames(HCP, HCP_PAIRS),
+                      out, out_ptm, min_n=512)
     return out, out_ptm

@@ -31,7 +31,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from ._features import NAMES, all_features, neighbour_sum
+from . import _parallel
+from ._features import NAMES, all_features, neighbour_sum_rows
 from ._order import has_long_range_order, structure_factor_peak
 from ._references import CLASSES, CRYSTAL_CLASSES, NOISY_REFERENCE_LEVELS, tables
 from ._templates import CP_RMSD_MAX, close_packed_fit
@@ -41,25 +42,40 @@ __all__ = ["CLASSES", "Classifier"]
 _CLASS_INDEX = {c: i for i, c in enumerate(CLASSES)}
 
 
-@numba.njit(cache=True)
-def _nearest_kernel(f, refs, inv, logterm, best, rmsz):
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _nearest_kernel(lo, hi, f, refs, inv, logterm, best, rmsz):
+    """best[i] = the reference j of lowest score z2_ij + logterm_j (the first of equal ones), rmsz[i] its RMS
+    z-score.  The previous bead's best is scored first, so that most references are out after a few features
+    (the answer does not depend on it)."""
     n_f = f.shape[1]
-    for i in range(f.shape[0]):
+    for i in range(lo, hi):
         b_score = np.inf
-        b_j = 0
+        b_j = refs.shape[0]
         b_z2 = 0.0
+        if i > lo:
+            j = best[i - 1]
+            z2 = 0.0
+            for c in range(n_f):
+                d = (f[i, c] - refs[j, c]) * inv[j, c]
+                z2 += d * d
+            if z2 + logterm[j] < np.inf:  # (not for NaN or infinite scores: then as without it)
+                b_score = z2 + logterm[j]
+                b_j = j
+                b_z2 = z2
         for j in range(refs.shape[0]):
             z2 = 0.0
             lt = logterm[j]
             for c in range(n_f):
                 d = (f[i, c] - refs[j, c]) * inv[j, c]
                 z2 += d * d
-                if z2 + lt >= b_score:  # cannot win any more
+                if z2 + lt > b_score:  # cannot win any more
                     break
-            if z2 + lt < b_score:
+            if z2 + lt < b_score or (z2 + lt == b_score and b_score < np.inf and j < b_j):
                 b_score = z2 + lt
                 b_j = j
                 b_z2 = z2
+        if b_j == refs.shape[0]:  # no finite score (NaN descriptors): the first reference, as before
+            b_j = 0
         best[i] = b_j
         rmsz[i] = np.sqrt(b_z2 / n_f)
 
@@ -73,9 +89,9 @@ def _nearest(f: np.ndarray, refs: np.ndarray, scale_ref: np.ndarray):
     best = np.empty(len(f), dtype=np.int64)
     rmsz = np.empty(len(f))
     if len(f):
-        _nearest_kernel(f, np.ascontiguousarray(refs, dtype=np.float64),
-                        np.ascontiguousarray(1.0 / scale_ref, dtype=np.float64),
-                        np.ascontiguousarray(2.0 * np.log(scale_ref).sum(1)), best, rmsz)
+        _parallel.run(_nearest_kernel, len(f), f, np.ascontiguousarray(refs, dtype=np.float64),
+                      np.ascontiguousarray(1.0 / scale_ref, dtype=np.float64),
+                      np.ascontiguousarray(2.0 * np.log(scale_ref).sum(1)), best, rmsz)
     return best, rmsz
 
 
@@ -83,23 +99,69 @@ def _neighbour_sum(q, idx, w):
     """q_i + sum_j w_ij q_j for complex q (K, M), neighbours idx (K, k), weights w (K, k)."""
     q = np.ascontiguousarray(q, dtype=np.complex128)
     out = np.empty_like(q)
-    neighbour_sum(q, np.ascontiguousarray(idx, dtype=np.int64), np.ascontiguousarray(w, dtype=np.float64),
-                          out)
+    _parallel.run(neighbour_sum_rows, len(q), q, np.ascontiguousarray(idx, dtype=np.int64),
+                  np.ascontiguousarray(w, dtype=np.float64), out)
     return out
 
 
-@numba.njit(cache=True)
-def _overlap(q, idx):
-    """(K, k) Re(q_i . conj(q_j)) for the neighbours j = idx[i, :] of every bead."""
-    out = np.empty(idx.shape)
-    for i in range(idx.shape[0]):
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _grain_bonds(lo, hi, codes, idx, w, q, overlap_min, other, keep):
+    """keep[i, kk]: bead i and its neighbour j = idx[i, kk] are bonded in a grain (window-2 weight > 0.5, the
+    same crystal class, Re(q_i . conj(q_j)) above overlap_min, j != i)."""
+    for i in range(lo, hi):
         for kk in range(idx.shape[1]):
             j = idx[i, kk]
-            acc = 0.0
-            for m in range(q.shape[1]):
-                acc += (q[i, m] * np.conj(q[j, m])).real
-            out[i, kk] = acc
-    return out
+            ok = w[i, kk] > 0.5 and codes[i] == codes[j] and codes[i] != other and i != j
+            if ok:
+                acc = 0.0
+                for m in range(q.shape[1]):
+                    acc += (q[i, m] * np.conj(q[j, m])).real
+                ok = acc > overlap_min
+            keep[i, kk] = ok
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _components(idx, keep, comp, first):
+    """Connected components of the graph with the bonds i -- idx[i, kk] where keep[i, kk] (union-find): comp[i]
+    the component of bead i, numbered in the order of their lowest bead (as scipy's connected_components),
+    first[c] that bead; returns the number of components."""
+    k = idx.shape[0]
+    parent = np.empty(k, dtype=np.int64)
+    for i in range(k):
+        parent[i] = i
+    for i in range(k):
+        for kk in range(idx.shape[1]):
+            if not keep[i, kk]:
+                continue
+            a = i
+            while parent[a] != a:
+                parent[a] = parent[parent[a]]
+                a = parent[a]
+            b = idx[i, kk]
+            while parent[b] != b:
+                parent[b] = parent[parent[b]]
+                b = parent[b]
+            if a != b:
+                if a < b:
+                    parent[b] = a
+                else:
+                    parent[a] = b
+    # the root of a component is its lowest bead (the lower root wins every union), so comp can hold the roots'
+    # labels: comp[root] is set before any other bead of the component reads it
+    label = comp
+    for i in range(k):
+        label[i] = -1
+    n = 0
+    for i in range(k):
+        a = i
+        while parent[a] != a:
+            a = parent[a]
+        if label[a] < 0:
+            label[a] = n
+            first[n] = i
+            n += 1
+        comp[i] = label[a]
+    return n
 
 
 class Classifier:
@@ -330,37 +392,34 @@ class Classifier:
     def grains_for(self, codes: np.ndarray):
         """(grain_ids (K,), {class: [sizes]}) for per-bead class indices ``codes`` (K,) instead of the
         classifier's own (the verdict uses it after its corrections); same bonds as :attr:`grain_ids`."""
-        from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import connected_components
-
         self._need()
-        codes = np.asarray(codes)
+        codes = np.ascontiguousarray(codes, dtype=np.int64)
         k = len(codes)
-        i = np.repeat(np.arange(k), self._idx.shape[1])
-        j = self._idx.ravel()
-        close = self._wts[-1].ravel() > 0.5
-        same = codes[i] == codes[j]
-        crystal = codes[i] != _CLASS_INDEX["other"]
-        overlap = _overlap(np.ascontiguousarray(self._q4bar), self._idx.astype(np.int64)).ravel()
-        keep = close & same & crystal & (overlap > self.grain_orientation_min) & (i != j)
-        g = coo_matrix((np.ones(keep.sum()), (i[keep], j[keep])), shape=(k, k))
-        n, comp = connected_components(g, directed=False)
+        idx = np.ascontiguousarray(self._idx, dtype=np.int64)
+        keep = np.empty(idx.shape, dtype=np.bool_)
+        # bonds: window-2 neighbours (w > 0.5) of one crystal class with overlapping orientation, not the bead itself
+        _parallel.run(_grain_bonds, k, codes, idx, np.ascontiguousarray(self._wts[-1], dtype=np.float64),
+                      np.ascontiguousarray(self._q4bar), float(self.grain_orientation_min), _CLASS_INDEX["other"], keep)
+        comp = np.empty(k, dtype=np.int64)
+        first = np.empty(k, dtype=np.int64)
+        n = _components(idx, keep, comp, first)
+        first = first[:n]
         sizes = np.bincount(comp, minlength=n)
         min_size = min(self.grain_min_size, k)
-        ids = np.full(k, -1, dtype=np.int64)
+        gid_of = np.full(n, -1, dtype=np.int64)
         grains = {c: [] for c in CRYSTAL_CLASSES}
         order = np.argsort(-sizes, kind="stable")
         gid = 0
         for c_id in order:
             if sizes[c_id] < min_size:
                 break
-            members = np.nonzero(comp == c_id)[0]
-            code = codes[members[0]]
+            code = codes[first[c_id]]
             if code == _CLASS_INDEX["other"]:
                 continue
-            ids[members] = gid
+            gid_of[c_id] = gid
             grains[CLASSES[code]].append(int(sizes[c_id]))
             gid += 1
+        ids = gid_of[comp]
         return ids, grains
 
     @property
