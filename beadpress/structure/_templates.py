@@ -71,20 +71,41 @@ AMBIGUOUS_SLACK = 0.05
 SEED_A = 4
 SEED_B = 4
 FCC = _fcc_template()
-HCP = _hcp_template()
+#: out-of-plane vectors first: where HCP and FCC differ, so a wrong candidate screens out early
+HCP = _hcp_template()[[6, 7, 8, 9, 10, 11, 0, 1, 2, 3, 4, 5]]
 
 
-def _pairs(t, reps):
-    out = []
-    for i in reps:
-        for j in range(len(t)):
-            if j != i and abs(np.dot(t[i], t[j]) - 0.5) < 1e-9:
-                out.append((i, j))
-    return np.array(out, dtype=np.int64)
+def _frame_np(a, b):
+    e1 = a / np.linalg.norm(a)
+    e3 = np.cross(a, b)
+    e3 /= np.linalg.norm(e3)
+    return np.array([e1, np.cross(e3, e1), e3])
 
 
-FCC_PAIRS = _pairs(FCC, [0])
-HCP_PAIRS = _pairs(HCP, [0, 6])  # in-plane and out-of-plane orbit: 8 distinct orientations
+def _pairs(t):
+    """One ordered 60-degree pair (i, j) of template vectors per orbit of the template's proper rotation group:
+    the seeds that stand for distinct orientations (mapping a seed onto two pairs of one orbit gives the same
+    fit)."""
+    pairs = [(i, j) for i in range(len(t)) for j in range(len(t)) if i != j and abs(t[i] @ t[j] - 0.5) < 1e-9]
+    group = []
+    for i, j in pairs:  # every proper rotation that maps the template onto itself takes (t0, t_k) to some pair
+        rot = _frame_np(t[i], t[j]).T @ _frame_np(t[pairs[0][0]], t[pairs[0][1]])
+        img = t @ rot.T
+        if np.abs(img[:, None, :] - t[None, :, :]).max(-1).min(1).max() < 1e-9:
+            group.append(rot)
+    reps, seen = [], set()
+    for i, j in pairs:
+        if (i, j) in seen:
+            continue
+        reps.append((i, j))
+        for rot in group:
+            img = t[[i, j]] @ rot.T
+            seen.add(tuple(int(np.argmin(np.abs(t - x).max(1))) for x in img))
+    return np.array(reps, dtype=np.int64)
+
+
+FCC_PAIRS = _pairs(FCC)  # 2 orbits (the rotation group O, 24 elements, on 48 ordered pairs)
+HCP_PAIRS = _pairs(HCP)  # 8 orbits (D3, 6 elements, on 48 ordered pairs)
 
 
 @numba.njit(cache=True)
@@ -111,19 +132,22 @@ def _assign(v, t, rot, perm):
     neighbour, a greedy one-to-one assignment (closest remaining pair first) is used instead."""
     n = v.shape[0]
     m = t.shape[0]
-    x = (rot @ v.T).T
     d = np.empty((m, n))
-    for j in range(m):
-        for k in range(n):
-            d[j, k] = (x[k, 0] - t[j, 0]) ** 2 + (x[k, 1] - t[j, 1]) ** 2 + (x[k, 2] - t[j, 2]) ** 2
     used = np.zeros(n, dtype=np.bool_)
     res = 0.0
     ok = True
     for j in range(m):
-        bk = np.argmin(d[j])
+        # the template vector in the sample frame (R^T t_j) against every neighbour
+        y0 = rot[0, 0] * t[j, 0] + rot[1, 0] * t[j, 1] + rot[2, 0] * t[j, 2]
+        y1 = rot[0, 1] * t[j, 0] + rot[1, 1] * t[j, 1] + rot[2, 1] * t[j, 2]
+        y2 = rot[0, 2] * t[j, 0] + rot[1, 2] * t[j, 1] + rot[2, 2] * t[j, 2]
+        bk = 0
+        for k in range(n):
+            d[j, k] = (v[k, 0] - y0) ** 2 + (v[k, 1] - y1) ** 2 + (v[k, 2] - y2) ** 2
+            if d[j, k] < d[j, bk]:
+                bk = k
         if used[bk]:
             ok = False
-            break
         used[bk] = True
         perm[j] = bk
         res += d[j, bk]
@@ -226,14 +250,11 @@ def _kabsch(v, t, perm):
 
 
 @numba.njit(cache=True)
-def _search(vs, u, t, frames, seed_a, seed_b):
-    """(screen residual, rotation) of the best seeded candidate (see the module docstring) for the scaled
-    neighbour vectors vs and their unit vectors u (N_CANDIDATES, 3), template t (12, 3), template frames
-    (P, 3, 3)."""
-    m = t.shape[0]
-    best = np.inf
-    best_rot = np.eye(3)
-    rot = np.empty((3, 3))
+def _seed_frames(vs, u, seed_a, seed_b):
+    """(seed_a * seed_b, 3, 3): the orthonormal frames of the seed pairs of the sample (each of the seed_a
+    nearest neighbours with each of its seed_b partners nearest to 60 degrees), shared by both templates."""
+    m = 12
+    out = np.empty((seed_a * seed_b, 3, 3))
     dev = np.empty(m)
     for ia in range(seed_a):
         for k in range(m):
@@ -241,17 +262,30 @@ def _search(vs, u, t, frames, seed_a, seed_b):
         dev[ia] = 1e300
         order = np.argsort(dev)
         for ib in range(seed_b):
-            fs = _triad(vs[ia], vs[order[ib]])
-            for p in range(frames.shape[0]):
-                ft = frames[p]
-                for r0 in range(3):  # rot = ft.T @ fs: maps the sample frame onto the template frame
-                    for r1 in range(3):
-                        rot[r0, r1] = ft[0, r0] * fs[0, r1] + ft[1, r0] * fs[1, r1] + ft[2, r0] * fs[2, r1]
-                r = _screen(vs, t, rot, best)
-                if r < best:
-                    best = r
-                    best_rot[:] = rot
-    return best, best_rot
+            out[ia * seed_b + ib] = _triad(vs[ia], vs[order[ib]])
+    return out
+
+
+@numba.njit(cache=True)
+def _search(vs, t, frames, seeds, bound):
+    """(screen residual, rotation) of the best candidate -- every sample seed frame mapped onto every template
+    seed frame (P, 3, 3) -- for the scaled neighbour vectors vs (N_CANDIDATES, 3) and template t (12, 3);
+    (inf, identity) when no candidate screens below ``bound``."""
+    best = bound
+    best_rot = np.eye(3)
+    rot = np.empty((3, 3))
+    for q in range(seeds.shape[0]):
+        fs = seeds[q]
+        for p in range(frames.shape[0]):
+            ft = frames[p]
+            for r0 in range(3):  # rot = ft.T @ fs: maps the sample frame onto the template frame
+                for r1 in range(3):
+                    rot[r0, r1] = ft[0, r0] * fs[0, r1] + ft[1, r0] * fs[1, r1] + ft[2, r0] * fs[2, r1]
+            r = _screen(vs, t, rot, best)
+            if r < best:
+                best = r
+                best_rot[:] = rot
+    return (best, best_rot) if best < bound else (np.inf, best_rot)
 
 
 @numba.njit(cache=True)
@@ -277,15 +311,22 @@ def _refine(v, vs, t, rot):
 
 
 @numba.njit(cache=True)
-def _match_one(v, t_fcc, f_fcc, t_hcp, f_hcp, seed_a, seed_b, out, out_ptm):
+def _match_one(v, t_fcc, f_fcc, t_hcp, f_hcp, seed_a, seed_b, hcp_first, out, out_ptm):
     """Own and PTM RMSD (out[0], out_ptm[0]: FCC; [1]: HCP) of the neighbour vectors v (N_CANDIDATES, 3).
     A template whose best candidate screens far worse than the other's (AMBIGUOUS) is not refined: inf."""
     m = t_fcc.shape[0]
     lens = np.sqrt((v * v).sum(1))
     vs = v / lens[:m].mean()
     u = v / lens.reshape(-1, 1)
-    s_f, rot_f = _search(vs, u, t_fcc, f_fcc, seed_a, seed_b)
-    s_h, rot_h = _search(vs, u, t_hcp, f_hcp, seed_a, seed_b)
+    seeds = _seed_frames(vs, u, seed_a, seed_b)
+    # the likelier template first; the other's candidates that cannot come within AMBIGUOUS of its fit are
+    # dropped at once (the same fits either way)
+    if hcp_first:
+        s_h, rot_h = _search(vs, t_hcp, f_hcp, seeds, np.inf)
+        s_f, rot_f = _search(vs, t_fcc, f_fcc, seeds, AMBIGUOUS * s_h + AMBIGUOUS_SLACK)
+    else:
+        s_f, rot_f = _search(vs, t_fcc, f_fcc, seeds, np.inf)
+        s_h, rot_h = _search(vs, t_hcp, f_hcp, seeds, AMBIGUOUS * s_f + AMBIGUOUS_SLACK)
     out[0] = out[1] = out_ptm[0] = out_ptm[1] = np.inf
     if s_f <= AMBIGUOUS * s_h + AMBIGUOUS_SLACK:
         out[0], out_ptm[0] = _refine(v, vs, t_fcc, rot_f)
@@ -353,12 +394,12 @@ def _ptm_rmsd(v, t, perm):
 
 
 @numba.njit(cache=True, nogil=True)
-def _match_all(lo, hi, vec, rows, t_fcc, f_fcc, t_hcp, f_hcp, out, out_ptm):
+def _match_all(lo, hi, vec, rows, hcp_first, t_fcc, f_fcc, t_hcp, f_hcp, out, out_ptm):
     for q in range(lo, hi):
         v = vec[rows[q]]
-        _match_one(v, t_fcc, f_fcc, t_hcp, f_hcp, 1, 2, out[q], out_ptm[q])
+        _match_one(v, t_fcc, f_fcc, t_hcp, f_hcp, 1, 2, hcp_first[q], out[q], out_ptm[q])
         if min(out_ptm[q, 0], out_ptm[q, 1]) >= SEED_RETRY:
-            _match_one(v, t_fcc, f_fcc, t_hcp, f_hcp, SEED_A, SEED_B, out[q], out_ptm[q])
+            _match_one(v, t_fcc, f_fcc, t_hcp, f_hcp, SEED_A, SEED_B, hcp_first[q], out[q], out_ptm[q])
 
 
 def _frames(t, pairs):
@@ -374,19 +415,21 @@ def close_packed_rmsd(vec: np.ndarray, rows: np.ndarray) -> np.ndarray:
     return close_packed_fit(vec, rows)[0]
 
 
-def close_packed_fit(vec: np.ndarray, rows: np.ndarray):
+def close_packed_fit(vec: np.ndarray, rows: np.ndarray, hcp_first: np.ndarray | None = None):
     """(own, ptm): two (len(rows), 2) arrays, columns FCC and HCP.  ``own`` is the own-shell RMSD above;
     ``ptm`` is PTM's RMSD of the same correspondence (centre included, both point sets normalised, optimal
     scale; :func:`_ptm_rmsd`), the number OVITO's PolyhedralTemplateMatchingModifier reports and cuts at
     its RMSD cutoff.
 
-    vec: (K, k >= 12, 3) neighbour vectors sorted by distance (any length unit); rows: bead indices.
+    vec: (K, k >= 12, 3) neighbour vectors sorted by distance (any length unit); rows: bead indices;
+    hcp_first: (len(rows),) bool, optional: where HCP is the likelier template (a hint for speed only).
     """
     rows = np.ascontiguousarray(rows, dtype=np.int64)
+    first = np.zeros(len(rows), np.bool_) if hcp_first is None else np.ascontiguousarray(hcp_first, np.bool_)
     v = np.ascontiguousarray(vec[:, :N_CANDIDATES], dtype=np.float64)
     out = np.empty((len(rows), 2))
     out_ptm = np.empty((len(rows), 2))
     if len(rows):
-        _parallel.run(_match_all, len(rows), v, rows, FCC, _frames(FCC, FCC_PAIRS), HCP, _frames(HCP, HCP_PAIRS),
-                      out, out_ptm, min_n=512)
+        _parallel.run(_match_all, len(rows), v, rows, first, FCC, _frames(FCC, FCC_PAIRS), HCP,
+                      _frames(HCP, HCP_PAIRS), out, out_ptm, min_n=512)
     return out, out_ptm

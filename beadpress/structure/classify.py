@@ -255,7 +255,7 @@ class Classifier:
         self._vec = vec
         cls_before = cls.copy()
         if len(cp):
-            r, r_ptm = close_packed_fit(vec, cp)
+            r, r_ptm = close_packed_fit(vec, cp, cls[cp] == _CLASS_INDEX["hcp"])
             self._rmsd_cp[cp] = r
             self._rmsd_ptm2[cp] = r_ptm
             cls = cls.copy()
