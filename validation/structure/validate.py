@@ -12,7 +12,8 @@ Sections:
   products real collapse products (tests/structure/data, validation/yade_reference, validation/structure/data):
            beadpress verdict and class fractions next to PTM's.
   load     the same verdicts with the machine idle and with two busy-looping child processes (both cores).
-  timing   read + identify of the 54,000-bead file against OVITO's import + PTM, alternated in one invocation.
+  timing   read + identify of the 54,000-bead BCC file and of 54,000-bead FCC and HCP cells against OVITO's
+           import + PTM, alternated in one invocation.
 """
 
 from __future__ import annotations
@@ -141,33 +142,64 @@ def load():
 BIG = os.path.join(ROOT, "validation", "yade_reference", "bcc_N30_ds0_speed1000.json.xyz")
 
 
-def timing(path=BIG, reps=5):
+def _close_packed_files(tmp):
+    """54,000-bead FCC (30^3 cubic cells) and 55,080-bead HCP cells with 1 % noise (seed 0), written as
+    extended XYZ like the engine's frames, for the close-packed timing (the template fits run on every bead)."""
+    from beadpress.structure import reference as R
+
+    rng = np.random.default_rng(0)
+    out = []
+    for name, (box, pos) in (("fcc30_noise1", R.fcc(30)), ("hcp_30x17x27_noise1", R.hcp((30, 17, 27)))):
+        pos = pos + rng.normal(0.0, 0.01 * 0.02, pos.shape)
+        path = os.path.join(tmp, name + ".extxyz")
+        with open(path, "w") as f:
+            f.write(f"{len(pos)}\n")
+            lx, ly, lz = (float(b) for b in box)
+            f.write(f'Lattice="{lx!r} 0 0 0 {ly!r} 0 0 0 {lz!r}" Properties=species:S:1:pos:R:3:radius:R:1 pbc="T T T"\n')
+            for x, y, z in pos.tolist():
+                f.write(f"X {x!r} {y!r} {z!r} 0.01\n")
+        out.append(path)
+    return out
+
+
+def timing(paths=None, reps=5):
+    """read + identify against OVITO's import + PTM, alternating, on the 54,000-bead BCC file and on
+    54,000-bead FCC and HCP cells (1 % noise)."""
+    import tempfile
+
     from ovito.io import import_file
     from ovito.modifiers import PolyhedralTemplateMatchingModifier as PTM
 
+    tmp = tempfile.mkdtemp()
+    paths = paths or [BIG, *_close_packed_files(tmp)]
     # warm-up of both on a small file of the same format (numba loads its cached kernels, OVITO its plugins)
     small = os.path.join(ROOT, "validation", "yade_reference", "bcc_N8_ds0.json.xyz")
     identify(*read_structure(small))
+    identify(*read_structure(os.path.join(HERE, "data", "bcc10_sigma1e6_final.extxyz")))
     pipe = import_file(small)
     pipe.modifiers.append(PTM())
     pipe.compute()
     rows = []
-    for rep in range(reps):
-        for who in (("beadpress", "ovito") if rep % 2 == 0 else ("ovito", "beadpress")):
-            t0 = time.perf_counter()
-            if who == "beadpress":
-                box, pos = read_structure(path)
-                v = identify(box, pos)
-                what = v.phase
-            else:
-                pipe = import_file(path)
-                pipe.modifiers.append(PTM())
-                d = pipe.compute()
-                st = np.asarray(d.particles["Structure Type"])
-                what = f"PTM bcc {np.mean(st == 3):.4f}"
-            dt = time.perf_counter() - t0
-            rows.append({"rep": rep, "tool": who, "seconds": dt, "result": what, "load": os.getloadavg()[0]})
-            print(json.dumps(rows[-1]), flush=True)
+    names = {1: "fcc", 2: "hcp", 3: "bcc"}
+    for path in paths:
+        for rep in range(reps):
+            for who in (("beadpress", "ovito") if rep % 2 == 0 else ("ovito", "beadpress")):
+                t0 = time.perf_counter()
+                if who == "beadpress":
+                    box, pos = read_structure(path)
+                    v = identify(box, pos)
+                    what = v.phase
+                else:
+                    pipe = import_file(path)
+                    pipe.modifiers.append(PTM())
+                    d = pipe.compute()
+                    st = np.asarray(d.particles["Structure Type"])
+                    top = int(np.bincount(st).argmax())
+                    what = f"PTM {names.get(top, top)} {np.mean(st == top):.4f}"
+                dt = time.perf_counter() - t0
+                rows.append({"file": os.path.basename(path), "rep": rep, "tool": who, "seconds": dt, "result": what,
+                             "load": os.getloadavg()[0]})
+                print(json.dumps(rows[-1]), flush=True)
     return rows
 
 
@@ -205,10 +237,18 @@ def markdown(res) -> str:
             out.append(f"| {r['case']} | {r['idle']} | {r['busy']} | {r['same']} |")
         out.append("")
     if "timing" in res:
-        out.append("| rep | tool | seconds (read + analyse) | result | load average |")
-        out.append("|---|---|---|---|---|")
+        out.append("| file | rep | tool | seconds (read + analyse) | result | load average |")
+        out.append("|---|---|---|---|---|---|")
         for r in res["timing"]:
-            out.append(f"| {r['rep']} | {r['tool']} | {r['seconds']:.2f} | {r['result']} | {r['load']:.1f} |")
+            out.append(f"| {r.get('file', '')} | {r['rep']} | {r['tool']} | {r['seconds']:.2f} | {r['result']} "
+                       f"| {r['load']:.1f} |")
+        out.append("")
+        out.append("| file | beadpress median s | OVITO median s | ratio |")
+        out.append("|---|---|---|---|")
+        for f in dict.fromkeys(r.get("file", "") for r in res["timing"]):
+            med = {t: float(np.median([r["seconds"] for r in res["timing"] if r.get("file", "") == f
+                                       and r["tool"] == t])) for t in ("beadpress", "ovito")}
+            out.append(f"| {f} | {med['beadpress']:.3f} | {med['ovito']:.3f} | {med['beadpress'] / med['ovito']:.2f} |")
         out.append("")
     return "\n".join(out)
 
