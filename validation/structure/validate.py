@@ -155,7 +155,8 @@ def _close_packed_files(tmp):
         with open(path, "w") as f:
             f.write(f"{len(pos)}\n")
             lx, ly, lz = (float(b) for b in box)
-            f.write(f'Lattice="{lx!r} 0 0 0 {ly!r} 0 0 0 {lz!r}" Properties=species:S:1:pos:R:3:radius:R:1 pbc="T T T"\n')
+            f.write(f'Lattice="{lx!r} 0 0 0 {ly!r} 0 0 0 {lz!r}" '
+                    'Properties=species:S:1:pos:R:3:radius:R:1 pbc="T T T"\n')
             for x, y, z in pos.tolist():
                 f.write(f"X {x!r} {y!r} {z!r} 0.01\n")
         out.append(path)
