@@ -2,7 +2,7 @@
 
 A cI16 crystal (and BCC, its parent) has its strongest reflections in the 12 {220} vectors of its cubic cell
 (edge A; the BCC {110}).  They are found among the reciprocal vectors of the periodic cell, q = 2 pi inv(m)^T n
-(n integer), whose length lies within ``SHELL_TOL`` of 2 pi sqrt(8) / A:
+(n integer), whose length lies within ``SHELL_TOL`` (2 %, several times a collapsed cell's strain) of 2 pi sqrt(8) / A:
 
 1. every such q (one of each +-q pair) is scored with S(q)/N = |sum_j exp(i q.r_j)|^2 / N^2 over a fixed,
    evenly strided subsample of at most ``SUBSAMPLE`` beads (the peaks stand out at ~1 against ~1/M);
@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
-SHELL_TOL = 0.04
-SUBSAMPLE = 1024
+SHELL_TOL = 0.02
+SUBSAMPLE = 256
 KEEP = 64
 
 

@@ -64,6 +64,9 @@ N_CANDIDATES = 14
 #: nearest neighbours with each of its SEED_B partners nearest to 60 degrees (in a strongly distorted shell
 #: the nearest pair is not always a template edge)
 SEED_RETRY = 0.07
+#: ... and only up to RETRY_REACH above the cell's cutoff (on the collapse products the wide search brought
+#: first fits of up to 0.203 below 0.1; none from further away)
+RETRY_REACH = 0.2
 #: the worse template is refined too only when its best candidate's screen residual is within
 #: AMBIGUOUS x the better one's + AMBIGUOUS_SLACK (a clear FCC shell screens ~1 against HCP, 0-0.15 against FCC)
 AMBIGUOUS = 3.0
@@ -206,23 +209,33 @@ def _rotation(h):
 
     Newton's iteration for the polar factor, R <- (R + R^-T) / 2, converges quadratically when det h > 0
     (the usual case: a shell near its template); otherwise, or if it does not converge, the SVD."""
-    if _det3(h) > 1e-12 * max(np.abs(h).max(), 1e-300) ** 3:
-        r = h / max(np.abs(h).max(), 1e-300)
-        nxt = np.empty((3, 3))
+    hmax = 1e-300
+    for a in range(3):
+        for b in range(3):
+            hmax = max(hmax, abs(h[a, b]))
+    if _det3(h) > 1e-12 * hmax ** 3:
+        r = np.empty((3, 3))
+        for a in range(3):
+            for b in range(3):
+                r[a, b] = h[a, b] / hmax
         for _ in range(30):
             d = _det3(r)
-            # R^-T = cofactor(R) / det R
-            nxt[0, 0] = 0.5 * (r[0, 0] + (r[1, 1] * r[2, 2] - r[1, 2] * r[2, 1]) / d)
-            nxt[0, 1] = 0.5 * (r[0, 1] + (r[1, 2] * r[2, 0] - r[1, 0] * r[2, 2]) / d)
-            nxt[0, 2] = 0.5 * (r[0, 2] + (r[1, 0] * r[2, 1] - r[1, 1] * r[2, 0]) / d)
-            nxt[1, 0] = 0.5 * (r[1, 0] + (r[0, 2] * r[2, 1] - r[0, 1] * r[2, 2]) / d)
-            nxt[1, 1] = 0.5 * (r[1, 1] + (r[0, 0] * r[2, 2] - r[0, 2] * r[2, 0]) / d)
-            nxt[1, 2] = 0.5 * (r[1, 2] + (r[0, 1] * r[2, 0] - r[0, 0] * r[2, 1]) / d)
-            nxt[2, 0] = 0.5 * (r[2, 0] + (r[0, 1] * r[1, 2] - r[0, 2] * r[1, 1]) / d)
-            nxt[2, 1] = 0.5 * (r[2, 1] + (r[0, 2] * r[1, 0] - r[0, 0] * r[1, 2]) / d)
-            nxt[2, 2] = 0.5 * (r[2, 2] + (r[0, 0] * r[1, 1] - r[0, 1] * r[1, 0]) / d)
-            change = np.abs(nxt - r).max()
-            r[:] = nxt
+            # R <- (R + R^-T) / 2, R^-T = cofactor(R) / det R
+            n00 = 0.5 * (r[0, 0] + (r[1, 1] * r[2, 2] - r[1, 2] * r[2, 1]) / d)
+            n01 = 0.5 * (r[0, 1] + (r[1, 2] * r[2, 0] - r[1, 0] * r[2, 2]) / d)
+            n02 = 0.5 * (r[0, 2] + (r[1, 0] * r[2, 1] - r[1, 1] * r[2, 0]) / d)
+            n10 = 0.5 * (r[1, 0] + (r[0, 2] * r[2, 1] - r[0, 1] * r[2, 2]) / d)
+            n11 = 0.5 * (r[1, 1] + (r[0, 0] * r[2, 2] - r[0, 2] * r[2, 0]) / d)
+            n12 = 0.5 * (r[1, 2] + (r[0, 1] * r[2, 0] - r[0, 0] * r[2, 1]) / d)
+            n20 = 0.5 * (r[2, 0] + (r[0, 1] * r[1, 2] - r[0, 2] * r[1, 1]) / d)
+            n21 = 0.5 * (r[2, 1] + (r[0, 2] * r[1, 0] - r[0, 0] * r[1, 2]) / d)
+            n22 = 0.5 * (r[2, 2] + (r[0, 0] * r[1, 1] - r[0, 1] * r[1, 0]) / d)
+            change = max(abs(n00 - r[0, 0]), abs(n01 - r[0, 1]), abs(n02 - r[0, 2]), abs(n10 - r[1, 0]),
+                         abs(n11 - r[1, 1]), abs(n12 - r[1, 2]), abs(n20 - r[2, 0]), abs(n21 - r[2, 1]),
+                         abs(n22 - r[2, 2]))
+            r[0, 0], r[0, 1], r[0, 2] = n00, n01, n02
+            r[1, 0], r[1, 1], r[1, 2] = n10, n11, n12
+            r[2, 0], r[2, 1], r[2, 2] = n20, n21, n22
             if change < 1e-15:
                 tr = 0.0
                 for a in range(3):
@@ -311,27 +324,59 @@ def _refine(v, vs, t, rot):
 
 
 @numba.njit(cache=True)
-def _match_one(v, t_fcc, f_fcc, t_hcp, f_hcp, seed_a, seed_b, hcp_first, out, out_ptm):
+def _search_both(vs, seeds, t_fcc, f_fcc, t_hcp, f_hcp, hcp_first, b_f, b_h):
+    """(s_f, rot_f, s_h, rot_h): the best FCC and HCP candidates strictly below the bounds b_f, b_h (inf and
+    identity where none).  The likelier template first; the other's candidates that cannot come within
+    AMBIGUOUS of its fit (the better of b and the new one) are dropped at once: they would not be refined."""
+    if hcp_first:
+        s_h, rot_h = _search(vs, t_hcp, f_hcp, seeds, b_h)
+        s_f, rot_f = _search(vs, t_fcc, f_fcc, seeds, min(b_f, AMBIGUOUS * min(s_h, b_h) + AMBIGUOUS_SLACK))
+    else:
+        s_f, rot_f = _search(vs, t_fcc, f_fcc, seeds, b_f)
+        s_h, rot_h = _search(vs, t_hcp, f_hcp, seeds, min(b_h, AMBIGUOUS * min(s_f, b_f) + AMBIGUOUS_SLACK))
+    return s_f, rot_f, s_h, rot_h
+
+
+@numba.njit(cache=True)
+def _match_one(v, t_fcc, f_fcc, t_hcp, f_hcp, hcp_first, retry_from, retry_to, out, out_ptm):
     """Own and PTM RMSD (out[0], out_ptm[0]: FCC; [1]: HCP) of the neighbour vectors v (N_CANDIDATES, 3).
-    A template whose best candidate screens far worse than the other's (AMBIGUOUS) is not refined: inf."""
+    A template whose best candidate screens far worse than the other's (AMBIGUOUS) is not refined: inf.
+
+    Seeds: the nearest neighbour with its 2 partners nearest to 60 degrees; where the better PTM RMSD lies in
+    [retry_from, retry_to), also every SEED_A x SEED_B seed, keeping only candidates that screen strictly better
+    than the first ones (so the result is that of the whole wide search, at the cost of early-stopped
+    screens where nothing better exists)."""
     m = t_fcc.shape[0]
     lens = np.sqrt((v * v).sum(1))
     vs = v / lens[:m].mean()
     u = v / lens.reshape(-1, 1)
-    seeds = _seed_frames(vs, u, seed_a, seed_b)
-    # the likelier template first; the other's candidates that cannot come within AMBIGUOUS of its fit are
-    # dropped at once (the same fits either way)
-    if hcp_first:
-        s_h, rot_h = _search(vs, t_hcp, f_hcp, seeds, np.inf)
-        s_f, rot_f = _search(vs, t_fcc, f_fcc, seeds, AMBIGUOUS * s_h + AMBIGUOUS_SLACK)
-    else:
-        s_f, rot_f = _search(vs, t_fcc, f_fcc, seeds, np.inf)
-        s_h, rot_h = _search(vs, t_hcp, f_hcp, seeds, AMBIGUOUS * s_f + AMBIGUOUS_SLACK)
+    s_f, rot_f, s_h, rot_h = _search_both(vs, _seed_frames(vs, u, 1, 2), t_fcc, f_fcc, t_hcp, f_hcp, hcp_first,
+                                          np.inf, np.inf)
     out[0] = out[1] = out_ptm[0] = out_ptm[1] = np.inf
     if s_f <= AMBIGUOUS * s_h + AMBIGUOUS_SLACK:
         out[0], out_ptm[0] = _refine(v, vs, t_fcc, rot_f)
     if s_h <= AMBIGUOUS * s_f + AMBIGUOUS_SLACK:
         out[1], out_ptm[1] = _refine(v, vs, t_hcp, rot_h)
+    best = min(out_ptm[0], out_ptm[1])
+    if best < retry_from or best >= retry_to:
+        return
+    s_f2, rot_f2, s_h2, rot_h2 = _search_both(vs, _seed_frames(vs, u, SEED_A, SEED_B), t_fcc, f_fcc, t_hcp, f_hcp,
+                                              hcp_first, s_f, s_h)
+    new_f = s_f2 < s_f
+    new_h = s_h2 < s_h
+    s_f = min(s_f, s_f2)
+    s_h = min(s_h, s_h2)
+    # a template not improved keeps its fit (refined with the same candidate) while it stays in doubt
+    if s_f <= AMBIGUOUS * s_h + AMBIGUOUS_SLACK:
+        if new_f:
+            out[0], out_ptm[0] = _refine(v, vs, t_fcc, rot_f2)
+    else:
+        out[0] = out_ptm[0] = np.inf
+    if s_h <= AMBIGUOUS * s_f + AMBIGUOUS_SLACK:
+        if new_h:
+            out[1], out_ptm[1] = _refine(v, vs, t_hcp, rot_h2)
+    else:
+        out[1] = out_ptm[1] = np.inf
 
 
 @numba.njit(cache=True)
@@ -394,12 +439,9 @@ def _ptm_rmsd(v, t, perm):
 
 
 @numba.njit(cache=True, nogil=True)
-def _match_all(lo, hi, vec, rows, hcp_first, t_fcc, f_fcc, t_hcp, f_hcp, out, out_ptm):
+def _match_all(lo, hi, vec, rows, hcp_first, retry_from, retry_to, t_fcc, f_fcc, t_hcp, f_hcp, out, out_ptm):
     for q in range(lo, hi):
-        v = vec[rows[q]]
-        _match_one(v, t_fcc, f_fcc, t_hcp, f_hcp, 1, 2, hcp_first[q], out[q], out_ptm[q])
-        if min(out_ptm[q, 0], out_ptm[q, 1]) >= SEED_RETRY:
-            _match_one(v, t_fcc, f_fcc, t_hcp, f_hcp, SEED_A, SEED_B, hcp_first[q], out[q], out_ptm[q])
+        _match_one(vec[rows[q]], t_fcc, f_fcc, t_hcp, f_hcp, hcp_first[q], retry_from, retry_to, out[q], out_ptm[q])
 
 
 def _frames(t, pairs):
@@ -415,14 +457,18 @@ def close_packed_rmsd(vec: np.ndarray, rows: np.ndarray) -> np.ndarray:
     return close_packed_fit(vec, rows)[0]
 
 
-def close_packed_fit(vec: np.ndarray, rows: np.ndarray, hcp_first: np.ndarray | None = None):
+def close_packed_fit(vec: np.ndarray, rows: np.ndarray, hcp_first: np.ndarray | None = None,
+                     retry: tuple = (None, np.inf)):
     """(own, ptm): two (len(rows), 2) arrays, columns FCC and HCP.  ``own`` is the own-shell RMSD above;
     ``ptm`` is PTM's RMSD of the same correspondence (centre included, both point sets normalised, optimal
     scale; :func:`_ptm_rmsd`), the number OVITO's PolyhedralTemplateMatchingModifier reports and cuts at
     its RMSD cutoff.
 
     vec: (K, k >= 12, 3) neighbour vectors sorted by distance (any length unit); rows: bead indices;
-    hcp_first: (len(rows),) bool, optional: where HCP is the likelier template (a hint for speed only).
+    hcp_first: (len(rows),) bool, optional: where HCP is the likelier template (a hint for speed only);
+    retry: (from, to): the PTM RMSDs of the first fit for which the wide seed search is tried (from: None =
+    SEED_RETRY; a noisy cell raises it to its noise floor, where a poor fit is noise, not a missed
+    correspondence).
     """
     rows = np.ascontiguousarray(rows, dtype=np.int64)
     first = np.zeros(len(rows), np.bool_) if hcp_first is None else np.ascontiguousarray(hcp_first, np.bool_)
@@ -430,6 +476,7 @@ def close_packed_fit(vec: np.ndarray, rows: np.ndarray, hcp_first: np.ndarray | 
     out = np.empty((len(rows), 2))
     out_ptm = np.empty((len(rows), 2))
     if len(rows):
-        _parallel.run(_match_all, len(rows), v, rows, first, FCC, _frames(FCC, FCC_PAIRS), HCP,
+        lo = SEED_RETRY if retry[0] is None else float(retry[0])
+        _parallel.run(_match_all, len(rows), v, rows, first, lo, float(retry[1]), FCC, _frames(FCC, FCC_PAIRS), HCP,
                       _frames(HCP, HCP_PAIRS), out, out_ptm, min_n=512)
     return out, out_ptm

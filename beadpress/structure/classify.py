@@ -35,7 +35,7 @@ from . import _parallel
 from ._features import NAMES, all_features, neighbour_sum_rows
 from ._order import has_long_range_order, structure_factor_peak
 from ._references import CLASSES, CRYSTAL_CLASSES, NOISY_REFERENCE_LEVELS, tables
-from ._templates import CP_RMSD_MAX, close_packed_fit
+from ._templates import CP_RMSD_MAX, RETRY_REACH, SEED_RETRY, close_packed_fit
 
 __all__ = ["CLASSES", "Classifier"]
 
@@ -255,7 +255,18 @@ class Classifier:
         self._vec = vec
         cls_before = cls.copy()
         if len(cp):
-            r, r_ptm = close_packed_fit(vec, cp, cls[cp] == _CLASS_INDEX["hcp"])
+            hint = cls[cp] == _CLASS_INDEX["hcp"]
+            r, r_ptm = close_packed_fit(vec, cp, hint, retry=(np.inf, np.inf))  # first fits
+            # the wide correspondence search only where a first fit may have missed the right correspondence
+            # and the better one could matter: from SEED_RETRY (a noisy cell: its noise floor, where a poor fit
+            # is noise) to RETRY_REACH beyond the cutoff
+            was = (cls[cp] == _CLASS_INDEX["fcc"]) | (cls[cp] == _CLASS_INDEX["hcp"])
+            cut = self._cutoff_of(np.nanmin(r_ptm[was], axis=1)) if was.any() else self.ptm_rmsd_max
+            window = (None if cut <= self.ptm_rmsd_max else cut, cut + RETRY_REACH)
+            first = r_ptm.min(axis=1)
+            redo = (first >= (window[0] or SEED_RETRY)) & (first < window[1])
+            if redo.any():
+                r[redo], r_ptm[redo] = close_packed_fit(vec, cp[redo], hint[redo], retry=window)
             self._rmsd_cp[cp] = r
             self._rmsd_ptm2[cp] = r_ptm
             cls = cls.copy()
@@ -294,10 +305,13 @@ class Classifier:
         """PTM's cutoff ``ptm_rmsd_max``, raised to ``noise_floor_factor`` x the 25th percentile of the fcc/hcp
         beads' PTM RMSD where that is higher (a noisy crystal)."""
         cp = (code == _CLASS_INDEX["fcc"]) | (code == _CLASS_INDEX["hcp"])
-        if cp.sum() < self.noise_floor_min_beads:
+        return self._cutoff_of(np.nanmin(self._rmsd_ptm2[cp], axis=1))
+
+    def _cutoff_of(self, rmsd: np.ndarray) -> float:
+        """max(ptm_rmsd_max, noise_floor_factor x the 25th percentile of the close-packed beads' RMSD)."""
+        if len(rmsd) < self.noise_floor_min_beads:
             return self.ptm_rmsd_max
-        floor = float(np.percentile(np.nanmin(self._rmsd_ptm2[cp], axis=1), 25))
-        return max(self.ptm_rmsd_max, self.noise_floor_factor * floor)
+        return max(self.ptm_rmsd_max, self.noise_floor_factor * float(np.percentile(rmsd, 25)))
 
     def close_packed(self, codes: np.ndarray) -> np.ndarray:
         """PTM's rule for FCC and HCP applied to per-bead class indices ``codes`` (K,): an fcc/hcp bead whose
@@ -309,8 +323,10 @@ class Classifier:
         codes = np.asarray(codes).copy()
         fcc, hcp, other = _CLASS_INDEX["fcc"], _CLASS_INDEX["hcp"], _CLASS_INDEX["other"]
         todo = np.nonzero((codes == other) & np.isnan(self._rmsd_ptm2[:, 0]))[0]
+        if self.long_range_order is False:  # a glass: PTM finds ~0.1 % close-packed beads there; not looked for
+            todo = todo[:0]
         if len(todo):
-            r, r_ptm = close_packed_fit(self._vec, todo)
+            r, r_ptm = close_packed_fit(self._vec, todo, retry=(None, self.ptm_rmsd_max + RETRY_REACH))
             self._rmsd_cp[todo] = r
             self._rmsd_ptm2[todo] = r_ptm
         best = np.nanargmin(np.where(np.isnan(self._rmsd_ptm2), np.inf, self._rmsd_ptm2), axis=1)

@@ -55,6 +55,9 @@ CENTROSYMMETRIC = frozenset([2, *range(10, 16), *range(47, 75), *range(83, 89), 
 DISPLAY = {"sc": "sc", "bcc": "bcc", "fcc": "fcc", "hcp": "hcp", "sh": "sh", "ci16": "cI16", "ci8": "cI8",
            "other": "other"}
 
+#: the cubic axes are looked for (``_axes``, a cell whose cubic axes are not its cell vectors) only where at
+#: least this fraction of the beads is cI16 (below it, a few cI16-like beads in another crystal)
+CI16_AXES_MIN = 0.05
 #: cubic cI16 reflection families, forbidden in BCC (h + k + l odd or not all-even in BCC units)
 CI16_FAMILIES = ("310", "211", "332")
 
@@ -294,7 +297,8 @@ def identify(
         # are non-centrosymmetric
         excluded = _ordered(sym, n) and sym.number in CENTROSYMMETRIC
         need = CI16_CONFIRM * _ci16_ideal_signal(x)
-        if not (by_group or excluded or signal >= need) and box is not None:
+        if (not (by_group or excluded or signal >= need) and box is not None
+                and np.mean(codes == ci16) >= CI16_AXES_MIN):
             # the cubic axes may not lie along the cell vectors: find them from the {220} peaks
             refl, signal = _rotated_ci16_reflections(box, positions, refl, signal)
         confirmed = bool(by_group or (not excluded and signal >= need))
