@@ -148,6 +148,16 @@ def _cell_knn(lo, hi, x, xs, lengths, nc, offsets, cell, start, order, dist, idx
                 vec[i, t, a] = d
 
 
+@numba.njit(cache=True, inline="always")
+def _wrap_cell(c, n, length):
+    """(cell index c wrapped into [0, n), the image shift in m that goes with it) for one axis."""
+    if c < 0:
+        return c + n, -length
+    if c >= n:
+        return c - n, length
+    return c, 0.0
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _cell_scan(i, oi, x0, x1, x2, bound2, xs, lengths, nc, offsets, cell, start, order, w, glo, ghi, bd, bj):
     """The k nearest of bead i (at sorted position oi) within squared distance bound2 into bd/bj (ties by
@@ -178,30 +188,9 @@ def _cell_scan(i, oi, x0, x1, x2, bound2, xs, lengths, nc, offsets, cell, start,
             g += (glo[2] + (-dxyz2 - 1) * w[2]) ** 2
         if g > bd[k - 1]:
             continue
-        cx = cell[i, 0] + dxyz0
-        s0 = 0.0
-        if cx < 0:
-            cx += nc[0]
-            s0 = -lengths[0]
-        elif cx >= nc[0]:
-            cx -= nc[0]
-            s0 = lengths[0]
-        cy = cell[i, 1] + dxyz1
-        s1 = 0.0
-        if cy < 0:
-            cy += nc[1]
-            s1 = -lengths[1]
-        elif cy >= nc[1]:
-            cy -= nc[1]
-            s1 = lengths[1]
-        cz = cell[i, 2] + dxyz2
-        s2 = 0.0
-        if cz < 0:
-            cz += nc[2]
-            s2 = -lengths[2]
-        elif cz >= nc[2]:
-            cz -= nc[2]
-            s2 = lengths[2]
+        cx, s0 = _wrap_cell(cell[i, 0] + dxyz0, nc[0], lengths[0])
+        cy, s1 = _wrap_cell(cell[i, 1] + dxyz1, nc[1], lengths[1])
+        cz, s2 = _wrap_cell(cell[i, 2] + dxyz2, nc[2], lengths[2])
         c = (cx * nc[1] + cy) * nc[2] + cz
         for s in range(start[c], start[c + 1]):
             d0 = (xs[s, 0] - x0) + s0
