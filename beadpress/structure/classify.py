@@ -18,9 +18,11 @@ Method (details and measured accuracies in ``docs/structure.md``):
    under 2 % noise for ideal references and those up to 3 % noise, the spread at its own noise level for the
    4-6 % references) is chosen, using the smoothed descriptors fbar.  The 4-6 % references are used only in
    a periodic cell with long-range order (largest Bragg peak, ``_order``) or of fewer than 200 beads.
-4. FCC or HCP (``_templates``): decided by the bead's own 12-neighbour shell, the lower template-matching
-   RMSD to the FCC or HCP template (PTM-style); also for "other"/cI16 beads whose own descriptors are nearest
-   to FCC/HCP, when their shell fits within CP_RMSD_MAX.
+4. FCC or HCP (``_templates``): decided by the bead's own 12-neighbour shell, the lower PTM RMSD
+   (Larsen, Schmidt & Schiotz 2016; equal to OVITO's) to the FCC or HCP template; also for "other"/cI16 beads
+   whose own descriptors are nearest to FCC/HCP, when their shell fits within CP_RMSD_MAX.  PTM's cutoff:
+   an fcc/hcp bead whose PTM RMSD exceeds ``rmsd_cutoff`` (0.1, raised to the noise floor of a noisy
+   close-packed cell) is "other", and an "other" bead fitting within 0.1 is fcc/hcp (``close_packed``).
 5. "other": a bead is "other" when the root-mean-square z-score of its smoothed descriptors to the chosen
    reference exceeds ``max_smooth_z`` or that of its own (raw) descriptors exceeds ``max_raw_z`` (unless its
    own shell fits FCC/HCP, step 4).
