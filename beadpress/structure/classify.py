@@ -230,6 +230,7 @@ class Classifier:
         if box is None or self.long_range_order is False:
             use = t["noise"] <= max(NOISY_REFERENCE_LEVELS) + 1e-12
         cols_all = np.nonzero(use)[0]
+        self._use = use
         j_s, z_s = _nearest(smo, t["smooth"][cols_all], t["row_scale_smooth"][cols_all])
         j_s = cols_all[j_s]
         cls = ref_cls[j_s]
@@ -341,6 +342,20 @@ class Classifier:
         rescue = (codes == other) & (fit <= min(self.rmsd_cutoff, self.ptm_rmsd_max))
         codes[rescue] = np.where(best[rescue] == 1, hcp, fcc)
         return codes
+
+    def fits_class(self, rows: np.ndarray, name: str) -> np.ndarray:
+        """(len(rows),) bool: the beads ``rows`` pass the "other" tests (smoothed and raw RMS z-scores) against
+        the references of class ``name`` alone, as if it had been their nearest class."""
+        self._need()
+        t = tables()
+        ref_cls = np.array([CRYSTAL_CLASSES.index(c) for c in t["labels"]])
+        cols = np.nonzero((ref_cls == _CLASS_INDEX[name]) & self._use)[0]
+        rows = np.asarray(rows, dtype=np.int64)
+        if not len(rows) or not len(cols):
+            return np.zeros(len(rows), dtype=bool)
+        _, z_s = _nearest(self._smooth[rows], t["smooth"][cols], t["row_scale_smooth"][cols])
+        _, z_r = _nearest(self._raw[rows], t["raw"][cols], t["row_scale_raw"][cols])
+        return (z_s <= self.max_smooth_z) & (z_r <= self.max_raw_z)
 
     def _need_fit(self):
         if getattr(self, "_rmsd_ptm2", None) is None:

@@ -7,7 +7,8 @@ class; long-range order and the space group from :mod:`._order` and :mod:`.symme
 * cI16 is claimed only where the long-range order agrees: the cell's space group is one of
   ``EXPECTED_GROUPS["ci16"]``, or its cI16 reflections ({310}, {211}, {332}) reach CI16_CONFIRM (half) of
   those of ideal cI16 with the same x and the cell is not an ordered one with an inversion centre (I-43d and
-  its subgroups have none).  Otherwise the cI16 beads count as "other" (``ci16_confirmed`` False).
+  its subgroups have none).  Otherwise the cI16 beads count as "other" (``ci16_confirmed`` False), or as bcc
+  in a cell that is at least half BCC where they pass the tests against the BCC references.
 * In an ordered cell (space group >= 3, or fewer beads per primitive cell than in the cell: an ordered crystal
   without noise beyond the 1 % tolerance), beads matched
   only to the strongly noisy references (4-6 % noise) count as "other", unless they are FCC/HCP beads whose
@@ -303,7 +304,13 @@ def identify(
             refl, signal = _rotated_ci16_reflections(box, positions, refl, signal)
         confirmed = bool(by_group or (not excluded and signal >= need))
         if not confirmed:
-            codes[codes == ci16] = other
+            lost = np.nonzero(codes == ci16)[0]
+            codes[lost] = other
+            # in a BCC crystal, a bead whose local distortion looks like cI16's without cI16's long-range order
+            # is a distorted (noisy) BCC bead, where it passes the tests against the BCC references
+            bcc = CLASSES.index("bcc")
+            if np.mean(cls.codes == bcc) >= 0.5:
+                codes[lost[cls.fits_class(lost, "bcc")]] = bcc
     if not np.array_equal(codes, cls.codes):
         codes = cls.close_packed(codes)  # a bead taken away from a class may still fit FCC or HCP (PTM's rule)
     counts = np.bincount(codes, minlength=len(CLASSES))

@@ -178,3 +178,13 @@ def test_ci16_reflections_found_whatever_the_cubic_axes(noise):
     v = identify(box, pos)
     assert v.ci16_confirmed and v.phase == "defective cI16", v.summary()
     assert v.ci16_signal > 0.1
+
+
+def test_unconfirmed_ci16_beads_of_a_noisy_bcc_crystal_are_bcc():
+    """At 6 % noise a few beads of a small BCC cell look locally like cI16 (a distorted BCC); without cI16's
+    long-range order they are BCC beads, not "other" (BCC 3^3, 20 seeds)."""
+    import bench_crystals as B
+
+    box, pos, truth = B.bcc(3)
+    acc = [np.mean(identify(box, B.noisy(box, pos, 0.06, seed)).labels == truth) for seed in range(20)]
+    assert min(acc) >= 0.95, sorted(acc)[:3]
