@@ -281,6 +281,7 @@ class Classifier:
             other = other.copy()
             other[cp[keep]] &= ~fits[keep]
         code = np.where(other, _CLASS_INDEX["other"], cls)
+        self._codes_cp = code  # before PTM's cutoff: what the descriptors and shells call close-packed
         self.rmsd_cutoff = self._noise_cutoff(code)
         code = self.close_packed(code)
         self._codes = code.astype(np.int8)
@@ -336,10 +337,12 @@ class Classifier:
         fit = np.where(best == 1, self._rmsd_ptm2[:, 1], self._rmsd_ptm2[:, 0])
         cp = (codes == fcc) | (codes == hcp)
         codes[cp & ~(fit <= self.rmsd_cutoff)] = other
-        # the noise floor only keeps beads the descriptors call close-packed; a bead they do not is taken at
-        # PTM's own cutoff (else a few distorted close-packed beads in an unknown crystal would raise the
-        # floor and take the whole cell)
-        rescue = (codes == other) & (fit <= min(self.rmsd_cutoff, self.ptm_rmsd_max))
+        # a bead the descriptors do not call close-packed is taken at PTM's own cutoff, and at the noise floor
+        # only in a cell that is mostly close-packed (else a few distorted close-packed beads in an unknown
+        # crystal would raise the floor and take the whole cell)
+        mostly_cp = np.mean((self._codes_cp == fcc) | (self._codes_cp == hcp)) >= 0.5
+        rescue = (codes == other) & (fit <= (self.rmsd_cutoff if mostly_cp else min(self.rmsd_cutoff,
+                                                                                      self.ptm_rmsd_max)))
         codes[rescue] = np.where(best[rescue] == 1, hcp, fcc)
         return codes
 
