@@ -67,6 +67,9 @@ SEED_RETRY = 0.07
 #: ... and only up to RETRY_REACH above the cell's cutoff (on the collapse products the wide search brought
 #: first fits of up to 0.203 below 0.1; none from further away)
 RETRY_REACH = 0.2
+#: a candidate screening below this (sum of squared distances in units of the mean neighbour distance: a
+#: shell within ~0.05 of the template) ends the search over further seeds
+SCREEN_GOOD = 12 * 0.05**2
 #: the worse template is refined too only when its best candidate's screen residual is within
 #: AMBIGUOUS x the better one's + AMBIGUOUS_SLACK (a clear FCC shell screens ~1 against HCP, 0-0.15 against FCC)
 AMBIGUOUS = 3.0
@@ -288,6 +291,8 @@ def _search(vs, t, frames, seeds, bound):
     best_rot = np.eye(3)
     rot = np.empty((3, 3))
     for q in range(seeds.shape[0]):
+        if best < SCREEN_GOOD:  # a clean fit from an earlier seed: the other seeds find the same orientation
+            break
         fs = seeds[q]
         for p in range(frames.shape[0]):
             ft = frames[p]
