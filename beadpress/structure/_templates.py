@@ -314,6 +314,15 @@ def _refine(v, vs, t, rot):
     perm = np.empty(m, dtype=np.int64)
     best_perm = np.empty(m, dtype=np.int64)
     best = _assign(vs, t, rot, best_perm)
+    if best < SCREEN_GOOD:  # a clean shell: the Kabsch rotation cannot change the assignment, only the residual
+        rot = _kabsch(vs, t, best_perm)
+        r = 0.0
+        for j in range(m):
+            k = best_perm[j]
+            for a in range(3):
+                d = rot[a, 0] * vs[k, 0] + rot[a, 1] * vs[k, 1] + rot[a, 2] * vs[k, 2] - t[j, a]
+                r += d * d
+        return math.sqrt(min(best, r) / m), _ptm_rmsd(v, t, best_perm)
     for _ in range(2):
         r = _assign(vs, t, _kabsch(vs, t, best_perm), perm)
         same = True
