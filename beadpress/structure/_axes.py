@@ -17,6 +17,8 @@ where the reflections along the cell vectors do not confirm cI16 (a cell whose c
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 SHELL_TOL = 0.02
@@ -70,18 +72,20 @@ def cubic_axes(m: np.ndarray, pos: np.ndarray, a_cubic: float) -> np.ndarray | N
     return None
 
 
+def family_vectors(fam: str) -> np.ndarray:
+    """(M, 3) float: every permutation and sign choice of the cubic indices of ``fam`` (e.g. "310"), sorted."""
+    hkl = [int(c) for c in fam]
+    return np.array(sorted({tuple(np.array(p) * sg) for p in itertools.permutations(hkl)
+                            for sg in itertools.product((1, -1), repeat=3)}), dtype=float)
+
+
 def reflections(m: np.ndarray, pos: np.ndarray, a_cubic: float, axes: np.ndarray, families) -> dict:
     """{family: largest S(q)/N over the family} for cubic families such as "310" (every permutation and sign),
     q = (2 pi / a_cubic) (h e_1 + k e_2 + l e_3) with e = rows of ``axes``, each taken to the nearest reciprocal
     vector of the cell (q . m_a = 2 pi n_a, n_a integer)."""
-    import itertools
-
     out = {}
     for fam in families:
-        hkl = [int(c) for c in fam]
-        qs = {tuple(np.array(p) * sg) for p in itertools.permutations(hkl)
-              for sg in itertools.product((1, -1), repeat=3)}
-        q = 2 * np.pi / a_cubic * np.array(sorted(qs), dtype=float) @ axes
+        q = 2 * np.pi / a_cubic * family_vectors(fam) @ axes
         nvec = np.round(q @ m.T / (2 * np.pi))
         nvec = nvec[np.any(nvec != 0, axis=1)]
         out[fam] = float(_intensity(pos, 2 * np.pi * nvec @ np.linalg.inv(m).T).max()) if len(nvec) else 0.0

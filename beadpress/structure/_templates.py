@@ -82,6 +82,7 @@ HCP = _hcp_template()[[6, 7, 8, 9, 10, 11, 0, 1, 2, 3, 4, 5]]
 
 
 def _frame_np(a, b):
+    """:func:`_triad` in numpy, for the module's constant template frames (no compile at import)."""
     e1 = a / np.linalg.norm(a)
     e3 = np.cross(a, b)
     e3 /= np.linalg.norm(e3)
@@ -112,6 +113,9 @@ def _pairs(t):
 
 FCC_PAIRS = _pairs(FCC)  # 2 orbits (the rotation group O, 24 elements, on 48 ordered pairs)
 HCP_PAIRS = _pairs(HCP)  # 8 orbits (D3, 6 elements, on 48 ordered pairs)
+#: (P, 3, 3): the orthonormal frame (rows) of every template seed pair
+FCC_FRAMES = np.array([_frame_np(FCC[a], FCC[b]) for a, b in FCC_PAIRS])
+HCP_FRAMES = np.array([_frame_np(HCP[a], HCP[b]) for a, b in HCP_PAIRS])
 
 
 @numba.njit(cache=True)
@@ -458,19 +462,6 @@ def _match_all(lo, hi, vec, rows, hcp_first, retry_from, retry_to, t_fcc, f_fcc,
         _match_one(vec[rows[q]], t_fcc, f_fcc, t_hcp, f_hcp, hcp_first[q], retry_from, retry_to, out[q], out_ptm[q])
 
 
-def _frames(t, pairs):
-    """(P, 3, 3): the orthonormal frame (rows) of every template seed pair."""
-    return np.array([_triad(t[a], t[b]) for a, b in pairs])
-
-
-def close_packed_rmsd(vec: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """(len(rows), 2) own-shell RMSD to FCC (column 0) and HCP (column 1), in units of the mean distance.
-
-    vec: (K, k >= 12, 3) neighbour vectors sorted by distance (any length unit); rows: bead indices.
-    """
-    return close_packed_fit(vec, rows)[0]
-
-
 def close_packed_fit(vec: np.ndarray, rows: np.ndarray, hcp_first: np.ndarray | None = None,
                      retry: tuple = (None, np.inf)):
     """(own, ptm): two (len(rows), 2) arrays, columns FCC and HCP.  ``own`` is the own-shell RMSD above;
@@ -484,13 +475,13 @@ def close_packed_fit(vec: np.ndarray, rows: np.ndarray, hcp_first: np.ndarray | 
     SEED_RETRY; a noisy cell raises it to its noise floor, where a poor fit is noise, not a missed
     correspondence).
     """
-    rows = np.ascontiguousarray(rows, dtype=np.int64)
+    rows = np.asarray(rows, dtype=np.int64)
     first = np.zeros(len(rows), np.bool_) if hcp_first is None else np.ascontiguousarray(hcp_first, np.bool_)
-    v = np.ascontiguousarray(vec[:, :N_CANDIDATES], dtype=np.float64)
+    v = np.ascontiguousarray(vec[rows, :N_CANDIDATES], dtype=np.float64)  # only the beads fitted
     out = np.empty((len(rows), 2))
     out_ptm = np.empty((len(rows), 2))
     if len(rows):
         lo = SEED_RETRY if retry[0] is None else float(retry[0])
-        _parallel.run(_match_all, len(rows), v, rows, first, lo, float(retry[1]), FCC, _frames(FCC, FCC_PAIRS), HCP,
-                      _frames(HCP, HCP_PAIRS), out, out_ptm, min_n=512)
+        _parallel.run(_match_all, len(rows), v, np.arange(len(rows)), first, lo, float(retry[1]), FCC, FCC_FRAMES,
+                      HCP, HCP_FRAMES, out, out_ptm, min_n=512)
     return out, out_ptm

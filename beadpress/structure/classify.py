@@ -293,7 +293,6 @@ class Classifier:
         self._smooth = smo
         self._idx = idx
         self._wts = wts
-        self._vec = vec
         self._d_loc = d_loc
         q4bar = _neighbour_sum(q4, idx, wts[-1])
         self._q4bar = q4bar / np.maximum(np.linalg.norm(q4bar, axis=1), 1e-300)[:, None]

@@ -30,7 +30,6 @@ class; long-range order and the space group from :mod:`._order` and :mod:`.symme
 from __future__ import annotations
 
 import dataclasses
-import itertools
 
 import numpy as np
 
@@ -169,12 +168,7 @@ def ci16_structure_factor(box, positions) -> dict:
     a = (16.0 * vol / n) ** (1.0 / 3.0)
     todo = []  # (family, q): one of every pair q, -q (S(-q) = S(q) for real positions)
     for fam in CI16_FAMILIES:
-        hkl = np.array([int(c) for c in fam], dtype=float)
-        qs = set()
-        for perm in set(itertools.permutations(hkl)):
-            for signs in itertools.product((1, -1), repeat=3):
-                qs.add(tuple(np.array(perm) * signs))
-        qs = np.array(sorted(qs))
+        qs = _axes.family_vectors(fam)
         # integer reciprocal coordinates in the cell basis (q = 2 pi inv(m) @ nvec)
         nvec = np.round(qs * (np.linalg.norm(m, axis=1) / a)[None, :])
         qv = 2.0 * np.pi * nvec @ np.linalg.inv(m).T
