@@ -149,3 +149,30 @@ def test_bad_input_one_line_exit_2(tmp_path, args, word):
     p = _bp("outcomes", *[a.format(tmp=tmp_path) for a in args])
     assert p.returncode == 2, p.stderr
     assert len(p.stderr.strip().splitlines()) == 1 and word in p.stderr and "Traceback" not in p.stderr, p.stderr
+
+
+def test_verdict_as_stopped_selects_the_controllers_state(tmp_path):
+    df = _table()
+    df["stability"] = "stable"
+    # BCC 4: the controller stopped on ideal BCC, the certified end is cI16 (kicked down from the saddle)
+    df["as_stopped_phase"] = np.where(df["N"] == 4, "defect-free bcc", df["phase"])
+    df["as_stopped_step"] = np.where(df["status"] == "done", 1796, -1)
+    df.loc[df.index[-2], "as_stopped_step"] = -1  # the test never passed in this run (sc 4, last seed)
+    for c in ("phi", "E/E0", "H/H0"):
+        df["as_stopped_" + c] = df[c] - 0.01
+    cert = {g.key["N"] if g.key["lattice"] == "bcc" else "sc": g for g in bo.table(df)}
+    stop = {g.key["N"] if g.key["lattice"] == "bcc" else "sc": g for g in bo.table(bo.as_verdict(df, "as-stopped"))}
+    assert [o.outcome for o in cert[4].outcomes] == ["defect-free cI16"]
+    assert [o.outcome for o in stop[4].outcomes] == ["defect-free bcc"]
+    assert stop[4].outcomes[0].stats["phi"][0] == pytest.approx(cert[4].outcomes[0].stats["phi"][0] - 0.01)
+    assert any(o.outcome.endswith("(not converged)") for o in stop["sc"].outcomes)
+    assert bo.as_verdict(df) is df
+    df.to_parquet(tmp_path / "results.parquet", index=False)
+    p = _bp("outcomes", str(tmp_path), "--verdict", "as-stopped", "--json")
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout)[0]["outcomes"][0]["outcome"] == "defect-free bcc"
+    bad = _bp("outcomes", str(tmp_path), "--verdict", "yade")
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "--verdict" in bad.stderr
+    old = df.drop(columns=[c for c in df.columns if c.startswith("as_stopped")])
+    with pytest.raises(bo.OutcomesError, match="as_stopped"):
+        bo.as_verdict(old, "as-stopped")

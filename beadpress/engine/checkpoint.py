@@ -64,6 +64,7 @@ class Checkpoint:
     converged: bool = False  # (with done) the run converged; a resume then only writes the final files
     kicks: int = 0  # kicks along unstable modes so far (loading.on_unstable = "kick")
     hold_until: int = 0  # no convergence accepted before this step (after a kick)
+    as_stopped: dict | None = None  # where the controller's test first passed (Simulation.stopped_record)
 
     @property
     def step(self) -> int:
@@ -76,7 +77,8 @@ def encode(ck: Checkpoint) -> bytes:
                 builds=int(pl.builds), rebuilds=int(ck.rebuilds), samples=ck.samples, config=ck.config,
                 wall_s=float(ck.wall_s), threads=int(ck.threads), trajectory_bytes=int(ck.trajectory_bytes),
                 version=ck.version, index_spread=float(ck.index_spread), done=bool(ck.done),
-                converged=bool(ck.converged), kicks=int(ck.kicks), hold_until=int(ck.hold_until))
+                converged=bool(ck.converged), kicks=int(ck.kicks), hold_until=int(ck.hold_until),
+                as_stopped=ck.as_stopped)
     buf = _io.BytesIO()
     np.savez(buf, meta=np.array(json.dumps(meta, default=files.jsonable)), scaled=st.scaled,
              velocity=st.velocity, ids=st.ids, lengths=st.lengths, reference=st.reference, controller=st.controller,
@@ -142,7 +144,7 @@ def load(path) -> Checkpoint:
                       trajectory_bytes=int(meta["trajectory_bytes"]), version=str(meta.get("version", "")),
                       index_spread=float(meta["index_spread"]), done=bool(meta.get("done", False)),
                       converged=bool(meta.get("converged", False)), kicks=int(meta.get("kicks", 0)),
-                      hold_until=int(meta.get("hold_until", 0)))
+                      hold_until=int(meta.get("hold_until", 0)), as_stopped=meta.get("as_stopped"))
 
 
 def _check_sizes(path) -> None:
@@ -234,6 +236,11 @@ def validate(meta: dict, a: dict) -> str:
     if P and (int(a["pair_i"].max()) >= K or int(a["pair_j"].max()) >= K):
         bad = max(int(a["pair_i"].max()), int(a["pair_j"].max()))
         return f"pair index {bad} is out of range for {K} beads"
+    a_s = meta.get("as_stopped")
+    if a_s is not None and not (isinstance(a_s, dict) and _int(a_s.get("step")) and 0 <= a_s["step"] <= meta["step"]
+                                and all(_num(a_s.get(c)) for c in ("phi", "energy_per_bead", "enthalpy_per_bead"))
+                                and isinstance(a_s.get("phase"), (str, type(None)))):
+        return f"metadata as_stopped = {short(a_s)} is not an as-stopped record"
     for n, row in enumerate(meta["samples"]):
         if not isinstance(row, dict) or any(not _num(row.get(c)) for c in COLUMNS):
             return f"sample {n} is not a row of {', '.join(COLUMNS[:3])}, ..."

@@ -100,9 +100,11 @@ class Output(_Section):
     sample_every: int = 100
     frame_every: int = 0
     checkpoint_every: int = 100_000
+    checkpoint_wall_s: float = 600.0
     identify: bool = True
     trajectory_format: str = "extxyz"
     stability: bool = True
+    stability_relax_steps: int = 20_000
 
 
 @dataclass(frozen=True)
@@ -167,6 +169,9 @@ _RULES = {
     ("output", "sample_every"): ("int", lambda v: v >= 1, "an integer >= 1"),
     ("output", "frame_every"): ("int", lambda v: v >= 0, "an integer >= 0 (0: final frame only)"),
     ("output", "checkpoint_every"): ("int", lambda v: v >= 0, "an integer >= 0 (0: never)"),
+    ("output", "checkpoint_wall_s"): ("float", lambda v: v >= 0,
+                                      "a number >= 0 (seconds of wall time between checkpoints; 0: never)"),
+    ("output", "stability_relax_steps"): ("int", lambda v: 0 <= v <= 10**9, "an integer in [0, 1e9] (steps)"),
     ("output", "identify"): ("bool", None, "true or false"),
     ("output", "trajectory_format"): ("str", lambda v: v in ("extxyz", "gsd", "lammps-dump"),
                                       "one of extxyz, gsd, lammps-dump"),

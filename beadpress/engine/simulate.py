@@ -39,6 +39,13 @@ PARALLEL_MIN_BEADS = 4000
 #: pair pass 1.6x slower, re-sorting recovers most of it; the initial lattice order is better than bin order,
 #: so it is kept until the beads have wandered).
 SORT_MIN_BEADS = 4000
+#: The certificate's relaxation (Simulation.relaxed) stops below this unbalanced force (far below the
+#: resolvable floor's NEGATIVE_TOL, so the floor is NEGATIVE_TOL there) ...
+RELAX_TARGET = 1e-8
+#: ... checking every this many damped steps at fixed cell.
+RELAX_CHUNK = 500
+#: stream key of the kick directions' generator (numpy SeedSequence entropy beside the seed and kick number)
+KICK_STREAM = 0x6B1C4
 #: Numerical-failure thresholds: overlap above this fraction of R is a blow-up.
 MAX_OVERLAP_OVER_R = 0.2
 
@@ -105,6 +112,8 @@ class Simulation:
     kicks: int = 0
     hold_until: int = 0  # no convergence is accepted before this step (set after a kick)
     start_source: dict | None = None  # where a start structure came from (summary.json "start")
+    as_stopped: dict | None = None  # the state where the controller's test first passed (stopped_record)
+    last_kick: dict | None = None  # the random combination of negative modes of the last kick
     timers: dict = field(default_factory=lambda: {"rebuild": 0.0, "steps": 0.0, "sample": 0.0})
 
     @classmethod
@@ -274,28 +283,79 @@ class Simulation:
         self._spread = ck.index_spread
         self.kicks = ck.kicks
         self.hold_until = ck.hold_until
+        self.as_stopped = ck.as_stopped
 
     @property
     def goal(self) -> np.ndarray:
         """Goal stress (3,) [Pa] of the controller (compression < 0)."""
         return np.asarray(self.controller.goal, dtype=np.float64)
 
+    def relaxed(self, target: float = RELAX_TARGET, max_steps: int | None = None):
+        """A copy of the present packing relaxed by damped steps at fixed cell (no noise), for the certificate.
+
+        The controller stops at an unbalanced force of 1e-3, where eigenvalues are resolved only to ~1e-3 x
+        the stiffness scale (:func:`beadpress.engine.stability.resolvable_floor`); relaxing the forces first
+        makes the counted negative modes real.  Chunks of :data:`RELAX_CHUNK` steps until the unbalanced force
+        is below ``target``, or it grows past 10 x the best seen (the state runs away from a saddle: the
+        instability is real, and the best state is kept), or ``max_steps`` (``output.stability_relax_steps``).
+        Returns ``(box (3,), positions (K, 3) in this simulation's bead order, info)``, info: steps,
+        unbalanced_before, unbalanced (of the returned state), ending (converged / runaway / budget)."""
+        import dataclasses
+
+        st, m = self.state, self.material
+        max_steps = self.config.output.stability_relax_steps if max_steps is None else max_steps
+        quiet = dataclasses.replace(self.config, packing=dataclasses.replace(self.config.packing, noise=0.0))
+        relax = Simulation.from_arrays(quiet, st.lengths.copy(), st.positions, m, PeriTriax.fixed_cell())
+        u0 = float(relax.sample()["unbalanced"])
+        best = (u0, relax.state.positions)
+        ending = "converged" if u0 < target else "budget"
+        while ending == "budget" and relax.state.step < max_steps:
+            relax.advance(min(RELAX_CHUNK, max_steps - relax.state.step))
+            u = float(relax.sample()["unbalanced"])
+            if u < best[0]:
+                best = (u, relax.state.positions)
+            if u < target:
+                ending = "converged"
+            elif not u < 10.0 * best[0]:
+                ending = "runaway"
+        numba.set_num_threads(max(1, self.threads))
+        pos = np.empty_like(best[1])
+        pos[relax.state.ids] = best[1]  # undo any spatial re-sort of the copy
+        return relax.state.lengths.copy(), pos, dict(steps=int(relax.state.step), unbalanced_before=u0,
+                                                     unbalanced=best[0], ending=ending)
+
     def certify(self):
         """Stability certificate of the present state at the goal stress
-        (:func:`beadpress.engine.stability.certify`)."""
+        (:func:`beadpress.engine.stability.certify`), taken on the :meth:`relaxed` copy (the run's own state is
+        not changed) with the floor that copy's residual force resolves; ``certificate.relaxation`` says how
+        the relaxation ended."""
         from beadpress.engine import stability
 
-        return stability.certify_state(self.state, self.material, self.goal)
+        t0 = time.perf_counter()
+        box, pos, info = self.relaxed()
+        m = self.material
+        cert = stability.certify(box, pos, m.radius, m.k, self.goal,
+                                 floor=stability.resolvable_floor(info["unbalanced"]))
+        cert.relaxation = info
+        self.timers["certify"] = self.timers.get("certify", 0.0) + time.perf_counter() - t0
+        return cert
 
-    def kick(self, mode, amplitude: float, strain=None) -> None:
-        """Move the packing along an unstable mode: beads by ``mode`` (K, 3) [m] and the cell by the log-strains
-        ``strain`` (3,) of the same mode, scaled so that the largest displacement (a bead's own, or half a cell
-        edge's change) is ``amplitude`` x R (the run loop's response to an unstable converged state,
-        loading.kick).  The pair-list drift bound grows by the bead displacement; the cell change is checked
+    def kick(self, cert, amplitude: float) -> None:
+        """Move the packing down from the saddle ``cert`` (an unstable :class:`~beadpress.engine.stability.
+        Certificate`): along a direction drawn at random within the subspace of its negative modes (Gaussian
+        weights, so uniform on the unit sphere of that subspace, either sign), seeded by (packing.seed, kick
+        number) so a resumed run draws the same; beads and cell strains of that combination scaled so that the
+        largest displacement (a bead's own, or half a cell edge's change) is ``amplitude`` x R
+        (loading.kick).  The pair-list drift bound grows by the bead displacement; the cell change is checked
         by the step kernel's rebuild test; convergence is tested afresh (see below)."""
+        modes = np.asarray(cert.modes if cert.modes is not None and len(cert.modes) else [cert.mode])
+        strains = np.asarray(cert.modes_strain if cert.modes is not None and len(cert.modes) else
+                             [np.zeros(3) if cert.mode_strain is None else cert.mode_strain])
+        rng = np.random.default_rng([int(self.config.packing.seed), int(self.kicks), KICK_STREAM])
+        g = rng.standard_normal(len(modes))
+        mode = np.tensordot(g, modes, axes=1)
+        strain = g @ strains
         st, R = self.state, self.material.radius
-        mode = np.asarray(mode, dtype=np.float64)
-        strain = np.zeros(3) if strain is None else np.asarray(strain, dtype=np.float64)
         big = max(float(np.sqrt((mode**2).sum(1)).max()), float((np.abs(strain) * st.lengths).max()) / 2)
         if big == 0.0:
             return
@@ -307,6 +367,15 @@ class Simulation:
         # so the run cannot be called converged again before the kicked state has been measured
         st.memory.unbalanced[0] = np.nan
         self.kicks += 1
+        self.last_kick = dict(modes=int(len(modes)), weights=[float(x) for x in g])
+
+    def stopped_record(self) -> dict:
+        """The as-stopped record of now (the controller's test has just passed for the first time): step,
+        phi, energy_per_bead, enthalpy_per_bead, strain, stress, unbalanced; ``phase`` filled in later."""
+        row = self.sample()
+        return dict(step=int(self.state.step), phi=row["phi"], energy_per_bead=row["energy_per_bead"],
+                    enthalpy_per_bead=row["enthalpy_per_bead"], strain=[row["ex"], row["ey"], row["ez"]],
+                    stress=[row["sxx"], row["syy"], row["szz"]], unbalanced=row["unbalanced"], phase=None)
 
     @property
     def noise_amplitude(self) -> float:
@@ -495,8 +564,10 @@ def _writers(sim: Simulation, outdir: Path, progress: bool, write: bool, writers
     return [ProgressWriter(o.sample_every, sim.config, sim.beads)] if progress else []
 
 
-def _install_signal_handlers(stop: list):
-    """SIGINT/SIGTERM set a flag the run loop checks between chunks (a second signal interrupts at once).
+def _install_signal_handlers(stop: list, armed: list):
+    """SIGINT/SIGTERM set a flag the run loop checks between chunks (a second signal interrupts at once, and
+    so does the first once ``armed`` is non-empty: stepping is over and its checkpoint on disk, so the
+    certificate and the identification that follow are cut short, not waited for).
     Only in the main thread (Dask workers and other threads keep the process's handlers)."""
     import signal
     import threading
@@ -505,9 +576,10 @@ def _install_signal_handlers(stop: list):
         return {}
 
     def handler(signum, frame):
-        if stop:
-            raise KeyboardInterrupt
+        first = not stop
         stop.append(signum)
+        if not first or armed:
+            raise KeyboardInterrupt
 
     old = {}
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -547,7 +619,8 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
                 w.write(run_)
 
     stop: list = []
-    old_handlers = _install_signal_handlers(stop) if outdir is not None else {}
+    armed: list = []  # non-empty once stepping is over and checkpointed: a signal then interrupts at once
+    old_handlers = _install_signal_handlers(stop, armed) if outdir is not None else {}
     # a checkpoint written after the last step (before the final files): only the final files are left to write
     status = _k.CONVERGED if ck is not None and ck.done and ck.converged else _k.CHUNK_DONE
     certificate = None  # the stability certificate of the final state (output.stability)
@@ -568,13 +641,17 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
             except SimulationError as e:
                 extra = "".join(w.failed(run_, e, good) for w in writers)
                 raise _failed(sim, e, good, extra) from None
+            if status == _k.CONVERGED and sim.as_stopped is None:
+                sim.as_stopped = sim.stopped_record()  # what YADE's controller would report (as_stopped)
             if status == _k.CONVERGED and sim.state.step < sim.hold_until:
                 status = _k.CHUNK_DONE  # a kicked mode is still being given time to grow
             elif status == _k.CONVERGED and o.stability:
                 cert = sim.certify()
                 if not cert.stable and ld.on_unstable == "kick" and sim.kicks < ld.max_kicks:
-                    # an instability in progress: push the packing along it and keep running
-                    sim.kick(cert.mode, ld.kick, cert.mode_strain)
+                    # an instability in progress: push the packing down from the saddle and keep running
+                    if o.identify and sim.as_stopped["phase"] is None:
+                        sim.as_stopped["phase"] = _phase(sim)[0]  # the as-stopped state is about to change
+                    sim.kick(cert, ld.kick)
                     sim.hold_until = sim.state.step + ld.kick_steps
                     status = _k.CHUNK_DONE
                 else:
@@ -584,6 +661,11 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
         wall = run_.wall()
         if run_.samples[-1]["step"] != sim.state.step:
             run_.samples.append(sim.sample())
+        # stepping is over: from here a checkpoint holds it (a signal now ends the run at once, losing nothing)
+        run_.converged = status == _k.CONVERGED
+        for w in writers:
+            w.stepped(run_)
+        armed.append(True)
         if o.stability and certificate is None:
             certificate = sim.certify()
         unstable = status == _k.CONVERGED and certificate is not None and not certificate.stable
@@ -592,17 +674,43 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
         if certificate is not None:
             run_.summary["stability"] = certificate.to_dict()
         if o.identify:
-            from beadpress.structure import phase_summary
-
-            run_.summary["phase"], run_.summary["phase_fractions"] = phase_summary(sim.state.lengths,
-                                                                                   sim.state.positions)
+            run_.summary["phase"], run_.summary["phase_fractions"] = _phase(sim)
+        run_.summary["as_stopped"] = _as_stopped(sim, run_.summary)
         for w in writers:
             w.finish(run_)
+    except KeyboardInterrupt as e:
+        if not armed or isinstance(e, Interrupted) or outdir is None:
+            raise
+        for w in writers:
+            w.interrupted(run_)
+        raise Interrupted(stop[0] if stop else 2, sim.state.step, outdir) from None
     finally:
         _restore_signal_handlers(old_handlers)
         for w in writers:
             w.close()
     return Result(summary=run_.summary, samples=run_.samples, state=sim.state, config=config, outdir=outdir)
+
+
+def _phase(sim: Simulation) -> tuple:
+    """(verdict, fractions) of the present packing (:func:`beadpress.structure.phase_summary`)."""
+    from beadpress.structure import phase_summary
+
+    t0 = time.perf_counter()
+    out = phase_summary(sim.state.lengths, sim.state.positions)
+    sim.timers["identify"] = sim.timers.get("identify", 0.0) + time.perf_counter() - t0
+    return out
+
+
+def _as_stopped(sim: Simulation, summary: dict) -> dict | None:
+    """summary.json ``as_stopped``: the state where the controller's test first passed (None if it never
+    did); its phase is the final one when the run ended there (no kick since)."""
+    a = sim.as_stopped
+    if a is None:
+        return None
+    a = dict(a)
+    if a["phase"] is None and a["step"] == summary["steps"]:
+        a["phase"] = summary.get("phase")
+    return a
 
 
 def _failed(sim: Simulation, err: SimulationError, good, extra: str) -> SimulationError:

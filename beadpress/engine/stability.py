@@ -93,13 +93,17 @@ class Certificate:
     dof: int
     method: str
     enthalpy: str = ENTHALPY
+    relaxation: dict | None = None  # how the certified copy was relaxed (Simulation.relaxed), if it was
+    floor: float = NEGATIVE_TOL  # resolvable floor, relative to scale: eigenvalues above -floor are not negative
     mode: np.ndarray | None = None  # softest mode: bead part (K, 3) [m, unit norm overall]; not in to_dict
     mode_strain: np.ndarray | None = None  # its cell part as log-strains (3,) (same normalisation); not in to_dict
+    modes: np.ndarray | None = None  # every computed negative mode's bead part (m, K, 3); not in to_dict
+    modes_strain: np.ndarray | None = None  # their cell parts as log-strains (m, 3); not in to_dict
 
     def to_dict(self) -> dict:
         d = asdict(self)
-        d.pop("mode")
-        d.pop("mode_strain")
+        for k in ("mode", "mode_strain", "modes", "modes_strain"):
+            d.pop(k)
         return d
 
 
@@ -168,10 +172,12 @@ def hessian(box, positions, radius: float, k: float, goal, cell: bool = True):
 
 
 def certify(box, positions, radius: float, k: float, goal, *, cell: bool = True, eigenvalues: int = REPORTED,
-            dense_max: int = DENSE_MAX) -> Certificate:
+            dense_max: int = DENSE_MAX, floor: float = 0.0) -> Certificate:
     """The stability certificate of a packing (see the module docstring for H, the DOFs and the test).
 
-    ``box`` (3,) m, ``positions`` (K, 3) m, ``radius`` m, ``k`` Hertz constant, ``goal`` (3,) Pa."""
+    ``box`` (3,) m, ``positions`` (K, 3) m, ``radius`` m, ``k`` Hertz constant, ``goal`` (3,) Pa.  ``floor``:
+    the resolvable floor relative to the scale (:func:`resolvable_floor`); an eigenvalue is negative only below
+    -max(floor, NEGATIVE_TOL) x scale."""
     box = np.asarray(box, dtype=np.float64)
     pos = np.asarray(positions, dtype=np.float64)
     K = pos.shape[0]
@@ -211,11 +217,13 @@ def certify(box, positions, radius: float, k: float, goal, *, cell: bool = True,
         order = np.argsort(w)
         w, v = w[order], v[:, order]
         method = "sparse (scipy.sparse.linalg.eigsh, shift-invert Lanczos about -0.05 x scale)"
-    tol = NEGATIVE_TOL * scale
+    floor = max(float(floor), NEGATIVE_TOL)
+    tol = floor * scale
     neg = int((w < -tol).sum())
     zero = int((np.abs(w) <= tol).sum())
     complete = neg < len(w)
     mode = v[:, 0]
+    negs = v[:, :neg]
     w = w[:nev]
     bead = mode[:3 * K].reshape(K, 3)
     strain = mode[3 * K:] / ell if cell else np.zeros(3)
@@ -227,8 +235,23 @@ def certify(box, positions, radius: float, k: float, goal, *, cell: bool = True,
                        wave_vector=[int(x) for x in nvec], wave_vector_per_m=(2 * np.pi * nvec / box).tolist(),
                        strain_fraction=sfrac,
                        strain_direction=(strain / snorm).tolist() if snorm > 0 else [0.0, 0.0, 0.0],
-                       goal=[float(x) for x in np.asarray(goal, dtype=float)], dof=int(n), method=method, mode=bead,
-                       mode_strain=np.asarray(strain, dtype=np.float64))
+                       goal=[float(x) for x in np.asarray(goal, dtype=float)], dof=int(n), method=method,
+                       floor=floor, mode=bead, mode_strain=np.asarray(strain, dtype=np.float64),
+                       modes=negs[:3 * K].T.reshape(neg, K, 3).copy(),
+                       modes_strain=(negs[3 * K:].T / ell[None, :]) if cell else np.zeros((neg, 3)))
+
+
+def resolvable_floor(unbalanced: float) -> float:
+    """The resolvable eigenvalue floor (relative to the mean diagonal stiffness) of a state whose unbalanced
+    force (mean |net force| / mean contact force) is ``unbalanced``: max(NEGATIVE_TOL, unbalanced).
+
+    Why: a state off its stationary point by a residual force of relative size u has contact forces, and so
+    contact stiffnesses kn = 3/2 k sqrt(delta), wrong by O(u); its eigenvalues are resolved only to O(u) x scale
+    (first-order perturbation of H).  A cell stress within rel_stress_tol of the goal changes every contact
+    alike, which rescales the spectrum without changing its signs (the F/r terms move by
+    rel_stress_tol x delta/(3R), far below u), so only the force residual sets the floor."""
+    u = float(unbalanced)
+    return max(NEGATIVE_TOL, u) if math.isfinite(u) else 1.0
 
 
 def dominant_wave_vector(box, positions, field, radius: float, max_n: int = 16) -> np.ndarray:

@@ -84,6 +84,9 @@ class Writer:
     def interrupted(self, run: Run) -> None:
         pass
 
+    def stepped(self, run: Run) -> None:
+        """Stepping is over (before the certificate, the identification and the final files)."""
+
     def failed(self, run: Run, err: Exception, good) -> str:
         return ""
 
@@ -246,7 +249,7 @@ class CheckpointWriter(Writer):
                                   index_spread=sim.index_spread, config=sim.config.to_dict(), wall_s=run.wall(),
                                   threads=sim.threads, trajectory_bytes=meta["trajectory_bytes"],
                                   version=_version(), done=done, converged=done and run.converged,
-                                  kicks=sim.kicks, hold_until=sim.hold_until)
+                                  kicks=sim.kicks, hold_until=sim.hold_until, as_stopped=sim.as_stopped)
             bck.save(self.path, data)
         except files.OutputError as e:
             prev = f"the previous checkpoint (step {self._last}) is intact" if self._last is not None else \
@@ -262,16 +265,38 @@ class CheckpointWriter(Writer):
 
 
 class FinalCheckpointWriter(Writer):
-    """A checkpoint after the last step, before final.extxyz and summary.json are written (place it before
-    :class:`FinalFrameWriter`; the :class:`CheckpointWriter` after :class:`SummaryWriter` removes it): a
-    failed final write leaves a run that ``--resume`` finishes by writing the final files only, even with
-    ``checkpoint_every = 0`` or a run shorter than it."""
+    """A checkpoint as soon as stepping is over, before the certificate, the identification, final.extxyz and
+    summary.json (place it before :class:`FinalFrameWriter`; the :class:`CheckpointWriter` after
+    :class:`SummaryWriter` removes it): a signal or a failed final write after the last step leaves a run that
+    ``--resume`` finishes without stepping again, even with ``checkpoint_every = 0`` or a run shorter than it.
+    ``converged`` in it is the controller's verdict; the certificate is taken afresh on resume."""
 
     def __init__(self, checkpoints: CheckpointWriter):
         self.checkpoints = checkpoints
 
-    def finish(self, run: Run) -> None:
+    def stepped(self, run: Run) -> None:
         self.checkpoints.save(run, done=True)
+
+    finish = stepped
+
+
+class TimedCheckpointWriter(Writer):
+    """A checkpoint whenever ``seconds`` of wall time have passed since the last one (output.checkpoint_wall_s),
+    checked at every sample: a long run is never more than that much work from its last checkpoint, whatever
+    checkpoint_every says (SIGKILL after a pre-emption's SIGTERM loses at most that)."""
+
+    def __init__(self, checkpoints: CheckpointWriter, seconds: float, period: int):
+        self.checkpoints, self.seconds = checkpoints, float(seconds)
+        self.trigger = Periodic(period)
+        self._t = time.perf_counter()
+
+    def start(self, run: Run) -> None:
+        self._t = time.perf_counter()
+
+    def write(self, run: Run) -> None:
+        if not run.done and run.step > 0 and time.perf_counter() - self._t >= self.seconds:
+            self.checkpoints.save(run)
+            self._t = time.perf_counter()
 
 
 class FinalFrameWriter(Writer):
@@ -489,6 +514,8 @@ def default_writers(config, outdir: Path, beads: int, progress: bool) -> list:
         if o.identify:  # the structure of every frame, as the run writes it
             ws.append(StructureFractionsWriter(outdir, o.frame_every))
     ck = CheckpointWriter(outdir / rundir.CHECKPOINT, o.checkpoint_every)
+    if o.checkpoint_wall_s:
+        ws.append(TimedCheckpointWriter(ck, o.checkpoint_wall_s, o.sample_every))
     ws += [FailureWriter(outdir), FinalCheckpointWriter(ck), FinalFrameWriter(outdir / rundir.FINAL),
            SummaryWriter(outdir / rundir.SUMMARY), ck]
     return ws

@@ -10,6 +10,9 @@ so one run per point is an anecdote.  This module aggregates the runs of one or 
 * **outcome** of a run (``--outcome``, default: the structure verdict ``phase``, joined with a stability
   column ``stability`` / ``certificate`` / ``certified`` / ``stable`` where the table has one, and marked
   ``(not converged)`` when the run stopped at ``max_steps``);
+* **verdict** (``--verdict``): ``certified`` (default; the end state, after any instability the stability
+  certificate found was followed down) or ``as-stopped`` (where the controller's test first passed: what
+  YADE's controller reports and the published table gives);
 * per outcome: the count ``k`` of the ``n`` finished runs of the group, the probability ``p = k / n``
   with its **Wilson score 95 % interval** (:func:`wilson`), and the mean and sample standard deviation
   (``ddof = 1``; none for a single run) of phi, E/E0 and H/H0 over the runs with that outcome.
@@ -209,9 +212,33 @@ def table(df, by=None, outcome=None) -> list:
     return groups
 
 
-def outcomes(sources, by=None, outcome=None) -> list:
-    """:func:`table` of the rows read from ``sources``."""
-    return table(read(sources), by=by, outcome=outcome)
+#: the verdicts a run has (``--verdict``): "certified" -- the end state, after an instability found by the
+#: stability certificate was followed down (the summary's phase, phi, E, H, joined with the certificate);
+#: "as-stopped" -- the state where the controller's test first passed, what YADE's controller reports and
+#: the paper tabulated (``as_stopped_*``; a run whose test never passed is "(not converged)").
+VERDICTS = ("certified", "as-stopped")
+
+
+def as_verdict(df, verdict: str = "certified"):
+    """``df`` with the columns of ``verdict`` (:data:`VERDICTS`) under the names the tables use (phase, phi,
+    E/E0, H/H0, converged); "certified" returns ``df`` itself."""
+    if verdict not in VERDICTS:
+        raise OutcomesError(f"--verdict {verdict!r}: must be one of {', '.join(VERDICTS)}")
+    if verdict == "certified":
+        return df
+    if "as_stopped_phase" not in df.columns:
+        raise OutcomesError("--verdict as-stopped: the table has no as_stopped_* columns (made before beadpress "
+                            "recorded the as-stopped state; rerun the sweep to add them)")
+    df = df.drop(columns=[c for c in STABILITY_COLUMNS if c in df.columns]).copy()
+    for col in ("phase", "phi", "E/E0", "H/H0"):
+        df[col] = df["as_stopped_" + col]
+    df["converged"] = df["as_stopped_step"] >= 0
+    return df
+
+
+def outcomes(sources, by=None, outcome=None, verdict: str = "certified") -> list:
+    """:func:`table` of the rows read from ``sources``, for the verdict ``verdict`` (:data:`VERDICTS`)."""
+    return table(as_verdict(read(sources), verdict), by=by, outcome=outcome)
 
 
 def probability(groups, match, **key) -> tuple:
@@ -303,12 +330,16 @@ def main(argv=None) -> int:
                                                          "protocol grid keys present)")
     p.add_argument("--outcome", nargs="+", metavar="COL", help="columns that make the outcome (default: phase and a "
                                                               "stability column if present)")
+    p.add_argument("--verdict", choices=VERDICTS, default="certified",
+                   help="certified: the end state after an instability was followed down (default); as-stopped: "
+                        "where the controller's test first passed (what YADE reports)")
     p.add_argument("--json", action="store_true", help="print the same numbers as JSON")
     args, rc = parse(p, argv)
     if args is None:
         return rc
+
     def show() -> int:
-        groups = outcomes(args.results, by=args.by, outcome=args.outcome)
+        groups = outcomes(args.results, by=args.by, outcome=args.outcome, verdict=args.verdict)
         print(json.dumps([g.to_dict() for g in groups], indent=2) if args.json else format_text(groups))
         return 0
 

@@ -521,8 +521,11 @@ def results_table(out, points: list | None = None):
     ``N`` (cells per edge when cubic), ``beads``, ``steps``, ``converged``, ``phi``, ``E``, ``H`` (J/bead),
     ``phi0``, ``E0``, ``H0`` (exact ideal reference, :mod:`beadpress.study.phases`), ``E/E0``, ``H/H0``,
     ``phi/phi0``, ``ex ey ez`` (log strains), ``sxx syy szz`` (Pa), ``unbalanced``, ``coordination``,
-    ``phase`` and ``frac_<class>`` (structure identification), ``wall_s``, ``bead_steps_per_s``, and the
-    :data:`EXTRA_SUMMARY_KEYS` (stability certificate, noise model) where a run's summary has them.
+    ``phase`` and ``frac_<class>`` (structure identification), the as-stopped state (where the controller's
+    test first passed: ``as_stopped_step`` (-1: never), ``as_stopped_phase``, ``as_stopped_phi``,
+    ``as_stopped_E``, ``as_stopped_H``, ``as_stopped_E/E0``, ``as_stopped_H/H0``, ``as_stopped_ex/ey/ez``),
+    ``wall_s``, ``bead_steps_per_s``, and the :data:`EXTRA_SUMMARY_KEYS` (stability certificate, noise model)
+    where a run's summary has them.
     """
     import numpy as np
     import pandas as pd
@@ -570,6 +573,14 @@ def results_table(out, points: list | None = None):
         fr = g("phase_fractions", {}) or {}
         for c in CLASSES:
             row[f"frac_{c}"] = float(fr.get(c, np.nan))
+        a_s = g("as_stopped", None) or {}  # where the controller's test first passed (what YADE reports)
+        a_strain = a_s.get("strain") or [np.nan] * 3
+        row.update(as_stopped_step=a_s.get("step", -1), as_stopped_phase=a_s.get("phase") or "",
+                   as_stopped_phi=a_s.get("phi", np.nan), as_stopped_E=a_s.get("energy_per_bead", np.nan),
+                   as_stopped_H=a_s.get("enthalpy_per_bead", np.nan), as_stopped_ex=a_strain[0],
+                   as_stopped_ey=a_strain[1], as_stopped_ez=a_strain[2])
+        row["as_stopped_E/E0"] = row["as_stopped_E"] / row["E0"]
+        row["as_stopped_H/H0"] = row["as_stopped_H"] / row["H0"]
         row.update(wall_s=g("wall_s"), bead_steps_per_s=g("bead_steps_per_s"))
         prov = g("provenance", {}) or {}
         for k in ("beadpress", "commit", "python", "numpy", "numba", "cpu", "date"):  # what made this run
@@ -581,7 +592,7 @@ def results_table(out, points: list | None = None):
     df = pd.DataFrame(rows)
     for k in (points[0].params if points else {}):
         df[k] = _grid_column(df[k].tolist())
-    for c in ("steps", "beads"):
+    for c in ("steps", "beads", "as_stopped_step"):
         if c in df:
             df[c] = df[c].astype("int64")
     return df

@@ -1,0 +1,109 @@
+"""Protocol pieces of issue 19: the as-stopped record beside the certified end, the seeded random kick within
+the unstable subspace, the relaxation before certifying and the resolvable floor."""
+
+import json
+
+import numpy as np
+import pytest
+
+from beadpress.engine import stability
+from beadpress.engine.config import Config
+from beadpress.engine.simulate import Simulation, resume, run
+
+#: ideal BCC 4^3 at a 1/s cap: the controller's test passes at step 1796 on the exact, unstable lattice
+SADDLE = ["packing.cells=4", "packing.perturbation=0.0", "loading.max_strain_rate=1.0"]
+
+
+@pytest.fixture(scope="module")
+def saddle():
+    sim = Simulation.from_config(Config().with_overrides(SADDLE))
+    assert sim.advance(100_000) == 1  # CONVERGED by the controller's test
+    return sim
+
+
+def test_saddle_has_a_degenerate_unstable_subspace_and_the_kick_is_random_within_it(saddle):
+    cert = saddle.certify()
+    assert not cert.stable and cert.negative_modes >= 2
+    assert cert.modes.shape == (cert.negative_modes, saddle.beads, 3)
+    lam = np.array(cert.relative[:cert.negative_modes])
+    assert np.ptp(lam) < 1e-6 * abs(lam[0])  # the cubic symmetry makes them degenerate
+    kicks = []
+    for seed in (0, 1):
+        cfg = Config().with_overrides(SADDLE + [f"packing.seed={seed}"])
+        sim = Simulation.from_arrays(cfg, saddle.state.lengths.copy(), saddle.state.positions, cfg.material,
+                                     cfg.loading.controller())
+        before, L = sim.state.scaled.copy(), sim.state.lengths.copy()
+        sim.kick(cert, 1e-3)
+        d = (sim.state.scaled - before) * L  # the beads' own displacement (the cell part moves them all alike)
+        kicks.append(d.ravel() / np.linalg.norm(d))
+        # the kick lies in the span of the negative modes (bead parts), up to the cell part
+        basis, _ = np.linalg.qr(cert.modes.reshape(len(cert.modes), -1).T)
+        assert np.linalg.norm(basis.T @ kicks[-1]) > 0.99
+    assert abs(kicks[0] @ kicks[1]) < 0.9  # two seeds, two directions (a fixed LAPACK vector would give 1)
+
+
+def test_two_seeds_go_down_different_branches_of_ideal_bcc():
+    ends = []
+    for seed in (0, 1):
+        r = run(Config().with_overrides(SADDLE + [f"packing.seed={seed}", "output.identify=false"]), write=False)
+        assert r.summary["kicks"] >= 1 and r.summary["converged"] and r.summary["stability"]["stable"]
+        assert r.summary["as_stopped"]["step"] == 1796
+        ends.append(r)
+    a, b = ends
+    d = a.state.positions[np.argsort(a.state.ids)] - b.state.positions[np.argsort(b.state.ids)]
+    d -= np.round(d / a.state.lengths) * a.state.lengths
+    assert np.abs(d).max() > 0.05 * a.config.material.radius  # not the same end state
+    assert a.summary["energy_per_bead"] == pytest.approx(b.summary["energy_per_bead"], rel=1e-3)  # same phase
+
+
+def test_floor_decides_what_is_negative(saddle):
+    box, pos = saddle.state.lengths, saddle.state.positions
+    m = saddle.material
+    low = stability.certify(box, pos, m.radius, m.k, saddle.goal)
+    lam = -low.relative[0]
+    assert not low.stable and low.floor == stability.NEGATIVE_TOL
+    high = stability.certify(box, pos, m.radius, m.k, saddle.goal, floor=2 * lam)
+    assert high.stable and high.negative_modes == 0 and high.floor == 2 * lam
+    assert stability.resolvable_floor(1e-3) == 1e-3 and stability.resolvable_floor(1e-12) == stability.NEGATIVE_TOL
+    assert stability.resolvable_floor(float("nan")) == 1.0
+
+
+def test_relaxation_reaches_the_target_on_a_stable_state_and_stops_on_a_runaway(saddle):
+    r = run(Config().with_overrides(["packing.cells=2", "output.identify=false"]), write=False)
+    sim = Simulation.from_arrays(r.config, r.state.lengths.copy(), r.state.positions, r.config.material,
+                                 r.config.loading.controller())
+    box, pos, info = sim.relaxed()
+    assert info["ending"] == "converged" and info["unbalanced"] < 1e-8 < info["unbalanced_before"]
+    assert np.array_equal(box, r.state.lengths)  # at fixed cell
+    assert r.summary["stability"]["relaxation"]["ending"] == "converged"
+    # a seeded saddle (the exact lattice plus 1e-6 R) runs away at fixed cell: the best state is kept
+    cfg = Config().with_overrides(SADDLE[:1] + SADDLE[2:])
+    s2 = Simulation.from_config(cfg)
+    s2.advance(100_000)
+    _, _, info = s2.relaxed(max_steps=20_000)
+    assert info["ending"] == "runaway" and info["unbalanced"] <= info["unbalanced_before"]
+
+
+def test_summary_and_checkpoint_keep_the_as_stopped_state(tmp_path, monkeypatch):
+    out = tmp_path / "r"
+    cfg = Config().with_overrides(SADDLE + ["output.checkpoint_every=3000"])
+    # stop the run right after the first checkpoint past the kick, then resume it
+    from beadpress.engine import writers
+
+    real = writers.CheckpointWriter.save
+    calls = []
+
+    def save(self, run_, done=False):
+        real(self, run_, done)
+        calls.append(run_.step)
+        if run_.sim.kicks and len(calls) == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(writers.CheckpointWriter, "save", save)
+    with pytest.raises(KeyboardInterrupt):
+        run(cfg, out=out)
+    monkeypatch.setattr(writers.CheckpointWriter, "save", real)
+    r = resume(out)
+    a = json.loads((out / "summary.json").read_text())["as_stopped"]
+    assert a["step"] == 1796 and a["phase"] == "defect-free bcc" and r.summary["kicks"] >= 1
+    assert a["phi"] == pytest.approx(0.70805, abs=1e-4) and r.summary["phase"] != a["phase"]
