@@ -92,3 +92,45 @@ def test_noise_run_resumes_bit_for_bit(tmp_path, monkeypatch):
     res = resume(tmp_path / "r")
     assert np.array_equal(res.state.scaled, ref.state.scaled)
     assert np.array_equal(res.state.velocity, ref.state.velocity)
+
+
+def test_splitting_residue_is_yades_absolute_velocity_step():
+    """Without forces, beadpress's exact step plus add_splitting_residue equals YADE's NewtonIntegrator step
+    (homoDeform = 2), written here as YADE writes it, in absolute coordinates (a readable reference)."""
+    rng = np.random.default_rng(3)
+    K, dt = 64, 1e-3  # a large dt * rate makes the residues visible far above round-off
+    s = rng.uniform(0.0, 0.99, (K, 3))
+    u = rng.normal(0.0, 1e-3, (K, 3))
+    L = np.array([0.09, 0.1, 0.11])
+    rp, r = np.array([0.5, -0.3, 0.8]), np.array([0.7, -0.1, 0.2])
+    Ln = L * (1 + dt * r)
+    # YADE: v <- v + dt Lp v; v <- v + (L - Lp) x; x <- x + dt v; the cell grows by (1 + dt r)
+    x = s * L
+    v = rp * x + u
+    v = v + dt * rp * v
+    v = v + (r - rp) * x
+    x = x + dt * v
+    s_yade, u_yade = x / Ln, v - r * x
+    # beadpress: the exact homothetic drift (no force: u unchanged), then YADE's residues
+    s_bp, u_bp = s + dt * u / Ln, u.copy()
+    _k.add_splitting_residue(s_bp, u_bp, L, Ln, rp, r, dt, 1.0)
+    exact_only = np.abs(s + dt * u / Ln - s_yade).max()
+    assert exact_only > 1e-8  # the residues are there ...
+    assert np.abs(s_bp - s_yade).max() < 1e-6 * exact_only  # ... and are what YADE's splitting leaves
+    assert np.abs(u_bp - u_yade).max() < 1e-6 * np.abs(u - u_yade).max()
+    s2, u2 = s + dt * u / Ln, u.copy()
+    _k.add_splitting_residue(s2, u2, L, Ln, rp, r, dt, 0.0)
+    assert np.array_equal(s2, s + dt * u / Ln) and np.array_equal(u2, u)  # factor 0: the exact step
+
+
+def test_splitting_keeps_simple_cubic_and_collapses_bcc():
+    base = ["packing.perturbation=0.0", "packing.noise_model='splitting'", "packing.noise=1",
+            "loading.on_unstable='stop'", "output.identify=false", "loading.max_steps=12000"]
+    sc = Simulation.from_config(Config().with_overrides(base + ["packing.lattice='sc'", "packing.cells=3"]))
+    sc.advance(12000)
+    # every chain stays straight: the beads keep N distinct values of each coordinate, bit for bit
+    assert [np.unique(sc.state.scaled[:, c]).size for c in range(3)] == [3, 3, 3]
+    assert sc.state.strain[0] < -0.005  # compressed (the residues acted all along)
+    r = run(Config().with_overrides(base + ["packing.cells=4", "output.stability=false"]), write=False)
+    onset = next(x["step"] for x in r.samples if x["step"] >= 1000 and x["unbalanced"] > 1e-2)
+    assert 6000 < onset < 11000  # YADE 2023.02a: 8400 (validation/yade_onset.py); exact arithmetic: none

@@ -50,6 +50,13 @@ class Packing(_Section):
     start: str = ""
     start_frame: int = -1
 
+    def __post_init__(self):
+        super().__post_init__()
+        if self.noise_model not in COUNTED_NOISE and self.noise > 1e-3:
+            raise ConfigError(f"packing.noise = {self.noise!r}: must be 0 or a number in (0, 1e-3] (units of R, per "
+                              f"bead, component and step) with noise_model = {self.noise_model!r} (\"ulp\" and "
+                              f"\"splitting\" count ulps or a factor, up to {MAX_NOISE_ULPS:g})")
+
 
 @dataclass(frozen=True)
 class Material(_Section, Hertz):
@@ -123,8 +130,16 @@ ON_UNSTABLE = ("kick", "stop")
 #: persistent noise models (packing.noise_model): "bead" -- an independent random displacement of every bead,
 #: keyed by (seed, step, bead id, component); "roundoff" -- keyed by (seed, step, the bit pattern of the
 #: bead's net force component, component), so beads in bitwise identical environments move alike, as
-#: round-off treats equal numbers alike (exact symmetries are kept, broken ones fed).
-NOISE_MODELS = ("bead", "roundoff")
+#: round-off treats equal numbers alike (exact symmetries are kept, broken ones fed); "ulp" -- keyed as
+#: "roundoff", with ``packing.noise`` counting ulps of each bead's absolute coordinate (YADE's round-off,
+#: which grows with the cell; kernel ``add_ulp_noise``); "splitting" -- not noise: the residues of YADE's
+#: first-order splitting of the homothetic motion (kernel ``add_splitting_residue``), times ``packing.noise``
+#: (1 = YADE's), YADE's own, deterministic symmetry breaking.
+NOISE_MODELS = ("bead", "roundoff", "ulp", "splitting")
+#: the models whose packing.noise is a pure number (ulps, or a factor), not a length in R
+COUNTED_NOISE = ("ulp", "splitting")
+#: largest packing.noise of the "ulp" model (ulps per component and step)
+MAX_NOISE_ULPS = 1000.0
 #: A displacement below this fraction of the cell edge cannot be represented in scaled coordinates: it is
 #: machine epsilon, 2^-52 = 2.2e-16, i.e. 2 ulp of a scaled coordinate in [0.5, 1) (smaller ones are rounded
 #: to 0 or to whole ulps there, so the requested distribution is not what the beads get).
@@ -143,8 +158,10 @@ _RULES = {
     ("packing", "start"): ("path", None, "a path to a structure file or run directory, or \"\" (build the lattice)"),
     ("packing", "start_frame"): ("int", lambda v: True, "an integer (Python index of the frame; -1 = last)"),
     ("packing", "noise_model"): ("str", lambda v: v in NOISE_MODELS, "one of " + ", ".join(NOISE_MODELS)),
-    ("packing", "noise"): ("float", lambda v: 0 <= v <= 1e-3,
-                           "0 or a number in (0, 1e-3] (units of R, per bead, component and step)"),
+    ("packing", "noise"): ("float", lambda v: 0 <= v <= MAX_NOISE_ULPS,
+                           "0 or a number in (0, 1e-3] (units of R, per bead, component and step; with "
+                           f"noise_model = \"ulp\" or \"splitting\": in (0, {MAX_NOISE_ULPS:g}], ulps or a "
+                           "factor)"),
     ("material", "radius"): ("float",) + _POS,
     ("material", "young"): ("float",) + _POS,
     ("material", "poisson"): ("float", lambda v: -1 < v < 0.5, "a number in (-1, 0.5)"),
@@ -376,7 +393,8 @@ class Config:
         m, p = self.material, self.packing
         for key, top in (("perturbation", "0.5)"), ("noise", "1e-3]")):
             value = getattr(p, key)
-            if not value or (p.start and key == "perturbation"):  # a start structure is not perturbed
+            if not value or (p.start and key == "perturbation") or (key == "noise" and p.noise_model in COUNTED_NOISE):
+                # a start structure is not perturbed; ulps are representable by definition
                 continue
             from beadpress.engine.lattice import unit_cell
 

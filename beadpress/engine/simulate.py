@@ -21,7 +21,7 @@ from beadpress.engine import limits, rundir
 from beadpress.engine import start as bstart
 from beadpress.engine._kernels import engine as _k
 from beadpress.engine._kernels import layout as _layout
-from beadpress.engine.config import MIN_PERTURBATION_OVER_CELL, NOISE_MODELS, Config, ConfigError
+from beadpress.engine.config import COUNTED_NOISE, MIN_PERTURBATION_OVER_CELL, NOISE_MODELS, Config, ConfigError
 from beadpress.engine.contact import Hertz
 from beadpress.engine.controller import PeriTriax
 from beadpress.engine.integrator import time_step
@@ -380,8 +380,10 @@ class Simulation:
     @property
     def noise_amplitude(self) -> float:
         """Amplitude [m] of the persistent random displacement, ``packing.noise`` x R, per bead, component and
-        step (uniform in [-1, 1) times this); 0 = none."""
-        return float(self.config.packing.noise * self.material.radius)
+        step (uniform in [-1, 1) times this); 0 = none.  For the "ulp" and "splitting" models the number itself
+        (ulps, which the kernel scales by each coordinate's ulp; the factor of YADE's splitting residues)."""
+        p = self.config.packing
+        return float(p.noise if p.noise_model in COUNTED_NOISE else p.noise * self.material.radius)
 
     @property
     def min_cell(self) -> float:

@@ -485,12 +485,82 @@ def add_roundoff_noise(s, fbuf, seed, step, amplitude, L):
     return math.sqrt(3.0) * amplitude
 
 
+@njit(cache=True)
+def ulp(x):
+    """The unit in the last place of the double x (the spacing of doubles at |x|): 2^(e - 53) for
+    x = m 2^e, 0.5 <= |m| < 1; 0 for x = 0 (below the normal range it is the smallest normal's, 2^-1074)."""
+    if x == 0.0:
+        return 0.0
+    m, e = math.frexp(x)
+    return math.ldexp(1.0, max(e - 53, -1074))
+
+
+@njit(cache=True)
+def add_ulp_noise(s, fbuf, seed, step, ulps, L):
+    """YADE-strength round-off: s[i, c] += ulps * ulp(x_ic) * noise_uniform(seed, step, key, c) / L[c], with
+    x_ic = s[i, c] L[c] the bead's absolute coordinate in the cell (origin at its corner, as YADE's positions)
+    and key a mix of the bit patterns of x_ic and of the bead's net force component f_ic (-0 taken as +0).
+    YADE stores absolute coordinates and rounds every update of them to the nearest double, an error of up
+    to half an ulp of |x| per operation and step, the same for the same operands: beads that share a
+    coordinate value and a force component (a plane of a crystal, in bitwise identical environments) move
+    alike along that axis, others independently.  So the symmetries YADE keeps are kept (a straight chain of
+    simple cubic stays straight) and the ones its arithmetic breaks are broken, by an amount that grows with
+    the cell; relative to the tiny overlaps of the first steps it is what seeds a collapse.  ``ulps`` is the
+    number of ulps.  Returns the largest displacement, sqrt(3) ulps ulp(max L)."""
+    buf = np.empty(2)
+    bits = buf.view(np.uint64)
+    for i in range(s.shape[0]):
+        for c in range(3):
+            f = 0.0
+            for t in range(fbuf.shape[0]):
+                f += fbuf[t, i, c]
+            x = s[i, c] * L[c]
+            buf[0] = f + 0.0
+            buf[1] = x + 0.0
+            key = bits[0] ^ _mix64(bits[1])
+            s[i, c] += ulps * ulp(x) * noise_uniform(seed, step, key, c) / L[c]
+    return math.sqrt(3.0) * ulps * ulp(max(L[0], max(L[1], L[2])))
+
+
+@njit(cache=True)
+def add_splitting_residue(s, u, L, Ln, rp, r, dt, factor):
+    """YADE's first-order splitting of the homothetic motion, as residues added to beadpress's exact step.
+
+    YADE (NewtonIntegrator, homoDeform = 2; yade_algorithm.md section 5) integrates absolute velocities:
+    v <- v + dt (a + Lp v), v <- v + (L - Lp) x, x <- x + dt v, with Lp the previous velocity gradient (here
+    diagonal, rates rp (3,)) and L the new one (rates r (3,)), while the cell grows by (1 + dt r).  Written in
+    beadpress's variables (u the fluctuating velocity, s = x / L_cell) and to second order in dt, YADE's step
+    is beadpress's plus, per component,
+
+        s <- s + dt^2 (rp u + rp^2 x) / Ln,
+        u <- u + dt (rp - r) u + dt (rp^2 - r^2) x - dt^2 r (rp u + rp^2 x),
+
+    (the dropped terms are dt^2 r times the force's own velocity change).  Both are proportional to the
+    absolute coordinate x, which is not periodic: they drift the beads against the cell and make a seam at
+    the cell's faces, YADE's own symmetry breaking (by far larger than its round-off; see docs/validation.md).
+    x is measured as YADE's unwrapped positions are, from the cell's corner, with s >= 1 - w taken as s - 1
+    (w = 1e-3: a bead that left through the bottom face stays near it, as in YADE, which never wraps).
+    ``factor`` scales the residues (1: YADE's).  ``u`` is the velocity after the kick (u + dt a)."""
+    w = 1e-3
+    for i in range(s.shape[0]):
+        for c in range(3):
+            ui = u[i, c]
+            sc = s[i, c] - dt * ui / Ln[c]  # before this step's drift (the residue's x is the step's start)
+            if sc >= 1.0 - w:
+                sc -= 1.0
+            x = sc * L[c]
+            q = rp[c] * ui + rp[c] * rp[c] * x
+            s[i, c] += factor * dt * dt * q / Ln[c]
+            u[i, c] += factor * (dt * (rp[c] - r[c]) * ui + dt * (rp[c] * rp[c] - r[c] * r[c]) * x - dt * dt * r[c] * q)
+
+
 def run_chunk_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps):
     """Advance up to ``nsteps`` steps from step number ``step0``.
 
     Returns ``(status, steps_done)``.  A step is: forces at (s, L); controller sets strain rates; damped
     leapfrog, with the persistent random displacement ``sy.noise`` [m] (``sy.noise_model`` 0: add_noise,
-    after the drift; 1: add_roundoff_noise, before the kick, which consumes the forces it is keyed by); cell
+    after the drift; 1: add_roundoff_noise, 2: add_ulp_noise (``sy.noise`` in ulps), before the kick, which
+    consumes the forces they are keyed by); cell
     L <- L (1 + dt rate) (YADE's Cell::integrateAndUpdate, which YADE runs at the start of
     the next step).  Stops early on CONVERGED (right after the controller's check, leaving the beads where
     convergence was verified; the step counts as done, as YADE counts the doneHook's step), REBUILD, FAIL_NAN,
@@ -523,6 +593,7 @@ def run_chunk_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps):
     tot = wk.tot
     rate = ctl.memory.rate
     Ln = np.empty(3)
+    rp = np.empty(3)
     twoR = 2.0 * R
     inv_m = 1.0 / mass
     for q in range(fbuf.shape[0]):  # the force pass adds into zeroed buffers
@@ -536,6 +607,8 @@ def run_chunk_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps):
             return FAIL_NAN, n
         if tot[A_MAXOV] > sy.max_overlap:
             return FAIL_OVERLAP, n
+        for a in range(3):
+            rp[a] = rate[a]  # the previous velocity gradient (YADE's prevVelGrad), for the splitting residue
         conv = controller_update(step, ctl, L, Lref, tot, dt, fbuf)
         if conv:
             # Stop at the state where convergence was verified (its force pass is the one YADE reports;
@@ -545,6 +618,8 @@ def run_chunk_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps):
             Ln[a] = L[a] * (1.0 + dt * rate[a])
         if sy.noise != 0.0 and sy.noise_model == 1:
             drift[0] += add_roundoff_noise(s, fbuf, sy.seed, step, sy.noise, Ln)
+        elif sy.noise != 0.0 and sy.noise_model == 2:
+            drift[0] += add_ulp_noise(s, fbuf, sy.seed, step, sy.noise, Ln)
         kick_drift(s, u, fbuf, Ln, inv_m, dt, damping, mass, acc)  # noqa: F821 (bound by _compile)
         bad = 0.0
         umax = 0.0
@@ -554,6 +629,10 @@ def run_chunk_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps):
             umax = max(umax, acc[t, A_DISP])
             tot[A_KIN] += acc[t, A_KIN]
         drift[0] += umax * dt
+        if sy.noise != 0.0 and sy.noise_model == 3:
+            add_splitting_residue(s, u, L, Ln, rp, rate, dt, sy.noise)
+            rmax = max(abs(rp[0]), max(abs(rp[1]), abs(rp[2])))
+            drift[0] += sy.noise * dt * dt * rmax * (umax + rmax * max(Ln[0], max(Ln[1], Ln[2])))
         if sy.noise != 0.0 and sy.noise_model == 0:
             drift[0] += add_noise(s, sy.ids, sy.seed, step, sy.noise, Ln)
         lam = 1e300

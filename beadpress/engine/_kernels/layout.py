@@ -72,7 +72,8 @@ class System(NamedTuple):
     min_cell: float  # m: a shorter cell edge is a blow-up
     ids: np.ndarray  # (K,) int64 original bead index (keys the persistent noise, so re-sorting keeps it)
     noise: float  # m: amplitude of the persistent random displacement per bead, component and step (0: none)
-    noise_model: int  # 0: keyed by bead id ("bead"); 1: keyed by the bead's net force bits ("roundoff")
+    noise_model: int  # 0: keyed by bead id ("bead"); 1: keyed by the bead's net force bits ("roundoff"); 2: as 1,
+    # in ulps of the absolute coordinate ("ulp", noise then counts ulps, not metres)
     seed: int  # seed of the persistent noise (a counter-based hash of (seed, step, id, component))
 
 

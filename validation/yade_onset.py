@@ -1,0 +1,61 @@
+"""Collapse onset and as-stopped outcome of BCC N^3 from the exact lattice: beadpress under a round-off model
+against YADE 2023.02a (validation/yade_reference: rates 0.1/s in the top folder, 0.3/0.5/1 in rates/).
+
+    python validation/yade_onset.py [--model ulp] [--noise 1] [--out validation/yade_onset.json]
+
+Onset: the first sample from step 1000 on with unbalanced force > 1e-2 (issue 19's definition).  YADE's runs
+are deterministic (no perturbation), so one run per case; beadpress's round-off models are seeded: seed 0.
+"""
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+from beadpress.engine.config import Config
+from beadpress.engine.simulate import run
+
+REF = Path(__file__).parent / "yade_reference"
+
+
+def onset(rows):
+    for r in rows:
+        if int(float(r["step"])) >= 1000 and float(r["unbalanced"]) > 1e-2:
+            return int(float(r["step"]))
+    return None
+
+
+def yade(n, rate):
+    f = REF / (f"bcc_N{n}_ds0.json" if rate == 0.1 else f"rates/bcc_N{n}_rate{rate}.json")
+    if not f.exists():
+        return None
+    s = json.loads(f.read_text())
+    rows = list(csv.DictReader(open(str(f) + ".csv")))
+    return dict(steps=s["steps"], phi=s["phi"], onset=onset(rows))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--model", default="ulp")
+    ap.add_argument("--noise", type=float, default=1.0)
+    ap.add_argument("--out", default=str(Path(__file__).parent / "yade_onset.json"))
+    a = ap.parse_args()
+    cases = [(n, 0.1) for n in (4, 6, 8, 10, 12)] + [(n, r) for r in (0.3, 0.5, 1.0) for n in (4, 6, 8)]
+    out = []
+    for n, rate in cases:
+        cfg = Config().with_overrides([f"packing.cells={n}", "packing.perturbation=0.0",
+                                       f"packing.noise_model='{a.model}'", f"packing.noise={a.noise}",
+                                       f"loading.max_strain_rate={rate}", "loading.on_unstable='stop'",
+                                       "output.stability=false"])
+        r = run(cfg, write=False)
+        rows = [{k: str(v) for k, v in s.items()} for s in r.samples]
+        st = r.summary["as_stopped"] or {}
+        rec = dict(N=n, rate=rate, model=a.model, noise=a.noise, onset=onset(rows), steps=r.summary["steps"],
+                   as_stopped_phase=st.get("phase"), as_stopped_phi=st.get("phi"), yade=yade(n, rate))
+        print(json.dumps(rec), flush=True)
+        out.append(rec)
+    Path(a.out).write_text(json.dumps(out, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
