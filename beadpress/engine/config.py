@@ -93,6 +93,14 @@ class Loading(_Section):
         if not _MATERIAL_KNOWN.get():
             _check_stress(self, Hertz.young)
 
+    def kick_size(self, perturbation: float) -> float:
+        """The kick [units of R]: ``kick``, or with ``kick = 0`` the symmetry-breaking amplitude
+        ``perturbation`` (packing.perturbation; :data:`TIED_KICK` when it is 0), so that one amplitude sets
+        both how a run leaves the exact lattice and how it leaves a saddle."""
+        if self.kick:
+            return self.kick
+        return perturbation if perturbation > 0 else TIED_KICK
+
     def controller(self) -> PeriTriax:
         """The PeriTriax controller of this loading: goal (-sigma0 + dsigma sigma0, -sigma0, -sigma0)."""
         return PeriTriax.triaxial(self.sigma0, self.dsigma, max_strain_rate=self.max_strain_rate,
@@ -127,6 +135,8 @@ class Engine(_Section):
 #: ``loading.max_kicks`` times, then end as "unstable"), accepting no convergence for ``loading.kick_steps``
 #: steps after a kick (time for a weakly unstable mode to grow); "stop" -- end at once as "unstable".
 ON_UNSTABLE = ("kick", "stop")
+#: loading.kick = 0 without an initial perturbation: a kick of this size (units of R)
+TIED_KICK = 1e-6
 #: persistent noise models (packing.noise_model): "bead" -- an independent random displacement of every bead,
 #: keyed by (seed, step, bead id, component); "roundoff" -- keyed by (seed, step, the bit pattern of the
 #: bead's net force component, component), so beads in bitwise identical environments move alike, as
@@ -180,7 +190,9 @@ _RULES = {
     ("loading", "max_steps"): ("int", lambda v: v >= 1, "an integer >= 1"),
     ("loading", "allow_high_stress"): ("bool", None, "true or false"),
     ("loading", "on_unstable"): ("str", lambda v: v in ON_UNSTABLE, "one of " + ", ".join(ON_UNSTABLE)),
-    ("loading", "kick"): ("float", lambda v: 1e-9 <= v <= 0.05, "a number in [1e-9, 0.05] (units of R)"),
+    ("loading", "kick"): ("float", lambda v: v == 0 or 1e-12 <= v <= 0.05,
+                          "0 (tied to the symmetry breaking: packing.perturbation, or 1e-6 without one) or a number "
+                          "in [1e-12, 0.05] (units of R)"),
     ("loading", "max_kicks"): ("int", lambda v: v >= 0, "an integer >= 0"),
     ("loading", "kick_steps"): ("int", lambda v: v >= 0, "an integer >= 0 (steps)"),
     ("output", "sample_every"): ("int", lambda v: v >= 1, "an integer >= 1"),

@@ -653,7 +653,7 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
                     # an instability in progress: push the packing down from the saddle and keep running
                     if o.identify and sim.as_stopped["phase"] is None:
                         sim.as_stopped["phase"] = _phase(sim)[0]  # the as-stopped state is about to change
-                    sim.kick(cert, ld.kick)
+                    sim.kick(cert, ld.kick_size(config.packing.perturbation))
                     sim.hold_until = sim.state.step + ld.kick_steps
                     status = _k.CHUNK_DONE
                 else:
