@@ -21,6 +21,8 @@ few minutes on two cores; ``--sweeps DIR`` any directory with the same files), t
 Every point of the sweeps is an ensemble over the perturbation seed (``packing.seed`` in ``[grid]``: 5 seeds
 in ``beadpress/study/paper/`` and its ``quick/``).
 
+``beadpress reproduce --protocols`` runs the protocol map instead (:mod:`beadpress.study.protocol_map`).
+
 Sweep files: ``size.toml`` (SC and BCC against N), ``stress.toml`` (BCC against dsigma), ``evolution.toml``
 (one run with trajectory frames) and, optional, ``seeds.toml`` (ensembles over the perturbation seed).
 """
@@ -458,6 +460,10 @@ def main(argv=None) -> int:
     from beadpress.cli import OneLineParser, parse
 
     argv = list(sys.argv[1:] if argv is None else argv)
+    if "--protocols" in argv:  # the protocol map is its own part (beadpress.study.protocol_map)
+        from beadpress.study import protocol_map
+
+        return protocol_map.main([a for a in argv if a != "--protocols"])
     p = OneLineParser(prog="beadpress reproduce", description="Run the study's sweeps; write figures, renders, "
                                                               "a movie and report.md.")
     p.add_argument("--quick", action="store_true", help="the quick subset (a few minutes on two cores)")
