@@ -175,7 +175,8 @@ def markdown(agree) -> str:
     lines = ["| protocol | verdict | published points reproduced (P ≥ 0.5) |", "|---|---|---|"]
     for prot, verdict, k, n in scores(agree):
         lines.append(f"| {prot} | {verdict} | {k}/{n} |")
-    lines += ["", "| point | published | protocol | verdict | k/n | P [95 %] | runs missing |", "|---|---|---|---|---|---|---|"]
+    lines += ["", "| point | published | protocol | verdict | k/n | P [95 %] | runs missing |",
+              "|---|---|---|---|---|---|---|"]
     for _, r in agree.sort_values(["point", "protocol", "verdict"]).iterrows():
         p = "–" if not r["n"] else f"{r['p']:.2f} [{r['lo']:.2f}, {r['hi']:.2f}]"
         lines.append(f"| {r['point']} | {r['published']} | {r['protocol']} | {r['verdict']} | {r['k']}/{r['n']} | "
