@@ -1,10 +1,11 @@
 """Collapse onset and as-stopped outcome of BCC N^3 from the exact lattice: beadpress under a round-off model
 against YADE 2023.02a (validation/yade_reference: rates 0.1/s in the top folder, 0.3/0.5/1 in rates/).
 
-    python validation/yade_onset.py [--model ulp] [--noise 1] [--out validation/yade_onset.json]
+    python validation/yade_onset.py [--model splitting] [--noise 1] [--out validation/yade_onset_MODEL.json]
 
 Onset: the first sample from step 1000 on with unbalanced force > 1e-2 (issue 19's definition).  YADE's runs
-are deterministic (no perturbation), so one run per case; beadpress's round-off models are seeded: seed 0.
+are deterministic (no perturbation), so one run per case; so is beadpress's splitting model (the ulp and
+round-off models are seeded: seed 0).
 """
 
 import argparse
@@ -36,10 +37,11 @@ def yade(n, rate):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--model", default="ulp")
+    ap.add_argument("--model", default="splitting")
     ap.add_argument("--noise", type=float, default=1.0)
-    ap.add_argument("--out", default=str(Path(__file__).parent / "yade_onset.json"))
+    ap.add_argument("--out")
     a = ap.parse_args()
+    a.out = a.out or str(Path(__file__).parent / f"yade_onset_{a.model}.json")
     cases = [(n, 0.1) for n in (4, 6, 8, 10, 12)] + [(n, r) for r in (0.3, 0.5, 1.0) for n in (4, 6, 8)]
     out = []
     for n, rate in cases:
