@@ -107,3 +107,38 @@ def test_summary_and_checkpoint_keep_the_as_stopped_state(tmp_path, monkeypatch)
     a = json.loads((out / "summary.json").read_text())["as_stopped"]
     assert a["step"] == 1796 and a["phase"] == "defect-free bcc" and r.summary["kicks"] >= 1
     assert a["phi"] == pytest.approx(0.70805, abs=1e-4) and r.summary["phase"] != a["phase"]
+
+
+def test_sigterm_during_the_certificate_ends_at_once_with_a_checkpoint(tmp_path, monkeypatch):
+    """A signal while the converged state is being certified (stepping is over) interrupts the certificate at
+    once with a checkpoint that says so; --resume certifies again and finishes without stepping."""
+    import os
+    import signal
+    import time
+
+    from beadpress.engine import simulate
+    from beadpress.engine.checkpoint import load
+
+    out = tmp_path / "r"
+    cfg = Config().with_overrides(["packing.cells=2", "output.checkpoint_every=0", "output.identify=false"])
+    real = simulate.Simulation.certify
+    t = {}
+
+    def slow_certify(self):
+        t["sent"] = time.perf_counter()
+        os.kill(os.getpid(), signal.SIGTERM)
+        for _ in range(300):  # a certificate that would take 30 s
+            time.sleep(0.1)
+        return real(self)
+
+    monkeypatch.setattr(simulate.Simulation, "certify", slow_certify)
+    with pytest.raises(simulate.Interrupted) as e:
+        run(cfg, out=out)
+    assert time.perf_counter() - t["sent"] < 5 and e.value.signum == signal.SIGTERM
+    ck = load(out / "checkpoint.npz")
+    assert ck.pending_certificate and ck.as_stopped["step"] == ck.step and not (out / "summary.json").exists()
+    monkeypatch.setattr(simulate.Simulation, "certify", real)
+    r = resume(out)
+    assert r.summary["steps"] == ck.step and r.summary["stability"]["stable"]
+    ref = run(cfg, write=False)  # the same as never interrupted
+    assert ref.summary["steps"] == ck.step and np.array_equal(ref.state.scaled, r.state.scaled)

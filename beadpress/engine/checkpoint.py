@@ -65,6 +65,7 @@ class Checkpoint:
     kicks: int = 0  # kicks along unstable modes so far (loading.on_unstable = "kick")
     hold_until: int = 0  # no convergence accepted before this step (after a kick)
     as_stopped: dict | None = None  # where the controller's test first passed (Simulation.stopped_record)
+    pending_certificate: bool = False  # interrupted while certifying a converged state: certify it first
 
     @property
     def step(self) -> int:
@@ -78,7 +79,7 @@ def encode(ck: Checkpoint) -> bytes:
                 wall_s=float(ck.wall_s), threads=int(ck.threads), trajectory_bytes=int(ck.trajectory_bytes),
                 version=ck.version, index_spread=float(ck.index_spread), done=bool(ck.done),
                 converged=bool(ck.converged), kicks=int(ck.kicks), hold_until=int(ck.hold_until),
-                as_stopped=ck.as_stopped)
+                as_stopped=ck.as_stopped, pending_certificate=bool(ck.pending_certificate))
     buf = _io.BytesIO()
     np.savez(buf, meta=np.array(json.dumps(meta, default=files.jsonable)), scaled=st.scaled,
              velocity=st.velocity, ids=st.ids, lengths=st.lengths, reference=st.reference, controller=st.controller,
@@ -144,7 +145,8 @@ def load(path) -> Checkpoint:
                       trajectory_bytes=int(meta["trajectory_bytes"]), version=str(meta.get("version", "")),
                       index_spread=float(meta["index_spread"]), done=bool(meta.get("done", False)),
                       converged=bool(meta.get("converged", False)), kicks=int(meta.get("kicks", 0)),
-                      hold_until=int(meta.get("hold_until", 0)), as_stopped=meta.get("as_stopped"))
+                      hold_until=int(meta.get("hold_until", 0)), as_stopped=meta.get("as_stopped"),
+                      pending_certificate=bool(meta.get("pending_certificate", False)))
 
 
 def _check_sizes(path) -> None:

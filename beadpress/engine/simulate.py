@@ -114,6 +114,7 @@ class Simulation:
     start_source: dict | None = None  # where a start structure came from (summary.json "start")
     as_stopped: dict | None = None  # the state where the controller's test first passed (stopped_record)
     last_kick: dict | None = None  # the random combination of negative modes of the last kick
+    pending_certificate: bool = False  # the controller's test passed, its certificate is not finished
     timers: dict = field(default_factory=lambda: {"rebuild": 0.0, "steps": 0.0, "sample": 0.0})
 
     @classmethod
@@ -284,6 +285,7 @@ class Simulation:
         self.kicks = ck.kicks
         self.hold_until = ck.hold_until
         self.as_stopped = ck.as_stopped
+        self.pending_certificate = ck.pending_certificate
 
     @property
     def goal(self) -> np.ndarray:
@@ -621,15 +623,49 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
                 w.write(run_)
 
     stop: list = []
-    armed: list = []  # non-empty once stepping is over and checkpointed: a signal then interrupts at once
+    armed: list = []  # non-empty while a signal interrupts at once (a checkpoint holds what the run would lose)
     old_handlers = _install_signal_handlers(stop, armed) if outdir is not None else {}
     # a checkpoint written after the last step (before the final files): only the final files are left to write
     status = _k.CONVERGED if ck is not None and ck.done and ck.converged else _k.CHUNK_DONE
     certificate = None  # the stability certificate of the final state (output.stability)
+
+    def settle(status):
+        """The controller's test has passed (status CONVERGED): record the as-stopped state the first time,
+        then certify and accept, or kick and go on (CHUNK_DONE).  A signal during the certificate interrupts
+        it at once: the state is untouched (the certificate works on a copy), and the checkpoint written then
+        says the certificate is pending, which a resume takes first."""
+        nonlocal certificate
+        if status != _k.CONVERGED:
+            return status
+        if sim.as_stopped is None:
+            sim.as_stopped = sim.stopped_record()  # what YADE's controller would report (as_stopped)
+        if sim.state.step < sim.hold_until:
+            return _k.CHUNK_DONE  # a kicked mode is still being given time to grow
+        if not o.stability:
+            return status
+        sim.pending_certificate = True
+        armed.append(True)
+        cert = sim.certify()
+        if not cert.stable and ld.on_unstable == "kick" and sim.kicks < ld.max_kicks:
+            # an instability in progress: push the packing down from the saddle and keep running
+            if o.identify and sim.as_stopped["phase"] is None:
+                sim.as_stopped["phase"] = _phase(sim)[0]  # the as-stopped state is about to change
+            armed.clear()
+            sim.pending_certificate = False
+            sim.kick(cert, ld.kick_size(config.packing.perturbation))
+            sim.hold_until = sim.state.step + ld.kick_steps
+            return _k.CHUNK_DONE
+        armed.clear()
+        sim.pending_certificate = False
+        certificate = cert
+        return status
+
     try:
         for w in writers:
             w.start(run_)
         fire(status)
+        if ck is not None and ck.pending_certificate:
+            status = settle(_k.CONVERGED)  # interrupted while certifying: certify again, then go on
         while sim.state.step < ld.max_steps and status != _k.CONVERGED:
             if stop:
                 for w in writers:
@@ -643,21 +679,7 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
             except SimulationError as e:
                 extra = "".join(w.failed(run_, e, good) for w in writers)
                 raise _failed(sim, e, good, extra) from None
-            if status == _k.CONVERGED and sim.as_stopped is None:
-                sim.as_stopped = sim.stopped_record()  # what YADE's controller would report (as_stopped)
-            if status == _k.CONVERGED and sim.state.step < sim.hold_until:
-                status = _k.CHUNK_DONE  # a kicked mode is still being given time to grow
-            elif status == _k.CONVERGED and o.stability:
-                cert = sim.certify()
-                if not cert.stable and ld.on_unstable == "kick" and sim.kicks < ld.max_kicks:
-                    # an instability in progress: push the packing down from the saddle and keep running
-                    if o.identify and sim.as_stopped["phase"] is None:
-                        sim.as_stopped["phase"] = _phase(sim)[0]  # the as-stopped state is about to change
-                    sim.kick(cert, ld.kick_size(config.packing.perturbation))
-                    sim.hold_until = sim.state.step + ld.kick_steps
-                    status = _k.CHUNK_DONE
-                else:
-                    certificate = cert
+            status = settle(status)
             run_.done = status == _k.CONVERGED or sim.state.step >= ld.max_steps
             fire(status)
         wall = run_.wall()
@@ -668,6 +690,8 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
         for w in writers:
             w.stepped(run_)
         armed.append(True)
+        if stop:  # a signal came while the last chunk or its certificate ran: the checkpoint is on disk now
+            raise KeyboardInterrupt
         if o.stability and certificate is None:
             certificate = sim.certify()
         unstable = status == _k.CONVERGED and certificate is not None and not certificate.stable

@@ -249,7 +249,8 @@ class CheckpointWriter(Writer):
                                   index_spread=sim.index_spread, config=sim.config.to_dict(), wall_s=run.wall(),
                                   threads=sim.threads, trajectory_bytes=meta["trajectory_bytes"],
                                   version=_version(), done=done, converged=done and run.converged,
-                                  kicks=sim.kicks, hold_until=sim.hold_until, as_stopped=sim.as_stopped)
+                                  kicks=sim.kicks, hold_until=sim.hold_until, as_stopped=sim.as_stopped,
+                                  pending_certificate=sim.pending_certificate)
             bck.save(self.path, data)
         except files.OutputError as e:
             prev = f"the previous checkpoint (step {self._last}) is intact" if self._last is not None else \
