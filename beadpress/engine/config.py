@@ -133,7 +133,8 @@ class Engine(_Section):
 #: what the run does when the stability certificate finds the converged state unstable (docs/validation.md):
 #: "kick" -- displace the beads along the softest mode by ``loading.kick`` R and keep running (at most
 #: ``loading.max_kicks`` times, then end as "unstable"), accepting no convergence for ``loading.kick_steps``
-#: steps after a kick (time for a weakly unstable mode to grow); "stop" -- end at once as "unstable".
+#: steps after a kick (time for a weakly unstable mode to grow) or until the unbalanced force has risen above
+#: ``loading.max_unbalanced`` (the mode has grown); "stop" -- end at once as "unstable".
 ON_UNSTABLE = ("kick", "stop")
 #: loading.kick = 0 without an initial perturbation: a kick of this size (units of R)
 TIED_KICK = 1e-6

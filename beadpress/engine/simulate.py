@@ -6,6 +6,7 @@ updates the progress bar.  ``run(config, out=None) -> Result`` is the API behind
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from dataclasses import dataclass, field
@@ -221,7 +222,10 @@ class Simulation:
                                 self.min_cell, st.ids, self.noise_amplitude,
                                 NOISE_MODELS.index(self.config.packing.noise_model), int(self.config.packing.seed))
         pairs = _layout.Pairs(pl.i, pl.j, pl.shift, pl.drift, pl.lengths, pl.rlist, pl.minimum_image)
-        return system, pairs, self.controller.kernel_control(st.controller), self._work
+        ctl = self.controller
+        if st.step < self.hold_until:  # after a kick: no convergence test (it would stop every step unmoved)
+            ctl = dataclasses.replace(ctl, max_unbalanced=-1.0)
+        return system, pairs, ctl.kernel_control(st.controller), self._work
 
     @property
     def work_arrays(self) -> tuple:
@@ -672,13 +676,16 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
                     w.interrupted(run_)
                 raise Interrupted(stop[0], sim.state.step, outdir)
             step = sim.state.step
-            nxt = min([ld.max_steps, sampling.next_after(step)] + [w.trigger.next_after(step) for w in triggered])
+            nxt = min([ld.max_steps, sampling.next_after(step)] + [w.trigger.next_after(step) for w in triggered]
+                      + ([sim.hold_until] if sim.hold_until > step else []))
             good = sim.snapshot()
             try:
                 status = sim.advance(nxt - step)
             except SimulationError as e:
                 extra = "".join(w.failed(run_, e, good) for w in writers)
                 raise _failed(sim, e, good, extra) from None
+            if sim.hold_until > sim.state.step and sim.state.memory.unbalanced[0] > ld.max_unbalanced:
+                sim.hold_until = sim.state.step  # the kicked mode has grown: a convergence from now on is new
             status = settle(status)
             run_.done = status == _k.CONVERGED or sim.state.step >= ld.max_steps
             fire(status)
