@@ -73,13 +73,11 @@ def _cmd_run(args) -> int:
         else:
             cfg = Config.from_toml(args.config) if args.config else Config()
             cfg = cfg.with_overrides(args.set or [])
-            try:
-                res = run(cfg, out=args.out, progress=progress, force=args.force, start=args.start,
-                          frame=args.frame)
-            except AlreadyComplete as e:  # a finished run is never redone without --force
-                from beadpress.engine.rundir import default_outdir
-
-                return _already_complete(e, Path(args.out or default_outdir(cfg)), args.json)
+            res = run(cfg, out=args.out, progress=progress, force=args.force, start=args.start, frame=args.frame)
+            if res.reused:  # a finished run is never redone without --force (run() said so on stderr)
+                print(json.dumps(res.summary, indent=2) if args.json else
+                      human_summary(res.summary, res.outdir, res.config.loading.sigma0))
+                return 0
     except Interrupted as e:
         print(f"beadpress: {e}", file=sys.stderr)
         return 128 + e.signum
@@ -92,7 +90,7 @@ def _cmd_run(args) -> int:
     if args.json:
         print(json.dumps(s, indent=2))
     else:
-        print(human_summary(s, res.outdir))
+        print(human_summary(s, res.outdir, res.config.loading.sigma0))
     if s.get("unstable"):
         st = s.get("stability") or {}
         print(f"beadpress: unstable: the final state has {st.get('negative_modes', '?')} unstable mode(s) "
@@ -109,40 +107,75 @@ def _cmd_run(args) -> int:
 
 def _already_complete(e, outdir: Path, as_json: bool) -> int:
     """A finished run asked for again: say so, print its summary (JSON or human), exit 0."""
-    from beadpress.engine.rundir import SUMMARY
+    from beadpress.engine.config import ConfigError
+    from beadpress.engine.rundir import SUMMARY, load_config
 
     print(f"beadpress: {e}", file=sys.stderr)
     text = (outdir / SUMMARY).read_text()
-    print(text, end="") if as_json else print(human_summary(json.loads(text), outdir))
+    try:
+        sigma0 = load_config(outdir).loading.sigma0
+    except ConfigError:
+        sigma0 = None
+    print(text, end="") if as_json else print(human_summary(json.loads(text), outdir, sigma0))
     return 0
 
 
-def human_summary(s: dict, outdir) -> str:
-    """A one-screen summary of a run's summary.json dict (``beadpress run`` without ``--json``)."""
+def human_summary(s: dict, outdir, sigma0: float | None = None) -> str:
+    """A one-screen summary of a run's summary.json dict (``beadpress run`` without ``--json``): at most 16
+    lines of at most 80 columns (a long run directory name aside), no Python repr.  ``sigma0`` [Pa] (the
+    config's loading.sigma0) puts the largest off-diagonal stress in units of sigma0."""
+    from beadpress.engine.stability_cli import certificate_line
+
     nx, ny, nz = s["cells"]
     st = s.get("stability") or {}
     start = (s.get("start") or {}).get("source")
     what = f"start structure {start}" if start else f"{s['lattice'].upper()} {nx}x{ny}x{nz}"
+    kicks = int(s.get("kicks", 0) or 0)
+    kick = f", {kicks} kick{'s' if kicks != 1 else ''}" if kicks else ""
+    off = [abs(float(v)) for v in s.get("stress_offdiag") or []]
+    shear = ""
+    if off:
+        big = max(off)
+        shear = f"{big / sigma0:.2g} sigma0 ({big:.3g} Pa)" if sigma0 else f"{big:.3g} Pa"
     lines = [
         f"{what} ({s['beads']} beads), dsigma/sigma0 = {s['dsigma']:g}, seed {s['seed']}",
-        f"  status       {s['status']} after {s['steps']} steps",
-        f"  wall time    {s['wall_s']:.1f} s ({s['bead_steps_per_s']:.3g} bead-steps/s, {s['threads']} threads)",
-        f"  structure    {s.get('phase') or 'not identified'}",
+        f"  status       {_status_word(s)} after {s['steps']:,} steps{kick}",
+        f"  wall time    {s['wall_s']:.1f} s ({s['bead_steps_per_s']:.3g} bead-steps/s, "
+        f"{s['threads']} thread{'s' if s['threads'] != 1 else ''})",
+        f"  structure    {_tail(s.get('phase') or 'not identified', 64)}",
         f"  phi          {s['phi']:.6f}      coordination {s['coordination']:.3f}",
         f"  E per bead   {s['energy_per_bead']:.6g} J   H per bead {s['enthalpy_per_bead']:.6g} J",
         "  stress [Pa]  " + "  ".join(f"{v:.5g}" for v in s["stress"]),
+        *([f"  shear        largest |off-diagonal stress| {shear}"] if shear else []),
         "  strain ln    " + "  ".join(f"{v:+.6f}" for v in s["strain"]),
         f"  unbalanced   {s['unbalanced']:.3g}",
     ]
-    if st:
-        lines.append(f"  stability    {st.get('verdict', st)}")
+    if "stability" in s:
+        lines.append(f"  stability    {certificate_line(st)}")
     fr = s.get("phase_fractions") or {}
     if fr:
-        lines.append("  classes      " + "  ".join(f"{k} {v:.1%}" for k, v in sorted(fr.items(), key=lambda kv: -kv[1])
-                                                if v > 0))
+        top = [kv for kv in sorted(fr.items(), key=lambda kv: -kv[1]) if kv[1] > 0]
+        shown = "  ".join(f"{k} {v:.1%}" for k, v in top[:5])
+        lines.append("  classes      " + shown + ("  ..." if len(top) > 5 else ""))
     if outdir is not None:
-        lines.append(f"  wrote        {outdir}/ (summary.json has every number; --json prints it)")
+        lines.append(f"  wrote        {outdir}/")
+        lines.append("               (summary.json has every number; --json prints it)")
     return "\n".join(lines)
+
+
+def _status_word(s: dict) -> str:
+    """The summary's status in a few words (summary.json's ``status`` explains more)."""
+    if s.get("converged"):
+        return "converged"
+    if s.get("unstable"):
+        return "UNSTABLE (converged, but the certificate has negative modes)"
+    return "NOT converged (loading.max_steps reached)"
+
+
+def _tail(text, limit: int) -> str:
+    """``text`` cut from the left to ``limit`` characters (a path's end is what tells it apart)."""
+    text = str(text)
+    return text if len(text) <= limit else "..." + text[-(limit - 3):]
 
 
 def _cmd_identify(argv) -> int:
@@ -160,7 +193,7 @@ def _cmd_bench(args) -> int:
 #: subcommand -> module whose ``main(argv) -> int`` implements it
 _DELEGATED = {"sweep": "beadpress.study.sweep", "phases": "beadpress.study.phases", "status": "beadpress.study.status",
               "figure": "beadpress.study.figures", "render": "beadpress.study.render", "movie": "beadpress.study.movie",
-              "reproduce": "beadpress.study.reproduce", "stability": "beadpress.engine.stability",
+              "reproduce": "beadpress.study.reproduce", "stability": "beadpress.engine.stability_cli",
               "outcomes": "beadpress.study.outcomes"}
 
 

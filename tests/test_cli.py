@@ -200,3 +200,32 @@ def test_bad_input_other_exit_2(tmp_path, name, setup, text):
     assert text in lines[0]
     assert _tree(tmp_path) == before  # no misleading files left behind
 
+
+
+def _summary_dict(**kw):
+    s = dict(lattice="bcc", cells=[12, 12, 12], beads=3456, dsigma=0.0, seed=3, steps=78971, converged=True,
+             unstable=False, kicks=1, status="converged", wall_s=61.2, bead_steps_per_s=4.4e6, threads=2,
+             phase="defective cI16 (0.83 cI16, 0.10 bcc)", phi=0.712, coordination=7.9, energy_per_bead=1e-3,
+             enthalpy_per_bead=5.8, stress=[-1e6, -1e6, -1e6], stress_offdiag=[5.8e5, -1e3, 2.0],
+             strain=[-0.02, -0.02, -0.02], unbalanced=9e-4,
+             stability=dict(stable=True, lowest=[12.5, 40.0], relative=[3.5e-6, 1.1e-5], scale=3.6e6,
+                            negative_modes=0, negative_modes_complete=True, zero_modes=0, wave_vector=[1, 0, 0],
+                            strain_fraction=0.1, goal=[-1e6, -1e6, -1e6], dof=10371, method="sparse (...)"),
+             phase_fractions={"ci16": 0.83, "bcc": 0.1, "other": 0.05, "fcc": 0.01, "hcp": 0.005, "sh": 0.005})
+    s.update(kw)
+    return s
+
+
+def test_human_summary_fits_one_screen_and_names_kicks_shear_and_certificate():
+    from beadpress.cli import human_summary
+
+    text = human_summary(_summary_dict(), "runs/bcc_12", sigma0=1e6)
+    lines = text.splitlines()
+    assert len(lines) <= 20 and max(map(len, lines)) <= 80, text
+    assert "{" not in text and "[" not in text.replace("[Pa]", "")  # no Python dict or list repr
+    assert "1 kick" in text and "0.58 sigma0" in text
+    cert = next(ln for ln in lines if ln.lstrip().startswith("stability"))
+    assert "stable, 0 negative modes" in cert and "1.25e+01 N/m" in cert and "+3.5e-06 k" in cert
+    bad = human_summary(_summary_dict(converged=False, unstable=True, kicks=0, stability=dict(
+        _summary_dict()["stability"], stable=False, negative_modes=2, lowest=[-7.0], relative=[-2e-6])), None)
+    assert "UNSTABLE, 2 negative modes, lowest -7.00e+00 N/m = -2.0e-06 k" in bad and "kick" not in bad

@@ -108,3 +108,21 @@ def test_unstable_end_exits_6_with_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 6 and "unstable mode(s)" in err and (tmp_path / "r" / "summary.json").exists()
     assert main(["stability", str(tmp_path / "r")]) == 6
+
+
+def test_stability_command_prints_text_by_default_and_json_on_request(tmp_path, capsys):
+    import json
+
+    from beadpress.cli import main
+
+    d = tmp_path / "r"
+    assert main(["run", "--set", "packing.cells=2", "--set", "output.identify=false", "--out", str(d),
+                 "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["stability", str(d)]) == 0
+    text = capsys.readouterr().out
+    assert "verdict      stable: 0 negative modes" in text
+    assert "N/m" in text and "{" not in text and len(text.splitlines()) <= 12
+    assert main(["stability", str(d), "--json"]) == 0
+    c = json.loads(capsys.readouterr().out)
+    assert c["stable"] and c["negative_modes"] == 0 and "N/m" not in json.dumps(c)

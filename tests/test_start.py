@@ -115,6 +115,6 @@ def test_lammps_dump_and_gsd_starts(tmp_path):
 
 def test_stability_command_certifies_a_file(first_stage, capsys):
     d, _ = first_stage
-    rc = main(["stability", str(d)])
+    rc = main(["stability", str(d), "--json"])
     c = json.loads(capsys.readouterr().out)
     assert rc == 0 and c["stable"] and c["negative_modes"] == 0

@@ -61,7 +61,8 @@ def probe_writable(out: Path, created: bool) -> None:
 
 
 class AlreadyComplete(ConfigError):
-    """A run directory whose summary.json exists: nothing to do (``--force`` redoes a fresh run)."""
+    """A run directory whose summary.json exists: nothing to do (``force=True``, ``--force``, redoes a fresh
+    run; :func:`beadpress.engine.simulate.run` returns the finished result instead of raising this)."""
 
 
 class Locked(ConfigError):
@@ -175,7 +176,7 @@ def read_summary(d):
         why = "not a JSON table"
     if not isinstance(s, dict):
         raise ConfigError(f"run directory {str(d)!r} holds a corrupt summary.json ({why}); its result is lost: "
-                          f"redo the run with --force")
+                          f"redo the run (force=True; on the command line --force)")
     return s
 
 
@@ -196,7 +197,7 @@ def prepare(out, config: Config, force: bool = False) -> RunLock:
             old = None
         if old != config.to_dict():
             raise ConfigError(f"output directory {str(out)!r} already holds a different run "
-                              "(its config.toml differs); choose another --out or remove it")
+                              "(its config.toml differs); choose another output directory or remove it")
     elif out.exists() and not out.is_dir():
         raise ConfigError(f"output directory {str(out)!r} exists and is not a directory")
     created = not out.exists()
@@ -210,7 +211,7 @@ def prepare(out, config: Config, force: bool = False) -> RunLock:
         if not force and cfgfile.exists() and (out / SUMMARY).exists():
             read_summary(out)  # a corrupt one: ConfigError
             raise AlreadyComplete(f"run {str(out)!r} is already complete (summary.json exists); nothing done "
-                                  "(--force redoes it)")
+                                  "(force=True, on the command line --force, redoes it)")
         for name in RUN_FILES:
             (out / name).unlink(missing_ok=True)
             (out / f".{name}.tmp").unlink(missing_ok=True)
@@ -224,7 +225,7 @@ def load_config(outdir: Path) -> Config:
     """The config of run directory ``outdir`` (ConfigError when it is not one)."""
     cfgfile = Path(outdir) / CONFIG
     if not Path(outdir).is_dir() or not cfgfile.is_file():
-        raise ConfigError(f"--resume {str(outdir)!r}: not a run directory (no config.toml there)")
+        raise ConfigError(f"{str(outdir)!r} is not a run directory (no config.toml there)")
     return Config.from_toml(cfgfile)
 
 

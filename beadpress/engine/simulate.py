@@ -50,13 +50,14 @@ class SimulationError(BeadpressError, RuntimeError):
 @dataclass
 class Result:
     """Outcome of a run: ``summary`` (the summary.json dict), ``samples`` (list of timeseries rows),
-    ``state`` (final State), ``config``, ``outdir`` (Path or None)."""
+    ``state`` (final State), ``config``, ``outdir`` (Path or None), ``reused`` (an earlier run's result)."""
 
     summary: dict
     samples: list
     state: State
     config: Config
     outdir: Path | None = None
+    reused: bool = False  # True: ``run`` found this run finished in ``outdir`` and returned it without running
 
     @property
     def converged(self) -> bool:
@@ -115,6 +116,7 @@ class Simulation:
         p, m, ld = config.packing, config.material, config.loading
         if start is None and p.start:
             start = bstart.read(p.start, p.start_frame)
+            bstart.check_scale(*start, m.radius, f"packing.start {p.start}")
         if start is not None:
             box, pos = start
             low = MIN_PERTURBATION_OVER_CELL * float(np.max(box)) / m.radius
@@ -381,7 +383,7 @@ class Interrupted(KeyboardInterrupt):
         self.signum, self.step, self.outdir = signum, step, outdir
         name = _signal.Signals(signum).name
         super().__init__(f"stopped by {name} at step {step}; checkpoint written to {outdir / rundir.CHECKPOINT}; "
-                         f"continue with: beadpress run --resume {outdir}")
+                         f"continue with beadpress.resume({str(outdir)!r}) or: beadpress run --resume {outdir}")
 
     def __str__(self) -> str:
         return str(self.args[0])
@@ -398,9 +400,12 @@ def run(config: Config | None = None, out=None, progress: bool = False, write: b
     pair (:mod:`beadpress.engine.start`); the run directory keeps a copy (``start.extxyz``) that
     ``packing.start`` then names, so it resumes.  Returns a :class:`Result`; raises ConfigError on bad
     input (a run too large for the memory available: ``limits.SizeError``; a directory in use by another
-    process: ``rundir.Locked``; a finished run in ``out``: :class:`AlreadyComplete`, unless ``force``),
-    SimulationError on blow-up, OutputError (an OSError) when a file cannot be written and
-    :class:`Interrupted` after SIGINT/SIGTERM (checkpoint written).
+    process: ``rundir.Locked``), SimulationError on blow-up, OutputError (an OSError) when a file cannot be
+    written and :class:`Interrupted` after SIGINT/SIGTERM (checkpoint written).
+
+    A run already finished in ``out`` (its summary.json exists, same config) is not run again: its
+    :class:`Result` is returned (:func:`load`, with ``reused`` True) and a line on stderr says so, so a notebook
+    cell can be re-run.  ``force=True`` discards it and runs afresh.
     """
     import dataclasses
 
@@ -412,6 +417,7 @@ def run(config: Config | None = None, out=None, progress: bool = False, write: b
         source = dict(source=str(Path(start).resolve()) if isinstance(start, (str, Path)) else type(start).__name__,
                       frame=int(frame))
         start = bstart.read(start, frame)  # read before the run directory is prepared (it may be the source)
+        bstart.check_scale(*start, config.material.radius, f"start structure {source['source']}")
     else:
         limits.check(config)  # before anything is allocated or written
     outdir = Path(out) if out is not None else rundir.default_outdir(config)
@@ -423,7 +429,14 @@ def run(config: Config | None = None, out=None, progress: bool = False, write: b
         copy = (outdir / bstart.START_FILE).resolve()
         config = dataclasses.replace(config, packing=dataclasses.replace(config.packing, start=str(copy),
                                                                          start_frame=-1))
-    with rundir.prepare(outdir, config, force=force), _ResumeHint(outdir):
+    try:
+        held = rundir.prepare(outdir, config, force=force)
+    except AlreadyComplete as e:  # a notebook re-running its cell: the finished run's result, not an error
+        print(f"beadpress: {e}; returning its result (beadpress.load)", file=sys.stderr)
+        res = load(outdir)
+        res.reused = True
+        return res
+    with held, _ResumeHint(outdir):
         if start is not None:
             bstart.write(copy, *start, config.material.radius)
         files.write_toml(outdir / rundir.CONFIG, config.to_dict())

@@ -13,7 +13,8 @@ from, by what ``source`` is:
 
 ``frame``: which frame of a multi-frame file (Python index, default -1 = the last).  The cell must be
 orthorhombic (the engine's cell); a tilted cell is refused.  Units are taken as they are (SI, m, like the
-engine's own files).  Errors are :class:`~beadpress.engine.config.ConfigError` with a one-line message.
+engine's own files); :func:`check_scale` refuses a structure whose beads do not touch at ``material.radius``
+(Angstrom read as metres).  Errors are :class:`~beadpress.engine.config.ConfigError` with a one-line message.
 """
 
 from __future__ import annotations
@@ -100,6 +101,41 @@ def _check(box, pos, what: str):
     if not np.all(np.isfinite(pos)):
         raise ConfigError(f"start structure {what}: positions are not finite")
     return box, np.mod(pos, box)
+
+
+#: A start structure whose closest two beads are farther apart than 2 R (1 + LOOSE) is refused: no two beads
+#: touch, so nothing holds the cell (the controller would squeeze a gas at its strain-rate cap for ever).
+LOOSE = 0.01
+#: ... and one whose closest two beads overlap by more than this x R (the run loop's blow-up threshold,
+#: simulate.MAX_OVERLAP_OVER_R): it would fail at its first step.
+DEEP = 0.2
+
+
+def check_scale(box, positions, radius: float, what: str = "start structure") -> float:
+    """The smallest centre distance [m] of a start structure (periodic cell ``box`` (3,) [m], ``positions``
+    (K, 3) [m]); ConfigError, naming units, when no two beads of ``radius`` [m] touch (nearest distance >
+    2 R (1 + :data:`LOOSE`)) or two overlap by more than :data:`DEEP` R: the usual cause is a length unit other
+    than the metre (ASE and most atomistic files use Angstrom, 1e-10 m).  A single bead is not checked."""
+    from scipy.spatial import cKDTree
+
+    box = np.asarray(box, dtype=np.float64)
+    pos = np.asarray(positions, dtype=np.float64)
+    if len(pos) < 2 and 2.0 * radius <= box.min():
+        return float("inf")
+    s = np.mod(pos, box)
+    s[s >= box] = 0.0  # np.mod can round up to L itself
+    tree = cKDTree(s, boxsize=box)
+    d = float(tree.query(s, k=2)[0][:, 1].min()) if len(pos) > 1 else float(box.min())
+    R = float(radius)
+    hint = ("beadpress is SI: lengths in metres (an ASE or LAMMPS structure in Angstrom must be multiplied by "
+            "1e-10); set material.radius to the beads' radius in m")
+    if d > 2.0 * R * (1.0 + LOOSE):
+        raise ConfigError(f"{what}: no two beads touch (closest centres {d:.3g} m apart = {d / R:.3g} R, with "
+                          f"material.radius R = {R:g} m); {hint}")
+    if d < (2.0 - DEEP) * R:
+        raise ConfigError(f"{what}: beads overlap by {(2 * R - d) / R:.3g} R (closest centres {d:.3g} m apart, "
+                          f"material.radius R = {R:g} m; at most {DEEP:g} R is allowed); {hint}")
+    return d
 
 
 def write(path, box, positions, radius: float) -> None:
