@@ -118,3 +118,29 @@ def test_stability_command_certifies_a_file(first_stage, capsys):
     rc = main(["stability", str(d), "--json"])
     c = json.loads(capsys.readouterr().out)
     assert rc == 0 and c["stable"] and c["negative_modes"] == 0
+
+
+@pytest.mark.parametrize("scale,what", [(1e10, "no two beads touch"), (1e-10 / 0.01, "overlap")])
+def test_a_start_in_other_units_is_refused_at_once_naming_metres(tmp_path, scale, what):
+    """ASE's Angstrom read as metres (beads hundreds of radii apart), or a structure shrunk to 1e-10 of its
+    size: refused before a run directory exists, with a message about units."""
+    ase = pytest.importorskip("ase")
+    box, pos = blat.build("bcc", 2, 0.005)
+    atoms = ase.Atoms("X" * len(pos), positions=pos * scale, cell=np.diag(box * scale), pbc=True)
+    with pytest.raises(ConfigError) as ei:
+        run(Config().with_overrides(FAST), out=tmp_path / "r", start=atoms)
+    msg = str(ei.value)
+    assert what in msg and "metres" in msg and "material.radius" in msg and "1e-10" in msg
+    assert not (tmp_path / "r").exists()
+
+
+def test_a_start_at_contact_passes_the_units_check():
+    box, pos = blat.build("bcc", 2, 0.005, perturbation=0.01, seed=1)
+    assert 1.9 * 0.005 < bstart.check_scale(box, pos, 0.005) <= 2.0 * 0.005
+
+
+def test_running_a_finished_config_again_returns_its_result(first_stage, capsys):
+    d, r1 = first_stage
+    r2 = run(Config().with_overrides(FAST), out=d)
+    assert r2.reused and not r1.reused and r2.summary == json.loads((d / "summary.json").read_text())
+    assert r2.state.positions.shape == r1.state.positions.shape and "already complete" in capsys.readouterr().err
