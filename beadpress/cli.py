@@ -59,7 +59,8 @@ def _cmd_run(args) -> int:
     from beadpress.engine.simulate import AlreadyComplete, Interrupted, resume, run
     from beadpress.files import OutputError
 
-    progress = sys.stderr.isatty() and not args.quiet
+    # a terminal gets a progress line; a file or pipe (a batch job) log lines every few samples
+    progress = False if args.quiet else (True if sys.stderr.isatty() else "log")
     try:
         if args.resume is not None:
             if args.config or args.set or args.out or args.force or args.start:
@@ -231,7 +232,7 @@ def _main(argv=None) -> int:
     r.add_argument("config", nargs="?", help="TOML config file ([packing] [material] [loading] [output] [engine])")
     r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a config key")
     r.add_argument("--out", type=Path, help="run directory (default runs/<lattice>_<cells>_ds<dsigma>_seed<seed>)")
-    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--quiet", action="store_true", help="no progress line (terminal) or log lines (file, pipe)")
     r.add_argument("--json", action="store_true", help="print summary.json instead of the human summary")
     r.add_argument("--resume", type=Path, metavar="DIR",
                    help="continue the killed or interrupted run in DIR from its checkpoint")

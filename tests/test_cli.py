@@ -229,3 +229,21 @@ def test_human_summary_fits_one_screen_and_names_kicks_shear_and_certificate():
     bad = human_summary(_summary_dict(converged=False, unstable=True, kicks=0, stability=dict(
         _summary_dict()["stability"], stable=False, negative_modes=2, lowest=[-7.0], relative=[-2e-6])), None)
     assert "UNSTABLE, 2 negative modes, lowest -7.00e+00 N/m = -2.0e-06 k" in bad and "kick" not in bad
+
+
+def test_a_run_whose_stderr_is_a_file_writes_thermo_log_lines(tmp_path):
+    with open(tmp_path / "log.txt", "w") as err:
+        p = subprocess.run([sys.executable, "-m", "beadpress.cli", "run", "--set", "packing.cells=2", "--set",
+                            "output.identify=false", "--out", str(tmp_path / "r")], stdout=subprocess.PIPE,
+                           stderr=err, text=True, timeout=300)
+    assert p.returncode == 0
+    log = (tmp_path / "log.txt").read_text().splitlines()
+    head = next(i for i, ln in enumerate(log) if ln.split()[:2] == ["Step", "Time"])
+    assert log[head].split() == ["Step", "Time", "Sxx", "Syy", "Szz", "Phi", "Unbalanced", "Elapsed"]
+    rows = [ln.split() for ln in log[head + 1:] if not ln.startswith("#")]
+    steps = [int(r[0]) for r in rows]
+    s = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert all(len(r) == 8 for r in rows) and steps[0] == 0 and steps[-1] == s["steps"]
+    assert steps[1:-1] == list(range(1000, s["steps"], 1000))  # every 10 samples of 100 steps
+    assert float(rows[-1][2]) == pytest.approx(s["stress"][0], rel=1e-5)
+    assert any("certifying stability" in ln for ln in log if ln.startswith("#"))

@@ -209,3 +209,53 @@ def test_trajectory_formats_and_their_resume(tmp_path, fmt):
         run(cfg, out=d, writers=w)
     resume(d)
     assert frames(d / name) == want
+
+
+def test_eta_extrapolates_the_stress_error_and_is_unknown_when_it_cannot_be():
+    from beadpress.engine.writers import Eta
+
+    eta = Eta(tol=1e-3, max_steps=10_000)
+    assert eta.update(0, 0.0, 0.5) is None  # one sample: no rate yet
+    # the error falls by 0.1 per 1000 steps, at 1 s per 1000 steps: (0.4 - 1e-3) / 1e-4 steps = 3.99 s
+    assert eta.update(1000, 1.0, 0.4) == pytest.approx(3.99)
+    # oldest to newest: 0.05 per 2000 steps; (0.45 - 1e-3) / 2.5e-5 = 17 960 steps, capped at the 8000 left: 8 s
+    assert eta.update(2000, 2.0, 0.45) == pytest.approx(8.0)
+    assert Eta(1e-3, 2500).update(0, 0.0, 0.5) is None
+    capped = Eta(1e-3, 2500)
+    capped.update(0, 0.0, 0.5)
+    assert capped.update(1000, 1.0, 0.4) == pytest.approx(1.5)  # at most the 1500 steps to max_steps
+    rising = Eta(1e-3, 10_000)
+    rising.update(0, 0.0, 0.1)
+    assert rising.update(1000, 1.0, 0.2) is None  # a collapse: the error grows
+    done = Eta(1e-3, 10_000)
+    done.update(0, 0.0, 0.1)
+    assert done.update(1000, 1.0, 5e-4) is None  # within tolerance: the unbalanced force's decay is unknown
+
+
+def test_writers_are_told_each_phase_of_the_run_loop(tmp_path):
+    class Phases(Writer):
+        def __init__(self):
+            self.seen = []
+
+        def phase(self, run, name):
+            self.seen.append((run.step, name))
+
+    w = Phases()
+    res = run(Config().with_overrides(["packing.cells=2"]), writers=[w], out=tmp_path / "r")
+    steps = {s for s, _ in w.seen}
+    assert [n for _, n in w.seen][-2:] == ["certifying stability", "identifying the structure"]
+    assert steps == {res.summary["steps"]} or any(n.startswith("unstable") for _, n in w.seen)
+
+
+def test_a_kick_is_a_phase_writers_see():
+    class Phases(Writer):
+        seen: list = []
+
+        def phase(self, run, name):
+            self.seen.append(name)
+
+    w = Phases()
+    cfg = Config().with_overrides(["packing.cells=2", "packing.perturbation=0.0", "output.identify=false"])
+    s = run(cfg, write=False, writers=[w]).summary
+    kicks = [n for n in w.seen if "kick" in n]
+    assert s["kicks"] >= 1 and len(kicks) == s["kicks"] and kicks[0].endswith(f"kick 1/{cfg.loading.max_kicks}")

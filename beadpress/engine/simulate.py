@@ -28,7 +28,7 @@ from beadpress.engine.integrator import time_step
 from beadpress.engine.neighbours import PairList, spatial_sort
 from beadpress.engine.observables import evaluate, sample
 from beadpress.engine.state import State
-from beadpress.engine.writers import Periodic, ProgressWriter, Run, default_writers
+from beadpress.engine.writers import Periodic, Run, default_writers, progress_writers
 from beadpress.errors import BeadpressError
 from beadpress.provenance import provenance
 
@@ -393,7 +393,9 @@ def run(config: Config | None = None, out=None, progress: bool = False, write: b
         writers: list | None = None, force: bool = False, start=None, frame: int = -1) -> Result:
     """Run one compression to convergence (or ``loading.max_steps``).
 
-    ``out``: run directory (default :func:`beadpress.engine.rundir.default_outdir`); ``write=False`` runs
+    ``out``: run directory (default :func:`beadpress.engine.rundir.default_outdir`); ``progress``: True
+    (or "bar") a progress line on stderr for a terminal, "log" thermo-style log lines on stderr for a batch
+    job (:func:`beadpress.engine.writers.progress_writers`); ``write=False`` runs
     with no writers (everything stays in memory); ``writers`` replaces the default writers
     (:func:`beadpress.engine.writers.default_writers`).  ``start``: a structure to start from instead of the
     config's lattice -- a file or run directory (frame ``frame``), ASE Atoms or a ``(box, positions)``
@@ -504,8 +506,7 @@ def _writers(sim: Simulation, outdir: Path, progress: bool, write: bool, writers
         return list(writers)
     if write:
         return default_writers(sim.config, outdir, sim.beads, progress)
-    o = sim.config.output
-    return [ProgressWriter(o.sample_every, sim.config, sim.beads)] if progress else []
+    return progress_writers(sim.config, sim.beads, progress)
 
 
 def _install_signal_handlers(stop: list):
@@ -584,9 +585,11 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
             if status == _k.CONVERGED and sim.state.step < sim.hold_until:
                 status = _k.CHUNK_DONE  # a kicked mode is still being given time to grow
             elif status == _k.CONVERGED and o.stability:
+                run_.phase("certifying stability")
                 cert = sim.certify()
                 if not cert.stable and ld.on_unstable == "kick" and sim.kicks < ld.max_kicks:
                     # an instability in progress: push the packing along it and keep running
+                    run_.phase(f"unstable ({cert.negative_modes} negative modes): kick {sim.kicks + 1}/{ld.max_kicks}")
                     sim.kick(cert.mode, ld.kick, cert.mode_strain)
                     sim.hold_until = sim.state.step + ld.kick_steps
                     status = _k.CHUNK_DONE
@@ -598,6 +601,7 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
         if run_.samples[-1]["step"] != sim.state.step:
             run_.samples.append(sim.sample())
         if o.stability and certificate is None:
+            run_.phase("certifying stability")
             certificate = sim.certify()
         unstable = status == _k.CONVERGED and certificate is not None and not certificate.stable
         run_.converged = status == _k.CONVERGED and not unstable
@@ -605,6 +609,7 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
         if certificate is not None:
             run_.summary["stability"] = certificate.to_dict()
         if o.identify:
+            run_.phase("identifying the structure")
             from beadpress.structure import phase_summary
 
             run_.summary["phase"], run_.summary["phase_fractions"] = phase_summary(sim.state.lengths,

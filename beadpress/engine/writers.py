@@ -12,6 +12,8 @@ Hooks of a writer (all optional):
 * ``interrupted(run)`` SIGINT/SIGTERM arrived (between chunks);
 * ``failed(run, err, good)`` a numerical failure (``good``: the last good state); returns a sentence
   to append to the error message, or "";
+* ``phase(run, name)`` the run loop enters a phase between steps that takes time of its own ("certifying
+  stability", "kick 1 of 3", "identifying the structure"): a display says so;
 * ``finish(run)``     after the last step, in list order (``run.summary`` is complete);
 * ``close()``         always, last.
 """
@@ -66,6 +68,11 @@ class Run:
         """Wall time of the run so far, s (including the time before a resume)."""
         return self.wall_before + time.perf_counter() - self.t0
 
+    def phase(self, name: str) -> None:
+        """Tell every writer that the run loop now does ``name`` (one line in the loop per phase)."""
+        for w in self.writers:
+            w.phase(self, name)
+
 
 class Writer:
     """Base class: every hook does nothing; ``trigger`` None means the writer acts only at start/end."""
@@ -86,6 +93,9 @@ class Writer:
 
     def failed(self, run: Run, err: Exception, good) -> str:
         return ""
+
+    def phase(self, run: Run, name: str) -> None:
+        pass
 
     def finish(self, run: Run) -> None:
         pass
@@ -322,39 +332,96 @@ class FailureWriter(Writer):
         return extra
 
 
-class ProgressWriter(Writer):
-    """A rich progress bar on stderr (stdout carries the summary), updated at every sample; fits 80 columns.
+def stress_error(row: dict, goal, sigma0: float) -> float:
+    """The controller's distance to its goal in a sample: max_a |sigma_a - goal_a| / sigma0."""
+    return max(abs(row[k] - g) for k, g in zip(("sxx", "syy", "szz"), goal)) / sigma0
 
-    Shows the step, elapsed time, an ETA, the stress error max_a |sigma_a - goal_a| / sigma0 against
-    ``rel_stress_tol`` and the unbalanced force against ``max_unbalanced``.  The bar is the progress towards
-    convergence: for each criterion the fraction log(e0 / e) / log(e0 / tol) of the way, in orders of
-    magnitude, from its first value e0 to its tolerance (the smaller of the two); the ETA extrapolates it.
+
+def _goal(config) -> tuple:
+    ld = config.loading
+    return (-ld.sigma0 + ld.dsigma * ld.sigma0, -ld.sigma0, -ld.sigma0)
+
+
+class Eta:
+    """Wall time left, from the controller's distance to its goal.
+
+    The stress error e = max_a |sigma_a - goal_a| / sigma0 of the last ``window`` samples gives its rate of
+    fall per step (a straight line through the oldest and the newest); the steps left are (e - tol) / rate,
+    at most those to ``max_steps``, and the seconds are those steps times the wall time per step over the same
+    samples.  None -- unknown -- before two samples, while e does not fall (a collapse raises the stress
+    error again) and once e is within its tolerance: what is left then, the decay of the unbalanced force
+    while the beads settle, has no rate that predicts its end."""
+
+    def __init__(self, tol: float, max_steps: int, window: int = 10):
+        from collections import deque
+
+        self.tol, self.max_steps = float(tol), int(max_steps)
+        self._hist = deque(maxlen=max(2, int(window)))
+
+    def update(self, step: int, wall: float, err: float) -> float | None:
+        """Record a sample (step, wall time [s], stress error) and return the seconds left, or None."""
+        if self._hist and step <= self._hist[-1][0]:
+            self._hist.clear()  # a step back (resume): start over
+        self._hist.append((int(step), float(wall), float(err)))
+        if len(self._hist) < 2 or not _finite(err) or err <= self.tol:
+            return None
+        (s0, w0, e0), (s1, w1, e1) = self._hist[0], self._hist[-1]
+        rate = (e0 - e1) / (s1 - s0)
+        if not rate > 0 or not w1 > w0:
+            return None
+        steps = min((e1 - self.tol) / rate, max(self.max_steps - s1, 0))
+        return steps * (w1 - w0) / (s1 - s0)
+
+
+def _clock(seconds) -> str:
+    """h:mm:ss of a number of seconds; "–" for None (unknown)."""
+    if seconds is None or not _finite(seconds):
+        return "–"
+    s = int(round(seconds))
+    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
+
+
+class ProgressWriter(Writer):
+    """A rich progress line on stderr (stdout carries the summary), updated at every sample; fits 80 columns:
+
+    ``step 58,900 ━━━━━━━━ elapsed 0:00:12 ETA 0:01:03 Δσ/σ0 1.2e-02 unbal 3.4e-02``
+
+    with the tolerances stated once above it.  The bar is the progress towards convergence: for each criterion
+    the fraction log(e0 / e) / log(e0 / tol) of the way, in orders of magnitude, from its first value e0 to its
+    tolerance (the smaller of the two).  The ETA is :class:`Eta`'s (from the stress error; "–" when it cannot
+    be known).  While the run loop certifies, kicks or identifies (:meth:`phase`) the line names that phase;
+    after a kick it says how many steps the kicked mode is still given.
     """
 
     def __init__(self, period: int, config, beads: int):
         self.trigger = Periodic(period)
         ld = config.loading
-        self.goal = (-ld.sigma0 + ld.dsigma * ld.sigma0, -ld.sigma0, -ld.sigma0)
+        self.goal = _goal(config)
         self.sigma0, self.stol, self.utol = ld.sigma0, ld.rel_stress_tol, ld.max_unbalanced
+        self.max_steps = ld.max_steps
         self.beads = beads
         self._p = None
         self._e0 = None
+        self.eta = Eta(self.stol, ld.max_steps)
 
     def start(self, run: Run) -> None:
         from rich.console import Console
-        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-        self._p = Progress(TextColumn("{task.fields[step]:>9}"), BarColumn(bar_width=10), TimeElapsedColumn(),
-                           TextColumn("ETA"), TimeRemainingColumn(), TextColumn("{task.fields[info]}"),
-                           transient=False, console=Console(stderr=True))
+        console = Console(stderr=True)
+        console.print(f"goal: |Δσ|/σ0 < {self.stol:.0e}, unbalanced < {self.utol:.0e}, at most {self.max_steps:,} "
+                      "steps", highlight=False)
+        self._p = Progress(TextColumn("step {task.fields[step]:>9}"), BarColumn(bar_width=8),
+                           TextColumn("elapsed"), TimeElapsedColumn(), TextColumn("ETA {task.fields[eta]:>7}"),
+                           TextColumn("{task.fields[info]}"), transient=False, console=console)
         self._p.start()
-        self.task = self._p.add_task("run", total=1000, step="", info="")
+        self.task = self._p.add_task("run", total=1000, step="", eta="–", info="")
         if run.samples:
-            self._show(run.samples[-1])
+            self._show(run, run.samples[-1])
 
     def errors(self, row: dict) -> tuple:
         """(stress error / sigma0, unbalanced force) of a sample."""
-        es = max(abs(row[k] - g) for k, g in zip(("sxx", "syy", "szz"), self.goal)) / self.sigma0
+        es = stress_error(row, self.goal, self.sigma0)
         eu = row["unbalanced"]
         return es, (eu if eu == eu else float("inf"))  # NaN (not yet computed) counts as far away
 
@@ -372,20 +439,82 @@ class ProgressWriter(Writer):
             return min(1.0, max(0.0, math.log(e0 / max(e, 1e-300)) / math.log(e0 / tol)))
         return min(frac(es, self._e0[0], self.stol), frac(eu, self._e0[1], self.utol))
 
-    def _show(self, row: dict) -> None:
+    def _show(self, run: Run, row: dict) -> None:
         es, eu = self.errors(row)
-        info = f"dsig {es:.1e}/{self.stol:.0e} unb {eu:.1e}/{self.utol:.0e}"
-        self._p.update(self.task, completed=1000 * self.progress(row), step=f"{row['step']:,}", info=info)
+        eta = self.eta.update(row["step"], run.wall(), es)
+        info = f"Δσ/σ0 {es:.1e} unbal {eu:.1e}"
+        sim = run.sim
+        if row["step"] < getattr(sim, "hold_until", 0):
+            info = f"kick {sim.kicks}: mode grows, {sim.hold_until - row['step']:,} steps"
+        self._p.update(self.task, completed=1000 * self.progress(row), step=f"{row['step']:,}", eta=_clock(eta),
+                       info=info)
 
     def write(self, run: Run) -> None:
         if run.samples:
-            self._show(run.samples[-1])
+            self._show(run, run.samples[-1])
+
+    def phase(self, run: Run, name: str) -> None:
+        if self._p is not None:
+            self._p.update(self.task, step=f"{run.step:,}", eta="–", info=f"{name}...")
+            self._p.refresh()
 
     finish = write
 
     def close(self) -> None:
         if self._p:
             self._p.stop()
+
+
+class LogWriter(Writer):
+    """Log lines on a stream (default stderr) every ``period`` steps, in LAMMPS's thermo style: a header once,
+    then one line per sample with step, time [s], the three normal stresses [Pa], phi, the unbalanced force and
+    the elapsed wall time [s]; a ``#`` line for every phase (certifying, kick, identifying) and for the end.
+    What ``beadpress run`` writes when stderr is not a terminal (a batch job's log)."""
+
+    HEAD = ("Step", "Time", "Sxx", "Syy", "Szz", "Phi", "Unbalanced", "Elapsed")
+    WIDTHS = (10, 12, 13, 13, 13, 9, 11, 9)
+
+    def __init__(self, period: int, config, beads: int, stream=None):
+        self.trigger = Periodic(int(period))
+        self.config, self.beads = config, beads
+        self.stream = stream
+        self._last = None
+
+    def _out(self, text: str) -> None:
+        fh = self.stream or sys.stderr
+        try:
+            fh.write(text + "\n")
+            fh.flush()
+        except (OSError, ValueError):  # a closed or full log must not stop the run
+            pass
+
+    def start(self, run: Run) -> None:
+        c = self.config
+        ld, p = c.loading, c.packing
+        what = f"{p.lattice.upper()} {'x'.join(map(str, p.cells))}" if not p.start else f"start {p.start}"
+        self._out(f"# beadpress: {what} ({self.beads} beads), goal ({', '.join(f'{g:.4g}' for g in _goal(c))}) Pa, "
+                  f"tolerances |Δσ|/σ0 {ld.rel_stress_tol:g}, unbalanced {ld.max_unbalanced:g}, max_steps "
+                  f"{ld.max_steps}" + (f"; resumed at step {run.step}" if run.resumed is not None else ""))
+        self._out(" ".join(f"{h:>{w}}" for h, w in zip(self.HEAD, self.WIDTHS)))
+
+    def _line(self, run: Run) -> None:
+        if not run.samples or run.samples[-1]["step"] != run.step or self._last == run.step:
+            return
+        r = run.samples[-1]
+        vals = (f"{r['step']}", f"{r['time']:.5e}", f"{r['sxx']:.5e}", f"{r['syy']:.5e}", f"{r['szz']:.5e}",
+                f"{r['phi']:.6f}", f"{r['unbalanced']:.3e}", f"{run.wall():.1f}")
+        self._out(" ".join(f"{v:>{w}}" for v, w in zip(vals, self.WIDTHS)))
+        self._last = run.step
+
+    write = _line
+
+    def phase(self, run: Run, name: str) -> None:
+        self._out(f"# step {run.step}: {name} (elapsed {run.wall():.1f} s)")
+
+    def finish(self, run: Run) -> None:
+        self._line(run)
+        s = run.summary or {}
+        self._out(f"# step {run.step}: {s.get('status', 'done')} (elapsed {run.wall():.1f} s)")
 
 
 def _finite(x) -> bool:
@@ -475,14 +604,27 @@ def _fmt_cell(v) -> str:
     return f"{float(v):.10g}"
 
 
-def default_writers(config, outdir: Path, beads: int, progress: bool) -> list:
-    """The writers of ``beadpress run``, in the order their ``finish`` must run."""
+#: log lines every this many samples (:class:`LogWriter`, ``progress="log"``)
+LOG_EVERY_SAMPLES = 10
+
+
+def progress_writers(config, beads: int, progress) -> list:
+    """What shows a run's progress: ``progress`` True or "bar" -- a :class:`ProgressWriter` (a terminal);
+    "log" -- a :class:`LogWriter` every :data:`LOG_EVERY_SAMPLES` samples (a file or pipe); False -- none."""
+    o = config.output
+    if progress == "log":
+        return [LogWriter(LOG_EVERY_SAMPLES * o.sample_every, config, beads)]
+    return [ProgressWriter(o.sample_every, config, beads)] if progress else []
+
+
+def default_writers(config, outdir: Path, beads: int, progress) -> list:
+    """The writers of ``beadpress run``, in the order their ``finish`` must run (``progress``: see
+    :func:`progress_writers`)."""
     from beadpress.engine.observables import COLUMNS
 
     o, outdir = config.output, Path(outdir)
     ws: list = [TimeSeriesWriter(outdir / rundir.TIMESERIES, COLUMNS, o.sample_every)]
-    if progress:
-        ws.append(ProgressWriter(o.sample_every, config, beads))
+    ws += progress_writers(config, beads, progress)
     if o.frame_every:
         fmt = o.trajectory_format
         ws.append(TrajectoryWriter(outdir / ("trajectory" + TRAJECTORY_FORMATS[fmt]), o.frame_every, fmt))
