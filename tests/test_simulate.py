@@ -31,8 +31,9 @@ def test_default_run_writes_a_complete_directory(tmp_path):
     assert len(final) == 16 and np.allclose(final.cell.lengths(), np.exp(summary["strain"]) * 4 * 0.02 / 3**0.5)
     assert {"velo", "forces", "radius"} <= set(final.arrays) | set(final.calc.results if final.calc else {})
     frames = ase.io.read(d / "trajectory.extxyz", index=":")
-    assert len(frames) == summary["steps"] // 5000 + 1  # a frame at step 0, then every 5000 steps
-    assert frames[0].info["step"] == 0
+    # a frame at step 0, then every 5000 steps, and the final state
+    assert len(frames) == summary["steps"] // 5000 + 1 + (summary["steps"] % 5000 != 0)
+    assert frames[0].info["step"] == 0 and frames[-1].info["step"] == summary["steps"]
     lines = (d / "timeseries.csv").read_text().splitlines()
     header = lines[0].split(",")
     for col in ("step", "sxx", "syy", "szz", "ex", "volume", "energy_per_bead", "phi", "enthalpy_per_bead",
@@ -201,7 +202,15 @@ def test_trajectory_formats_and_their_resume(tmp_path, fmt):
     ref = run(cfg, out=tmp_path / "ref").summary
     want = frames(tmp_path / "ref" / name)
     n = len(want) if fmt == "gsd" else len(want[0])
-    assert n == ref["steps"] // 3000 + 1
+    assert n == ref["steps"] // 3000 + 1 + (ref["steps"] % 3000 != 0)  # ... and the final state
+    assert (want[-1][0] if fmt == "gsd" else int(want[0][-1])) == ref["steps"]
+    if fmt == "gsd":  # HOOMD's log/ quantities of every frame; the last one's are the summary's
+        with gsd.hoomd.open(str(tmp_path / "ref" / name), "r") as t:
+            log = t[-1].log
+            assert [int(f.log["beadpress/step"][0]) for f in t] == [s for s, _ in want]
+        assert np.allclose(log["beadpress/stress"][:3], ref["stress"], rtol=1e-12)
+        assert np.allclose(log["beadpress/stress"][3:], ref["stress_offdiag"], rtol=1e-12, atol=1e-9)
+        assert log["beadpress/energy_per_bead"][0] == ref["energy_per_bead"] and log["beadpress/phi"][0] == ref["phi"]
     d = tmp_path / "cut"
     w = default_writers(cfg, d, 16, False)
     w.insert(0, _SigintAt(9000))

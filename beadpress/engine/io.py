@@ -37,6 +37,7 @@ class Frame:
     time: float = 0.0
     strain_rate: np.ndarray | None = None
     note: str = ""
+    log: dict | None = None  # one timeseries row (observables.COLUMNS) of this step: GSD's log/ quantities
 
 
 def extxyz_frame(fr: Frame) -> str:
@@ -96,9 +97,35 @@ def lammps_dump_frame(fr: Frame) -> str:
     return "\n".join(head) + "\n" + body + "\n"
 
 
+#: prefix of beadpress's quantities in a GSD frame's log (read back as ``frame.log["beadpress/<name>"]``)
+GSD_LOG = "beadpress/"
+
+
+def gsd_log(fr: Frame) -> dict:
+    """The ``log/`` quantities of a GSD frame (HOOMD-blue's logged quantities; names under :data:`GSD_LOG`):
+    step, time [s] and strain_rate (3,) [1/s] always; with ``fr.log`` (a timeseries row) also stress (6,) [Pa]
+    in Voigt order (xx, yy, zz, yz, xz, xy, compression < 0), strain (3,) ln(L/L0), volume [m^3],
+    energy_per_bead, enthalpy_per_bead, kinetic_per_bead [J], phi, unbalanced, coordination,
+    max_overlap_over_R.  Every value is a float64 (or int64 for step) numpy array, as gsd stores them."""
+    out = {GSD_LOG + "step": np.array([int(fr.step)], dtype=np.int64),
+           GSD_LOG + "time": np.array([float(fr.time)])}
+    if fr.strain_rate is not None:
+        out[GSD_LOG + "strain_rate"] = np.asarray(fr.strain_rate, dtype=np.float64)
+    r = fr.log
+    if r:
+        out[GSD_LOG + "stress"] = np.array([r[k] for k in ("sxx", "syy", "szz", "syz", "sxz", "sxy")], dtype=float)
+        out[GSD_LOG + "strain"] = np.array([r["ex"], r["ey"], r["ez"]], dtype=float)
+        for k in ("volume", "energy_per_bead", "enthalpy_per_bead", "kinetic_per_bead", "phi", "unbalanced",
+                  "coordination", "max_overlap_over_R"):
+            if k in r:
+                out[GSD_LOG + k] = np.array([float(r[k])])
+    return out
+
+
 def gsd_append(path, fr: Frame, mode: str = "a") -> None:
     """Append ``fr`` to the GSD (HOOMD) file ``path`` (``mode`` "w" starts it): particles.position centred in
-    the box [-L/2, L/2), velocity (non-affine), diameter; configuration.step; the box."""
+    the box [-L/2, L/2), velocity (non-affine), diameter; configuration.step; the box; the ``log/`` quantities
+    of :func:`gsd_log`."""
     import gsd.hoomd
 
     f = gsd.hoomd.Frame()
@@ -115,6 +142,7 @@ def gsd_append(path, fr: Frame, mode: str = "a") -> None:
         f.particles.diameter = np.full(K, 2.0 * fr.radius, dtype=np.float32)
     if fr.mass is not None:
         f.particles.mass = np.full(K, fr.mass, dtype=np.float32)
+    f.log = gsd_log(fr)
     with gsd.hoomd.open(str(path), mode) as t:
         t.append(f)
 

@@ -139,8 +139,11 @@ class TrajectoryWriter(Writer):
 
     * ``extxyz`` (ASE/OVITO) and ``lammps-dump`` (LAMMPS text dump): appended text; on resume the file is cut
       back to its length at the checkpoint;
-    * ``gsd`` (HOOMD-blue, OVITO, freud): appended frames; on resume the frames after the checkpoint are
-      dropped (the checkpoint keeps the frame count in ``trajectory_bytes``).
+    * ``gsd`` (HOOMD-blue, OVITO, freud): appended frames, each with its ``log/`` quantities (step, time,
+      stress, strain, energy, phi, ...: :func:`beadpress.engine.io.gsd_log`); on resume the frames after the
+      checkpoint are dropped (the checkpoint keeps the frame count in ``trajectory_bytes``).
+
+    The last frame is the final state: after the last step a frame is added unless one was just written.
     """
 
     def __init__(self, path: Path, period: int, fmt: str = "extxyz"):
@@ -192,6 +195,8 @@ class TrajectoryWriter(Writer):
             return
         fr = run.sim.frame_data()
         if self.fmt == "gsd":
+            last = run.samples[-1] if run.samples else None
+            fr.log = last if last is not None and last["step"] == run.step else run.sim.sample()
             try:
                 bio.gsd_append(self.path, fr)
             except OSError as e:
@@ -207,6 +212,8 @@ class TrajectoryWriter(Writer):
             return {"trajectory_bytes": self._frames}  # gsd_append closes (and flushes) the file each frame
         files.sync(self._fh)
         return {"trajectory_bytes": os.fstat(self._fh.fileno()).st_size}
+
+    finish = write  # the final state (the run's last step is rarely a multiple of the period)
 
     def close(self) -> None:
         if self._fh:
