@@ -114,7 +114,15 @@ def test_render_colourings(study, tmp_path, capsys):
     assert ini.get_title() == "initial: step 0" and fin.get_title().startswith("final: step ")
     assert [t.get_text() for t in ini.get_legend().get_texts()] == ["BCC 100.0 %"]
     assert [t.get_text() for t in fin.get_legend().get_texts()] == ["cI16 100.0 %"]
-    assert len(fin.collections[0].get_offsets()) == 16 and len(ini.collections[0].get_offsets()) == 16
+    for ax in (ini, fin):  # every bead, and the periodic images of those that cross the cell's edge
+        ec = ax.collections[0]
+        assert sorted(set(ec.beads)) == list(range(16)) and len(ec.get_offsets()) > 16
+        assert len(ec.get_offsets()) == len(ec.beads)
+    box = np.diag(render.read_frames(run / "final.extxyz", index="-1")[-1][0])
+    xy = fin.collections[0].get_offsets()
+    r = 0.5 * render.read_frames(run / "final.extxyz", index="-1")[-1][3]
+    assert xy[:, 0].min() < r and xy[:, 0].max() > box[0] - r  # rows at both edges drawn
+    assert (xy[:, 0] > -r).all() and (xy[:, 0] < box[0] + r).all()  # no image wholly outside the cell
     # the default slab (one bead diameter across the view) draws a subset, and the depth cue pales far beads
     fig = render.render(run, colour="class")
     n = len(fig.axes[1].collections[0].get_offsets())
@@ -161,7 +169,9 @@ def test_speed_is_non_affine_no_gradient_in_a_converged_state(study):
     fig, ax = plt.subplots()
     render.draw(ax, box, pos, r, colour="speed", velocities=vel, slab=0, depth_cue=False, info=info)
     drawn = ax.collections[0].get_array()
-    assert sorted(np.round(drawn, 12)) == sorted(np.round(na, 12))
+    first = np.unique(ax.collections[0].beads, return_index=True)[1]  # each bead once (images repeat it)
+    assert sorted(np.round(drawn[first], 12)) == sorted(np.round(na, 12))
+    assert np.allclose(drawn, na[ax.collections[0].beads], rtol=0, atol=1e-15)
     plt.close(fig)
     # absolute velocities (another code's file): the fit removes the homogeneous deformation
     na_fit = np.linalg.norm(render.nonaffine_velocity(pos, vel + rate * pos), axis=1)
@@ -251,3 +261,45 @@ def test_provenance_section_without_a_git_commit():
                        "prov_numba": ["0.68.1", "0.68.1"]})
     lines = provenance_lines({"size": df, "stress": None})
     assert lines[0] == "## Provenance" and "- 0.1.0, -, 0.68.1" in lines
+
+
+def test_figures_refuse_a_sweep_of_the_wrong_kind(study, capsys):
+    out, _ = study
+    for kind, src, word in [("size-sweep", "stress", "Δσ0/σ0"), ("stress-sweep", "size", "initial lattice")]:
+        assert figures.main([kind, str(out / "sweeps" / src), "-o", str(out / "wrong.png")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and word in err[0] and "use " in err[0], err
+    assert not (out / "wrong.png").exists()
+
+
+def _legend_colours(fig):
+    return {t.get_text(): tuple(np.round(h.get_facecolor()[:3], 6)) for lg in fig.legends
+            for h, t in zip(lg.legend_handles, lg.get_texts())}
+
+
+def test_an_outcome_has_one_colour_in_every_figure(study):
+    """The outcome maps of the size and the stress sweep share "defect-free cI16": one colour in both, and
+    the same as the per-bead class colour of cI16 in renders and structure panels."""
+    from matplotlib.colors import to_rgb
+
+    from beadpress.study import palette
+
+    out, _ = study
+    a = _legend_colours(figures.outcome_map(out / "sweeps" / "size"))
+    b = _legend_colours(figures.outcome_map(out / "sweeps" / "stress"))
+    common = set(a) & set(b)
+    assert "defect-free cI16" in common and all(a[k] == b[k] for k in common)
+    assert a["defect-free cI16"] == tuple(np.round(to_rgb(palette.CLASS_COLOURS["ci16"]), 6))
+    # a label that names no structure: the same colour whatever else is drawn, in any order
+    lab = "ordered crystal tI54 (I-4, 82)"
+    assert palette.outcome_colours([lab, "defective cI16"])[lab] == palette.outcome_colours(["amorphous", lab])[lab]
+    assert palette.outcome_colour("defective cI16") != palette.outcome_colour("defect-free cI16")
+
+
+def test_a_render_explains_its_depth_cue(study):
+    out, _ = study
+    run = next((out / "sweeps" / "evolution" / "runs").iterdir())
+    fig = render.render(run, colour="class")
+    titles = [lg.get_title().get_text() for lg in fig.legends]
+    assert any(t.startswith("depth cue") for t in titles)
+    assert fig.axes[1].get_legend().get_title().get_text() == "structure class"  # the colour legend stays

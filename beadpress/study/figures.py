@@ -28,13 +28,12 @@ from pathlib import Path
 import numpy as np
 
 from beadpress.errors import BeadpressError
+from beadpress.study.palette import LATTICE_COLOURS, outcome_colours
 
 BAIN_ALONG = math.sqrt(6.0) / 2.0 - 1.0   # +0.2247: cell edge along the reduced stress, rigid beads
 BAIN_ACROSS = math.sqrt(3.0) / 2.0 - 1.0  # -0.1340: the two edges across it
 BAIN_ALONG_LN = math.log(math.sqrt(6.0) / 2.0)   # +0.2027: the same as log strains (the tables' unit)
 BAIN_ACROSS_LN = math.log(math.sqrt(3.0) / 2.0)  # -0.1438
-LATTICE_COLOURS = {"sc": "tab:blue", "bcc": "tab:red", "fcc": "tab:green", "hcp": "tab:purple", "sh": "tab:brown",
-                   "ci16": "tab:orange"}
 _MARKERS = ["o", "s", "^", "D", "v", "P", "X", "*", "<", ">", "h", "p"]
 _PHASE_ORDER = ["defect-free sc", "defective sc", "defect-free bcc", "defective bcc", "defect-free cI16",
                 "defective cI16", "defect-free fcc", "defective fcc", "defect-free hcp", "defective hcp",
@@ -96,11 +95,28 @@ def _results(source):
     return df
 
 
-def _phase_legend(ax, markers, loc="best"):
+#: legend placements outside the data: below an axes, or to its right
+BELOW = dict(loc="upper center", bbox_to_anchor=(0.5, -0.16), borderaxespad=0)
+RIGHT = dict(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)
+
+
+def _phase_legend(ax, markers, place=None):
     from matplotlib.lines import Line2D
 
     handles = [Line2D([], [], ls="", marker=m, color="0.3", mfc="none", label=p) for p, m in markers.items()]
-    return ax.legend(handles=handles, title="structure verdict", loc=loc)
+    return ax.legend(handles=handles, title="structure verdict", **(place or RIGHT))
+
+
+def _one_value(df, source, col, kind, what, other) -> None:
+    """FigureError unless column ``col`` of the finished runs takes one value: ``kind`` would lump runs of
+    different ``what`` together (a sweep of the wrong kind; ``other``: the figures that fit it)."""
+    if col not in df:
+        return
+    vals = sorted({round(float(v), 12) for v in df[col].dropna()} if col != "lattice" else set(df[col].dropna()))
+    if len(vals) > 1:
+        shown = ", ".join(f"{v:g}" if isinstance(v, float) else str(v).upper() for v in vals[:6])
+        raise FigureError(f"{kind} draws runs of one {what}, but {str(source)!r} has {len(vals)} ({shown}"
+                          f"{', ...' if len(vals) > 6 else ''}): a sweep of another kind; use {other}")
 
 
 # -------------------------------------------------------------------------------------------- size sweep
@@ -119,6 +135,8 @@ def size_sweep(source):
     df = df[df["lattice"].isin(["sc", "bcc"]) & df["N"].notna()]
     if df.empty:
         raise FigureError(f"{str(source)!r} has no finished sc or bcc runs with cubic cells")
+    _one_value(df, source, "dsigma", "size-sweep", "Δσ0/σ0 (loading.dsigma)", "stress-sweep or outcome-map")
+    _one_value(df, source, "sigma0", "size-sweep", "σ0 (loading.sigma0)", "outcome-map")
     markers = phase_markers(df["phase"].unique())
     fig, axes = plt.subplots(1, 3, figsize=(13, 4.2), constrained_layout=True)
     panels = [("E/E0", r"$E/E_0$ (energy per bead / ideal crystal)"),
@@ -146,9 +164,9 @@ def size_sweep(source):
             ax.axhline(1.0, color="0.5", ls=":", lw=1)
         ax.set_xlabel(r"cell size $N$ (conventional cells per edge)")
         ax.set_ylabel(label)
-    axes[0].legend(title=f"initial lattice ({nlab} seeds per N)", loc="best")
-    axes[2].legend(loc="best")
-    _phase_legend(axes[1], markers)
+    axes[0].legend(title=f"initial lattice ({nlab} seeds per N)", **BELOW)
+    axes[2].legend(**BELOW)
+    _phase_legend(axes[1], markers, BELOW)
     s0 = df["sigma0"].iloc[0] if "sigma0" in df else float("nan")
     fig.suptitle(rf"Collapse of SC and BCC crystals against cell size, $\sigma_0$ = {s0:g} Pa "
                  f"(error bars: sd over {nlab} seeds; markers: single runs)")
@@ -212,14 +230,13 @@ def principal_stresses(df) -> np.ndarray:
 def structure_panel(ax, df, t_end=None):
     """Stacked class fractions of a structure time series (:mod:`beadpress.study.structure_timeseries`)
     against time on ``ax``; returns the classes drawn."""
-    from beadpress.study.render import CLASS_COLOURS, CLASS_NAMES
+    from beadpress.study.palette import CLASS_NAMES, class_colour
 
     cols = [c for c in df.columns if c.startswith("frac_")]
     names = [c[5:] for c in cols if df[c].max() > 0]
     t = df["time"].to_numpy(dtype=float)
     ys = [df[f"frac_{c}"].to_numpy(dtype=float) for c in names]
-    extra = iter(["#17becf", "#bcbd22", "#e377c2", "#7f7f7f"])
-    colours = [CLASS_COLOURS.get(c) or next(extra, "#000000") for c in names]
+    colours = [class_colour(c) for c in names]
     ax.stackplot(t, ys, colors=colours, labels=[CLASS_NAMES.get(c, c) for c in names], step="post" if len(t) < 3
                  else None, alpha=0.9)
     ax.plot(t, np.zeros_like(t), "|", color="k", ms=6)  # frame times
@@ -247,13 +264,13 @@ def evolution(run):
     for i, (c, ls) in enumerate(zip(["tab:blue", "tab:orange", "tab:green"], ["-", "--", ":"])):
         axes[1].plot(t, -ps[:, i] / 1e6, color=c, ls=ls, label=rf"$-\sigma_{i + 1}$")
     axes[1].set_ylabel("principal stresses\n(compression) [MPa]")
-    axes[1].legend(loc="best")
+    axes[1].legend(**RIGHT)
     axes[2].plot(t, df["phi"], color="k")
     axes[2].set_ylabel(r"packing fraction $\varphi$")
     for ax_name, c, ls in zip(["ex", "ey", "ez"], ["tab:blue", "tab:orange", "tab:green"], ["-", "--", ":"]):
         axes[3].plot(t, df[ax_name], color=c, ls=ls, label=rf"$\ln(L_{ax_name[1]}/L_{{{ax_name[1]}0}})$")
     axes[3].set_ylabel("principal log strains")
-    axes[3].legend(loc="best")
+    axes[3].legend(**RIGHT)
     if st is not None and len(st):
         structure_panel(axes[4], st)
     else:
@@ -285,6 +302,9 @@ def stress_sweep(source):
     df = _results(source)
     if "dsigma" not in df or df["dsigma"].nunique() < 1 or df.empty:
         raise FigureError(f"{str(source)!r} has no finished runs with a dsigma column")
+    _one_value(df, source, "lattice", "stress-sweep", "initial lattice", "outcome-map or size-sweep")
+    _one_value(df, source, "N", "stress-sweep", "cell size N", "outcome-map or size-sweep")
+    _one_value(df, source, "sigma0", "stress-sweep", "σ0 (loading.sigma0)", "outcome-map")
     df = df.sort_values("dsigma")
     markers = phase_markers(df["phase"].unique())
     ds_all = np.unique(df["dsigma"].to_numpy(dtype=float))
@@ -316,13 +336,13 @@ def stress_sweep(source):
     ax.axhline(BAIN_ACROSS_LN, color="tab:orange", ls="--", lw=0.8,
                label=rf"Bain path across: $\ln(\sqrt{{3}}/2)$ = {BAIN_ACROSS_LN:+.4f}")
     ax.set_ylabel(r"principal log strains $\ln(L/L_0)$ (mean ± sd)")
-    ax.legend(loc="best")
+    ax.legend(**RIGHT)
     ax = axes[1, 0]
     mean_sd(ax, "phi", "k", label=f"mean ± sd ({nlab} seeds)")
     ph0 = df.groupby("dsigma")["phi0"].first()
     ax.plot(ph0.index, ph0.values, ":", color="tab:red", label=r"$\varphi_0$ ideal initial crystal")
     ax.set_ylabel(r"packing fraction $\varphi$")
-    ax.legend(loc="best")
+    ax.legend(**RIGHT)
     for a in (axes[0, 0], axes[0, 1], axes[1, 0]):
         a.set_xlabel(r"$\Delta\sigma_0/\sigma_0$ (reduction of the $x$ compression)")
     ax = axes[1, 1]
@@ -358,43 +378,6 @@ def stress_sweep(source):
 
 
 # -------------------------------------------------------------------------------------------- outcome map
-_OUTCOME_BASE = {"ci16": "#ff7f0e", "fcc": "#2ca02c", "hcp": "#9467bd", "bcc": "#d62728", "sh": "#8c564b",
-                 "sc": "#1f77b4", "amorphous": "#7f7f7f", "other crystal": "#000000"}
-_OUTCOME_EXTRA = ["#17becf", "#bcbd22", "#e377c2", "#8dd3c7", "#fb8072", "#80b1d3", "#fdb462", "#b3de69"]
-
-
-def outcome_colours(labels) -> dict:
-    """A distinct colour per outcome label: by the structure it names first (cI16 orange, FCC green, HCP
-    purple, ...), lighter for "defective", darker for "mixed"; a colour of its own for any other label (e.g.
-    a space-group name) or where two labels would share one."""
-    import re
-
-    import matplotlib.colors as mc
-
-    out, used, k = {}, set(), 0
-    for lab in labels:
-        low = lab.lower()
-        hits = [(m.start(), key) for key in _OUTCOME_BASE for m in [re.search(rf"\b{re.escape(key)}\b", low)] if m]
-        rgb = np.array(mc.to_rgb(_OUTCOME_BASE[min(hits)[1]])) if hits else None
-        if rgb is not None:
-            if "defective" in low:
-                rgb = rgb + 0.45 * (1.0 - rgb)
-            elif "mixed" in low:
-                rgb = 0.6 * rgb
-            if "not converged" in low:
-                rgb = rgb + 0.25 * (1.0 - rgb)
-        key = tuple(np.round(rgb, 3)) if rgb is not None else None
-        while key is None or key in used:
-            rgb = np.array(mc.to_rgb(_OUTCOME_EXTRA[k % len(_OUTCOME_EXTRA)]))
-            k += 1
-            key = tuple(np.round(rgb, 3))
-            if k > 4 * len(_OUTCOME_EXTRA):
-                break
-        used.add(key)
-        out[lab] = tuple(rgb)
-    return out
-
-
 def _outcome_order(groups) -> list:
     seen = []
     order = {p.lower(): i for i, p in enumerate(_PHASE_ORDER)}
@@ -444,6 +427,11 @@ def outcome_map(source):
 
     order = _outcome_order(groups)
     colours = outcome_colours(order)
+    hatches, seen = {}, set()
+    for o in order:  # a hatch where a colour repeats in this figure (two labels that name no structure)
+        key = tuple(round(c, 3) for c in colours[o])
+        hatches[o] = "//" if "not converged" in o else ("xx" if key in seen else None)
+        seen.add(key)
     ncol = min(2, len(panels))
     nrow = (len(panels) + ncol - 1) // ncol
     fig, axes = plt.subplots(nrow, ncol, figsize=(6.4 * ncol + 2.5, 3.6 * nrow), squeeze=False,
@@ -456,7 +444,7 @@ def outcome_map(source):
             if not p.any():
                 continue
             ax.bar(x, p, bottom=bottom, color=colours[o], edgecolor="k", linewidth=0.4, width=0.8,
-                   hatch="//" if "not converged" in o else None)
+                   hatch=hatches[o])
             bottom += p
         for i, g in enumerate(gs):  # Wilson interval of the bottom segment's outcome, at its top
             first = min(g.outcomes, key=lambda q: order.index(q.outcome))
@@ -478,8 +466,7 @@ def outcome_map(source):
         ax.set_visible(False)
     from matplotlib.patches import Patch
 
-    handles = [Patch(facecolor=colours[o], edgecolor="k", hatch="//" if "not converged" in o else None, label=o)
-               for o in order]
+    handles = [Patch(facecolor=colours[o], edgecolor="k", hatch=hatches[o], label=o) for o in order]
     fig.legend(handles=handles, loc="outside lower center", ncols=min(4, len(handles)),
                title="outcome (structure verdict)")
     fig.suptitle("Outcome probabilities over seeds\n(number above a bar: finished runs; error bar: Wilson 95 % "

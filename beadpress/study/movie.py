@@ -78,7 +78,7 @@ def make_movie(run, out, *, colour="class", fps: int = 12, max_frames: int = 300
     ax = fig.add_axes([0.1, 0.33, 0.62, 0.62])
     cax = fig.add_axes([0.76, 0.33, 0.03, 0.62]) if colour == "speed" else None
     sax = fig.add_axes([0.1, 0.06, 0.62, 0.17])
-    from beadpress.study.render import CLASS_COLOURS, CLASS_NAMES
+    from beadpress.study.palette import CLASS_COLOURS, CLASS_NAMES
 
     names = [c for c in CLASS_COLOURS if any(fr.get(c, 0) > 0 for _, fr in classes)]
     sax.stackplot(times, [[fr.get(c, 0.0) for _, fr in classes] for c in names],

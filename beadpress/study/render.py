@@ -2,9 +2,11 @@
 
 The initial and the final state side by side (as the study's Fig. 1): a side projection of the periodic cell
 (viewed along ``--view``, default y: x to the right, z up), every bead a disc of 50 % of its radius, drawn
-back to front.  Only the beads of a thin slab across the view are drawn (``--slab W``: |depth - L/2| < W R / 2,
+back to front, with their periodic images on every side where they cross the cell's edge.  Only the beads of a
+thin slab across the view are drawn (``--slab W``: |depth - L/2| < W R / 2,
 default W = 2, one bead diameter: about two lattice planes of BCC, which do not overlap in projection;
-``--slab 0`` draws every bead), with a depth cue: the farther a bead, the paler it is.  Colouring:
+``--slab 0`` draws every bead), with a depth cue: the farther a bead, the paler it is (a legend below the
+panel says so).  Colouring:
 
 * ``class`` (default) -- the per-bead structure class of :class:`beadpress.structure.Classifier`
   (sc, bcc, fcc, hcp, sh, cI16, other), with a legend giving each class's fraction (of all beads, not only
@@ -32,11 +34,8 @@ from pathlib import Path
 import numpy as np
 
 from beadpress.errors import BeadpressError
+from beadpress.study.palette import CLASS_COLOURS, CLASS_NAMES
 
-CLASS_COLOURS = {"sc": "#1f77b4", "bcc": "#d62728", "fcc": "#2ca02c", "hcp": "#9467bd", "sh": "#8c564b",
-                 "ci16": "#ff7f0e", "ci8": "#17becf", "other": "#b0b0b0"}
-CLASS_NAMES = {"sc": "SC", "bcc": "BCC", "fcc": "FCC", "hcp": "HCP", "sh": "SH", "ci16": "cI16", "ci8": "cI8",
-               "other": "other"}
 _AXES = {"x": (1, 2, 0), "y": (0, 2, 1), "z": (0, 1, 2)}  # view axis -> (horizontal, vertical, depth)
 _AXNAME = "xyz"
 
@@ -163,6 +162,53 @@ def slab_mask(box, pos, radius, view="y", slab=2.0):
     return np.abs(depth - mid) < 0.5 * slab * radius
 
 
+def periodic_images(order, xy, dep, a, b, reach):
+    """The discs to draw with their periodic images on every side: a disc of radius ``reach`` at ``xy`` (n, 2)
+    that crosses an edge of the projected cell (in-plane edge vectors ``a``, ``b`` (2,)) is drawn again one
+    cell over (left/right, up/down, diagonally), so no row at a cell edge is cut or missing.  Returns
+    (order, xy, dep) extended by the images (``order`` indexes the same beads as before, with repeats), still
+    back to front."""
+    basis = np.array([a, b], dtype=float).T  # columns a, b
+    f = np.linalg.solve(basis, np.asarray(xy, dtype=float).T).T  # in-plane fractional coordinates
+    mf = reach / np.array([np.linalg.norm(a), np.linalg.norm(b)])
+    src, off = [np.arange(len(xy))], [np.zeros((len(xy), 2))]
+    for i in (-1, 0, 1):
+        for j in (-1, 0, 1):
+            if i == 0 and j == 0:
+                continue
+            g = f + (i, j)
+            hit = np.flatnonzero(((g > -mf) & (g < 1 + mf)).all(axis=1))
+            src.append(hit)
+            off.append(np.tile(i * np.asarray(a, float) + j * np.asarray(b, float), (len(hit), 1)))
+    src = np.concatenate(src)
+    xy2 = np.asarray(xy, dtype=float)[src] + np.concatenate(off)
+    dep2 = np.asarray(dep, dtype=float)[src]
+    back = np.argsort(-dep2, kind="stable")  # far beads first, images among them
+    return np.asarray(order)[src][back], xy2[back], dep2[back]
+
+
+def depth_legend(fig, view, half=None, strength=0.55):
+    """A legend explaining the depth cue, once per figure: a bead at the front of the slab and one at its back
+    (paler by ``strength``), ``half`` the slab's half-width [m] if any, below the panels; only in a figure
+    with a constrained layout (a hand-laid figure, as the movie's, places its own).  ``ax.get_legend()``
+    stays the colour legend."""
+    from matplotlib.lines import Line2D
+
+    if getattr(fig, "_depth_legend", None) is not None:
+        return fig._depth_legend
+    grey = np.array([[0.35, 0.35, 0.35, 1.0]])
+    far = _depth_cue(grey, np.array([1.0]), strength)[0]
+    span = f", slab ±{half:.3g} m" if half else ""
+    handles = [Line2D([], [], ls="", marker="o", mfc=grey[0], mec="k", ms=8, label=f"nearest along {view}"),
+               Line2D([], [], ls="", marker="o", mfc=far, mec="k", ms=8, label=f"farthest{span}")]
+    if type(fig.get_layout_engine()).__name__ != "ConstrainedLayoutEngine":
+        return None
+    fig._depth_legend = fig.legend(handles=handles, loc="outside lower center",
+                                   ncols=2, title="depth cue: the farther a bead, the paler", fontsize=8,
+                                   title_fontsize=8, frameon=False)
+    return fig._depth_legend
+
+
 def draw(ax, box, pos, radius, *, colour="class", velocities=None, labels=None, fractions=None, view="y",
          vmax=None, legend=True, colorbar_to=None, slab=2.0, depth_cue=True, info=None):
     """Draw one frame on ``ax`` (the beads of a slab of ``slab`` radii across the view, all if 0; paler with
@@ -193,6 +239,7 @@ def draw(ax, box, pos, radius, *, colour="class", velocities=None, labels=None, 
     order = np.argsort(-xyz[:, d])  # viewer on the -depth side: far beads first
     xy = xyz[order][:, [h, v]]
     dep = xyz[order][:, d]
+    order, xy, dep = periodic_images(order, xy, dep, m[h][[h, v]], m[v][[h, v]], 0.5 * radius)
     span = float(dep.max() - dep.min())
     depth01 = (dep - dep.min()) / span if (depth_cue and span > 0.25 * radius) else np.zeros(len(dep))
     size = np.full(len(xy), radius)  # 50 % of R: discs of diameter R
@@ -231,6 +278,9 @@ def draw(ax, box, pos, radius, *, colour="class", velocities=None, labels=None, 
         ec.speed = sp  # the values drawn (for tests and callers)
     else:
         raise RenderError(f"--colour {colour!r}: must be class or speed")
+    ec.beads = np.flatnonzero(keep)[order]  # the bead each disc draws (periodic images repeat it)
+    if depth_cue and depth01.any():
+        depth_legend(ax.figure, view, 0.5 * slab * radius if slab and slab > 0 else None)
     # cell outline (the projected parallelogram of the two in-plane edges)
     a, b = m[h][[h, v]], m[v][[h, v]]
     poly = np.array([[0, 0], a, a + b, b, [0, 0]])
