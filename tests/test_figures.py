@@ -303,3 +303,17 @@ def test_a_render_explains_its_depth_cue(study):
     titles = [lg.get_title().get_text() for lg in fig.legends]
     assert any(t.startswith("depth cue") for t in titles)
     assert fig.axes[1].get_legend().get_title().get_text() == "structure class"  # the colour legend stays
+
+
+def test_report_reads_as_a_short_paper(study):
+    """Findings first (with probabilities), limitations last, figures captioned, one reading per point."""
+    out, _ = study
+    rep = (out / "report.md").read_text()
+    heads = [ln for ln in rep.splitlines() if ln.startswith("## ")]
+    assert heads[0] == "## Findings" and heads[-1] == "## Limitations" and "## Method" in heads[:3]
+    findings = rep.split("## Findings", 1)[1].split("\n## ", 1)[0]
+    assert "P = 1.00 [0.34, 1.00], 2/2" in findings and "reproduced" in findings
+    assert "*Figure 1." in rep
+    table = rep.split("## Comparison with the study's published outcomes", 1)[1].split("\n## ", 1)[0]
+    points = [ln.split("|")[1].strip() for ln in table.splitlines() if ln.startswith("| ") and "---" not in ln][1:]
+    assert points and len(points) == len(set(points))  # every published point read once

@@ -13,10 +13,10 @@ few minutes on two cores; ``--sweeps DIR`` any directory with the same files), t
   evolution run), :mod:`beadpress.study.structure_timeseries`;
 * ``DIR/phases.txt`` -- the reference-crystal table of ``beadpress phases``;
 * ``DIR/outcomes.json`` -- the outcome probabilities of every sweep (as ``beadpress outcomes --json``);
-* ``DIR/report.md`` -- outcome probabilities (Wilson 95 % intervals) per N, per dsigma and per seed
-  ensemble, per deviatoric run whether it passed through cI16 on its way to FCC, the point-by-point
-  comparison with the study's published outcomes with the probability beadpress gives each, the figures,
-  and the wall time of every step.
+* ``DIR/report.md`` -- a short paper (:mod:`beadpress.study.report`): findings first (is each published
+  outcome reproduced, with its probability over seeds), method, figures with captions, the point-by-point
+  comparison, the tables (per N, per dsigma, per seed ensemble, per deviatoric run whether it passed through
+  cI16 on its way to FCC), timing and provenance, limitations last.
 
 Every point of the sweeps is an ensemble over the perturbation seed (``packing.seed`` in ``[grid]``: 5 seeds
 in ``beadpress/study/paper/`` and its ``quick/``).
@@ -158,48 +158,11 @@ PUBLISHED = [
 
 
 def published_table(results) -> tuple:
-    """Markdown table: each published outcome point by point with the probability beadpress gives it."""
-    from beadpress.study import outcomes as bo
+    """Markdown table: each published outcome point by point with the probability beadpress gives it, one
+    reading per point (:func:`beadpress.study.report.published_table`)."""
+    from beadpress.study import report
 
-    rows, missing = [], []
-    for sweep, lat, col, values, pub, how, match in PUBLISHED:
-        df = results.get(sweep)
-        if df is None:
-            continue
-        groups = bo.table(df, by=["lattice", col])
-        have = sorted({float(g.key[col]) for g in groups if g.key["lattice"] == lat and g.n})
-        if values == "even":
-            pts = [v for v in have if v % 2 == 0]
-        elif values == "all":
-            pts = have
-        elif isinstance(values, str) and values.startswith("≥"):
-            pts = [v for v in have if v >= float(values[1:]) - 1e-12]
-        else:
-            pts = [float(v) for v in values]
-        for v in pts:
-            r = bo.probability(groups, match, lattice=lat, **{col: v})
-            if col == "N":
-                pname = f"{lat.upper()} {int(v)}³"
-            else:
-                ns = sorted({int(n) for n in df.loc[df["lattice"] == lat, "N"].dropna()})
-                pname = f"{lat.upper()} {'/'.join(map(str, ns))}³ Δσ0/σ0 = {v:g}"
-            if r is None:
-                missing.append(pname)
-                continue
-            k, n, p, (lo, hi) = r
-            g = next(g for g in groups if g.key["lattice"] == lat and _same(g.key[col], v))
-            top = g.outcomes[0]
-            d = df[(df["status"] == "done") & (df["lattice"] == lat) & (df[col].astype(float) == v)]
-            d = d[[match(o) for o in bo.outcome_labels(d)]] if len(d) else d
-            extra = ""
-            if len(d) and ("E" in pub or "φ" in pub):
-                extra = f"; those: φ {_pm(d, 'phi')}, E/E0 {_pm(d, 'E/E0', '.3f')}"
-            verdict = "yes" if p >= 0.5 else ("partly" if k else "no")
-            rows.append([pname, pub, how, f"{k}/{n}", f"{p:.2f} [{lo:.2f}, {hi:.2f}]" + extra,
-                         f"{top.outcome} ({top.count}/{g.n})", verdict])
-    table = _md_table(["point", "published outcome", "read here as", "k/n", "P (Wilson 95 %)",
-                       "most probable here", "agrees (P ≥ 0.5)"], rows)
-    return table, missing
+    return report.published_table(results)
 
 
 # ------------------------------------------------------------------------------- structure over time
@@ -382,76 +345,9 @@ def provenance_lines(results: dict) -> list:
 
 
 def _report(out, quick, src, results, timing, info, phases_txt, wall, ev_run, series, dev_run) -> str:
-    import platform
+    from beadpress.study import report
 
-    from beadpress.study import structure_timeseries as sts
-
-    mode = "quick subset" if quick else ("full study" if src == default_sweeps(False) else "custom sweeps")
-    lines = [f"# beadpress reproduction report ({mode})", ""]
-    total_runs = sum(i["points"] for n, i in info.items() if n in SWEEPS)
-    core_s = sum(i["run_wall_s"] for n, i in info.items() if n in SWEEPS)
-    lines += [(f"Sweep files: `{src}`.  Machine: {platform.node()} ({os.cpu_count()} cores), "
-              f"{info.get('workers', 'given scheduler / serial')} Dask workers.  Total wall time: "
-              f"**{wall:.0f} s** ({wall / 60:.1f} min); {total_runs} runs, summed run wall time {core_s:.0f} s "
-              f"({core_s / 3600:.2f} core-hours, one thread per run)."), ""]
-    lines += ["| step | wall time [s] | runs (run now / total, failed) | summed run wall time [s] |",
-              "|---|---|---|---|"]
-    for k, v in timing.items():
-        n = k.split(" ", 1)[-1]
-        extra = ""
-        if k.startswith("sweep ") and n in info:
-            i = info[n]
-            extra = f"{i['ran']} / {i['points']}, {len(i['failed'])} | {i['run_wall_s']:.0f}"
-        else:
-            extra = " | "
-        lines.append(f"| {k} | {v:.1f} | {extra} |")
-    lines += ["", ("Every point is an ensemble over the perturbation seed: outcomes are given as k/n (runs with that "
-              "outcome / finished runs) and as probabilities with Wilson 95 % intervals (`beadpress outcomes`, "
-              "numbers in `outcomes.json`); φ, E/E0, H/H0 as mean ± sample sd over the seeds.  E0, H0, φ0: the "
-              "ideal initial crystal compressed to the same goal stress without collapsing (solved exactly, "
-              "`beadpress phases`).  Verdicts from `beadpress.structure`.  Strains are log strains ln(L/L0)."), ""]
-    lines += ["## Comparison with the study's published outcomes", ""]
-    table, missing = published_table(results)
-    lines += [table, ""]
-    if missing:
-        lines += [f"Not run here (no finished runs): {', '.join(missing)}.", ""]
-    lines += ["## Outcomes against cell size N (hydrostatic σ0)", "", size_table(results["size"]), "",
-              "![outcome map, size](figures/outcome-map-size.png)", "", "![size sweep](figures/size-sweep.png)", ""]
-    lines += ["## Outcomes against Δσ0/σ0", "", stress_table(results["stress"]), "",
-              ("Rigid-bead Bain path (BCC → FCC): ln(L/L0) = ln(√6/2) = +0.2027 along the reduced stress, "
-              "ln(√3/2) = −0.1438 across."), "",
-              "![outcome map, stress](figures/outcome-map-stress.png)", "", "![stress sweep](figures/stress-sweep.png)",
-              ""]
-    items = series.get("stress", [])
-    if items:
-        lines += ["### Structure along the trajectory of every deviatoric run", "",
-                  (f"Class fractions of every trajectory frame (`structure_timeseries.csv` in each run directory).  "
-                  f"A run *passed through cI16 on the way to FCC* when at least "
-                  f"{100 * sts.PASSAGE_THRESHOLD:.0f} % of its beads were cI16 in a frame before the last and its "
-                  "last frame is "
-                  "FCC (its final verdict names fcc)."), "", passage_table(items), ""]
-        n_fcc = sum(1 for _, p, _ in items if p["ends_in_to"])
-        n_pass = sum(1 for _, p, _ in items if p["passed"])
-        lines += [(f"{n_pass} of the {n_fcc} runs that ended in FCC passed through cI16 ({len(items)} deviatoric runs "
-                  "with frames)."), ""]
-    if dev_run is not None:
-        lines += [f"Evolution of `{dev_run.relative_to(out)}`:", "",
-                  "![evolution, deviatoric](figures/evolution-deviatoric.png)", "",
-                  "![render, deviatoric](figures/render-class-deviatoric.png)", ""]
-    if "seeds" in results:
-        lines += ["## Ensembles over the perturbation seed", "", seeds_table(results["seeds"]), "",
-                  "![outcome map, seeds](figures/outcome-map-seeds.png)", ""]
-    if ev_run is not None:
-        lines += [f"## Evolution of one run (`{ev_run.relative_to(out)}`)", "", "![evolution](figures/evolution.png)",
-                  "", ("Initial and final state, beads at 50 % radius in a slab one bead diameter thick, by structure "
-                  "class and by non-affine speed:"), "",
-                  "![render class](figures/render-class.png)", "", "![render speed](figures/render-speed.png)", "",
-                  "Movie: [figures/evolution.mp4](figures/evolution.mp4)", ""]
-    lines += ["## Reference crystals at σ0 (`beadpress phases`)", "", "```", phases_txt, "```", ""]
-    lines += provenance_lines(results)
-    if info.get("skipped"):
-        lines += ["## Skipped", ""] + [f"- {s}" for s in info["skipped"]] + [""]
-    return "\n".join(lines)
+    return report.write(out, quick, src, results, timing, info, phases_txt, wall, ev_run, series, dev_run)
 
 
 def main(argv=None) -> int:
