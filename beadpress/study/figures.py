@@ -417,8 +417,8 @@ def outcome_map(source):
             if len({g.key[xcol] for g in gs}) >= 2:
                 lab = ", ".join(_key_label(k, v) for k, v in zip(rest, rk) if k != "sigma0")
                 panels.append((lab, xcol, sorted(gs, key=lambda g: float(g.key[xcol]))))
-    if not panels:  # no axis varies: one bar per group
-        xcol = "N" if "N" in keys else None
+    if not panels:  # no axis varies: one bar per group, named by its whole key (N alone may repeat)
+        xcol = "N" if "N" in keys and len({g.key["N"] for g in groups}) == len(groups) else None
         panels = [("", xcol, groups)]
     if len(panels) > 12:
         raise FigureError(f"{len(panels)} panels (too many group combinations); use a results table with fewer "
@@ -454,7 +454,8 @@ def outcome_map(source):
                 art.set_path_effects([pe.Stroke(linewidth=2.6, foreground="w"), pe.Normal()])
             ax.text(i, 1.02, f"{g.n}", ha="center", va="bottom", fontsize=7)
         ax.set_xticks(x)
-        ax.set_xticklabels([_key_label(xcol, g.key[xcol], short=True) if xcol else "" for g in gs],
+        ax.set_xticklabels([_key_label(xcol, g.key[xcol], short=True) if xcol else
+                            ", ".join(_key_label(k, v) for k, v in g.key.items() if k != "sigma0") for g in gs],
                            rotation=0 if len(gs) < 16 else 90)
         ax.set_ylim(0, 1.1)
         ax.set_yticks([0, 0.25, 0.5, 0.75, 1.0])
