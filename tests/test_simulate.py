@@ -268,3 +268,13 @@ def test_a_kick_is_a_phase_writers_see():
     s = run(cfg, write=False, writers=[w]).summary
     kicks = [n for n in w.seen if "kick" in n]
     assert s["kicks"] >= 1 and len(kicks) == s["kicks"] and kicks[0].endswith(f"kick 1/{cfg.loading.max_kicks}")
+
+
+def test_library_errors_name_no_command_line_flags(tmp_path):
+    from beadpress.engine.config import ConfigError
+    from beadpress.engine.simulate import resume
+
+    for call in (lambda: beadpress.load(tmp_path / "nothere"), lambda: resume(tmp_path / "nothere")):
+        with pytest.raises(ConfigError) as ei:
+            call()
+        assert "not a run directory" in str(ei.value) and "--" not in str(ei.value)

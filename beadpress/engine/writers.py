@@ -453,8 +453,9 @@ class ProgressWriter(Writer):
         sim = run.sim
         if row["step"] < getattr(sim, "hold_until", 0):
             info = f"kick {sim.kicks}: mode grows, {sim.hold_until - row['step']:,} steps"
-        self._p.update(self.task, completed=1000 * self.progress(row), step=f"{row['step']:,}", eta=_clock(eta),
-                       info=info)
+        # below 1000 until the end: rich stops a finished task's elapsed clock (it would freeze while certifying)
+        self._p.update(self.task, completed=min(999.0, 1000 * self.progress(row)), step=f"{row['step']:,}",
+                       eta=_clock(eta), info=info)
 
     def write(self, run: Run) -> None:
         if run.samples:
@@ -465,7 +466,10 @@ class ProgressWriter(Writer):
             self._p.update(self.task, step=f"{run.step:,}", eta="–", info=f"{name}...")
             self._p.refresh()
 
-    finish = write
+    def finish(self, run: Run) -> None:
+        self.write(run)
+        if run.converged:
+            self._p.update(self.task, completed=1000)
 
     def close(self) -> None:
         if self._p:
