@@ -156,8 +156,12 @@ def method(out, mode, src, results, info, wall) -> list:
             break
     cfg = cfg or Config()
     p, ld, m = cfg.packing, cfg.loading, cfg.material
-    seeds = sorted({int(s) for df in results.values() if df is not None and "packing.seed" in df
-                    for s in df["packing.seed"].dropna()})
+    from beadpress.study import outcomes as bo
+
+    per_point = [g.n for n_, df in results.items() if n_ != "evolution" and df is not None and len(df)
+                 for g in bo.table(df) if g.n]
+    lo, hi = (min(per_point), max(per_point)) if per_point else (0, 0)
+    seeds_txt = f"{lo}" if lo == hi else f"{lo} to {hi}"
     pv = provenance(None)
     workers = f"{info['workers']} Dask workers" if "workers" in info else "serial or on a given Dask scheduler"
     total_runs = sum(i["points"] for k, i in info.items() if isinstance(i, dict) and "points" in i)
@@ -172,8 +176,8 @@ def method(out, mode, src, results, info, wall) -> list:
              f"is certified by the lowest eigenvalues of its enthalpy Hessian (an unstable one is kicked along "
              f"its softest mode, at most {ld.max_kicks} times)."),
             "",
-            (f"Every point is an ensemble over the perturbation seed ({len(seeds)} seeds: "
-             f"{', '.join(map(str, seeds[:12]))}{', ...' if len(seeds) > 12 else ''}); outcomes are the verdicts "
+            (f"Every point is an ensemble over the perturbation seed ({seeds_txt} finished runs per point); "
+             "outcomes are the verdicts "
              "of `beadpress.structure` (per-bead classes, grains, symmetry), counted as k/n and given as "
              "probabilities with Wilson 95 % intervals; φ, E/E0, H/H0 are means ± sample sd over the seeds, "
              "E0, H0, φ0 those of the ideal initial crystal at the same stress (`beadpress phases`).  Strains are "
