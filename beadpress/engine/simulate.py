@@ -29,7 +29,7 @@ from beadpress.engine.integrator import time_step
 from beadpress.engine.neighbours import PairList, spatial_sort
 from beadpress.engine.observables import evaluate, sample
 from beadpress.engine.state import State
-from beadpress.engine.writers import Periodic, ProgressWriter, Run, default_writers
+from beadpress.engine.writers import Periodic, Run, default_writers, progress_writers
 from beadpress.errors import BeadpressError
 from beadpress.provenance import provenance
 
@@ -58,13 +58,14 @@ class SimulationError(BeadpressError, RuntimeError):
 @dataclass
 class Result:
     """Outcome of a run: ``summary`` (the summary.json dict), ``samples`` (list of timeseries rows),
-    ``state`` (final State), ``config``, ``outdir`` (Path or None)."""
+    ``state`` (final State), ``config``, ``outdir`` (Path or None), ``reused`` (an earlier run's result)."""
 
     summary: dict
     samples: list
     state: State
     config: Config
     outdir: Path | None = None
+    reused: bool = False  # True: ``run`` found this run finished in ``outdir`` and returned it without running
 
     @property
     def converged(self) -> bool:
@@ -126,6 +127,7 @@ class Simulation:
         p, m, ld = config.packing, config.material, config.loading
         if start is None and p.start:
             start = bstart.read(p.start, p.start_frame)
+            bstart.check_scale(*start, m.radius, f"packing.start {p.start}")
         if start is not None:
             box, pos = start
             low = MIN_PERTURBATION_OVER_CELL * float(np.max(box)) / m.radius
@@ -458,7 +460,7 @@ class Interrupted(KeyboardInterrupt):
         self.signum, self.step, self.outdir = signum, step, outdir
         name = _signal.Signals(signum).name
         super().__init__(f"stopped by {name} at step {step}; checkpoint written to {outdir / rundir.CHECKPOINT}; "
-                         f"continue with: beadpress run --resume {outdir}")
+                         f"continue with beadpress.resume({str(outdir)!r}) or: beadpress run --resume {outdir}")
 
     def __str__(self) -> str:
         return str(self.args[0])
@@ -468,16 +470,21 @@ def run(config: Config | None = None, out=None, progress: bool = False, write: b
         writers: list | None = None, force: bool = False, start=None, frame: int = -1) -> Result:
     """Run one compression to convergence (or ``loading.max_steps``).
 
-    ``out``: run directory (default :func:`beadpress.engine.rundir.default_outdir`); ``write=False`` runs
+    ``out``: run directory (default :func:`beadpress.engine.rundir.default_outdir`); ``progress``: True
+    (or "bar") a progress line on stderr for a terminal, "log" thermo-style log lines on stderr for a batch
+    job (:func:`beadpress.engine.writers.progress_writers`); ``write=False`` runs
     with no writers (everything stays in memory); ``writers`` replaces the default writers
     (:func:`beadpress.engine.writers.default_writers`).  ``start``: a structure to start from instead of the
     config's lattice -- a file or run directory (frame ``frame``), ASE Atoms or a ``(box, positions)``
     pair (:mod:`beadpress.engine.start`); the run directory keeps a copy (``start.extxyz``) that
     ``packing.start`` then names, so it resumes.  Returns a :class:`Result`; raises ConfigError on bad
     input (a run too large for the memory available: ``limits.SizeError``; a directory in use by another
-    process: ``rundir.Locked``; a finished run in ``out``: :class:`AlreadyComplete`, unless ``force``),
-    SimulationError on blow-up, OutputError (an OSError) when a file cannot be written and
-    :class:`Interrupted` after SIGINT/SIGTERM (checkpoint written).
+    process: ``rundir.Locked``), SimulationError on blow-up, OutputError (an OSError) when a file cannot be
+    written and :class:`Interrupted` after SIGINT/SIGTERM (checkpoint written).
+
+    A run already finished in ``out`` (its summary.json exists, same config) is not run again: its
+    :class:`Result` is returned (:func:`load`, with ``reused`` True) and a line on stderr says so, so a notebook
+    cell can be re-run.  ``force=True`` discards it and runs afresh.
     """
     import dataclasses
 
@@ -489,6 +496,7 @@ def run(config: Config | None = None, out=None, progress: bool = False, write: b
         source = dict(source=str(Path(start).resolve()) if isinstance(start, (str, Path)) else type(start).__name__,
                       frame=int(frame))
         start = bstart.read(start, frame)  # read before the run directory is prepared (it may be the source)
+        bstart.check_scale(*start, config.material.radius, f"start structure {source['source']}")
     else:
         limits.check(config)  # before anything is allocated or written
     outdir = Path(out) if out is not None else rundir.default_outdir(config)
@@ -500,7 +508,14 @@ def run(config: Config | None = None, out=None, progress: bool = False, write: b
         copy = (outdir / bstart.START_FILE).resolve()
         config = dataclasses.replace(config, packing=dataclasses.replace(config.packing, start=str(copy),
                                                                          start_frame=-1))
-    with rundir.prepare(outdir, config, force=force), _ResumeHint(outdir):
+    try:
+        held = rundir.prepare(outdir, config, force=force)
+    except AlreadyComplete as e:  # a notebook re-running its cell: the finished run's result, not an error
+        print(f"beadpress: {e}; returning its result (beadpress.load)", file=sys.stderr)
+        res = load(outdir)
+        res.reused = True
+        return res
+    with held, _ResumeHint(outdir):
         if start is not None:
             bstart.write(copy, *start, config.material.radius)
         files.write_toml(outdir / rundir.CONFIG, config.to_dict())
@@ -568,8 +583,7 @@ def _writers(sim: Simulation, outdir: Path, progress: bool, write: bool, writers
         return list(writers)
     if write:
         return default_writers(sim.config, outdir, sim.beads, progress)
-    o = sim.config.output
-    return [ProgressWriter(o.sample_every, sim.config, sim.beads)] if progress else []
+    return progress_writers(sim.config, sim.beads, progress)
 
 
 def _install_signal_handlers(stop: list, armed: list):
@@ -649,6 +663,7 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
             return status
         sim.pending_certificate = True
         armed.append(True)
+        run_.phase("certifying stability")
         cert = sim.certify()
         if not cert.stable and ld.on_unstable == "kick" and sim.kicks < ld.max_kicks:
             # an instability in progress: push the packing down from the saddle and keep running
@@ -656,6 +671,7 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
                 sim.as_stopped["phase"] = _phase(sim)[0]  # the as-stopped state is about to change
             armed.clear()
             sim.pending_certificate = False
+            run_.phase(f"unstable ({cert.negative_modes} negative modes): kick {sim.kicks + 1}/{ld.max_kicks}")
             sim.kick(cert, ld.kick_size(config.packing.perturbation))
             sim.hold_until = sim.state.step + ld.kick_steps
             return _k.CHUNK_DONE
@@ -684,9 +700,6 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
             except SimulationError as e:
                 extra = "".join(w.failed(run_, e, good) for w in writers)
                 raise _failed(sim, e, good, extra) from None
-            if sim.hold_until > sim.state.step and sim.state.memory.unbalanced[0] > ld.max_unbalanced:
-                sim.hold_until = sim.state.step  # the kicked mode has grown: a convergence from now on is new
-            status = settle(status)
             run_.done = status == _k.CONVERGED or sim.state.step >= ld.max_steps
             fire(status)
         wall = run_.wall()
@@ -700,6 +713,7 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
         if stop:  # a signal came while the last chunk or its certificate ran: the checkpoint is on disk now
             raise KeyboardInterrupt
         if o.stability and certificate is None:
+            run_.phase("certifying stability")
             certificate = sim.certify()
         unstable = status == _k.CONVERGED and certificate is not None and not certificate.stable
         run_.converged = status == _k.CONVERGED and not unstable
@@ -707,6 +721,7 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
         if certificate is not None:
             run_.summary["stability"] = certificate.to_dict()
         if o.identify:
+            run_.phase("identifying the structure")
             run_.summary["phase"], run_.summary["phase_fractions"] = _phase(sim)
         run_.summary["as_stopped"] = _as_stopped(sim, run_.summary)
         for w in writers:
