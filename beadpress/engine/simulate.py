@@ -700,6 +700,9 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
             except SimulationError as e:
                 extra = "".join(w.failed(run_, e, good) for w in writers)
                 raise _failed(sim, e, good, extra) from None
+            if sim.hold_until > sim.state.step and sim.state.memory.unbalanced[0] > ld.max_unbalanced:
+                sim.hold_until = sim.state.step  # the kicked mode has grown: a convergence from now on is new
+            status = settle(status)
             run_.done = status == _k.CONVERGED or sim.state.step >= ld.max_steps
             fire(status)
         wall = run_.wall()
