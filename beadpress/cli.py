@@ -144,6 +144,8 @@ def human_summary(s: dict, outdir, sigma0: float | None = None) -> str:
         f"  wall time    {s['wall_s']:.1f} s ({s['bead_steps_per_s']:.3g} bead-steps/s, "
         f"{s['threads']} thread{'s' if s['threads'] != 1 else ''})",
         f"  structure    {_tail(s.get('phase') or 'not identified', 64)}",
+        *([f"  as stopped   {_as_stopped_line(s['as_stopped'])}"]
+          if s.get("as_stopped") and s["as_stopped"]["step"] != s["steps"] else []),
         f"  phi          {s['phi']:.6f}      coordination {s['coordination']:.3f}",
         f"  E per bead   {s['energy_per_bead']:.6g} J   H per bead {s['enthalpy_per_bead']:.6g} J",
         "  stress [Pa]  " + "  ".join(f"{v:.5g}" for v in s["stress"]),
@@ -162,6 +164,11 @@ def human_summary(s: dict, outdir, sigma0: float | None = None) -> str:
         lines.append(f"  wrote        {outdir}/")
         lines.append("               (summary.json has every number; --json prints it)")
     return "\n".join(lines)
+
+
+def _as_stopped_line(a: dict) -> str:
+    """Where the controller's test first passed (what YADE reports), when the run went on from there."""
+    return _tail(f"step {a['step']:,}: {a.get('phase') or 'not identified'}, phi {a['phi']:.5f}", 64)
 
 
 def _status_word(s: dict) -> str:
