@@ -149,7 +149,7 @@ def heatmap(agree, path=None):
     if not len(agree):
         raise ProtocolMapError("no protocol-map results to draw (run the sweeps first)")
     verdicts = [v for v in ("as-stopped", "certified") if v in set(agree["verdict"])]
-    pts = list(dict.fromkeys(f"{p} — {pub}" for p, pub in zip(agree["point"], agree["published"])))
+    pts = sorted(dict.fromkeys(f"{p} — {pub}" for p, pub in zip(agree["point"], agree["published"])), key=_order)
     prots = list(dict.fromkeys(agree["protocol"]))
     fig, axes = plt.subplots(1, len(verdicts), figsize=(2.2 + 0.55 * len(prots) * len(verdicts),
                                                          1.5 + 0.24 * len(pts)), squeeze=False,
@@ -168,6 +168,18 @@ def heatmap(agree, path=None):
     if path is not None:
         fig.savefig(path, dpi=150)
     return fig
+
+
+def _order(label: str):
+    """Sort key of a heat-map row "BCC 3³ — stays BCC": BCC before SC, sizes before the deviatoric points,
+    then by N or dsigma, then the published text."""
+    import re
+
+    point, _, pub = label.partition(" — ")
+    lat = point.split()[0]
+    nums = [float(x) for x in re.findall(r"[-+]?\d*\.?\d+(?:e[-+]?\d+)?", point.replace("³", " "))]
+    stress = "Δσ0" in point
+    return (lat != "BCC", stress, nums[-1] if stress else nums[0], pub)
 
 
 def markdown(agree) -> str:
