@@ -126,21 +126,22 @@ def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full, mic):
         p1 = (P * (t + 1)) // T
         for start in range(p0, p1, BLOCK):
             nb = min(BLOCK, p1 - start)
-            i = pi[start]
-            si0, si1, si2 = s[i, 0], s[i, 1], s[i, 2]
+            # gather; with the minimum image s_i is loaded for every pair (an L1 hit) rather than only when i
+            # changes: no branch in the loop (5 % faster A/B at N = 30), and the same numbers
             if mic:
-                for q in range(nb):  # gather (pairs sorted by i: s_i is reloaded only when i changes)
+                for q in range(nb):
                     p = start + q
-                    if pi[p] != i:
-                        i = pi[p]
-                        si0, si1, si2 = s[i, 0], s[i, 1], s[i, 2]
+                    i = pi[p]
                     j = pj[p]
-                    b0a[q] = s[j, 0] - si0
-                    b1a[q] = s[j, 1] - si1
-                    b2a[q] = s[j, 2] - si2
+                    b0a[q] = s[j, 0] - s[i, 0]
+                    b1a[q] = s[j, 1] - s[i, 1]
+                    b2a[q] = s[j, 2] - s[i, 2]
             else:
-                # the same with the listed image shift n: a loop of its own, since one loop with the
-                # test inside was slower and rounds (s_j + n) - s_i differently under fastmath
+                # the same with the listed image shift n, s_i reloaded only when i changes: a loop of its own,
+                # since one loop with the test inside was slower, and s_i kept in registers, since under
+                # fastmath (s_j + n) - s_i rounds differently with s_i loaded per pair
+                i = pi[start]
+                si0, si1, si2 = s[i, 0], s[i, 1], s[i, 2]
                 for q in range(nb):
                     p = start + q
                     if pi[p] != i:
