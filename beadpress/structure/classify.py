@@ -34,10 +34,12 @@ import numba
 import numpy as np
 
 from . import _parallel
-from ._features import NAMES, all_features, neighbour_sum_rows
+from ._features import NAMES, all_features
 from ._order import has_long_range_order, structure_factor_peak
+from ._orient import orientations
 from ._references import CLASSES, CRYSTAL_CLASSES, NOISY_REFERENCE_LEVELS, tables
 from ._templates import CP_RMSD_MAX, RETRY_REACH, SEED_RETRY, close_packed_fit
+from .grains import segment
 
 __all__ = ["CLASSES", "Classifier"]
 
@@ -95,75 +97,6 @@ def _nearest(f: np.ndarray, refs: np.ndarray, scale_ref: np.ndarray):
                       np.ascontiguousarray(1.0 / scale_ref, dtype=np.float64),
                       np.ascontiguousarray(2.0 * np.log(scale_ref).sum(1)), best, rmsz)
     return best, rmsz
-
-
-def _neighbour_sum(q, idx, w):
-    """q_i + sum_j w_ij q_j for complex q (K, M), neighbours idx (K, k), weights w (K, k)."""
-    q = np.ascontiguousarray(q, dtype=np.complex128)
-    out = np.empty_like(q)
-    _parallel.run(neighbour_sum_rows, len(q), q, np.ascontiguousarray(idx, dtype=np.int64),
-                  np.ascontiguousarray(w, dtype=np.float64), out)
-    return out
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _grain_bonds(lo, hi, codes, idx, w, q, overlap_min, other, keep):
-    """keep[i, kk]: bead i and its neighbour j = idx[i, kk] are bonded in a grain (window-2 weight > 0.5, the
-    same crystal class, Re(q_i . conj(q_j)) above overlap_min, j != i)."""
-    for i in range(lo, hi):
-        for kk in range(idx.shape[1]):
-            j = idx[i, kk]
-            ok = w[i, kk] > 0.5 and codes[i] == codes[j] and codes[i] != other and i != j
-            if ok:
-                acc = 0.0
-                for m in range(q.shape[1]):
-                    acc += (q[i, m] * np.conj(q[j, m])).real
-                ok = acc > overlap_min
-            keep[i, kk] = ok
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _components(idx, keep, comp, first):
-    """Connected components of the graph with the bonds i -- idx[i, kk] where keep[i, kk] (union-find): comp[i]
-    the component of bead i, numbered in the order of their lowest bead (as scipy's connected_components),
-    first[c] that bead; returns the number of components."""
-    k = idx.shape[0]
-    parent = np.empty(k, dtype=np.int64)
-    for i in range(k):
-        parent[i] = i
-    for i in range(k):
-        for kk in range(idx.shape[1]):
-            if not keep[i, kk]:
-                continue
-            a = i
-            while parent[a] != a:
-                parent[a] = parent[parent[a]]
-                a = parent[a]
-            b = idx[i, kk]
-            while parent[b] != b:
-                parent[b] = parent[parent[b]]
-                b = parent[b]
-            if a != b:
-                if a < b:
-                    parent[b] = a
-                else:
-                    parent[a] = b
-    # the root of a component is its lowest bead (the lower root wins every union), so comp can hold the roots'
-    # labels: comp[root] is set before any other bead of the component reads it
-    label = comp
-    for i in range(k):
-        label[i] = -1
-    n = 0
-    for i in range(k):
-        a = i
-        while parent[a] != a:
-            a = parent[a]
-        if label[a] < 0:
-            label[a] = n
-            first[n] = i
-            n += 1
-        comp[i] = label[a]
-    return n
 
 
 class Classifier:
@@ -294,8 +227,7 @@ class Classifier:
         self._idx = idx
         self._wts = wts
         self._d_loc = d_loc
-        q4bar = _neighbour_sum(q4, idx, wts[-1])
-        self._q4bar = q4bar / np.maximum(np.linalg.norm(q4bar, axis=1), 1e-300)[:, None]
+        self._quat = None
         self._grain_ids = None
         self._labels = np.array(CLASSES, dtype=object)[code].astype(str)
         return self
@@ -415,54 +347,56 @@ class Classifier:
 
     descriptor_names = NAMES
 
-    #: two neighbouring beads of one class belong to one grain when the overlap of their neighbour-averaged,
-    #: normalised q_4m vectors (window 1) exceeds this (1 for equal orientation)
-    grain_orientation_min = 0.8
-    #: smallest cluster counted as a grain (the whole cell if it has fewer beads)
-    grain_min_size = 10
+    #: grains (:mod:`.grains`): misorientation threshold in degrees between the mean orientations of two
+    #: clusters that a bond may join (OVITO's grain segmentation threshold)
+    grain_threshold = 8.0
+    #: smallest cluster counted as a grain (OVITO's default minimum grain size; the whole cell if it has fewer
+    #: beads)
+    grain_min_size = 100
 
     def _compute_grains(self):
         self._grain_ids, self._grains = self.grains_for(self._codes)
 
-    def grains_for(self, codes: np.ndarray):
-        """(grain_ids (K,), {class: [sizes]}) for per-bead class indices ``codes`` (K,) instead of the
-        classifier's own (the verdict uses it after its corrections); same bonds as :attr:`grain_ids`."""
+    def orientations_for(self, codes: np.ndarray):
+        """(quat (K, 4), rms (K,)): every bead's lattice orientation for the classes ``codes`` (see
+        :func:`._orient.orientations`); beads whose class is unchanged since the last call are not refitted."""
         self._need()
         codes = np.ascontiguousarray(codes, dtype=np.int64)
-        k = len(codes)
-        idx = np.ascontiguousarray(self._idx, dtype=np.int64)
-        keep = np.empty(idx.shape, dtype=np.bool_)
-        # bonds: window-2 neighbours (w > 0.5) of one crystal class with overlapping orientation, not the bead itself
-        _parallel.run(_grain_bonds, k, codes, idx, np.ascontiguousarray(self._wts[-1], dtype=np.float64),
-                      np.ascontiguousarray(self._q4bar), float(self.grain_orientation_min), _CLASS_INDEX["other"], keep)
-        comp = np.empty(k, dtype=np.int64)
-        first = np.empty(k, dtype=np.int64)
-        n = _components(idx, keep, comp, first)
-        first = first[:n]
-        sizes = np.bincount(comp, minlength=n)
-        min_size = min(self.grain_min_size, k)
-        gid_of = np.full(n, -1, dtype=np.int64)
+        if getattr(self, "_quat", None) is None:
+            self._quat, self._quat_rms = orientations(self._vec, codes, self._param)
+            self._quat_codes = codes.copy()
+        else:
+            redo = np.nonzero(codes != self._quat_codes)[0]
+            if len(redo):
+                q, r = orientations(self._vec[redo], codes[redo], self._param[redo])
+                self._quat[redo], self._quat_rms[redo] = q, r
+                self._quat_codes[redo] = codes[redo]
+        return self._quat, self._quat_rms
+
+    def grains_for(self, codes: np.ndarray, full: bool = False):
+        """(grain_ids (K,), {class: [sizes]}) for per-bead class indices ``codes`` (K,) instead of the
+        classifier's own (the verdict uses it after its corrections); with ``full`` also the list of
+        :class:`.grains.Grain` (class, size, mean orientation, misorientation to the neighbouring grains)."""
+        self._need()
+        codes = np.ascontiguousarray(codes, dtype=np.int64)
+        quat, _ = self.orientations_for(codes)
+        ids, table = segment(codes, quat, self._idx, self._wts[-1], threshold=self.grain_threshold,
+                             min_size=self.grain_min_size)
         grains = {c: [] for c in CRYSTAL_CLASSES}
-        order = np.argsort(-sizes, kind="stable")
-        gid = 0
-        for c_id in order:
-            if sizes[c_id] < min_size:
-                break
-            code = codes[first[c_id]]
-            if code == _CLASS_INDEX["other"]:
-                continue
-            gid_of[c_id] = gid
-            grains[CLASSES[code]].append(int(sizes[c_id]))
-            gid += 1
-        ids = gid_of[comp]
-        return ids, grains
+        for g in table:
+            grains[g.cls].append(g.size)
+        for c in grains:
+            grains[c].sort(reverse=True)
+        return (ids, grains, table) if full else (ids, grains)
 
     @property
     def grain_ids(self) -> np.ndarray:
         """(K,) int: grain index of every bead (grains numbered by decreasing size), -1 if in none.
 
-        A grain is a connected cluster (bonds: neighbours in window 2, r/d < 1.30) of beads of one class
-        and one orientation (see ``grain_orientation_min``) with at least ``grain_min_size`` beads.
+        A grain (:mod:`.grains`) is an orientation-connected cluster of beads of one class: neighbours in
+        window 2 (r/d < 1.30) joined in order of increasing misorientation while the mean orientations of their
+        clusters differ by less than ``grain_threshold`` degrees, with at least ``grain_min_size`` beads;
+        boundary beads are adopted by the grain of most of their neighbours.
         """
         self._need()
         if self._grain_ids is None:

@@ -1,0 +1,234 @@
+"""Grain segmentation: orientation-connected regions of one crystal class, with a misorientation threshold.
+
+Every crystalline bead has a lattice orientation from its template fit (:mod:`._orient`: sc, bcc, fcc, hcp, sh,
+cI16 on the BCC template, cI8 on the SC one).  Bonds join neighbours (window-2 weight > 0.5, r/d < 1.30) of one
+class.  The bonds are taken in order of increasing misorientation (Kruskal's order, as OVITO's minimum-spanning-
+tree grain segmentation) and a bond merges its two clusters when the misorientation between the clusters' **mean**
+orientations is below ``threshold`` degrees (so a grain cannot creep across a boundary through a chain of small
+steps).  The mean orientation of a cluster is the normalised sum of its beads' quaternions, each brought to the
+cluster's frame by the symmetry operation nearest to it.  Clusters of at least ``min_size`` beads are grains,
+numbered by decreasing size; then beads in no grain (boundary beads, "other", small clusters) are adopted for
+``adopt_rounds`` rounds by the grain most of their neighbours belong to (OVITO's orphan adoption).
+
+Per grain: class, size (beads with its id, adopted ones included), ``core`` (beads of its own class in it), mean
+orientation (unit quaternion (w, x, y, z) of the rotation R taking the sample onto the lattice frame: the
+lattice axes in the sample frame are the rows of R), and the misorientation in degrees to every neighbouring
+grain (grains with a bond between them; for two classes of different symmetry the angle between their template
+frames).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numba
+import numpy as np
+
+from . import _orient
+from ._references import CLASSES
+
+OTHER = CLASSES.index("other")
+
+
+@dataclasses.dataclass
+class Grain:
+    """One grain: ``id`` (index in the per-bead grain ids), ``cls`` (class name), ``size`` (beads),
+    ``core`` (beads of its class), ``quaternion`` (w, x, y, z), ``neighbours`` {grain id: misorientation in
+    degrees}."""
+
+    id: int
+    cls: str
+    size: int
+    core: int
+    quaternion: tuple
+    neighbours: dict
+
+    def to_dict(self) -> dict:
+        return {"id": self.id, "class": self.cls, "size": self.size, "core": self.core,
+                "quaternion": [round(float(x), 6) for x in self.quaternion],
+                "neighbours": {str(k): round(float(v), 3) for k, v in self.neighbours.items()}}
+
+
+@numba.njit(cache=True)
+def _bonds(codes, idx, w, wmin, quat, group_of, groups, gsize, cos_min, bi, bj, bc):
+    """The bonds (i, j) of one crystal class (weight > wmin, each pair once) whose bead misorientation is below
+    the threshold (cos of half the angle >= cos_min); returns their number (bi, bj, bc filled)."""
+    n = 0
+    k = idx.shape[0]
+    for i in range(k):
+        ci = codes[i]
+        if ci == OTHER or quat[i, 0] != quat[i, 0]:
+            continue
+        for kk in range(idx.shape[1]):
+            j = idx[i, kk]
+            if j == i or w[i, kk] <= wmin or codes[j] != ci or quat[j, 0] != quat[j, 0]:
+                continue
+            if j < i:  # counted from j's side, unless i is not among j's bonded neighbours
+                seen = False
+                for ll in range(idx.shape[1]):
+                    if idx[j, ll] == i and w[j, ll] > wmin:
+                        seen = True
+                        break
+                if seen:
+                    continue
+            g = group_of[ci]
+            c, _ = _orient.best_cos(quat[i], quat[j], groups[g], gsize[g])
+            if c >= cos_min:
+                bi[n] = i
+                bj[n] = j
+                bc[n] = c
+                n += 1
+    return n
+
+
+@numba.njit(cache=True)
+def _find(parent, a):
+    while parent[a] != a:
+        parent[a] = parent[parent[a]]
+        a = parent[a]
+    return a
+
+
+@numba.njit(cache=True)
+def _merge(bi, bj, order, codes, quat, group_of, groups, gsize, cos_min, parent, qsum, size):
+    """Kruskal-ordered merging on the clusters' mean orientations (see module docstring)."""
+    k = len(codes)
+    for i in range(k):
+        parent[i] = i
+        size[i] = 1
+        for c in range(4):
+            qsum[i, c] = quat[i, c]
+    qa = np.empty(4)
+    qb = np.empty(4)
+    hq = np.empty(4)
+    for e in order:
+        a = _find(parent, bi[e])
+        b = _find(parent, bj[e])
+        if a == b:
+            continue
+        if size[a] < size[b] or (size[a] == size[b] and b < a):
+            a, b = b, a
+        na = math.sqrt(qsum[a, 0] ** 2 + qsum[a, 1] ** 2 + qsum[a, 2] ** 2 + qsum[a, 3] ** 2)
+        nb = math.sqrt(qsum[b, 0] ** 2 + qsum[b, 1] ** 2 + qsum[b, 2] ** 2 + qsum[b, 3] ** 2)
+        for c in range(4):
+            qa[c] = qsum[a, c] / na
+            qb[c] = qsum[b, c] / nb
+        g = group_of[codes[a]]
+        cos, h = _orient.best_cos(qa, qb, groups[g], gsize[g])
+        if cos < cos_min:
+            continue
+        _orient.qmul(groups[g, h], qb, hq)  # b's mean in a's frame
+        s = 1.0 if hq[0] * qa[0] + hq[1] * qa[1] + hq[2] * qa[2] + hq[3] * qa[3] >= 0.0 else -1.0
+        for c in range(4):
+            qsum[a, c] += s * nb * hq[c]
+        parent[b] = a
+        size[a] += size[b]
+
+
+@numba.njit(cache=True)
+def _adopt(gid, idx, w, wmin, rounds, n_grains):
+    """Beads with gid -1 take the grain most of their bonded neighbours (w > wmin) are in (ties: the lower
+    grain id, i.e. the larger grain); ``rounds`` synchronous rounds."""
+    votes = np.zeros(n_grains, dtype=np.int64)
+    for _ in range(rounds):
+        new = gid.copy()
+        changed = False
+        for i in range(len(gid)):
+            if gid[i] >= 0:
+                continue
+            best = -1
+            for kk in range(idx.shape[1]):
+                j = idx[i, kk]
+                if w[i, kk] > wmin and gid[j] >= 0:
+                    votes[gid[j]] += 1
+            bv = 0
+            for kk in range(idx.shape[1]):
+                j = idx[i, kk]
+                if w[i, kk] > wmin and gid[j] >= 0:
+                    g = gid[j]
+                    if votes[g] > bv or (votes[g] == bv and g < best):
+                        bv = votes[g]
+                        best = g
+            for kk in range(idx.shape[1]):
+                j = idx[i, kk]
+                if gid[j] >= 0:
+                    votes[gid[j]] = 0
+            if best >= 0:
+                new[i] = best
+                changed = True
+        gid[:] = new
+        if not changed:
+            break
+
+
+@numba.njit(cache=True)
+def _grain_pairs(gid, idx, w, wmin, n_grains):
+    """(n_grains, n_grains) bool: grains with a bond between their beads."""
+    adj = np.zeros((n_grains, n_grains), dtype=np.bool_)
+    for i in range(len(gid)):
+        a = gid[i]
+        if a < 0:
+            continue
+        for kk in range(idx.shape[1]):
+            b = gid[idx[i, kk]]
+            if b >= 0 and b != a and w[i, kk] > wmin:
+                adj[a, b] = True
+                adj[b, a] = True
+    return adj
+
+
+def segment(codes, quat, idx, w, *, threshold: float = 8.0, min_size: int = 100, adopt_rounds: int = 3,
+            wmin: float = 0.5):
+    """(grain_ids (K,), [Grain, ...]) -- see the module docstring.
+
+    codes: (K,) class indices into CLASSES; quat: (K, 4) bead orientations (NaN where none); idx, w: (K, k)
+    neighbour indices and their window-2 weights; threshold: misorientation in degrees; min_size: smallest grain
+    (beads before adoption; the whole cell when it has fewer beads)."""
+    codes = np.ascontiguousarray(codes, dtype=np.int64)
+    quat = np.ascontiguousarray(quat, dtype=np.float64)
+    idx = np.ascontiguousarray(idx, dtype=np.int64)
+    w = np.ascontiguousarray(w, dtype=np.float64)
+    k = len(codes)
+    cos_min = math.cos(math.radians(threshold) / 2.0)
+    cap = idx.size
+    bi = np.empty(cap, dtype=np.int64)
+    bj = np.empty(cap, dtype=np.int64)
+    bc = np.empty(cap)
+    n = _bonds(codes, idx, w, wmin, quat, _orient.GROUP_OF, _orient.GROUPS, _orient.GROUP_SIZE, cos_min, bi, bj, bc)
+    bi, bj, bc = bi[:n], bj[:n], bc[:n]
+    order = np.lexsort((bj, bi, -bc))  # smallest misorientation first; ties by bead index (deterministic)
+    parent = np.empty(k, dtype=np.int64)
+    size = np.empty(k, dtype=np.int64)
+    qsum = np.empty((k, 4))
+    _merge(bi, bj, order, codes, quat, _orient.GROUP_OF, _orient.GROUPS, _orient.GROUP_SIZE, cos_min, parent,
+           qsum, size)
+    roots = np.array([_find(parent, i) for i in range(k)], dtype=np.int64) if k else np.zeros(0, np.int64)
+    cand = np.nonzero((roots == np.arange(k)) & (codes != OTHER) & (size >= min(min_size, k)))[0]
+    cand = cand[np.lexsort((cand, -size[cand]))]
+    gid_of_root = np.full(k, -1, dtype=np.int64)
+    gid_of_root[cand] = np.arange(len(cand))
+    gid = gid_of_root[roots] if k else np.zeros(0, np.int64)
+    core = np.bincount(gid[gid >= 0], minlength=len(cand))
+    if len(cand) and adopt_rounds > 0:
+        _adopt(gid, idx, w, wmin, int(adopt_rounds), len(cand))
+    sizes = np.bincount(gid[gid >= 0], minlength=len(cand))
+    adj = _grain_pairs(gid, idx, w, wmin, len(cand)) if len(cand) else np.zeros((0, 0), bool)
+    means = qsum[cand] / np.linalg.norm(qsum[cand], axis=1, keepdims=True) if len(cand) else np.zeros((0, 4))
+    grains = []
+    for g, r in enumerate(cand):
+        q = means[g] * (1.0 if means[g][0] >= 0 else -1.0)
+        grains.append(Grain(g, CLASSES[codes[r]], int(sizes[g]), int(core[g]), tuple(float(x) for x in q), {}))
+    for a in range(len(cand)):
+        for b in np.nonzero(adj[a])[0]:
+            grains[a].neighbours[int(b)] = grain_misorientation(grains[a], grains[int(b)])
+    return gid, grains
+
+
+def grain_misorientation(a: Grain, b: Grain) -> float:
+    """Misorientation in degrees between two grains' mean orientations (the smaller of the angles over both
+    classes' symmetry groups where they differ)."""
+    ga = _orient.GROUP_OF[CLASSES.index(a.cls)]
+    gb = _orient.GROUP_OF[CLASSES.index(b.cls)]
+    return min(_orient.misorientation(a.quaternion, b.quaternion, ga),
+               _orient.misorientation(a.quaternion, b.quaternion, gb))
