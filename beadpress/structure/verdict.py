@@ -60,6 +60,20 @@ DISPLAY = {"sc": "sc", "bcc": "bcc", "fcc": "fcc", "hcp": "hcp", "sh": "sh", "ci
 CI16_AXES_MIN = 0.05
 #: cubic cI16 reflection families, forbidden in BCC (h + k + l odd or not all-even in BCC units)
 CI16_FAMILIES = ("310", "211", "332")
+#: a cI16 grain is confirmed on its own reflections (where the cell as a whole is not) from this many cI16 beads
+CI16_GRAIN_MIN = 64
+#: a grain holding at least this fraction of the beads is "dominant": the crystal is one grain with defects
+DOMINANT_MIN = 0.5
+#: polycrystalline: at least two grains of the class, each holding at least this fraction of the beads
+POLY_MIN = 0.05
+#: grains (of at least the classifier's grain_min_size beads) holding together at least this fraction of the
+#: beads are long-range order too (a polycrystal has no cell-wide Bragg peak)
+GRAIN_ORDER_MIN = 0.5
+#: dhcp (ABAC): fcc and hcp beads each at least DHCP_MIN of the beads, and at least DHCP_ALTERNATE of the
+#: close-packed beads with 5-7 of their 12 nearest neighbours of the other close-packed class (the neighbouring
+#: layers are of the other kind: ...chch...)
+DHCP_MIN = 0.35
+DHCP_ALTERNATE = 0.8
 
 
 @dataclasses.dataclass
@@ -76,8 +90,11 @@ class Verdict:
     n_beads: number of beads K.
     space_group_symbol, pearson, beads_primitive: Hermann-Mauguin symbol ("P4_2/mnm"), Pearson symbol ("tP8")
         and beads per primitive cell where the space group was found, else None.
-    bragg_peak: largest S(q)/N over 0 < |q| d <= 8 (:mod:`._order`); long_range_order: bragg_peak above
-        max(0.05, 60/N).
+    bragg_peak: largest S(q)/N over 0 < |q| d <= 8 (:mod:`._order`); bragg_order: bragg_peak above
+        max(0.05, 60/N); long_range_order: bragg_order, or an ordered space group, or grains (orientation-
+        connected regions of at least ``Classifier.grain_min_size`` beads) holding GRAIN_ORDER_MIN of the beads.
+    grain_table: the grains (:class:`.grains.Grain`: class, size, mean orientation quaternion, misorientation to
+        the neighbouring grains).
     ci16_confirmed: whether the long-range order confirms the cI16 beads (None: no cI16 beads).
     coordination: mean number of contacts (centre distance < 2 radius), phi: packing fraction N 4/3 pi R^3 / V;
         None unless ``radius`` was given.
@@ -100,6 +117,8 @@ class Verdict:
     ci16_confirmed: bool | None = None
     coordination: float | None = None
     phi: float | None = None
+    bragg_order: bool = False
+    grain_table: list = dataclasses.field(repr=False, default_factory=list)
     labels: np.ndarray = dataclasses.field(repr=False, default=None)
     codes: np.ndarray = dataclasses.field(repr=False, default=None)
     grain_ids: np.ndarray = dataclasses.field(repr=False, default=None)
@@ -122,6 +141,8 @@ class Verdict:
             "beads_primitive": self.beads_primitive,
             "bragg_peak": round(float(self.bragg_peak), 6),
             "long_range_order": bool(self.long_range_order),
+            "bragg_order": bool(self.bragg_order),
+            "grain_table": [g.to_dict() for g in self.grain_table],
             "ci16_confirmed": self.ci16_confirmed,
             "coordination": None if self.coordination is None else round(float(self.coordination), 4),
             "phi": None if self.phi is None else round(float(self.phi), 6),
@@ -224,21 +245,112 @@ def _ordered(sym: Symmetry | None, n: int) -> bool:
     return sym.number >= 3 or (sym.beads_primitive is not None and sym.beads_primitive < n)
 
 
-def _phase(fr: dict, grains: dict, sym: Symmetry | None, lro: bool, broken: bool = False, n: int = 0) -> str:
+def _families(grains, threshold: float) -> int:
+    """Number of distinct orientations among ``grains`` (one class): grains within ``threshold`` degrees of a
+    family's first grain belong to it (grains of one orientation separated by stacking faults are one)."""
+    from .grains import grain_misorientation
+
+    firsts = []
+    for g in grains:
+        if not any(grain_misorientation(g, f) < threshold for f in firsts):
+            firsts.append(g)
+    return len(firsts)
+
+
+def _phase(fr: dict, grains: dict, sym: Symmetry | None, lro: bool, broken: bool = False, n: int = 0,
+           table: list | None = None, dhcp: bool = False, threshold: float = 8.0) -> str:
+    """The verdict's phase name; criteria in the module docstring (and docs/structure.md)."""
     sg = sym.number if sym is not None else None
     order = sorted(CRYSTAL_CLASSES, key=lambda c: -fr[c])
     x = order[0]
+    table = table or []
+    ordered_sym = _ordered(sym, n)
     if sum(fr[c] for c in CRYSTAL_CLASSES) < AMORPHOUS_MAX:
-        if _ordered(sym, n):
+        if ordered_sym:
             return f"ordered crystal {sym.pearson} ({sym.symbol}, {sg})"
         return "other crystal" if lro else "amorphous"
+    grain_order = sum(g.size for g in table) >= GRAIN_ORDER_MIN * n
+    if not (lro or ordered_sym or grain_order):
+        return f"amorphous (local {DISPLAY[x]}-like order {100 * fr[x]:.0f} %)"
     others = [c for c in order[1:] if fr[c] >= MIXED_MIN]
+    if dhcp:
+        sym_ok = (sg in EXPECTED_GROUPS["hcp"]) if sg is not None else not broken
+        return ("defect-free dhcp" if fr["fcc"] + fr["hcp"] >= DEFECT_FREE_MIN and sym_ok and lro
+                else "defective dhcp")
     if others:
         return "mixed " + " + ".join(DISPLAY[c] for c in [x, *others])
+    big = [g for g in table if g.cls == x and g.size >= POLY_MIN * n]
+    if len(big) >= 2 and _families(big, threshold) >= 2:
+        return f"polycrystalline {DISPLAY[x]}"
+    dominant = any(g.cls == x and g.size >= DOMINANT_MIN * n for g in table)
+    if not (lro or ordered_sym or dominant):
+        return f"amorphous (local {DISPLAY[x]}-like order {100 * fr[x]:.0f} %)"
     sym_ok = (sg in EXPECTED_GROUPS[x]) if sg is not None else not broken
     if fr[x] >= DEFECT_FREE_MIN and len(grains[x]) <= 1 and sym_ok:
         return f"defect-free {DISPLAY[x]}"
     return f"defective {DISPLAY[x]}"
+
+
+def _is_dhcp(codes, idx, fr) -> bool:
+    """fcc and hcp beads each >= DHCP_MIN, and >= DHCP_ALTERNATE of the close-packed beads with 5-7 of their
+    12 nearest neighbours of the other close-packed class (ABAC: every layer between two of the other kind)."""
+    if fr["fcc"] < DHCP_MIN or fr["hcp"] < DHCP_MIN:
+        return False
+    fcc, hcp = CLASSES.index("fcc"), CLASSES.index("hcp")
+    cp = np.nonzero((codes == fcc) | (codes == hcp))[0]
+    nb = codes[idx[cp, :12]]
+    other = np.where(codes[cp] == fcc, hcp, fcc)
+    n_other = (nb == other[:, None]).sum(1)
+    return bool(np.mean((n_other >= 5) & (n_other <= 7)) >= DHCP_ALTERNATE)
+
+
+def _confirmed_ci16_grains(cls, box, positions, codes) -> np.ndarray:
+    """(K,) bool: the cI16 beads of the cI16 grains (at least CI16_GRAIN_MIN of them) whose own reflections, along
+    the grain's cubic axes, reach CI16_CONFIRM of ideal cI16's at the grain's x."""
+    ci16 = CLASSES.index("ci16")
+    n = len(codes)
+    kept = np.zeros(n, dtype=bool)
+    gid, _, table = cls.grains_for(codes, full=True)
+    a16 = (16.0 * abs(np.linalg.det(box_matrix(box))) / n) ** (1.0 / 3.0)
+    pos = check_positions(positions)
+    for g in table:
+        members = (gid == g.id) & (codes == ci16)
+        if g.cls != "ci16" or members.sum() < CI16_GRAIN_MIN:
+            continue
+        xg = cls.parameter[members]
+        xg = float(np.nanmedian(xg)) if np.isfinite(xg).any() else 0.04
+        if grain_ci16_signal(box, pos[members], g.quaternion, a16) >= CI16_CONFIRM * _ci16_ideal_signal(xg):
+            kept |= members
+    return kept
+
+
+def grain_ci16_signal(box, positions, quaternion, a: float) -> float:
+    """Mean over {310}, {211}, {332} of the largest S(q)/N_g of the beads ``positions`` (one grain, N_g beads)
+    at the cI16 reflections of its own cubic axes (rows of the rotation of ``quaternion``), cubic edge ``a``.
+
+    Two evaluations, the larger kept per reflection: q itself with the beads unwrapped about their first bead
+    (minimum image: a grain smaller than half the cell), scanned over a (1 + e), e = -1 ... +1 % (the grain's
+    density differs a little from the cell's); and q rounded to the nearest reciprocal vector of the cell, with
+    the beads as they are (a grain spanning the cell is commensurate with it)."""
+    from ._orient import matrix_from_quat
+
+    m = box_matrix(box)
+    pos = check_positions(positions)
+    axes = matrix_from_quat(quaternion)
+    inv = np.linalg.inv(m)
+    rel = pos - pos[0]
+    rel = rel - np.round(rel @ inv) @ m
+    out = []
+    for fam in CI16_FAMILIES:
+        best = 0.0
+        for hkl in _axes.family_vectors(fam):
+            q = 2.0 * np.pi / a * (hkl @ axes)
+            for e in (-0.01, -0.005, 0.0, 0.005, 0.01):
+                best = max(best, _s_over_n(rel, q / (1.0 + e)))
+            nv = np.round(q @ m.T / (2.0 * np.pi))
+            best = max(best, _s_over_n(pos, 2.0 * np.pi * nv @ inv.T))
+        out.append(best)
+    return float(np.mean(out))
 
 
 def identify(
@@ -297,8 +409,13 @@ def identify(
             # the cubic axes may not lie along the cell vectors: find them from the {220} peaks
             refl, signal = _rotated_ci16_reflections(box, positions, refl, signal)
         confirmed = bool(by_group or (not excluded and signal >= need))
-        if not confirmed:
-            lost = np.nonzero(codes == ci16)[0]
+        kept = np.zeros(n, dtype=bool)  # cI16 beads of grains confirmed on their own reflections
+        if not confirmed and not excluded and box is not None:
+            # not one cI16 crystal: each cI16 grain on its own reflections (a cI16 grain beside BCC or HCP)
+            kept = _confirmed_ci16_grains(cls, box, positions, codes)
+            confirmed = bool(kept.any())
+        lost = np.nonzero((codes == ci16) & ~kept)[0] if confirmed is False or kept.any() else np.zeros(0, int)
+        if len(lost):
             codes[lost] = other
             # in a BCC crystal, a bead whose local distortion looks like cI16's without cI16's long-range order
             # is a distorted (noisy) BCC bead, where it passes the tests against the BCC references
@@ -309,10 +426,7 @@ def identify(
         codes = cls.close_packed(codes)  # a bead taken away from a class may still fit FCC or HCP (PTM's rule)
     counts = np.bincount(codes, minlength=len(CLASSES))
     fr = {c: float(counts[i]) / n for i, c in enumerate(CLASSES)}
-    if np.array_equal(codes, cls.codes):
-        grains, grain_ids = {c: list(g) for c, g in cls.grains.items()}, cls.grain_ids
-    else:  # the corrections above changed classes: grains of the final classes
-        grain_ids, grains = cls.grains_for(codes)
+    grain_ids, grains, table = cls.grains_for(codes, full=True)  # grains of the final classes
     coordination = phi = None
     if radius is not None:
         from ._box import knn
@@ -326,8 +440,10 @@ def identify(
             vol = abs(np.linalg.det(box_matrix(box)))
             phi = float(n * 4.0 / 3.0 * np.pi * radius**3 / vol)
     ok = sym is not None and sym.number is not None
+    dhcp = _is_dhcp(codes, cls._idx, fr)
+    grain_order = sum(g.size for g in table) >= GRAIN_ORDER_MIN * n
     return Verdict(
-        phase=_phase(fr, grains, sym, lro, broken, n),
+        phase=_phase(fr, grains, sym, lro, broken, n, table=table, dhcp=dhcp, threshold=cls.grain_threshold),
         fractions=fr,
         grains=grains,
         space_group=sym.number if ok else None,
@@ -338,7 +454,9 @@ def identify(
         pearson=sym.pearson if ok else None,
         beads_primitive=sym.beads_primitive if ok else None,
         bragg_peak=peak,
-        long_range_order=lro,
+        long_range_order=bool(lro or _ordered(sym, n) or grain_order),
+        bragg_order=lro,
+        grain_table=table,
         ci16_confirmed=confirmed,
         coordination=coordination,
         phi=phi,
