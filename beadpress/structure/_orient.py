@@ -369,6 +369,31 @@ def best_cos(qa, qb, group, n_group):
     return min(best, 1.0), bg
 
 
+def _fcc_to_hex():
+    """Rotation M taking the FCC template frame onto the HCP one: [111] -> z, [1-10]/sqrt 2 -> x (then the
+    cuboctahedron's (111) hexagon is the HCP template's in-plane hexagon)."""
+    z = np.array([1.0, 1.0, 1.0]) / math.sqrt(3.0)
+    x = np.array([1.0, -1.0, 0.0]) / math.sqrt(2.0)
+    return np.array([x, np.cross(z, x), z])
+
+
+#: (24, 4): q_M g for every g of the cube's group: an FCC orientation q_f seen as a hexagonal one is q_M g q_f
+FCC_AS_HEX = np.array([quat_from_matrix(_fcc_to_hex() @ g) for g in CUBIC])
+
+
+@numba.njit(cache=True)
+def fcc_hcp_cos(q_fcc, q_hcp):
+    """cos of half the smallest misorientation between an FCC and an HCP orientation when the FCC's (111)
+    planes are taken as close-packed planes (a coherent FCC/HCP interface, a stacking fault: 0 degrees)."""
+    best = -1.0
+    t = np.empty(4)
+    for k in range(FCC_AS_HEX.shape[0]):
+        qmul(FCC_AS_HEX[k], q_fcc, t)
+        c, _ = best_cos(t, q_hcp, GROUPS[1], 12)
+        best = max(best, c)
+    return best
+
+
 def misorientation(qa, qb, group: int = 0) -> float:
     """Misorientation angle in degrees of two orientations (w, x, y, z) of group 0 (cubic) or 1 (hexagonal)."""
     a = np.asarray(qa, float) / np.linalg.norm(qa)

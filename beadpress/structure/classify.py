@@ -41,6 +41,10 @@ from ._references import CLASSES, CRYSTAL_CLASSES, NOISY_REFERENCE_LEVELS, table
 from ._templates import CP_RMSD_MAX, RETRY_REACH, SEED_RETRY, close_packed_fit
 from .grains import segment
 
+#: grains holding at least this fraction of the beads count as order where the cell has no Bragg peak (a
+#: polycrystal): the strongly noisy references are then used as in a crystal
+GRAIN_ORDER_MIN = 0.5
+
 __all__ = ["CLASSES", "Classifier"]
 
 _CLASS_INDEX = {c: i for i, c in enumerate(CLASSES)}
@@ -156,10 +160,27 @@ class Classifier:
         n = len(raw)
         self.long_range_order = None
         self.bragg_peak = None
-        use = np.ones(len(ref_cls), dtype=bool)
         if box is not None and n >= self.lro_min_beads:
             self.bragg_peak = structure_factor_peak(box, positions)
             self.long_range_order = has_long_range_order(box, positions, self.bragg_peak)
+        self.grain_order = False
+        self._assign(box, raw, smo, dist, idx, vec, d_loc, wts, ref_cls, n, t)
+        if self.long_range_order is False and self._grains_hold(GRAIN_ORDER_MIN):
+            # no cell-wide Bragg peak, but orientation-connected grains hold most of the cell: a polycrystal
+            # (its grains are too small for the cell's peak) has long-range order within its grains
+            self.long_range_order = True
+            self.grain_order = True
+            self._assign(box, raw, smo, dist, idx, vec, d_loc, wts, ref_cls, n, t)
+        return self
+
+    def _grains_hold(self, fraction: float) -> bool:
+        """The grains of the current classes hold at least ``fraction`` of the beads."""
+        ids, _ = self.grains_for(self._codes)
+        return bool(np.mean(ids >= 0) >= fraction)
+
+    def _assign(self, box, raw, smo, dist, idx, vec, d_loc, wts, ref_cls, n, t):
+        """Stages 3-5 (nearest reference, FCC/HCP shells, PTM's cutoff) from the descriptors."""
+        use = np.ones(len(ref_cls), dtype=bool)
         if box is None or self.long_range_order is False:
             use = t["noise"] <= max(NOISY_REFERENCE_LEVELS) + 1e-12
         cols_all = np.nonzero(use)[0]
@@ -230,7 +251,6 @@ class Classifier:
         self._quat = None
         self._grain_ids = None
         self._labels = np.array(CLASSES, dtype=object)[code].astype(str)
-        return self
 
     #: the cell's noise floor (``noise_floor_factor``) is estimated from its fcc/hcp beads when they are at least
     #: this many

@@ -8,7 +8,10 @@ orientations is below ``threshold`` degrees (so a grain cannot creep across a bo
 steps).  The mean orientation of a cluster is the normalised sum of its beads' quaternions, each brought to the
 cluster's frame by the symmetry operation nearest to it.  Clusters of at least ``min_size`` beads are grains,
 numbered by decreasing size; then beads in no grain (boundary beads, "other", small clusters) are adopted for
-``adopt_rounds`` rounds by the grain most of their neighbours belong to (OVITO's orphan adoption).
+``adopt_rounds`` rounds (OVITO's orphan adoption): a bead with an orientation by the neighbouring grain of its
+class nearest to it in orientation (within the threshold; an hcp bead beside an FCC grain, or an fcc bead beside
+an HCP grain, by the coherent close-packed relation: FCC (111) = HCP basal plane), any other by the grain most
+of its neighbours belong to.
 
 Per grain: class, size (beads with its id, adopted ones included), ``core`` (beads of its own class in it), mean
 orientation (unit quaternion (w, x, y, z) of the rotation R taking the sample onto the lattice frame: the
@@ -29,6 +32,8 @@ from . import _orient
 from ._references import CLASSES
 
 OTHER = CLASSES.index("other")
+FCC = CLASSES.index("fcc")
+HCP = CLASSES.index("hcp")
 
 
 @dataclasses.dataclass
@@ -127,9 +132,11 @@ def _merge(bi, bj, order, codes, quat, group_of, groups, gsize, cos_min, parent,
 
 
 @numba.njit(cache=True)
-def _adopt(gid, idx, w, wmin, rounds, n_grains):
-    """Beads with gid -1 take the grain most of their bonded neighbours (w > wmin) are in (ties: the lower
-    grain id, i.e. the larger grain); ``rounds`` synchronous rounds."""
+def _adopt(gid, idx, w, wmin, rounds, n_grains, quat, codes, means, gcode, group_of, groups, gsize, cos_min):
+    """Beads with gid -1 join a neighbouring grain (bonded neighbours, w > wmin): a bead with an orientation the
+    neighbouring grain of its class nearest to it in orientation, if within the threshold (cos_min); otherwise
+    the grain most of its neighbours are in (ties: the lower id, i.e. the larger grain).  ``rounds``
+    synchronous rounds."""
     votes = np.zeros(n_grains, dtype=np.int64)
     for _ in range(rounds):
         new = gid.copy()
@@ -138,18 +145,34 @@ def _adopt(gid, idx, w, wmin, rounds, n_grains):
             if gid[i] >= 0:
                 continue
             best = -1
-            for kk in range(idx.shape[1]):
-                j = idx[i, kk]
-                if w[i, kk] > wmin and gid[j] >= 0:
-                    votes[gid[j]] += 1
-            bv = 0
+            oriented = codes[i] != OTHER and quat[i, 0] == quat[i, 0]
+            bc = cos_min
             for kk in range(idx.shape[1]):
                 j = idx[i, kk]
                 if w[i, kk] > wmin and gid[j] >= 0:
                     g = gid[j]
-                    if votes[g] > bv or (votes[g] == bv and g < best):
-                        bv = votes[g]
-                        best = g
+                    votes[g] += 1
+                    if oriented and (gcode[g] == codes[i] or (gcode[g] == FCC and codes[i] == HCP)
+                                     or (gcode[g] == HCP and codes[i] == FCC)):
+                        if gcode[g] == codes[i]:
+                            gr = group_of[codes[i]]
+                            c, _ = _orient.best_cos(quat[i], means[g], groups[gr], gsize[gr])
+                        elif codes[i] == HCP:  # a stacking-fault bead beside an FCC grain (coherent)
+                            c = _orient.fcc_hcp_cos(means[g], quat[i])
+                        else:
+                            c = _orient.fcc_hcp_cos(quat[i], means[g])
+                        if c > bc:
+                            bc = c
+                            best = g
+            if best < 0:
+                bv = 0
+                for kk in range(idx.shape[1]):
+                    j = idx[i, kk]
+                    if w[i, kk] > wmin and gid[j] >= 0:
+                        g = gid[j]
+                        if votes[g] > bv or (votes[g] == bv and g < best):
+                            bv = votes[g]
+                            best = g
             for kk in range(idx.shape[1]):
                 j = idx[i, kk]
                 if gid[j] >= 0:
@@ -210,11 +233,12 @@ def segment(codes, quat, idx, w, *, threshold: float = 8.0, min_size: int = 100,
     gid_of_root[cand] = np.arange(len(cand))
     gid = gid_of_root[roots] if k else np.zeros(0, np.int64)
     core = np.bincount(gid[gid >= 0], minlength=len(cand))
+    means = qsum[cand] / np.linalg.norm(qsum[cand], axis=1, keepdims=True) if len(cand) else np.zeros((0, 4))
     if len(cand) and adopt_rounds > 0:
-        _adopt(gid, idx, w, wmin, int(adopt_rounds), len(cand))
+        _adopt(gid, idx, w, wmin, int(adopt_rounds), len(cand), quat, codes, np.ascontiguousarray(means),
+               codes[cand], _orient.GROUP_OF, _orient.GROUPS, _orient.GROUP_SIZE, cos_min)
     sizes = np.bincount(gid[gid >= 0], minlength=len(cand))
     adj = _grain_pairs(gid, idx, w, wmin, len(cand)) if len(cand) else np.zeros((0, 0), bool)
-    means = qsum[cand] / np.linalg.norm(qsum[cand], axis=1, keepdims=True) if len(cand) else np.zeros((0, 4))
     grains = []
     for g, r in enumerate(cand):
         q = means[g] * (1.0 if means[g][0] >= 0 else -1.0)

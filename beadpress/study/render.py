@@ -1,4 +1,4 @@
-"""Pictures of a packing: ``beadpress render RUN|FILE -o OUT.png [--colour class|speed] [--view y] [--slab 2]``.
+"""Pictures of a packing: ``beadpress render RUN|FILE -o OUT.png [--colour class|speed|grain] [--view y] [--slab 2]``.
 
 The initial and the final state side by side (as the study's Fig. 1): a side projection of the periodic cell
 (viewed along ``--view``, default y: x to the right, z up), every bead a disc of 50 % of its radius, drawn
@@ -229,8 +229,12 @@ def draw(ax, box, pos, radius, *, colour="class", velocities=None, labels=None, 
             ax.figure.colorbar(mappable, ax=colorbar_to or ax, shrink=0.8, label="non-affine speed |v − ε̇x| [m/s]"
                                + ("" if top > 0 or vmax else " (all beads at rest)"))
         ec.speed = sp  # the values drawn (for tests and callers)
+    elif colour == "grain":
+        from .grainmap import draw_grains
+
+        draw_grains(ax, box, pos, keep, order, xy, size, depth01, legend=legend, depth_cue=_depth_cue)
     else:
-        raise RenderError(f"--colour {colour!r}: must be class or speed")
+        raise RenderError(f"--colour {colour!r}: must be class, speed or grain")
     # cell outline (the projected parallelogram of the two in-plane edges)
     a, b = m[h][[h, v]], m[v][[h, v]]
     poly = np.array([[0, 0], a, a + b, b, [0, 0]])
@@ -320,12 +324,12 @@ def main(argv=None) -> int:
 
     argv = list(sys.argv[1:] if argv is None else argv)
     p = OneLineParser(prog="beadpress render", description="Initial and final state side by side, beads at 50 % "
-                                                           "radius in a thin slab, coloured by structure class or "
-                                                           "non-affine speed.")
+                                                           "radius in a thin slab, coloured by structure class, "
+                                                           "non-affine speed or grain.")
     p.add_argument("file", help="run directory, or extxyz (final.extxyz, trajectory.extxyz: first and last frame), "
                                 "LAMMPS dump or GSD file")
     p.add_argument("-o", "--out", action="append", help="output .png or .pdf (repeatable; default FILE stem + .png)")
-    p.add_argument("--colour", "--color", dest="colour", default="class", choices=["class", "speed"])
+    p.add_argument("--colour", "--color", dest="colour", default="class", choices=["class", "speed", "grain"])
     p.add_argument("--view", default="y", choices=["x", "y", "z"], help="projection axis (default y)")
     p.add_argument("--radius", type=float, help="bead radius [m] if the file has none")
     p.add_argument("--slab", type=float, default=2.0, help="draw the beads within W/2 bead radii of the cell's "
