@@ -415,6 +415,8 @@ CI8_X = np.round(np.arange(0.265, 0.3301, 0.005), 4)
 #: environment size (neighbours) and seed vectors (the nearest ones of the environment, paired among themselves)
 CI16_M, CI16_SEED = 14, 3
 CI8_M, CI8_SEED = 9, 6
+#: the sample's seed pairs (ranks of the neighbours by distance): noise reorders the nearly equal nearest ones
+ENV_SEEDS = np.array([(0, 1), (0, 2), (1, 2), (0, 3), (1, 3), (2, 3)], dtype=np.int64)
 
 
 def _environments(builder, xs, m):
@@ -474,7 +476,7 @@ def _displaced_tables():
 @numba.njit(cache=True)
 def _fit_env(vs, u, envs, frames, cosines, rot0, rot, best_rot, h):
     """Best fit of the environments envs (V, m, 3) to the neighbours vs: candidates the given rotation rot0 and
-    the seed pairs (nearest, 2nd) and (nearest, 3rd) mapped onto every environment's seed pairs of a similar
+    the seed pairs ENV_SEEDS among the 4 nearest mapped onto every environment's seed pairs of a similar
     angle; refined by two rounds of nearest correspondence + Kabsch.  Returns the residual; rotation in best_rot."""
     nv = envs.shape[0]
     m = envs.shape[1]
@@ -487,9 +489,10 @@ def _fit_env(vs, u, envs, frames, cosines, rot0, rot, best_rot, h):
             bv = v
             best_rot[:] = rot0
     fs = np.empty((3, 3))
-    for b in (1, 2):
-        fs[:] = _triad(vs[0], vs[b])
-        c = u[0, 0] * u[b, 0] + u[0, 1] * u[b, 1] + u[0, 2] * u[b, 2]
+    for ab in range(ENV_SEEDS.shape[0]):
+        a, b = ENV_SEEDS[ab, 0], ENV_SEEDS[ab, 1]
+        fs[:] = _triad(vs[a], vs[b])
+        c = u[a, 0] * u[b, 0] + u[a, 1] * u[b, 1] + u[a, 2] * u[b, 2]
         for v in range(nv):
             for p in range(frames.shape[1]):
                 if not abs(cosines[v, p] - c) <= 0.12:

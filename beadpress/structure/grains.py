@@ -10,8 +10,8 @@ cluster's frame by the symmetry operation nearest to it.  Clusters of at least `
 numbered by decreasing size; then beads in no grain (boundary beads, "other", small clusters) are adopted for
 ``adopt_rounds`` rounds (OVITO's orphan adoption): a bead with an orientation by the neighbouring grain of its
 class nearest to it in orientation (within the threshold; an hcp bead beside an FCC grain, or an fcc bead beside
-an HCP grain, by the coherent close-packed relation: FCC (111) = HCP basal plane), any other by the grain most
-of its neighbours belong to.
+an HCP grain, by the coherent close-packed relation: FCC (111) = HCP basal plane), any other by the grain of
+most of its neighbours (nearer ones counting more).
 
 Per grain: class, size (beads with its id, adopted ones included), ``core`` (beads of its own class in it), mean
 orientation (unit quaternion (w, x, y, z) of the rotation R taking the sample onto the lattice frame: the
@@ -134,10 +134,11 @@ def _merge(bi, bj, order, codes, quat, group_of, groups, gsize, cos_min, parent,
 @numba.njit(cache=True)
 def _adopt(gid, idx, w, wmin, rounds, n_grains, quat, codes, means, gcode, group_of, groups, gsize, cos_min):
     """Beads with gid -1 join a neighbouring grain (bonded neighbours, w > wmin): a bead with an orientation the
-    neighbouring grain of its class nearest to it in orientation, if within the threshold (cos_min); otherwise
-    the grain most of its neighbours are in (ties: the lower id, i.e. the larger grain).  ``rounds``
-    synchronous rounds."""
-    votes = np.zeros(n_grains, dtype=np.int64)
+    neighbouring grain of its class nearest to it in orientation, if within the threshold (cos_min) and holding
+    at least half the vote of the best-voted grain; otherwise the grain with the largest sum of
+    w / (1 + 0.1 rank) over its neighbours (rank by distance: nearer neighbours count more; ties: the lower id).
+    ``rounds`` synchronous rounds."""
+    votes = np.zeros(n_grains)
     for _ in range(rounds):
         new = gid.copy()
         changed = False
@@ -151,7 +152,7 @@ def _adopt(gid, idx, w, wmin, rounds, n_grains, quat, codes, means, gcode, group
                 j = idx[i, kk]
                 if w[i, kk] > wmin and gid[j] >= 0:
                     g = gid[j]
-                    votes[g] += 1
+                    votes[g] += w[i, kk] / (1.0 + 0.1 * kk)  # nearer neighbours (lower rank) count more
                     if oriented and (gcode[g] == codes[i] or (gcode[g] == FCC and codes[i] == HCP)
                                      or (gcode[g] == HCP and codes[i] == FCC)):
                         if gcode[g] == codes[i]:
@@ -164,15 +165,17 @@ def _adopt(gid, idx, w, wmin, rounds, n_grains, quat, codes, means, gcode, group
                         if c > bc:
                             bc = c
                             best = g
-            if best < 0:
-                bv = 0
-                for kk in range(idx.shape[1]):
-                    j = idx[i, kk]
-                    if w[i, kk] > wmin and gid[j] >= 0:
-                        g = gid[j]
-                        if votes[g] > bv or (votes[g] == bv and g < best):
-                            bv = votes[g]
-                            best = g
+            by_vote = -1
+            bv = 0.0
+            for kk in range(idx.shape[1]):
+                j = idx[i, kk]
+                if w[i, kk] > wmin and gid[j] >= 0:
+                    g = gid[j]
+                    if votes[g] > bv or (votes[g] == bv and g < by_vote):
+                        bv = votes[g]
+                        by_vote = g
+            if best < 0 or votes[best] < 0.5 * bv:  # orientation decides among the grains around the bead only
+                best = by_vote
             for kk in range(idx.shape[1]):
                 j = idx[i, kk]
                 if gid[j] >= 0:

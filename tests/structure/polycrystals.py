@@ -2,9 +2,10 @@
 
 * :func:`voronoi` -- periodic Voronoi grains of one crystal (fcc, bcc, hcp, sh, cI16, cI8 from
   ``beadpress.structure.reference``), each with a uniformly random orientation (scipy ``Rotation.random``) and a
-  random lattice offset: every lattice point of grain g (one coherent piece about seed g) that is nearer to seed g than to any
-  other seed or periodic image is kept, wrapped into the cell; of two beads of different grains closer than ``overlap`` x the
-  neighbour distance, the one of the higher grain is removed.  Gaussian noise ``noise`` x d per component.
+  random lattice offset: every lattice point of grain g (one coherent piece about seed g) that is nearer to
+  seed g than to any other seed or periodic image is kept, wrapped into the cell; of two beads of different
+  grains closer than ``overlap`` x the neighbour distance, the one of the higher grain is removed.  Gaussian
+  noise ``noise`` x d per component.
 * :func:`ci16_bcc_bicrystal` -- a coherent cI16 | BCC bicrystal: cI16 (x) in the lower half of the cell along
   z, its x = 0 limit (BCC, the same 2x2x2 supercell, same density and axes) in the upper half.
 
@@ -43,7 +44,9 @@ def unit_cell(kind: str, x: float = 0.04):
     return np.asarray(box, float), np.asarray(pos, float) / box
 
 
-def voronoi(kind: str, n_grains: int, n_beads: int, seed: int = 0, noise: float = 0.02, overlap: float = 0.75):
+def voronoi(kind: str, n_grains: int, n_beads: int, seed: int = 0, noise: float = 0.02, overlap: float = 0.75,
+            rotations: bool = False):
+    """(box, positions, grain) (and the grains' scipy Rotations, applied to the lattice, if ``rotations``)."""
     rng = np.random.default_rng(seed)
     edges, frac = unit_cell(kind)
     rho = len(frac) / np.prod(edges)
@@ -80,7 +83,7 @@ def voronoi(kind: str, n_grains: int, n_beads: int, seed: int = 0, noise: float 
         drop[j if gr[j] >= gr[i] else i] = True
     pos, gr = pos[~drop], gr[~drop]
     pos = pos + rng.normal(0.0, noise * D, pos.shape)
-    return box, np.mod(pos, L), gr
+    return (box, np.mod(pos, L), gr, rots) if rotations else (box, np.mod(pos, L), gr)
 
 
 def ci16_bcc_bicrystal(cells=(10, 10, 8), x: float = 0.04, seed: int = 0, noise: float = 0.02):
