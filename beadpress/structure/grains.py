@@ -1,5 +1,9 @@
 """Grain segmentation: orientation-connected regions of one crystal class, with a misorientation threshold.
 
+FCC and HCP beads join across a coherent close-packed interface (a stacking fault, a twin plane, an FCC/HCP
+boundary: the FCC's (111) planes are the HCP's basal planes, as OVITO's ``handle_stacking_faults``); such a grain
+takes the class of its first (largest) part.
+
 Every crystalline bead has a lattice orientation from its template fit (:mod:`._orient`: sc, bcc, fcc, hcp, sh,
 cI16 on the BCC template, cI8 on the SC one).  Bonds join neighbours (window-2 weight > 0.5, r/d < 1.30) of one
 class.  The bonds are taken in order of increasing misorientation (Kruskal's order, as OVITO's minimum-spanning-
@@ -13,11 +17,11 @@ class nearest to it in orientation (within the threshold; an hcp bead beside an 
 an HCP grain, by the coherent close-packed relation: FCC (111) = HCP basal plane), any other by the grain of
 most of its neighbours (nearer ones counting more).
 
-Per grain: class, size (beads with its id, adopted ones included), ``core`` (beads of its own class in it), mean
-orientation (unit quaternion (w, x, y, z) of the rotation R taking the sample onto the lattice frame: the
-lattice axes in the sample frame are the rows of R), and the misorientation in degrees to every neighbouring
-grain (grains with a bond between them; for two classes of different symmetry the angle between their template
-frames).
+Per grain: class (that of its frame: the class of its largest part in the merges), size (beads with its id,
+adopted ones included), ``core`` (beads joined by bonds, before adoption), mean orientation (unit quaternion
+(w, x, y, z) of the rotation R taking the sample onto the lattice frame: the lattice axes in the sample frame are
+the rows of R), and the misorientation in degrees to every neighbouring grain (grains with a bond between them;
+see :func:`grain_misorientation`).
 """
 
 from __future__ import annotations
@@ -67,7 +71,8 @@ def _bonds(codes, idx, w, wmin, quat, group_of, groups, gsize, cos_min, bi, bj, 
             continue
         for kk in range(idx.shape[1]):
             j = idx[i, kk]
-            if j == i or w[i, kk] <= wmin or codes[j] != ci or quat[j, 0] != quat[j, 0]:
+            cp = (ci == FCC and codes[j] == HCP) or (ci == HCP and codes[j] == FCC)  # a stacking fault
+            if j == i or w[i, kk] <= wmin or (codes[j] != ci and not cp) or quat[j, 0] != quat[j, 0]:
                 continue
             if j < i:  # counted from j's side, unless i is not among j's bonded neighbours
                 seen = False
@@ -77,8 +82,11 @@ def _bonds(codes, idx, w, wmin, quat, group_of, groups, gsize, cos_min, bi, bj, 
                         break
                 if seen:
                     continue
-            g = group_of[ci]
-            c, _ = _orient.best_cos(quat[i], quat[j], groups[g], gsize[g])
+            if cp:
+                c = _orient.fcc_hcp_cos(quat[i], quat[j]) if ci == FCC else _orient.fcc_hcp_cos(quat[j], quat[i])
+            else:
+                g = group_of[ci]
+                c, _ = _orient.best_cos(quat[i], quat[j], groups[g], gsize[g])
             if c >= cos_min:
                 bi[n] = i
                 bj[n] = j
@@ -93,6 +101,32 @@ def _find(parent, a):
         parent[a] = parent[parent[a]]
         a = parent[a]
     return a
+
+
+@numba.njit(cache=True)
+def _cross_frame(qa, qb, a_is_fcc, hexgroup, out):
+    """cos of half the coherent FCC/HCP misorientation of the means qa, qb (a FCC if a_is_fcc, else HCP; b the
+    other), and in ``out`` b's orientation expressed in a's frame (aligned to qa)."""
+    best = -1.0
+    u = np.empty(4)
+    t = np.empty(4)
+    for k in range(_orient.FCC_AS_HEX.shape[0]):
+        if a_is_fcc:  # a seen as hexagonal, b aligned to it, then back into a's cubic frame
+            _orient.qmul(_orient.FCC_AS_HEX[k], qa, u)
+            c, h = _orient.best_cos(u, qb, hexgroup, 12)
+            if c > best:
+                best = c
+                _orient.qmul(hexgroup[h], qb, t)
+                m = _orient.FCC_AS_HEX[k]
+                conj = np.array([m[0], -m[1], -m[2], -m[3]])
+                _orient.qmul(conj, t, out)
+        else:  # b (FCC) seen as hexagonal, aligned to a
+            _orient.qmul(_orient.FCC_AS_HEX[k], qb, u)
+            c, h = _orient.best_cos(qa, u, hexgroup, 12)
+            if c > best:
+                best = c
+                _orient.qmul(hexgroup[h], u, out)
+    return best
 
 
 @numba.njit(cache=True)
@@ -119,11 +153,16 @@ def _merge(bi, bj, order, codes, quat, group_of, groups, gsize, cos_min, parent,
         for c in range(4):
             qa[c] = qsum[a, c] / na
             qb[c] = qsum[b, c] / nb
-        g = group_of[codes[a]]
-        cos, h = _orient.best_cos(qa, qb, groups[g], gsize[g])
-        if cos < cos_min:
-            continue
-        _orient.qmul(groups[g, h], qb, hq)  # b's mean in a's frame
+        if codes[a] == codes[b]:
+            g = group_of[codes[a]]
+            cos, h = _orient.best_cos(qa, qb, groups[g], gsize[g])
+            if cos < cos_min:
+                continue
+            _orient.qmul(groups[g, h], qb, hq)  # b's mean in a's frame
+        else:  # FCC and HCP across a coherent close-packed interface: b's mean in a's frame
+            cos = _cross_frame(qa, qb, codes[a] == FCC, groups[1], hq)
+            if cos < cos_min:
+                continue
         s = 1.0 if hq[0] * qa[0] + hq[1] * qa[1] + hq[2] * qa[2] + hq[3] * qa[3] >= 0.0 else -1.0
         for c in range(4):
             qsum[a, c] += s * nb * hq[c]
@@ -253,8 +292,13 @@ def segment(codes, quat, idx, w, *, threshold: float = 8.0, min_size: int = 100,
 
 
 def grain_misorientation(a: Grain, b: Grain) -> float:
-    """Misorientation in degrees between two grains' mean orientations (the smaller of the angles over both
-    classes' symmetry groups where they differ)."""
+    """Misorientation in degrees between two grains' mean orientations; an FCC and an HCP grain by the
+    coherent close-packed relation (FCC (111) = HCP basal plane: 0 at a stacking fault); other pairs of
+    different symmetry the smaller of the angles over both classes' groups."""
+    if {a.cls, b.cls} == {"fcc", "hcp"}:
+        qf, qh = (a.quaternion, b.quaternion) if a.cls == "fcc" else (b.quaternion, a.quaternion)
+        c = _orient.fcc_hcp_cos(np.asarray(qf, float), np.asarray(qh, float))
+        return float(np.degrees(2.0 * math.acos(min(1.0, c))))
     ga = _orient.GROUP_OF[CLASSES.index(a.cls)]
     gb = _orient.GROUP_OF[CLASSES.index(b.cls)]
     return min(_orient.misorientation(a.quaternion, b.quaternion, ga),

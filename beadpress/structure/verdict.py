@@ -1,30 +1,46 @@
-"""Whole-cell verdict: "defect-free X", "defective X", "mixed X + Y", "ordered crystal ...", "other crystal" or
-"amorphous".
+"""Whole-cell verdict: "defect-free X", "defective X", "polycrystalline X", "mixed X + Y", "defect-free dhcp",
+"ordered crystal ...", "other crystal", "amorphous" or "amorphous (local X-like order NN %)".
 
 Rules (fractions f_c from :class:`~beadpress.structure.classify.Classifier`, X the most frequent crystal
-class; long-range order and the space group from :mod:`._order` and :mod:`.symmetry`):
+class; long-range order and the space group from :mod:`._order` and :mod:`.symmetry`; grains from
+:mod:`.grains`):
 
 * cI16 is claimed only where the long-range order agrees: the cell's space group is one of
   ``EXPECTED_GROUPS["ci16"]``, or its cI16 reflections ({310}, {211}, {332}) reach CI16_CONFIRM (half) of
   those of ideal cI16 with the same x and the cell is not an ordered one with an inversion centre (I-43d and
-  its subgroups have none).  Otherwise the cI16 beads count as "other" (``ci16_confirmed`` False), or as bcc
-  in a cell that is at least half BCC where they pass the tests against the BCC references.
+  its subgroups have none).  Where the cell as a whole does not confirm it (it is not one cI16 crystal), every
+  cI16 grain of at least CI16_GRAIN_MIN cI16 beads is tested on its own: its beads' reflections along the
+  grain's own cubic axes (its mean orientation), against the same half of ideal cI16's.  cI16 beads not
+  confirmed count as "other", or as bcc in a cell that is at least half BCC where they pass the tests
+  against the BCC references.
 * In an ordered cell (space group >= 3, or fewer beads per primitive cell than in the cell: an ordered crystal
   without noise beyond the 1 % tolerance), beads matched
   only to the strongly noisy references (4-6 % noise) count as "other", unless they are FCC/HCP beads whose
   own 12-neighbour shell fits the template within CP_RMSD_MAX (beads next to a stacking fault).
-* ``amorphous``        -- the crystal classes together hold less than AMORPHOUS_MAX (30 %) of the beads, the
-  cell has no long-range order (largest Bragg peak S/N below max(0.05, 60/N)) and is not ordered by its
-  space group (number >= 3, or a supercell of a smaller primitive cell);
+* Order: the cell's largest Bragg peak S/N above max(0.05, 60/N) (``bragg_order``), or a space group that shows
+  order (number >= 3, or a supercell of a smaller primitive cell), or grains holding GRAIN_ORDER_MIN (half)
+  of the beads (a polycrystal: its grains are too small for a cell-wide peak).  ``long_range_order`` is any of
+  the three; a verdict other than "amorphous ..." always has it.
+* ``amorphous``        -- the crystal classes together hold less than AMORPHOUS_MAX (30 %) of the beads and
+  there is neither a Bragg peak nor an ordered space group;
 * ``ordered crystal tP8 (P4_2/mnm, 136)`` -- as amorphous, but ordered by its space group: an ordered
   structure outside the seven crystal classes, named by its Pearson symbol, Hermann-Mauguin symbol and number;
-* ``other crystal``    -- as amorphous, but with long-range order and no space group (noise or defects);
+* ``other crystal``    -- as amorphous, but with a Bragg peak and no space group (noise or defects);
+* ``amorphous (local X-like order NN %)`` -- at least 30 % crystal beads, but no order (no Bragg peak, no
+  ordered space group, grains holding less than half the cell, no grain of X holding DOMINANT_MIN of it): a
+  disordered packing whose beads have X-like neighbourhoods (NN = f_X);
+* ``defect-free dhcp`` / ``defective dhcp`` -- fcc and hcp each >= DHCP_MIN of the beads and most close-packed
+  beads between layers of the other kind (ABAC stacking; defect-free as for X below, space group of hcp's);
 * ``mixed X + Y [+ Z]`` -- at least one more crystal class with f >= MIXED_MIN (0.15), listed by
   decreasing fraction;
+* ``polycrystalline X`` -- at least two grains of X each holding POLY_MIN (5 %) of the beads, with distinct
+  orientations (misorientation above the grain threshold; grains of one orientation separated by faults are
+  one);
 * ``defect-free X``    -- f_X >= DEFECT_FREE_MIN (0.999), at most one grain of X, and the global space
   group (where it could be determined, see :mod:`.symmetry`) is one of ``EXPECTED_GROUPS[X]``; a cell too
   big for the search that does not fold onto a sub-cell (noise, defects) is not defect-free either;
-* ``defective X``      -- otherwise.
+* ``defective X``      -- otherwise, with a Bragg peak, an ordered space group or a dominant grain of X
+  (DOMINANT_MIN of the beads); without them "amorphous (local X-like order NN %)".
 """
 
 from __future__ import annotations

@@ -129,8 +129,9 @@ PRODUCTS = {  # collapse products of `beadpress run` (configs next to them in va
     "bcc12_sigma1e6_final.extxyz": "ordered crystal aP144 (P-1, 2)",
     # coordination 10, phi 0.7264: strong cI16-like reflections, but centrosymmetric C2/m, so not cI16
     "bcc16_sigma1e6_final.extxyz": "ordered crystal mC128 (C2/m, 12)",
-    # PTM (cutoff 0.1) too finds fcc 0.10, hcp 0.59: the rest are distorted (other)
-    "bcc12_ds0.03_sigma1e6_final.extxyz": "defective hcp",
+    # PTM (cutoff 0.1) too finds fcc 0.10, hcp 0.59: the rest are distorted (other); two HCP grains 55 degrees
+    # apart (OVITO's grain segmentation: 3 grains, 94 % of the beads in the same grains as beadpress's 2)
+    "bcc12_ds0.03_sigma1e6_final.extxyz": "polycrystalline hcp",
     "bcc12_ds0.05_sigma1e6_final.extxyz": "mixed hcp + fcc",
     "bcc12_ds0.2_sigma1e6_final.extxyz": "mixed fcc + hcp",
     # perturbation 1e-14 R: every bead has 11 contacts, phi 0.7416, certified stable; PTM: 100 % "other"
