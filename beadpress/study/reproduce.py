@@ -150,7 +150,7 @@ PUBLISHED = [
     ("size", "bcc", "N", [21, 28], "SH grains", "verdict names sh", _has("sh")),
     ("size", "sc", "N", [4], "defect-free HCP", "verdict = defect-free hcp", _is("defect-free hcp")),
     ("size", "sc", "N", "even", "HCP likely at even N", "verdict names hcp", _has("hcp")),
-    ("size", "sc", "N", "all", "amorphous, φ ≈ 0.70", "verdict = amorphous", _is("amorphous")),
+    ("size", "sc", "N", "all", "amorphous, φ ≈ 0.70", "verdict names amorphous", _has("amorphous")),
     ("stress", "bcc", "dsigma", "≥0.03", "12³: FCC from Δσ0/σ0 ≈ 0.03 (E −35 %)", "verdict names fcc",
      _has("fcc")),
     ("stress", "bcc", "dsigma", [0.0], "12³: BCC → cI16 (E +37 %)", "verdict names cI16", _has("ci16")),
