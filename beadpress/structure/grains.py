@@ -38,6 +38,9 @@ from ._references import CLASSES
 OTHER = CLASSES.index("other")
 FCC = CLASSES.index("fcc")
 HCP = CLASSES.index("hcp")
+#: an FCC and an HCP cluster join across a coherent interface only when the smaller has at least this many
+#: beads (a stacking fault is a plane of them; a lone bead at a boundary fits some grain's planes by chance)
+CROSS_MIN = 3
 
 
 @dataclasses.dataclass
@@ -160,6 +163,8 @@ def _merge(bi, bj, order, codes, quat, group_of, groups, gsize, cos_min, parent,
                 continue
             _orient.qmul(groups[g, h], qb, hq)  # b's mean in a's frame
         else:  # FCC and HCP across a coherent close-packed interface: b's mean in a's frame
+            if size[b] < CROSS_MIN:  # a lone hcp (fcc) bead at a boundary is adopted by vote, not joined
+                continue
             cos = _cross_frame(qa, qb, codes[a] == FCC, groups[1], hq)
             if cos < cos_min:
                 continue
