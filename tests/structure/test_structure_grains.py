@@ -163,3 +163,17 @@ def test_grain_column_and_render(tmp_path):
     for g in table:
         assert len(np.unique(rgba[ids == g.id], axis=0)) == 1
     assert math.isclose(_matched(ids, truth), 1.0, abs_tol=0.1)
+
+
+def test_sc5_collapse_product_is_amorphous_with_local_ci8_order():
+    """SC 5^3 collapsed (beadpress run, validation/structure/data): no Bragg peak, space group 1, no grain: the
+    verdict says amorphous and names its local motif (it used to be "defective cI8")."""
+    import os
+
+    from beadpress.structure.io import read_structure
+
+    root = os.path.join(os.path.dirname(__file__), "..", "..")
+    box, pos = read_structure(os.path.join(root, "validation", "structure", "data", "sc5_sigma1e6_final.extxyz"))
+    v = identify(box, pos)
+    assert v.phase == "amorphous (local cI8-like order 100 %)", v.summary()
+    assert not v.long_range_order and v.space_group == 1
