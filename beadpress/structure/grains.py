@@ -4,8 +4,8 @@ FCC and HCP beads join across a coherent close-packed interface (a stacking faul
 boundary: the FCC's (111) planes are the HCP's basal planes, as OVITO's ``handle_stacking_faults``); such a grain
 takes the class of its first (largest) part.
 
-Every crystalline bead has a lattice orientation from its template fit (:mod:`._orient`: sc, bcc, fcc, hcp, sh,
-cI16 on the BCC template, cI8 on the SC one).  Bonds join neighbours (window-2 weight > 0.5, r/d < 1.30) of one
+Every crystalline bead has a lattice orientation from its template fit (:mod:`._orient`: sc, bcc, fcc, hcp, sh;
+cI16 and cI8 on their exact site environments).  Bonds join neighbours (window-2 weight > 0.5, r/d < 1.30) of one
 class.  The bonds are taken in order of increasing misorientation (Kruskal's order, as OVITO's minimum-spanning-
 tree grain segmentation) and a bond merges its two clusters when the misorientation between the clusters' **mean**
 orientations is below ``threshold`` degrees (so a grain cannot creep across a boundary through a chain of small
@@ -267,7 +267,10 @@ def segment(codes, quat, idx, w, *, threshold: float = 8.0, min_size: int = 100,
     bc = np.empty(cap)
     n = _bonds(codes, idx, w, wmin, quat, _orient.GROUP_OF, _orient.GROUPS, _orient.GROUP_SIZE, cos_min, bi, bj, bc)
     bi, bj, bc = bi[:n], bj[:n], bc[:n]
-    order = np.lexsort((bj, bi, -bc))  # smallest misorientation first; ties by bead index (deterministic)
+    # smallest misorientation first, ties by bead index (deterministic); the FCC/HCP bonds across a coherent
+    # interface after all the others, so a stacking-fault plane is one cluster before it joins its neighbours
+    cross = codes[bi] != codes[bj]
+    order = np.lexsort((bj, bi, -bc, cross))
     parent = np.empty(k, dtype=np.int64)
     size = np.empty(k, dtype=np.int64)
     qsum = np.empty((k, 4))
