@@ -32,7 +32,7 @@ import math
 import numba
 import numpy as np
 
-from . import _orient
+from . import _orient, _parallel
 from ._references import CLASSES
 
 OTHER = CLASSES.index("other")
@@ -62,14 +62,15 @@ class Grain:
                 "neighbours": {str(k): round(float(v), 3) for k, v in self.neighbours.items()}}
 
 
-@numba.njit(cache=True)
-def _bonds(codes, idx, w, wmin, quat, group_of, groups, gsize, cos_min, bi, bj, bc):
-    """The bonds (i, j) of one crystal class (weight > wmin, each pair once) whose bead misorientation is below
-    the threshold (cos of half the angle >= cos_min); returns their number (bi, bj, bc filled)."""
-    n = 0
-    k = idx.shape[0]
-    for i in range(k):
+@numba.njit(cache=True, nogil=True)
+def _bonds(lo, hi, codes, idx, w, wmin, quat, group_of, groups, gsize, cos_min, out):
+    """out[i, kk]: cos of half the misorientation of bead i and its neighbour idx[i, kk] where they are bonded
+    (one crystal class, or fcc with hcp by the coherent relation; weight > wmin; each pair once: from the lower
+    bead, or from i if i is not among j's bonded neighbours) and it is at least cos_min; else -1."""
+    for i in range(lo, hi):
         ci = codes[i]
+        for kk in range(idx.shape[1]):
+            out[i, kk] = -1.0
         if ci == OTHER or quat[i, 0] != quat[i, 0]:
             continue
         for kk in range(idx.shape[1]):
@@ -91,11 +92,7 @@ def _bonds(codes, idx, w, wmin, quat, group_of, groups, gsize, cos_min, bi, bj, 
                 g = group_of[ci]
                 c, _ = _orient.best_cos(quat[i], quat[j], groups[g], gsize[g])
             if c >= cos_min:
-                bi[n] = i
-                bj[n] = j
-                bc[n] = c
-                n += 1
-    return n
+                out[i, kk] = c
 
 
 @numba.njit(cache=True)
@@ -104,6 +101,14 @@ def _find(parent, a):
         parent[a] = parent[parent[a]]
         a = parent[a]
     return a
+
+
+@numba.njit(cache=True)
+def _roots(parent):
+    out = np.empty(len(parent), dtype=np.int64)
+    for i in range(len(parent)):
+        out[i] = _find(parent, i)
+    return out
 
 
 @numba.njit(cache=True)
@@ -261,22 +266,22 @@ def segment(codes, quat, idx, w, *, threshold: float = 8.0, min_size: int = 100,
     w = np.ascontiguousarray(w, dtype=np.float64)
     k = len(codes)
     cos_min = math.cos(math.radians(threshold) / 2.0)
-    cap = idx.size
-    bi = np.empty(cap, dtype=np.int64)
-    bj = np.empty(cap, dtype=np.int64)
-    bc = np.empty(cap)
-    n = _bonds(codes, idx, w, wmin, quat, _orient.GROUP_OF, _orient.GROUPS, _orient.GROUP_SIZE, cos_min, bi, bj, bc)
-    bi, bj, bc = bi[:n], bj[:n], bc[:n]
-    # smallest misorientation first, ties by bead index (deterministic); the FCC/HCP bonds across a coherent
-    # interface after all the others, so a stacking-fault plane is one cluster before it joins its neighbours
+    cosines = np.empty(idx.shape)
+    _parallel.run(_bonds, k, codes, idx, w, wmin, quat, _orient.GROUP_OF, _orient.GROUPS, _orient.GROUP_SIZE, cos_min,
+                  cosines)
+    bi, kk = np.nonzero(cosines >= 0.0)  # in bead order
+    bj = idx[bi, kk]
+    bc = cosines[bi, kk]
+    # smallest misorientation first, ties in bead order (stable: deterministic); the FCC/HCP bonds across a
+    # coherent interface after all the others, so a stacking-fault plane is one cluster before it joins
     cross = codes[bi] != codes[bj]
-    order = np.lexsort((bj, bi, -bc, cross))
+    order = np.argsort(np.where(cross, 2.0, 0.0) - bc, kind="stable")
     parent = np.empty(k, dtype=np.int64)
     size = np.empty(k, dtype=np.int64)
     qsum = np.empty((k, 4))
     _merge(bi, bj, order, codes, quat, _orient.GROUP_OF, _orient.GROUPS, _orient.GROUP_SIZE, cos_min, parent,
            qsum, size)
-    roots = np.array([_find(parent, i) for i in range(k)], dtype=np.int64) if k else np.zeros(0, np.int64)
+    roots = _roots(parent)
     cand = np.nonzero((roots == np.arange(k)) & (codes != OTHER) & (size >= min(min_size, k)))[0]
     cand = cand[np.lexsort((cand, -size[cand]))]
     gid_of_root = np.full(k, -1, dtype=np.int64)
@@ -311,3 +316,24 @@ def grain_misorientation(a: Grain, b: Grain) -> float:
     gb = _orient.GROUP_OF[CLASSES.index(b.cls)]
     return min(_orient.misorientation(a.quaternion, b.quaternion, ga),
                _orient.misorientation(a.quaternion, b.quaternion, gb))
+
+
+def single_grain(cls_name: str, quat: np.ndarray, n: int):
+    """(grain_ids (n,) zeros, [Grain]) for a cell that is one crystal (its space group says so): the mean of the
+    orientations ``quat`` (a sample of its beads, (m, 4)), each brought to the first's frame."""
+    g = _orient.GROUP_OF[CLASSES.index(cls_name)]
+    quat = np.asarray(quat, float)
+    quat = quat[np.isfinite(quat[:, 0])]
+    total = np.zeros(4)
+    hq = np.empty(4)
+    if len(quat):
+        ref = quat[0]
+        for q in quat:
+            _, h = _orient.best_cos(ref, q, _orient.GROUPS[g], _orient.GROUP_SIZE[g])
+            _orient.qmul(_orient.GROUPS[g, h], q, hq)
+            total += hq if hq @ ref >= 0 else -hq
+        total /= np.linalg.norm(total)
+        total *= 1.0 if total[0] >= 0 else -1.0
+    else:
+        total[0] = 1.0
+    return np.zeros(n, dtype=np.int64), [Grain(0, cls_name, int(n), int(n), tuple(float(x) for x in total), {})]

@@ -54,9 +54,11 @@ from . import reference as R
 from . import symmetry as _sym
 from ._box import box_matrix, check_positions
 from ._order import has_long_range_order, structure_factor_peak
+from ._orient import orientations
 from ._references import CLASSES, CRYSTAL_CLASSES, NOISY_REFERENCE_LEVELS, tables
 from ._templates import CP_RMSD_MAX
 from .classify import Classifier
+from .grains import single_grain
 from .symmetry import EXPECTED_GROUPS, Symmetry
 
 AMORPHOUS_MAX = 0.30
@@ -90,6 +92,8 @@ GRAIN_ORDER_MIN = 0.5
 #: layers are of the other kind: ...chch...)
 DHCP_MIN = 0.35
 DHCP_ALTERNATE = 0.8
+#: a cell that its space group shows to be one crystal of X is one grain; its orientation from this many beads
+SINGLE_GRAIN_SAMPLE = 256
 
 
 @dataclasses.dataclass
@@ -442,7 +446,16 @@ def identify(
         codes = cls.close_packed(codes)  # a bead taken away from a class may still fit FCC or HCP (PTM's rule)
     counts = np.bincount(codes, minlength=len(CLASSES))
     fr = {c: float(counts[i]) / n for i, c in enumerate(CLASSES)}
-    grain_ids, grains, table = cls.grains_for(codes, full=True)  # grains of the final classes
+    x = max(CRYSTAL_CLASSES, key=lambda c: fr[c])
+    if (sym is not None and sym.number in EXPECTED_GROUPS[x] and _ordered(sym, n) and fr[x] >= DEFECT_FREE_MIN
+            and n > SINGLE_GRAIN_SAMPLE):
+        # one crystal by its space group (within 1 %): one grain, its orientation from a sample of its beads
+        rows = np.arange(0, n, max(1, n // SINGLE_GRAIN_SAMPLE))[:SINGLE_GRAIN_SAMPLE]
+        quat, _ = orientations(cls._vec[rows], codes[rows], cls.parameter[rows])
+        grain_ids, table = single_grain(x, quat, n)
+        grains = {c: ([n] if c == x else []) for c in CRYSTAL_CLASSES}
+    else:
+        grain_ids, grains, table = cls.grains_for(codes, full=True)  # grains of the final classes
     coordination = phi = None
     if radius is not None:
         from ._box import knn
