@@ -163,6 +163,21 @@ def test_grain_column_and_render(tmp_path):
     for g in table:
         assert len(np.unique(rgba[ids == g.id], axis=0)) == 1
     assert math.isclose(_matched(ids, truth), 1.0, abs_tol=0.1)
+    # identify --write: the grain column is the verdict's grain ids; render --colour grain draws them
+    from ase.io import read
+
+    from beadpress.structure.cli import main as identify_main
+    from beadpress.structure.io import write_classes
+    from beadpress.study import render
+
+    src = tmp_path / "poly.extxyz"
+    write_classes(str(src), box, pos, np.array(["fcc"] * len(pos)))
+    out = tmp_path / "classes.extxyz"
+    assert identify_main([str(src), "--write", str(out), "--no-symmetry"]) == 0
+    assert np.array_equal(read(str(out)).arrays["grain"], ids)
+    png = tmp_path / "grains.png"
+    assert render.main([str(src), "-o", str(png), "--colour", "grain", "--final-only", "--radius", "0.01"]) == 0
+    assert png.stat().st_size > 10000
 
 
 def test_sc5_collapse_product_is_amorphous_with_local_ci8_order():
