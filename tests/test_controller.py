@@ -42,3 +42,21 @@ def test_deviatoric_goal_and_max_steps():
     s = res.summary
     assert s["converged"]
     np.testing.assert_allclose(s["stress"], [-0.7e6, -1e6, -1e6], rtol=1.1e-3)
+
+
+def test_one_goal_formula_everywhere():
+    """The goal stress has one owner (controller.triaxial_goal); every user gives the same numbers, bit for bit."""
+    import numpy as np
+
+    from beadpress.engine import stability, writers
+    from beadpress.engine.config import Config
+    from beadpress.engine.controller import triaxial_goal
+    from beadpress.study.phases import goal_stress
+
+    for sigma0, dsigma in ((1e6, 0.0), (1e6, 0.15), (3.3e5, 0.07), (1e7, -0.4)):
+        cfg = Config().with_overrides([f"loading.sigma0={sigma0}", f"loading.dsigma={dsigma}"])
+        want = triaxial_goal(sigma0, dsigma)
+        assert want[0] == -sigma0 + dsigma * sigma0 and want[1] == want[2] == -sigma0
+        for got in (cfg.loading.goal, cfg.loading.controller().goal, stability.goal_of(cfg), writers._goal(cfg),
+                    goal_stress(sigma0, dsigma)):
+            assert np.array_equal(np.asarray(got, dtype=float), want)

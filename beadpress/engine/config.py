@@ -93,6 +93,13 @@ class Loading(_Section):
         if not _MATERIAL_KNOWN.get():
             _check_stress(self, Hertz.young)
 
+    @property
+    def goal(self):
+        """The goal stress (3,) [Pa] of this loading (:func:`beadpress.engine.controller.triaxial_goal`)."""
+        from beadpress.engine.controller import triaxial_goal
+
+        return triaxial_goal(self.sigma0, self.dsigma)
+
     def kick_size(self, perturbation: float) -> float:
         """The kick [units of R]: ``kick``, or with ``kick = 0`` the symmetry-breaking amplitude
         ``perturbation`` (packing.perturbation; :data:`TIED_KICK` when it is 0), so that one amplitude sets

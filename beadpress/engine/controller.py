@@ -15,6 +15,14 @@ import numpy as np
 from beadpress.engine._kernels import layout
 
 
+def triaxial_goal(sigma0: float, dsigma: float = 0.0) -> np.ndarray:
+    """The study's goal stress (3,) [Pa, compression < 0]: (-sigma0 + dsigma sigma0, -sigma0, -sigma0), the x
+    compression reduced by the fraction ``dsigma`` (the Bain path to FCC for dsigma > 0).  The one place
+    the formula is written: the controller, the certificate, the progress line and the reference phases
+    all take it from here."""
+    return np.array([-sigma0 + dsigma * sigma0, -sigma0, -sigma0], dtype=np.float64)  # as YADE's script writes it
+
+
 @dataclass(frozen=True)
 class PeriTriax:
     """Controller parameters (SI).  Defaults are the beadpress/YADE-script defaults.
@@ -37,7 +45,7 @@ class PeriTriax:
     @classmethod
     def triaxial(cls, sigma0: float, dsigma: float = 0.0, **kw) -> PeriTriax:
         """Goal (-sigma0 + dsigma sigma0, -sigma0, -sigma0): dsigma > 0 reduces the x compression."""
-        return cls(goal=(-sigma0 + dsigma * sigma0, -sigma0, -sigma0), mask=(True, True, True), **kw)
+        return cls(goal=tuple(float(g) for g in triaxial_goal(sigma0, dsigma)), mask=(True, True, True), **kw)
 
     @classmethod
     def fixed_cell(cls) -> PeriTriax:

@@ -371,8 +371,7 @@ def stress_error(row: dict, goal, sigma0: float) -> float:
 
 
 def _goal(config) -> tuple:
-    ld = config.loading
-    return (-ld.sigma0 + ld.dsigma * ld.sigma0, -ld.sigma0, -ld.sigma0)
+    return tuple(float(g) for g in config.loading.goal)
 
 
 class Eta:

@@ -78,8 +78,11 @@ class Reference:
 
 
 def goal_stress(sigma0: float, dsigma: float = 0.0) -> np.ndarray:
-    """The engine's goal (-sigma0 + dsigma*sigma0, -sigma0, -sigma0) [Pa]."""
-    return np.array([-sigma0 * (1.0 - dsigma), -sigma0, -sigma0])
+    """The engine's goal (-sigma0 + dsigma*sigma0, -sigma0, -sigma0) [Pa]
+    (:func:`beadpress.engine.controller.triaxial_goal`)."""
+    from beadpress.engine.controller import triaxial_goal
+
+    return triaxial_goal(sigma0, dsigma)
 
 
 class _Cell:
