@@ -92,7 +92,7 @@ def agreement(tables: dict, verdict: str = "certified"):
             continue
         df = bo.as_verdict(df, verdict)
         kind = "stress" if name.startswith("stress") else "size"
-        pcols = [c for c in PROTOCOL_COLUMNS if c in df.columns and df[c].nunique(dropna=False) > 1]
+        pcols = [c for c in PROTOCOL_COLUMNS if c in df.columns]  # grid keys: varied or not, they name it
         by = pcols + ["lattice", "N" if kind == "size" else "dsigma"]
         groups = bo.table(df, by=by)
         for k_, lat, col, value, pub, match in points():
