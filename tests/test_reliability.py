@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -182,7 +183,7 @@ def test_full_disk_keeps_the_previous_checkpoint(tmp_path, monkeypatch, small_re
 
     def fake_open(path, mode="r", *a, **k):
         fh = real_open(path, mode, *a, **k)
-        if str(path).endswith(".checkpoint.npz.tmp"):
+        if Path(path).name.startswith(".checkpoint.npz.tmp"):
             calls.append(path)
             if len(calls) == 3:
                 return FullDisk(fh)
@@ -195,7 +196,7 @@ def test_full_disk_keeps_the_previous_checkpoint(tmp_path, monkeypatch, small_re
     msg = str(ei.value)
     assert "No space left on device" in msg and "previous checkpoint (step 2000) is intact" in msg
     assert "\n" not in msg and "--resume" in msg
-    assert not (d / ".checkpoint.npz.tmp").exists()
+    assert not list(d.glob(".checkpoint.npz.tmp*"))
     ck = bck.load(d / "checkpoint.npz")
     assert ck.step == 2000 and len(ck.samples) == 21
     assert not (d / "summary.json").exists()

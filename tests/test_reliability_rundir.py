@@ -242,7 +242,7 @@ def test_final_write_under_ulimit_f_in_a_real_process(tmp_path):
     lines = p.stderr.strip().splitlines()
     assert p.returncode == 4 and len(lines) == 1, p.stderr
     assert "final.extxyz" in lines[0] and "File too large" in lines[0] and "--resume" in lines[0]
-    assert not (d / "summary.json").exists() and not (d / ".final.extxyz.tmp").exists()
+    assert not (d / "summary.json").exists() and not list(d.glob(".final.extxyz.tmp*"))
     assert rundir.status(d) == {"state": "incomplete", "checkpoint_step": 600}
     assert cli.main(["run", "--resume", str(d), "--quiet"]) == 5 and (d / "summary.json").exists()
     assert json.loads((d / "summary.json").read_text())["steps"] == 600

@@ -12,6 +12,7 @@ import errno
 import json
 import os
 import sys
+import threading
 from pathlib import Path
 
 from beadpress.engine.config import Config, ConfigError
@@ -47,9 +48,11 @@ def default_outdir(config: Config) -> Path:
 
 def probe_writable(out: Path, created: bool) -> None:
     """ConfigError unless a file can be created in ``out`` (``created``: remove ``out`` again on failure)."""
+    from beadpress.files import temp_name
+
     try:
-        probe = out / ".write-test"
-        probe.write_text("")
+        probe = temp_name(out / ".write-test")  # a fresh name, created exclusively: no planted link is followed
+        os.close(os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), 0o644))
         probe.unlink()
     except OSError as e:
         if created:
@@ -68,19 +71,31 @@ class Locked(ConfigError):
     """The run directory is in use by another live process (its pid is in ``DIR/.lock``)."""
 
 
+#: locks this process holds: (real path of the directory, thread id) -> RunLock
+_HELD: dict = {}
+
+
 class RunLock:
     """An advisory lock on a run directory: ``DIR/.lock`` holds the holder's pid and an exclusive ``flock``.
 
     The kernel drops the flock when the holder dies (even by ``kill -9``), so a lock file left by a dead
-    process is taken over.  Released (and the file removed) by :meth:`release` or on ``with`` exit."""
+    process is taken over.  Released (and the file removed) by :meth:`release` or on ``with`` exit.  Taken
+    again by the thread that holds it (a sweep locks a run directory before it looks inside, then calls
+    :func:`beadpress.run`), it is a no-op handle that leaves the outer lock in place."""
 
     def __init__(self, directory):
         self.path = Path(directory) / LOCK
         self.fd = None
+        self.created = False  # set by prepare(): release() then removes the directory if nothing is in it
+        self._key = (os.path.realpath(directory), threading.get_ident())
+        self.nested = self._key in _HELD
+        if self.nested:
+            return
         for _ in range(10):  # another process may remove the file between our open and our flock: retry
             fd = self._try()
             if fd is not None:
                 self.fd = fd
+                _HELD[self._key] = self
                 return
         raise Locked(f"run directory {str(self.path.parent)!r} could not be locked (its lock file keeps "
                      "changing); try again")
@@ -127,8 +142,14 @@ class RunLock:
             self.path.unlink(missing_ok=True)  # while still holding it: nobody can have locked this file
         except OSError:
             pass
+        if self.created:  # a run refused before it wrote anything leaves no directory behind
+            try:
+                self.path.parent.rmdir()
+            except OSError:
+                pass
         os.close(self.fd)
         self.fd = None
+        _HELD.pop(self._key, None)
 
     def __enter__(self):
         return self
@@ -182,42 +203,64 @@ def read_summary(d):
 def prepare(out, config: Config, force: bool = False) -> RunLock:
     """Create ``out`` and lock it; refuse (ConfigError) a directory that holds a different run, is in use by
     another process (:class:`Locked`) or cannot be written, and (:class:`AlreadyComplete`) one that holds this
-    run finished, unless ``force``.  Returns the lock, to release when the run ends.
+    run finished, unless ``force``.  Returns the lock, to release when the run ends (a directory created here
+    and still empty then is removed).
 
     A directory holding the same config, unfinished, is reused: a fresh run starts from step 0 and removes the
-    old outputs and checkpoint (``resume`` continues from the checkpoint instead).  Nothing is removed before
-    the lock is held."""
+    old outputs and checkpoint (``resume`` continues from the checkpoint instead).  The lock is taken before
+    anything in the directory is read or touched."""
     out = Path(out)
     cfgfile = out / CONFIG
-    if cfgfile.exists():
-        try:
-            old = Config.from_toml(cfgfile).to_dict()
-        except ConfigError:
-            old = None
-        if old != config.to_dict():
-            raise ConfigError(f"output directory {str(out)!r} already holds a different run "
-                              "(its config.toml differs); choose another --out or remove it")
-    elif out.exists() and not out.is_dir():
+    if out.exists() and not out.is_dir():
         raise ConfigError(f"output directory {str(out)!r} exists and is not a directory")
     created = not out.exists()
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise ConfigError(f"output directory {str(out)!r} is not writable: {e.strerror}") from None
-    probe_writable(out, created)
-    lk = lock(out)
     try:
+        lk = lock(out)
+    except BaseException:
+        if created:
+            try:
+                out.rmdir()
+            except OSError:
+                pass
+        raise
+    lk.created = created and not lk.nested
+    try:
+        probe_writable(out, False)
+        if cfgfile.exists() or cfgfile.is_symlink():
+            try:
+                old = Config.from_toml(cfgfile).to_dict() if not cfgfile.is_symlink() else None
+            except ConfigError:
+                old = None
+            if old != config.to_dict():
+                raise ConfigError(f"output directory {str(out)!r} already holds a different run "
+                                  "(its config.toml differs); choose another --out or remove it")
         if not force and cfgfile.exists() and (out / SUMMARY).exists():
             read_summary(out)  # a corrupt one: ConfigError
             raise AlreadyComplete(f"run {str(out)!r} is already complete (summary.json exists); nothing done "
                                   "(--force redoes it)")
         for name in RUN_FILES:
             (out / name).unlink(missing_ok=True)
-            (out / f".{name}.tmp").unlink(missing_ok=True)
+        remove_stale_temps(out)
     except BaseException:
         lk.release()
         raise
     return lk
+
+
+def remove_stale_temps(out) -> None:
+    """Remove the temporary files a killed run left in run directory ``out`` (under its lock)."""
+    from beadpress.files import stale_temps
+
+    for name in RUN_FILES + (CONFIG, "start.extxyz"):
+        for p in stale_temps(Path(out) / name):
+            try:
+                p.unlink()
+            except OSError:
+                pass
 
 
 def load_config(outdir: Path) -> Config:

@@ -424,11 +424,12 @@ def run(config: Config | None = None, out=None, progress: bool = False, write: b
         config = dataclasses.replace(config, packing=dataclasses.replace(config.packing, start=str(copy),
                                                                          start_frame=-1))
     with rundir.prepare(outdir, config, force=force), _ResumeHint(outdir):
+        # built before anything is written: a packing refused here leaves no half-made run directory
+        sim = Simulation.from_config(config, start=start)
+        sim.start_source = source
         if start is not None:
             bstart.write(copy, *start, config.material.radius)
         files.write_toml(outdir / rundir.CONFIG, config.to_dict())
-        sim = Simulation.from_config(config, start=start)
-        sim.start_source = source
         return _drive(sim, outdir, _writers(sim, outdir, progress, write, writers), None)
 
 
@@ -449,6 +450,7 @@ def resume(out, progress: bool = False) -> Result:
         if rundir.read_summary(outdir) is not None:  # finished while we waited for the lock
             raise AlreadyComplete(f"run {str(outdir)!r} is already complete (summary.json exists); nothing to "
                                   "resume")
+        rundir.remove_stale_temps(outdir)
         return _resume_locked(outdir, config, progress)
 
 

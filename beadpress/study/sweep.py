@@ -201,51 +201,83 @@ def expand(data: dict) -> list:
 
 # ----------------------------------------------------------------------------------------------- worker
 def run_point(config: dict, rundir: str) -> dict:
-    """Dask task: one run into ``rundir``.  Returns {"name", "ok", "error", "wall_s"}; never raises."""
+    """Dask task: one run into ``rundir``.  Returns {"name", "ok", "error", "wall_s"} (and "skipped",
+    "resumed", "busy": another process holds the run, "interrupted": stopped by a signal with a checkpoint
+    written); never raises (a second Ctrl-C in a serial sweep excepted).
+
+    The run directory is locked before anything in it is looked at or touched, so two sweeps on one
+    directory never remove each other's files: the second finds the run busy and leaves it alone."""
+    from beadpress.engine import rundir as brd
+
     t0 = time.perf_counter()
     rd = Path(rundir)
     out = {"name": rd.name, "ok": False, "error": "", "wall_s": 0.0}
     try:
-        if (rd / "summary.json").exists():
-            out.update(ok=True, skipped=True)
-            return out
         rd.mkdir(parents=True, exist_ok=True)
-        (rd / "error.txt").unlink(missing_ok=True)
-        from beadpress.engine.checkpoint import CheckpointError
-        from beadpress.engine.config import Config
-        from beadpress.engine.simulate import resume, run
-
-        cfg = Config.from_dict(config)
-        resumed = False
-        if (rd / "config.toml").exists() and (rd / "checkpoint.npz").exists():
-            try:  # an interrupted earlier attempt: continue it from its last checkpoint
-                if Config.from_toml(rd / "config.toml") == cfg:
-                    resume(rd, progress=False)
-                    resumed = True
-            except CheckpointError:
-                resumed = False
-        if not resumed:
-            (rd / "config.toml").unlink(missing_ok=True)  # an incomplete attempt without checkpoint: afresh
-            run(cfg, out=rd, progress=False)
-        out.update(ok=True, resumed=resumed)
-    except BaseException as e:
-        from beadpress.engine.rundir import Locked
-        from beadpress.errors import one_line
-
-        msg = one_line(e, 500) or type(e).__name__
-        out["error"] = f"{type(e).__name__}: {msg}"
-        if isinstance(e, Locked):  # another process runs it: its files are not ours to touch
-            out["wall_s"] = time.perf_counter() - t0
-            return out
+        lk = brd.lock(rd)
+    except brd.Locked as e:
+        out.update(busy=True, error=f"Locked: {' '.join(str(e).split())}")
+        return out
+    except (OSError, BeadpressError) as e:
+        out["error"] = f"{type(e).__name__}: {' '.join(str(e).split())}"
+        return out
+    with lk:
         try:
-            (rd / "summary.json").unlink(missing_ok=True)
-            (rd / "error.txt").write_text(out["error"] + "\n")
-        except OSError:
-            pass
-        if isinstance(e, KeyboardInterrupt):
-            raise
+            if (rd / "summary.json").exists():
+                out.update(ok=True, skipped=True)
+                return out
+            (rd / "error.txt").unlink(missing_ok=True)
+            from beadpress.engine.checkpoint import CheckpointError
+            from beadpress.engine.config import Config
+            from beadpress.engine.simulate import resume, run
+
+            cfg = Config.from_dict(config)
+            resumed = False
+            if (rd / "config.toml").exists() and (rd / "checkpoint.npz").exists():
+                try:  # an interrupted earlier attempt: continue it from its last checkpoint
+                    if Config.from_toml(rd / "config.toml") == cfg:
+                        resume(rd, progress=False)
+                        resumed = True
+                except CheckpointError:
+                    resumed = False
+            if not resumed:
+                (rd / "config.toml").unlink(missing_ok=True)  # an incomplete attempt without checkpoint: afresh
+                run(cfg, out=rd, progress=False)
+            out.update(ok=True, resumed=resumed)
+        except BaseException as e:
+            from beadpress.engine.simulate import Interrupted
+            from beadpress.errors import one_line
+
+            if isinstance(e, Interrupted):  # a checkpoint is written: the run resumes with the sweep
+                out.update(interrupted=True, error=str(e), wall_s=time.perf_counter() - t0)
+                return out
+            msg = one_line(e, 500) or type(e).__name__
+            out["error"] = f"{type(e).__name__}: {msg}"
+            try:
+                (rd / "summary.json").unlink(missing_ok=True)
+                from beadpress import files
+
+                files.atomic_write(rd / "error.txt", out["error"] + "\n")
+            except OSError:
+                pass
+            if isinstance(e, KeyboardInterrupt):
+                raise
     out["wall_s"] = time.perf_counter() - t0
     return out
+
+
+def mark_failed(rd: Path, error: str) -> None:
+    """Write ``error.txt`` into run directory ``rd`` (a run whose worker died), unless the run finished or
+    another process holds it."""
+    from beadpress import files
+    from beadpress.engine import rundir as brd
+
+    try:
+        with brd.lock(rd):
+            if not (rd / "summary.json").exists():
+                files.atomic_write(rd / "error.txt", error + "\n")
+    except (OSError, BeadpressError):
+        pass
 
 
 # ----------------------------------------------------------------------------------------------- driver
@@ -272,6 +304,7 @@ def prepare_dir(out: Path, points: list, text: str) -> list:
                                  "file gives it; use another --out or remove that run")
             continue
         todo.append(pt)
+    _check_bound(out, points)
     try:
         (out / "runs").mkdir(parents=True, exist_ok=True)
         old = out / "sweep.toml"
@@ -282,6 +315,29 @@ def prepare_dir(out: Path, points: list, text: str) -> list:
     except OSError as e:
         raise SweepError(f"output directory {str(out)!r} is not writable: {e.strerror}") from None
     return todo
+
+
+def _check_bound(out: Path, points: list) -> None:
+    """SweepError unless the sweep directory ``out`` is new or holds this sweep: every grid point of its
+    ``sweep.toml`` must be a point of this sweep with the same config (a sweep may grow, e.g. by seeds, but
+    a different sweep never takes over another's directory)."""
+    f = Path(out) / "sweep.toml"
+    if not f.exists() and not f.is_symlink():
+        return
+    where = f"{str(out)!r} holds another sweep"
+    try:
+        if f.is_symlink():
+            raise SweepError("sweep.toml is a symbolic link")
+        old = {pt.name: pt.config for pt in expand(load_sweep(f))}
+    except SweepError as e:
+        raise SweepError(f"{where} (its sweep.toml cannot be used: {e}); use another --out") from None
+    new = {pt.name: pt.config for pt in points}
+    lost = [n for n in old if n not in new]
+    changed = [n for n in old if n in new and new[n] != old[n]]
+    if lost or changed:
+        what = f"{len(lost)} of its {len(old)} runs are not in this sweep file" if lost else \
+            f"{len(changed)} of its runs have another config in this sweep file (e.g. {changed[0]})"
+        raise SweepError(f"{where}: {what}; use another --out (or the sweep file of that directory)")
 
 
 class _Bar:
@@ -325,6 +381,7 @@ def _execute(todo: list, out: Path, workers: int, scheduler: str | None, bar: _B
         for pt in todo:
             r = run_point(pt.config, str(out / "runs" / pt.name))
             results.append(r)
+            _log_result(r, log)
             bar.update(r["ok"])
         return results
     from distributed import as_completed
@@ -342,17 +399,20 @@ def _execute(todo: list, out: Path, workers: int, scheduler: str | None, bar: _B
             except Exception as e:
                 name = fut.key.split("beadpress-run-", 1)[-1].rsplit("-", 2)[0]
                 r = {"name": name, "ok": False, "error": f"{type(e).__name__}: {' '.join(str(e).split())}"}
-                try:
-                    rd = out / "runs" / name
-                    if not (rd / "summary.json").exists():
-                        (rd / "error.txt").write_text(r["error"] + "\n")
-                except OSError:
-                    pass
+                mark_failed(out / "runs" / name, r["error"])
             results.append(r)
-            if not r["ok"]:
-                log(f"run {r['name']} failed: {r['error']}")
+            _log_result(r, log)
             bar.update(r["ok"])
     return results
+
+
+def _log_result(r: dict, log) -> None:
+    if r.get("busy"):
+        log(f"run {r['name']} is in use by another process; left to it")
+    elif r.get("interrupted"):
+        log(f"run {r['name']} interrupted; its checkpoint is written")
+    elif not r["ok"]:
+        log(f"run {r['name']} failed: {r['error']}")
 
 
 def _probe(scheduler: str, timeout: float = 5.0) -> None:
@@ -434,8 +494,10 @@ def run_sweep(sweep_file, out=None, workers: int | None = None, scheduler: str |
     wall = time.perf_counter() - t0
     df = results_table(out, points)
     write_table(out, df)
-    failed = [r["name"] for r in res if not r["ok"]]
-    return {"out": out, "points": len(points), "ran": len(todo), "failed": failed, "wall_s": wall, "table": df}
+    failed = [r["name"] for r in res if not r["ok"] and not r.get("busy") and not r.get("interrupted")]
+    busy = [r["name"] for r in res if r.get("busy")]
+    return {"out": out, "points": len(points), "ran": len(todo), "failed": failed, "busy": busy, "wall_s": wall,
+            "table": df}
 
 
 def _missing_ancestor(out: Path):
@@ -619,6 +681,11 @@ def read_results(path):
 
 
 # ----------------------------------------------------------------------------------------------- CLI
+def _names(names: list, limit: int = 5) -> str:
+    more = f" and {len(names) - limit} more" if len(names) > limit else ""
+    return ", ".join(names[:limit]) + more
+
+
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     from beadpress.cli import OneLineParser, guarded, parse
@@ -643,7 +710,13 @@ def main(argv=None) -> int:
         done = int((r["table"]["status"] == "done").sum())
         print(f"{r['out']}: {done}/{r['points']} runs done ({r['ran']} run now, {len(r['failed'])} failed) "
               f"in {r['wall_s']:.1f} s; table {r['out'] / RESULTS_PARQUET}")
-        return 1 if r["failed"] else 0
+        if r["failed"]:
+            log(f"{len(r['failed'])} run(s) failed: {_names(r['failed'])} (each run's error.txt says why); "
+                "rerun the same command to retry them")
+        if r["busy"]:
+            log(f"{len(r['busy'])} run(s) in use by another process, left to it: {_names(r['busy'])}; rerun "
+                "the same command when it ends to collect them")
+        return 1 if r["failed"] or r["busy"] else 0
 
     return guarded("beadpress sweep", sweep, {SweepError: (2, "error: ")},
                    interrupted="interrupted; rerun the same command to resume")
