@@ -409,7 +409,9 @@ def run(config: Config | None = None, out=None, progress: bool = False, write: b
     if start is None and config.packing.start:
         start, frame = config.packing.start, config.packing.start_frame
     if start is not None:
-        source = dict(source=str(Path(start).resolve()) if isinstance(start, (str, Path)) else type(start).__name__,
+        import os
+
+        source = dict(source=os.path.realpath(start) if isinstance(start, (str, Path)) else type(start).__name__,
                       frame=int(frame))
         start = bstart.read(start, frame)  # read before the run directory is prepared (it may be the source)
     else:

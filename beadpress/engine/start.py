@@ -34,39 +34,40 @@ def read(source, frame: int = -1):
         return _check(np.asarray(source[0], dtype=np.float64), np.asarray(source[1], dtype=np.float64), "arrays")
     if hasattr(source, "get_positions") and hasattr(source, "cell"):
         return _from_atoms(source, "ASE Atoms")
-    path = Path(source)
-    if path.is_dir():
-        final = path / "final.extxyz"
-        if not final.exists():
-            raise ConfigError(f"start {str(path)!r} is a directory without final.extxyz (not a finished run)")
-        path = final
-    if not path.exists():
-        raise ConfigError(f"start structure {str(path)!r} does not exist")
-    suffix = path.suffix.lower()
-    try:
-        if suffix == ".gsd":
-            return _from_gsd(path, frame)
-        import ase.io
+    from beadpress.structure import io as sio
 
+    path = Path(source)
+    try:
+        if path.is_dir():
+            final = path / "final.extxyz"
+            if not final.exists():
+                raise ConfigError(f"start {str(path)!r} is a directory without final.extxyz (not a finished run)")
+            path = final
+        if not path.exists() and not path.is_symlink():
+            raise ConfigError(f"start structure {str(path)!r} does not exist")
+        sio.checked_file(path)  # devices, FIFOs, link loops, names too long: refused before opening
+        if path.suffix.lower() == ".gsd":
+            return _from_gsd(path, frame)
         fmt = "extxyz"
-        if suffix in (".dump", ".lammpstrj") or _head(path).startswith("ITEM: TIMESTEP"):
+        if path.suffix.lower() in (".dump", ".lammpstrj") or _head(path).startswith("ITEM: TIMESTEP"):
             fmt = "lammps-dump-text"
-        atoms = ase.io.read(str(path), index=frame, format=fmt)
+        atoms = sio.read_atoms(path, index=frame, fmt=fmt)  # declared counts checked against the file size
     except ConfigError:
         raise
-    except (IndexError, KeyError) as e:
+    except sio.StructureFileError as e:
+        raise ConfigError(f"start structure {str(path)!r}: {e}") from None
+    except OSError as e:
+        raise ConfigError(f"start structure {str(path)!r} cannot be read ({e.strerror or e})") from None
+    except (IndexError, KeyError, StopIteration) as e:
         raise ConfigError(f"start structure {str(path)!r}: no frame {frame} ({type(e).__name__}: {e})") from None
-    except Exception as e:  # ase raises many kinds; the message says what it found
-        raise ConfigError(f"start structure {str(path)!r} cannot be read ({type(e).__name__}: {e})") from None
     return _from_atoms(atoms, str(path))
 
 
 def _head(path: Path) -> str:
-    try:
-        with open(path, errors="replace") as fh:
-            return fh.read(64)
-    except OSError as e:
-        raise ConfigError(f"start structure {str(path)!r} cannot be read: {e}") from None
+    from beadpress.structure.io import _open_regular
+
+    with _open_regular(path, "r", errors="replace") as fh:
+        return fh.read(64)
 
 
 def _from_atoms(atoms, what: str):
@@ -81,25 +82,30 @@ def _from_atoms(atoms, what: str):
 
 
 def _from_gsd(path: Path, frame: int):
-    import gsd.hoomd
+    from beadpress.structure.io import read_gsd_frame
 
-    with gsd.hoomd.open(str(path), "r") as traj:
-        snap = traj[frame]
-    box = np.asarray(snap.configuration.box, dtype=np.float64)
+    box, pos = read_gsd_frame(path, frame)  # the declared particle count checked against the file size
     if np.abs(box[3:]).max() > 0:
         raise ConfigError(f"start structure {str(path)!r}: the GSD box is tilted {box[3:].tolist()}; the engine's "
                           "cell is orthorhombic")
     L = box[:3]
-    return _check(L, np.asarray(snap.particles.position, dtype=np.float64) + 0.5 * L, str(path))
+    return _check(L, pos + 0.5 * L, str(path))
 
 
 def _check(box, pos, what: str):
     if box.shape != (3,) or not np.all(box > 0) or pos.ndim != 2 or pos.shape[1] != 3 or len(pos) == 0:
         raise ConfigError(f"start structure {what}: needs a cell (3 edges > 0) and positions (K, 3); got "
                           f"{box.tolist()} and {pos.shape}")
-    if not np.all(np.isfinite(pos)):
-        raise ConfigError(f"start structure {what}: positions are not finite")
-    return box, np.mod(pos, box)
+    if not np.all(np.isfinite(pos)) or not np.all(np.isfinite(box)):
+        raise ConfigError(f"start structure {what}: positions or cell edges are not finite")
+    from beadpress.structure.io import StructureFileError, check_distinct
+
+    pos = np.mod(pos, box)
+    try:
+        check_distinct(pos)
+    except StructureFileError as e:
+        raise ConfigError(f"start structure {what}: {e}") from None
+    return box, pos
 
 
 def write(path, box, positions, radius: float) -> None:

@@ -53,10 +53,12 @@ def read_frames(path, index=":"):
     if p.is_dir():
         raise RenderError(f"{str(path)!r} is a directory (give a file, e.g. {str(p / 'final.extxyz')!r})")
     if p.suffix in (".extxyz", ".xyz"):
-        import ase.io
+        from beadpress.structure.io import StructureFileError, read_atoms
 
         try:
-            frames = ase.io.read(str(p), index=index, format="extxyz")
+            frames = read_atoms(str(p), index=index, fmt="extxyz")  # the one bounded reader
+        except StructureFileError as e:
+            raise RenderError(f"{str(path)!r}: {e}") from None
         except Exception as e:
             msg = " ".join(str(e).split())[:120] or type(e).__name__
             raise RenderError(f"{str(path)!r}: cannot read as extended XYZ ({msg})") from None

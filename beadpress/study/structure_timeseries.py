@@ -45,6 +45,12 @@ def _frames(path):
     import ase.io
     import numpy as np
 
+    from beadpress.structure.io import StructureFileError, check_counts
+
+    try:
+        check_counts(str(path), "extxyz")  # the one bounded reader's checks, before ASE walks the file
+    except StructureFileError as e:
+        raise StructureSeriesError(f"{str(path)!r}: {e}") from None
     try:
         for a in ase.io.iread(str(path), index=":", format="extxyz"):
             yield np.asarray(a.cell.array, dtype=float), np.asarray(a.positions, dtype=float), dict(a.info)
