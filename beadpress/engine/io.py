@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from beadpress.files import OutputError, atomic_write, output_error, sync
+from beadpress.files import OutputError, atomic_write, open_nofollow, output_error, sync
 
 __all__ = ["Frame", "OutputError", "TimeSeries", "append_text", "extxyz_frame", "gsd_append", "lammps_dump_frame",
            "sync"]
@@ -132,12 +132,12 @@ class TimeSeries:
         head = ",".join(self.columns) + "\n"
         try:
             if rows is None:
-                self._fh = open(self.path, "w")  # noqa: SIM115 (appended to through the run)
+                self._fh = open_nofollow(self.path, "w")  # appended to through the run; never through a link
                 self._fh.write(head)
                 self._fh.flush()
             else:
-                atomic_write(self.path, head + "".join(self._line(r) for r in rows))
-                self._fh = open(self.path, "a")  # noqa: SIM115
+                atomic_write(self.path, head + "".join(self._line(r) for r in rows))  # replaces a planted link
+                self._fh = open_nofollow(self.path, "a")
         except OutputError:
             raise
         except OSError as e:

@@ -148,14 +148,14 @@ class TrajectoryWriter(Writer):
             return
         try:
             if mark is None:
-                self._fh = open(self.path, "w")  # noqa: SIM115 (kept open for appending through the run)
+                self._fh = files.open_nofollow(self.path, "w")  # appended to through the run
             else:
-                size = self.path.stat().st_size if self.path.exists() else -1
-                if size < mark:
-                    _warn_short(self.path, f"{max(size, 0)} < {mark} bytes")
-                else:
-                    os.truncate(self.path, mark)
-                self._fh = open(self.path, "a")  # noqa: SIM115
+                refuse_link(self.path)
+                size = self.path.stat().st_size if self.path.exists() else 0
+                end = whole_frames_end(self.path, self.fmt, min(size, mark))
+                if end < mark:  # cut back to the last whole frame: a resumed trajectory never holds half a frame
+                    _warn_short(self.path, f"{size} < {mark} bytes; cut back to its last whole frame, at byte {end}")
+                self._fh = files.open_nofollow(self.path, "a", truncate=end)
         except OSError as e:
             raise files.output_error(self.path, e) from None
 
@@ -165,6 +165,7 @@ class TrajectoryWriter(Writer):
         if mark is None:
             self.path.unlink(missing_ok=True)
             return
+        refuse_link(self.path)
         try:
             with gsd.hoomd.open(str(self.path), "r") as t:
                 keep = [t[i] for i in range(min(len(t), mark))]
@@ -172,7 +173,7 @@ class TrajectoryWriter(Writer):
             keep = []
         if len(keep) < mark:
             _warn_short(self.path, f"{len(keep)} < {mark} frames")
-        with gsd.hoomd.open(str(self.path), "w") as t:
+        with files.atomic_path(self.path, keep_suffix=True) as tmp, gsd.hoomd.open(str(tmp), "w") as t:
             for f in keep:
                 t.append(f)
         self._frames = len(keep)
@@ -204,6 +205,58 @@ class TrajectoryWriter(Writer):
                 self._fh.close()
             except OSError:  # the rest of a frame that failed to write (the failure was reported already)
                 pass
+
+
+def refuse_link(path: Path) -> None:
+    """ConfigError (exit 2) when ``path``, a file of a run directory about to be appended to, is a symbolic link
+    (a planted link is never written through)."""
+    if files.is_link(path):
+        from beadpress.engine.config import ConfigError
+
+        raise ConfigError(f"{str(path)!r} is a symbolic link; a run never writes through one (replace it by the "
+                          "file itself, or remove it, then resume)")
+
+
+def whole_frames_end(path: Path, fmt: str, limit: int) -> int:
+    """The byte offset, at most ``limit``, at which the last whole frame of the text trajectory ``path``
+    (``fmt`` "extxyz" or "lammps-dump") ends: ``limit`` itself when a frame ends there (the usual case: the
+    checkpoint's byte count), else the end of the last frame that lies wholly before it."""
+    if limit <= 0:
+        return 0
+    with open(path, "rb") as fh:
+        fh.seek(limit - 1)
+        if fh.read(1) == b"\n":
+            nxt = fh.readline()
+            head = b"ITEM: TIMESTEP" if fmt == "lammps-dump" else None
+            if not nxt or (head is not None and nxt.startswith(head)) or (head is None and nxt.strip().isdigit()):
+                return limit
+        fh.seek(0)
+        end = 0
+        while True:  # walk whole frames; stop at the first one that does not end by ``limit``
+            start = fh.tell()
+            first = fh.readline()
+            if not first:
+                return end
+            try:
+                if fmt == "lammps-dump":
+                    lines = [first] + [fh.readline() for _ in range(3)]
+                    n = int(lines[3].split()[0])
+                    extra = 5 + n  # BOX BOUNDS + 3 lines + ATOMS header, then n atom lines
+                else:
+                    n = int(first.split()[0])
+                    extra = 1 + n  # comment line, then n atom lines
+            except (ValueError, IndexError):
+                return end
+            if n < 0 or n > limit:
+                return end
+            for _ in range(extra):
+                if not fh.readline().endswith(b"\n"):
+                    return end
+            if fh.tell() > limit:
+                return end
+            end = fh.tell()
+            if end == start:
+                return end
 
 
 def _warn_short(path: Path, what: str) -> None:
@@ -431,11 +484,16 @@ class StructureFractionsWriter(Writer):
 
     def start(self, run: Run) -> None:
         keep = []
+        if run.resumed is not None:
+            refuse_link(self.path)
         if run.resumed is not None and self.path.exists():
             lines = self.path.read_text().splitlines()
             if lines:
-                keep = [lines[0]] + [ln for ln in lines[1:] if ln and int(ln.split(",", 1)[0]) <= run.step]
-        self._fh = open(self.path, "w")  # noqa: SIM115 -- appended to through the run
+                keep = [lines[0]] + [ln for ln in lines[1:] if ln and _step_of(ln) <= run.step]
+        try:
+            self._fh = files.open_nofollow(self.path, "w")  # appended to through the run
+        except OSError as e:
+            raise files.output_error(self.path, e) from None
         if keep:
             self._fh.write("\n".join(keep) + "\n")
             self._columns = keep[0].split(",")
@@ -465,6 +523,14 @@ class StructureFractionsWriter(Writer):
     def close(self) -> None:
         if self._fh:
             self._fh.close()
+
+
+def _step_of(line: str) -> float:
+    """The step of a structure_timeseries.csv row (a row cut by a crash counts as past the checkpoint)."""
+    try:
+        return int(line.split(",", 1)[0])
+    except ValueError:
+        return float("inf")
 
 
 def _fmt_cell(v) -> str:
