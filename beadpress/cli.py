@@ -41,6 +41,9 @@ def parse(parser: argparse.ArgumentParser, argv):
 def guarded(prog: str, call, errors: dict, interrupted: str = "interrupted") -> int:
     """``call()``'s exit status, or: for an exception of a type in ``errors`` (type -> (status, prefix)), one
     line ``PROG: PREFIX message`` on stderr and that status; for Ctrl-C, ``PROG: INTERRUPTED`` and 130."""
+    from beadpress.files import OutputError
+
+    errors = {OutputError: (4, "error: "), **errors}
     try:
         return call()
     except KeyboardInterrupt:
@@ -164,9 +167,58 @@ _DELEGATED = {"sweep": "beadpress.study.sweep", "phases": "beadpress.study.phase
               "outcomes": "beadpress.study.outcomes"}
 
 
+def exit_status(e: BaseException):
+    """The exit status of an exception that reached the top of a command, or None for one that is a bug
+    (re-raised, with its traceback): 4 for an output that cannot be written (OutputError, or an OSError of
+    a full disk / file-size limit / read-only file system, also one raised while a library cleaned up after
+    it), 3 for a numerical failure, 2 for bad input (every BeadpressError, any other OSError: a name too
+    long, a loop of links, no permission; input nested too deep or too large)."""
+    from beadpress.errors import BeadpressError
+    from beadpress.files import OutputError, write_failure
+
+    if isinstance(e, OutputError) or write_failure(e) is not None:
+        return 4
+    if type(e).__name__ == "SimulationError":
+        return 3
+    if isinstance(e, (BeadpressError, OSError, RecursionError, MemoryError)):
+        return 2
+    if isinstance(e, ValueError) and "integer string conversion" in str(e):  # a number of over 4300 digits
+        return 2
+    return None
+
+
+def error_line(prog: str, e: BaseException) -> str:
+    """The one line that names what went wrong (``PROG: error: ...``)."""
+    from beadpress.errors import BeadpressError, clip, one_line
+    from beadpress.files import OutputError, write_failure
+
+    if isinstance(e, (BeadpressError, OutputError)):
+        text = str(e)
+    elif isinstance(e, OSError) or write_failure(e) is not None:
+        os_e = e if isinstance(e, OSError) else write_failure(e)
+        where = f" {clip(os_e.filename, 120)!r}" if os_e.filename else ""
+        text = f"cannot use{where}: {os_e.strerror or type(os_e).__name__}"
+        if write_failure(e) is not None:
+            text = f"cannot write{where}: {os_e.strerror}"
+    elif isinstance(e, RecursionError):
+        text = "input nested too deeply (an array or table thousands of levels deep)"
+    elif isinstance(e, MemoryError):
+        text = "not enough memory for this input"
+    elif isinstance(e, ValueError):
+        text = "a number with more than 4300 digits (use a smaller value)"
+    else:
+        text = f"{type(e).__name__}: {e}"
+    prefix = "" if text.startswith(("stopped by", "numerical failure")) else "error: "
+    return f"{prog}: {prefix}{one_line(text, 600)}"
+
+
 def main(argv=None) -> int:
     """``beadpress`` on the command line: the exit status (a closed output pipe, as in ``| head``, is 141 with
-    no traceback)."""
+    no traceback).  The error boundary of every command: an exception that reaches here is one line on stderr
+    and its :func:`exit_status` (a bug, which has none, keeps its traceback)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    prog = f"beadpress {argv[0]}" if argv and (argv[0] in _DELEGATED or argv[0] == "identify") \
+        else "beadpress"
     try:
         return _main(argv)
     except BrokenPipeError:
@@ -175,6 +227,15 @@ def main(argv=None) -> int:
         # the reader went away: say nothing more (Python would complain again when flushing stdout at exit)
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:
+        status = exit_status(e)
+        if status is None:
+            raise
+        print(error_line(prog, e), file=sys.stderr)
+        return status
 
 
 def _main(argv=None) -> int:

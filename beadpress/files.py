@@ -32,6 +32,19 @@ class OutputError(BeadpressError, OSError):
         return str(self.strerror)
 
 
+def write_failure(e: BaseException):
+    """The OSError with a "cannot write" errno (disk full, file too large, read-only) that ``e`` is or was
+    raised while handling (a library that fails again cleaning up: zlib's "inconsistent stream state" after
+    ENOSPC), else None."""
+    seen = set()
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, OSError) and e.errno in WRITE_ERRNOS:
+            return e
+        e = e.__cause__ or e.__context__
+    return None
+
+
 def output_error(path, e: OSError, what: str = "cannot write") -> OutputError:
     """OutputError naming ``path`` and the reason of ``e``."""
     return OutputError(e.errno, f"{what} {str(path)!r}: {e.strerror or e}")

@@ -131,8 +131,18 @@ class RunLock:
         if old and old != os.getpid():
             print(f"beadpress: warning: taking over the lock of process {old}, which no longer runs "
                   f"({str(self.path)!r})", file=sys.stderr)
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        except OSError as e:  # a full disk: nothing of this run may stay behind
+            try:
+                self.path.unlink()
+            except OSError:
+                pass
+            os.close(fd)
+            from beadpress.files import output_error
+
+            raise output_error(self.path, e) from None
         return fd
 
     def release(self) -> None:

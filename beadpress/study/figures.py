@@ -63,8 +63,16 @@ def save(fig, out) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     from beadpress import files
 
-    with files.atomic_path(out, keep_suffix=True) as tmp:
-        fig.savefig(tmp, dpi=200, bbox_inches="tight")
+    try:
+        with files.atomic_path(out, keep_suffix=True) as tmp:
+            fig.savefig(tmp, dpi=200, bbox_inches="tight")
+    except files.OutputError:
+        raise
+    except Exception as e:  # e.g. zlib's "inconsistent stream state" after the PDF backend hit a full disk
+        cause = files.write_failure(e)
+        if cause is None:
+            raise
+        raise files.output_error(out, cause) from None
     return out
 
 

@@ -11,6 +11,8 @@ renamed, so a failure leaves no partial movie.
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import sys
 from pathlib import Path
 
@@ -92,7 +94,7 @@ def make_movie(run, out, *, colour="class", fps: int = 12, max_frames: int = 300
     out.parent.mkdir(parents=True, exist_ok=True)
     kw = {"fps": fps}
     if out.suffix.lower() != ".gif":
-        kw.update(codec="libx264", macro_block_size=8, quality=7, pixelformat="yuv420p")
+        kw.update(codec="libx264", macro_block_size=8, quality=7, pixelformat="yuv420p", ffmpeg_log_level="quiet")
     bar = None
     if progress:
         from rich.progress import Progress
@@ -101,8 +103,97 @@ def make_movie(run, out, *, colour="class", fps: int = 12, max_frames: int = 300
         bar.start()
         task = bar.add_task("movie", total=len(frames))
     try:
-        with files.atomic_path(out, keep_suffix=True) as tmp, imageio.get_writer(str(tmp), **kw) as w:
-            for (box, pos, vel, r, info), (labels, fractions), t_now in zip(frames, classes, times):
+        with files.atomic_path(out, keep_suffix=True) as tmp, _encoder_errors(out):
+            with (_GifWriter(tmp, fps) if out.suffix.lower() == ".gif" else imageio.get_writer(str(tmp), **kw)) as w:
+                _draw_frames(w, frames, classes, times, ax, cax, fig, cursor, colour, r0, view, vmax, slab, ext,
+                             bar, task if bar else None)
+            _verify(tmp, len(frames))  # a movie that is not all there never gets the final name
+    finally:
+        if bar:
+            bar.stop()
+        plt.close(fig)
+    return len(frames)
+
+
+class _GifWriter:
+    """An animated GIF written by PIL in one call at close (imageio's pillow writer, failing on a full disk,
+    retries its save from ``__del__`` and prints a second traceback)."""
+
+    def __init__(self, path, fps: int):
+        self.path, self.duration, self.images = Path(path), 1000.0 / fps, []
+
+    def append_data(self, rgb) -> None:
+        from PIL import Image
+
+        self.images.append(Image.fromarray(rgb))
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, err, tb):
+        if kind is None and self.images:
+            with open(self.path, "wb") as fh:  # the temporary file atomic_path made for it
+                self.images[0].save(fh, format="GIF", save_all=True, append_images=self.images[1:],
+                                    duration=self.duration, loop=0)
+        self.images = []
+        return False
+
+
+@contextlib.contextmanager
+def _encoder_errors(out):
+    """An encoder failure (ffmpeg's broken pipe on a full disk, PIL's ENOSPC) as one-line OutputError."""
+    try:
+        yield
+    except files.OutputError:
+        raise
+    except Exception as e:
+        text = " ".join(str(e).split())
+        why = next((w for w in ("No space left on device", "File too large", "Read-only file system",
+                                "Disk quota exceeded") if w in text), None)
+        cause = files.write_failure(e)
+        if cause is not None:
+            why = cause.strerror
+        elif why is None and _disk_full(out):  # ffmpeg died on the full disk: its pipe broke, it said nothing
+            why = "No space left on device"
+        if why is None and not isinstance(e, (OSError, RuntimeError)):
+            raise
+        raise files.OutputError(errno.EIO, f"cannot write {str(out)!r}: the encoder failed "
+                                           f"({why or text[:160] or type(e).__name__})") from None
+
+
+def _disk_full(out) -> bool:
+    import os
+
+    try:
+        st = os.statvfs(Path(out).parent)
+    except OSError:
+        return False
+    return st.f_bavail * st.f_frsize < 1 << 20
+
+
+def _verify(path, n: int) -> None:
+    """OutputError unless the movie at ``path`` holds its ``n`` frames (a full disk can leave a stub that
+    the encoder did not report)."""
+    try:
+        if str(path).lower().endswith(".gif"):
+            from PIL import Image
+
+            with Image.open(path) as im:
+                got = getattr(im, "n_frames", 1)
+        else:
+            import imageio_ffmpeg
+
+            got = imageio_ffmpeg.count_frames_and_secs(str(path))[0]
+    except Exception as e:
+        raise files.OutputError(errno.EIO, f"cannot write {str(path)!r}: the movie written is unreadable "
+                                           f"({' '.join(str(e).split())[:120] or type(e).__name__})") from None
+    if got != n:
+        raise files.OutputError(errno.EIO, f"cannot write {str(path)!r}: the movie written holds {got} of its "
+                                           f"{n} frames (disk full?)")
+
+
+def _draw_frames(w, frames, classes, times, ax, cax, fig, cursor, colour, r0, view, vmax, slab, ext, bar, task):
+    for (box, pos, vel, r, info), (labels, fractions), t_now in zip(frames, classes, times):
                 ax.clear()
                 mp = draw(ax, box, pos, r or r0, colour=colour, velocities=vel, labels=labels, fractions=fractions,
                           info=info,
@@ -121,11 +212,6 @@ def make_movie(run, out, *, colour="class", fps: int = 12, max_frames: int = 300
                 w.append_data(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy())
                 if bar:
                     bar.update(task, advance=1)
-    finally:
-        if bar:
-            bar.stop()
-        plt.close(fig)
-    return len(frames)
 
 
 def main(argv=None) -> int:

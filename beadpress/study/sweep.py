@@ -313,6 +313,10 @@ def prepare_dir(out: Path, points: list, text: str) -> list:
 
             files.atomic_write(old, text)
     except OSError as e:
+        from beadpress.files import WRITE_ERRNOS, OutputError
+
+        if isinstance(e, OutputError) or e.errno in WRITE_ERRNOS:  # a full disk: exit 4
+            raise OutputError(e.errno, f"sweep directory {str(out)!r}: {e}") from None
         raise SweepError(f"output directory {str(out)!r} is not writable: {e.strerror}") from None
     return todo
 
@@ -480,7 +484,12 @@ def run_sweep(sweep_file, out=None, workers: int | None = None, scheduler: str |
     if workers is None:
         workers = max(1, min(os.cpu_count() or 1, len(points)))
     made = _missing_ancestor(out)
-    todo = prepare_dir(out, points, data["_text"])
+    try:
+        todo = prepare_dir(out, points, data["_text"])
+    except BaseException:
+        if made is not None:
+            _unmake(out, made)  # a full disk: leave no half-made sweep directory
+        raise
     t0 = time.perf_counter()
     bar = _Bar(len(points), len(points) - len(todo), progress)
     try:
