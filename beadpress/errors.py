@@ -16,7 +16,12 @@ SHORT = 60
 
 def short(value, limit: int = SHORT) -> str:
     """``repr(value)`` cut to about ``limit`` characters (a 2 MB string is never echoed in full), on one line."""
-    r = repr(value) if not isinstance(value, str) or len(value) <= 4 * limit else repr(value[:4 * limit])
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 4 * limit * 4:
+        return f"an integer of about {int(value.bit_length() * 0.30103)} digits"  # repr() refuses > 4300 digits
+    try:
+        r = repr(value) if not isinstance(value, str) or len(value) <= 4 * limit else repr(value[:4 * limit])
+    except ValueError:  # a container holding a huge integer
+        return f"a {type(value).__name__} holding an integer too long to print"
     r = " ".join(r.split())
     if len(r) > limit:
         n = len(value) if isinstance(value, (str, bytes, list, tuple, dict)) else None

@@ -128,6 +128,14 @@ NOISE_MODELS = ("bead", "roundoff")
 #: to 0 or to whole ulps there, so the requested distribution is not what the beads get).
 MIN_PERTURBATION_OVER_CELL = 2.0**-52
 
+#: The most threads a run may ask for (the engine uses at most the cores numba sees).
+MAX_THREADS = 1024
+#: The largest magnitude of an integer key: the kernels take 64-bit integers, and steps are added to it.
+MAX_INT = 2**62
+#: Bounds of every derived scale of a config (bead mass, contact stiffness, time step, force and cell size):
+#: outside them the kernels' double arithmetic underflows to 0 or overflows to inf.
+_SCALE_RANGE = (1e-250, 1e250)
+
 SECTIONS = {"packing": Packing, "material": Material, "loading": Loading, "output": Output, "engine": Engine}
 
 # (kind, check, allowed-text) per key; kind in float, int, bool, str, cells
@@ -172,7 +180,7 @@ _RULES = {
                                       "one of extxyz, gsd, lammps-dump"),
     ("output", "stability"): ("bool", None, "true or false"),
     ("engine", "skin"): ("float", lambda v: 0 < v <= 2, "a number in (0, 2] (units of R)"),
-    ("engine", "threads"): ("int", lambda v: v >= 0, "an integer >= 0 (0: all cores)"),
+    ("engine", "threads"): ("int", lambda v: 0 <= v <= MAX_THREADS, f"an integer in [0, {MAX_THREADS}] (0: all cores)"),
     ("engine", "memory_check"): ("bool", None, "true or false"),
 }
 
@@ -225,7 +233,11 @@ def _coerce(section: str, key: str, value):
             raise bad
         return tuple(int(v) for v in value)
     if kind == "int":
-        if isinstance(value, bool) or not isinstance(value, int) or not check(value):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad
+        if not -MAX_INT <= value <= MAX_INT:
+            raise ConfigError(f"{name} = {short(value)}: must be {allowed}, of magnitude at most 2**62")
+        if not check(value):
             raise bad
         return int(value)
     # float
@@ -273,6 +285,10 @@ def read_toml(path, what: str = "config file", error=None):
         return text, tomllib.loads(text, parse_float=_parse_float)
     except tomllib.TOMLDecodeError as e:
         raise error(f"{what} {str(p)!r} is not valid TOML: {e}") from None
+    except RecursionError:
+        raise error(f"{what} {str(p)!r}: an array or table nested thousands of levels deep") from None
+    except ValueError as e:  # an integer of more than 4300 digits
+        raise error(f"{what} {str(p)!r} holds a value Python refuses to read ({clip(e, 120)})") from None
 
 
 def _parse_value(text: str):
@@ -352,7 +368,12 @@ class Config:
             if lhs.count(".") != 1:
                 raise ConfigError(f"--set {short(a)}: expected section.key=value with one dot in the key")
             sec, key = lhs.strip().split(".")
-            value = _parse_value(rhs.strip())
+            try:
+                value = _parse_value(rhs.strip())
+            except RecursionError:
+                raise ConfigError(f"--set {clip(lhs.strip())}=...: nested thousands of levels deep") from None
+            except ValueError:
+                raise ConfigError(f"--set {clip(lhs.strip())}=...: an integer of more than 4300 digits") from None
             data.setdefault(sec, {})[key] = value
         return Config.from_dict(data)
 
@@ -361,11 +382,33 @@ class Config:
             if not isinstance(getattr(self, sec), cls):
                 got = type(getattr(self, sec)).__name__
                 raise ConfigError(f"Config({sec}=...) must be a {cls.__name__}, got {got}")
+        self._check_scales()  # before anything divides by them
         from beadpress.engine.limits import check_indexable
 
         check_indexable(self)  # before the perturbation check, whose cell edge would be absurd
         _check_stress(self.loading, self.material.young)
         self._check_perturbations()
+
+    def _check_scales(self) -> None:
+        """ConfigError unless every scale the kernels compute from this config is a normal double: the bead
+        mass rho 4/3 pi R^3, the Hertz constant k, the time step, the force sigma0 R^2 and the cell edge (a
+        radius of 1e-300 m makes the mass 0 and the time step a division by zero; 1e300 m overflows)."""
+        m, ld, p = self.material, self.loading, self.packing
+        lo, hi = _SCALE_RANGE
+        try:
+            from beadpress.engine.integrator import time_step
+
+            scales = {"bead mass": m.mass, "Hertz constant k": m.k, "force sigma0 R^2": ld.sigma0 * m.radius**2,
+                      "cell edge": 2.0 * m.radius * max(p.cells),
+                      "time step": time_step(m.radius, m.young, m.density, ld.dt_factor)}
+        except (ArithmeticError, ValueError):
+            scales = {"material scales": math.inf}
+        for what, v in scales.items():
+            if not (math.isfinite(v) and lo <= abs(v) <= hi):
+                raise ConfigError(f"material.radius = {m.radius:g}, material.young = {m.young:g}, material.density = "
+                                  f"{m.density:g}, loading.sigma0 = {ld.sigma0:g}: the {what} ({v:.3g}) is outside "
+                                  f"[{lo:g}, {hi:g}] (double precision cannot run it; beadpress is SI: metres, Pa, "
+                                  "kg/m^3)")
 
     def _check_perturbations(self) -> None:
         m, p = self.material, self.packing

@@ -117,6 +117,7 @@ class Simulation:
             start = bstart.read(p.start, p.start_frame)
         if start is not None:
             box, pos = start
+            bstart.check_cell(box, m.radius)
             low = MIN_PERTURBATION_OVER_CELL * float(np.max(box)) / m.radius
             if 0 < p.noise < low:
                 raise ConfigError(f"packing.noise = {p.noise!r}: must be 0 or in [{low:.2g}, 1e-3] for this cell "

@@ -300,9 +300,14 @@ def main(argv=None) -> int:
         cfg = cfg.with_overrides(args.set)
         box, pos = bstart.read(src, args.frame)
         m = cfg.material
+        bstart.check_cell(box, m.radius, f"{str(src)!r}")
         c = certify(box, pos, m.radius, m.k, goal_of(cfg))
     except ConfigError as e:
         print(f"beadpress stability: error: {e}", file=sys.stderr)
+        return 2
+    except (np.linalg.LinAlgError, ArithmeticError) as e:
+        print(f"beadpress stability: error: {str(src)!r}: the Hessian cannot be analysed ({type(e).__name__}: "
+              f"{' '.join(str(e).split())[:120]}); is it a packing of touching beads in metres?", file=sys.stderr)
         return 2
     print(json.dumps(c.to_dict(), indent=2))
     return 0 if c.stable else 6

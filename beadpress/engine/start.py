@@ -108,6 +108,20 @@ def _check(box, pos, what: str):
     return box, pos
 
 
+#: The range of a start cell's edges in bead radii: a smaller cell cannot hold a bead, a larger one holds more
+#: beads than any run (and 1e-300 or 1e300 m underflow or overflow the kernels' arithmetic).
+CELL_OVER_R = (1e-2, 1e8)
+
+
+def check_cell(box, radius: float, what: str = "start structure") -> None:
+    """ConfigError unless every cell edge of a start structure is within :data:`CELL_OVER_R` bead radii."""
+    lo, hi = CELL_OVER_R
+    edges = np.asarray(box, dtype=np.float64).reshape(-1)[:3] / radius
+    if not (np.all(np.isfinite(edges)) and np.all(edges >= lo) and np.all(edges <= hi)):
+        raise ConfigError(f"{what}: cell edges {np.asarray(box).reshape(-1)[:3].tolist()} m are outside "
+                          f"[{lo:g}, {hi:g}] bead radii (material.radius = {radius:g} m; beadpress is SI: metres)")
+
+
 def write(path, box, positions, radius: float) -> None:
     """Save a start structure given as an object into a file :func:`read` reads back exactly."""
     from beadpress import files
