@@ -73,9 +73,9 @@ def test_bad_sweep_table(tmp_path, bad):
 
 @pytest.mark.parametrize("probe", [True, False], ids=["refused-at-once", "distributed-timeout"])
 def test_dead_scheduler_leaves_no_half_made_directory(tmp_path, monkeypatch, capsys, probe):
-    monkeypatch.setattr(bsw, "CONNECT_TIMEOUT", "2s")
+    monkeypatch.setattr(bsw, "CONNECT_TIMEOUT", 2.0)
     if not probe:  # the path where distributed itself gives up (e.g. a host that drops packets)
-        monkeypatch.setattr(bsw, "_probe", lambda scheduler: None)
+        monkeypatch.setattr(bsw, "_probe", lambda scheduler, timeout=None: None)
     f = tmp_path / "s.toml"
     f.write_text(TINY)
     out = tmp_path / "new" / "deeper" / "sw"

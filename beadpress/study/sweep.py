@@ -99,8 +99,9 @@ def safe_name(name: str) -> str:
 
 #: A grid with more points than this is refused unless ``[sweep] max_points`` allows it.
 MAX_POINTS = 10_000
-#: How long ``--scheduler ADDRESS`` is tried before the sweep gives up (nothing is made before it connects).
-CONNECT_TIMEOUT = "20s"
+#: How long (s) ``--scheduler ADDRESS`` is tried, and its first answer waited for, before the sweep gives up
+#: (nothing is made before it connects); ``--timeout`` sets it.
+CONNECT_TIMEOUT = 20.0
 
 
 def grid_size(data: dict):
@@ -376,7 +377,7 @@ class _Bar:
             self.p.stop()
 
 
-def _execute(todo: list, out: Path, workers: int, scheduler: str | None, bar: _Bar, log) -> list:
+def _execute(todo: list, out: Path, workers: int, scheduler: str | None, bar: _Bar, log, timeout=None) -> list:
     todo = sorted(todo, key=lambda pt: -pt.beads)  # larger runs first
     results = []
     if not todo:
@@ -390,7 +391,7 @@ def _execute(todo: list, out: Path, workers: int, scheduler: str | None, bar: _B
         return results
     from distributed import as_completed
 
-    with dask_client(workers, scheduler) as client:
+    with dask_client(workers, scheduler, timeout) as client:
         futs = []
         for i, pt in enumerate(todo):
             # priority keeps the larger-first order on the scheduler too
@@ -419,9 +420,12 @@ def _log_result(r: dict, log) -> None:
         log(f"run {r['name']} failed: {r['error']}")
 
 
-def _probe(scheduler: str, timeout: float = 5.0) -> None:
-    """SweepError at once when nothing listens at a ``tcp://HOST:PORT`` scheduler address (distributed would
-    retry a refused connection for the whole CONNECT_TIMEOUT); other addresses are left to distributed."""
+def _probe(scheduler: str, timeout: float = 20.0) -> None:
+    """SweepError at once when nothing listens at a ``tcp://HOST:PORT`` (or ``tls://``) scheduler address
+    (distributed would retry a refused connection for the whole timeout), and, for ``tcp://``, when what
+    listens there does not send its handshake within ``timeout`` seconds (a Dask scheduler sends it as soon as
+    it accepts; a socket that accepts and never answers would hang the client forever).  Other addresses are
+    left to distributed."""
     import socket
     from urllib.parse import urlsplit
 
@@ -430,31 +434,48 @@ def _probe(scheduler: str, timeout: float = 5.0) -> None:
         host, port = u.hostname, u.port
     except ValueError:
         return
-    if u.scheme != "tcp" or not host or not port:
+    if u.scheme not in ("tcp", "tls") or not host or not port:
         return
     try:
-        socket.create_connection((host, port), timeout=timeout).close()
+        sock = socket.create_connection((host, port), timeout=min(timeout, 5.0))
     except OSError as e:
         why = e.strerror or type(e).__name__ if not isinstance(e, TimeoutError) else f"no answer in {timeout:g} s"
         raise SweepError(f"--scheduler {scheduler!r}: cannot connect ({why}); is the scheduler running?") from None
+    try:
+        if u.scheme != "tcp":  # TLS: the client speaks first; reachability is all that can be probed here
+            return
+        sock.settimeout(timeout)
+        try:
+            first = sock.recv(1)
+        except TimeoutError:
+            raise SweepError(f"--scheduler {scheduler!r}: it accepted the connection but sent nothing in {timeout:g} s "
+                             "(not a Dask scheduler, or a hung one; --timeout sets the wait)") from None
+        except OSError as e:
+            raise SweepError(f"--scheduler {scheduler!r}: the connection failed ({e.strerror or e})") from None
+        if not first:
+            raise SweepError(f"--scheduler {scheduler!r}: it closed the connection at once (not a Dask scheduler?)")
+    finally:
+        sock.close()
 
 
 @contextlib.contextmanager
-def dask_client(workers: int, scheduler: str | None = None):
+def dask_client(workers: int, scheduler: str | None = None, timeout: float | None = None):
     """A ``distributed.Client``: connected to ``scheduler`` (an address) if given, else to a new
     ``LocalCluster`` of ``workers`` single-threaded worker processes on this machine; both closed on exit.
-    SweepError (one line) when the scheduler cannot be reached."""
+    SweepError (one line) when the scheduler cannot be reached or does not answer within ``timeout`` seconds."""
     import logging
 
     from distributed import Client, LocalCluster
 
     cluster = None
+    timeout = float(CONNECT_TIMEOUT if timeout is None else timeout)
     if scheduler:
-        _probe(scheduler)
+        _probe(scheduler, timeout)
         try:
-            client = Client(scheduler, timeout=CONNECT_TIMEOUT)
-        except (OSError, TimeoutError, ValueError) as e:
-            raise SweepError(f"--scheduler {scheduler!r}: cannot connect ({' '.join(str(e).split())})") from None
+            client = Client(scheduler, timeout=f"{timeout:g}s")
+        except (OSError, TimeoutError, ValueError, TypeError) as e:  # TypeError: tls:// without a security setup
+            raise SweepError(f"--scheduler {scheduler!r}: cannot connect ({type(e).__name__}: "
+                             f"{' '.join(str(e).split())[:200]})") from None
     else:
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
                                silence_logs=logging.ERROR)
@@ -468,14 +489,17 @@ def dask_client(workers: int, scheduler: str | None = None):
 
 
 def run_sweep(sweep_file, out=None, workers: int | None = None, scheduler: str | None = None,
-              progress: bool = False, log=None) -> dict:
-    """Run (or resume) a sweep; returns {"out", "points", "ran", "failed", "wall_s", "table"}."""
+              progress: bool = False, log=None, timeout: float | None = None) -> dict:
+    """Run (or resume) a sweep; returns {"out", "points", "ran", "failed", "busy", "wall_s", "table"}.
+    ``timeout``: seconds to wait for ``scheduler`` to connect and answer (default :data:`CONNECT_TIMEOUT`)."""
     log = log or (lambda msg: None)
     data = load_sweep(sweep_file)
     opts = sweep_options(data)
     name = opts["name"]
     if workers is not None and workers < 0:
         raise SweepError(f"--workers {workers}: must be >= 0")
+    if timeout is not None and not 0 < timeout <= 86400:
+        raise SweepError(f"--timeout {timeout!r}: must be a number of seconds in (0, 86400]")
     count = grid_size(data)
     if count is not None and 1000 <= count <= opts["max_points"]:
         log(f"checking the configs of {count} grid points ...")
@@ -493,7 +517,7 @@ def run_sweep(sweep_file, out=None, workers: int | None = None, scheduler: str |
     t0 = time.perf_counter()
     bar = _Bar(len(points), len(points) - len(todo), progress)
     try:
-        res = _execute(todo, out, workers, scheduler, bar, log)
+        res = _execute(todo, out, workers, scheduler, bar, log, timeout)
     except BaseException:
         if made is not None:
             _unmake(out, made)  # e.g. --scheduler unreachable: leave no half-made sweep directory
@@ -705,6 +729,8 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, help="sweep directory (default sweeps/<name>)")
     p.add_argument("--workers", type=int, help="local worker processes (default: cores; 0: serial, no Dask)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="use the Dask cluster at ADDRESS (e.g. tcp://host:8786)")
+    p.add_argument("--timeout", type=float, metavar="SECONDS",
+                   help=f"wait at most this long for --scheduler to connect and answer (default {CONNECT_TIMEOUT:g})")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     args, rc = parse(p, argv)
     if args is None:
@@ -715,7 +741,7 @@ def main(argv=None) -> int:
 
     def sweep() -> int:
         r = run_sweep(args.sweep, out=args.out, workers=args.workers, scheduler=args.scheduler,
-                      progress=sys.stderr.isatty() and not args.quiet, log=log)
+                      progress=sys.stderr.isatty() and not args.quiet, log=log, timeout=args.timeout)
         done = int((r["table"]["status"] == "done").sum())
         print(f"{r['out']}: {done}/{r['points']} runs done ({r['ran']} run now, {len(r['failed'])} failed) "
               f"in {r['wall_s']:.1f} s; table {r['out'] / RESULTS_PARQUET}")
