@@ -500,14 +500,37 @@ def _writers(sim: Simulation, outdir: Path, progress: bool, write: bool, writers
     return [ProgressWriter(o.sample_every, sim.config, sim.beads)] if progress else []
 
 
+#: the stop flags of the runs going on in other threads of this process (a Dask worker's), which
+#: :func:`request_stop` sets; (the flag list, the thread) pairs
+_RUNNING: list = []
+#: set by :func:`request_stop` (a sweep stopping): a run starting afterwards in this process stops at once
+STOPPING: list = []
+
+
+def request_stop(signum: int) -> int:
+    """Ask every run going on in a non-main thread of this process to stop as SIGINT/SIGTERM would (a
+    checkpoint, then :class:`Interrupted`), and runs started later to stop at their first chunk: how a
+    stopping sweep reaches the runs of its Dask workers, which receive no signals.  Returns how many runs
+    were told."""
+    STOPPING.append(signum)
+    for stop in list(_RUNNING):
+        if not stop:
+            stop.append(signum)
+    return len(_RUNNING)
+
+
 def _install_signal_handlers(stop: list):
     """SIGINT/SIGTERM set a flag the run loop checks between chunks (a second signal interrupts at once).
-    Only in the main thread (Dask workers and other threads keep the process's handlers)."""
+    Only in the main thread (Dask workers and other threads keep the process's handlers; there
+    :func:`request_stop` sets the flag)."""
     import signal
     import threading
 
     if threading.current_thread() is not threading.main_thread():
-        return {}
+        _RUNNING.append(stop)
+        if STOPPING:
+            stop.append(STOPPING[0])
+        return {"running": stop}
 
     def handler(signum, frame):
         if stop:
@@ -526,6 +549,10 @@ def _install_signal_handlers(stop: list):
 def _restore_signal_handlers(old: dict) -> None:
     import signal
 
+    if "running" in old:
+        stop = old["running"]
+        _RUNNING[:] = [s for s in _RUNNING if s is not stop]
+        return
     for sig, h in old.items():
         signal.signal(sig, h)
 

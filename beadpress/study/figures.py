@@ -96,6 +96,11 @@ def _results(source):
         df = read_results(source)
     except SweepError as e:
         raise FigureError(str(e)) from None
+    from beadpress.study.sweep import unfinished_note
+
+    note = unfinished_note(df)
+    if note:  # a partial sweep is drawn, and said to be partial
+        print(f"beadpress figure: note: {source}: {note}", file=sys.stderr)
     need = {"lattice", "phi", "E/E0", "H/H0", "status"}
     if not need <= set(df.columns):
         raise FigureError(f"{str(source)!r} lacks the columns {', '.join(sorted(need - set(df.columns)))}")

@@ -308,6 +308,11 @@ def main(argv=None) -> int:
     if args is None:
         return rc
     def show() -> int:
+        from beadpress.study.sweep import unfinished_note
+
+        note = unfinished_note(read(args.results))
+        if note:
+            print(f"beadpress outcomes: note: {note}", file=sys.stderr)
         groups = outcomes(args.results, by=args.by, outcome=args.outcome)
         print(json.dumps([g.to_dict() for g in groups], indent=2) if args.json else format_text(groups))
         return 0

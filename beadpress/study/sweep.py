@@ -209,10 +209,14 @@ def run_point(config: dict, rundir: str) -> dict:
     The run directory is locked before anything in it is looked at or touched, so two sweeps on one
     directory never remove each other's files: the second finds the run busy and leaves it alone."""
     from beadpress.engine import rundir as brd
+    from beadpress.engine import simulate
 
     t0 = time.perf_counter()
     rd = Path(rundir)
     out = {"name": rd.name, "ok": False, "error": "", "wall_s": 0.0}
+    if simulate.STOPPING:  # the sweep is stopping: a run not started yet is left untouched
+        out.update(interrupted=True, not_started=True, error="not started (the sweep was stopped)")
+        return out
     try:
         rd.mkdir(parents=True, exist_ok=True)
         lk = brd.lock(rd)
@@ -377,37 +381,146 @@ class _Bar:
             self.p.stop()
 
 
-def _execute(todo: list, out: Path, workers: int, scheduler: str | None, bar: _Bar, log, timeout=None) -> list:
+class SweepInterrupted(KeyboardInterrupt):
+    """SIGINT/SIGTERM stopped a sweep: every run in flight wrote a checkpoint, the results table holds what
+    finished; rerunning the same command resumes it."""
+
+    def __init__(self, signum: int, message: str):
+        self.signum = signum
+        super().__init__(message)
+
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+
+#: How long (s) a stopping sweep waits for its in-flight runs to write their checkpoints.
+STOP_WAIT = 120.0
+
+
+class _Signals:
+    """SIGINT/SIGTERM while a sweep runs: the first sets ``signum`` (the driver then stops every run in flight,
+    each writing its checkpoint); a second one interrupts at once.  Main thread only."""
+
+    def __init__(self):
+        self.signum = None
+        self.old = {}
+
+    def __enter__(self):
+        self.install()
+        return self
+
+    def install(self) -> None:
+        """(Re)install the handlers (distributed's LocalCluster installs its own when it starts)."""
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                try:
+                    old = signal.signal(sig, self._handler)
+                    self.old.setdefault(sig, old)
+                except (ValueError, OSError):
+                    pass
+
+    def _handler(self, signum, frame):
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+
+    def __exit__(self, *exc):
+        import signal
+
+        for sig, h in self.old.items():
+            signal.signal(sig, h)
+        return False
+
+
+def _worker_signals(dask_worker=None) -> bool:
+    """On a Dask worker process (its main thread): SIGINT and SIGTERM no longer kill it but make its runs
+    checkpoint and stop (a Ctrl-C in the terminal reaches every worker of a LocalCluster, a batch system's
+    SIGTERM every process of the job); the driver collects their results."""
+    import signal
+    import threading
+
+    from beadpress.engine.simulate import request_stop
+
+    if threading.current_thread() is not threading.main_thread():
+        return False
+
+    def handler(signum, frame):
+        request_stop(signum)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, handler)
+    return True
+
+
+def _stop_worker_runs(signum: int) -> int:
+    """On a Dask worker: tell its runs to checkpoint and stop (:func:`beadpress.engine.simulate.request_stop`)."""
+    from beadpress.engine.simulate import request_stop
+
+    return request_stop(signum)
+
+
+def _execute(todo: list, out: Path, workers: int, scheduler: str | None, bar: _Bar, log, timeout=None,
+             signals: _Signals | None = None) -> list:
+    """Run the points of ``todo``; the list of :func:`run_point` results.  When ``signals`` records a signal,
+    no further run is started and every run in flight checkpoints and stops (``"interrupted"`` results)."""
     todo = sorted(todo, key=lambda pt: -pt.beads)  # larger runs first
+    signals = signals or _Signals()
     results = []
     if not todo:
         return results
     if workers == 0 and not scheduler:
         for pt in todo:
-            r = run_point(pt.config, str(out / "runs" / pt.name))
+            if signals.signum is not None:
+                break
+            r = run_point(pt.config, str(out / "runs" / pt.name))  # run() has the signal handlers meanwhile
             results.append(r)
             _log_result(r, log)
             bar.update(r["ok"])
+            if r.get("interrupted"):
+                import signal
+
+                signals.signum = signals.signum or signal.SIGINT
+                break
         return results
-    from distributed import as_completed
+    from distributed import wait
 
     with dask_client(workers, scheduler, timeout) as client:
+        signals.install()
+        if not scheduler:  # our own workers: a signal makes them checkpoint, not die (see _worker_signals)
+            client.register_worker_callbacks(_worker_signals)
         futs = []
         for i, pt in enumerate(todo):
             # priority keeps the larger-first order on the scheduler too
             futs.append(client.submit(run_point, pt.config, str((out / "runs" / pt.name).resolve()),
                                       key=f"beadpress-run-{pt.name}-{os.getpid()}-{i}",
                                       priority=len(todo) - i, pure=False))
-        for fut in as_completed(futs):
+        pending, deadline = set(futs), None
+        while pending:
+            if signals.signum is not None and deadline is None:
+                log(f"stopping: every run in flight writes its checkpoint (up to {STOP_WAIT:g} s) ...")
+                client.run(_stop_worker_runs, int(signals.signum))
+                deadline = time.monotonic() + STOP_WAIT
+            if deadline is not None and time.monotonic() > deadline:
+                break
             try:
-                r = fut.result()
-            except Exception as e:
-                name = fut.key.split("beadpress-run-", 1)[-1].rsplit("-", 2)[0]
-                r = {"name": name, "ok": False, "error": f"{type(e).__name__}: {' '.join(str(e).split())}"}
-                mark_failed(out / "runs" / name, r["error"])
-            results.append(r)
-            _log_result(r, log)
-            bar.update(r["ok"])
+                done, pending = wait(list(pending), timeout=0.5, return_when="FIRST_COMPLETED")
+                pending = set(pending)
+            except TimeoutError:
+                continue
+            for fut in done:
+                try:
+                    r = fut.result()
+                except Exception as e:
+                    name = fut.key.split("beadpress-run-", 1)[-1].rsplit("-", 2)[0]
+                    r = {"name": name, "ok": False, "error": f"{type(e).__name__}: {' '.join(str(e).split())}"}
+                    mark_failed(out / "runs" / name, r["error"])
+                results.append(r)
+                if not r.get("not_started"):
+                    _log_result(r, log)
+                bar.update(r["ok"])
     return results
 
 
@@ -516,17 +629,26 @@ def run_sweep(sweep_file, out=None, workers: int | None = None, scheduler: str |
         raise
     t0 = time.perf_counter()
     bar = _Bar(len(points), len(points) - len(todo), progress)
-    try:
-        res = _execute(todo, out, workers, scheduler, bar, log, timeout)
-    except BaseException:
-        if made is not None:
-            _unmake(out, made)  # e.g. --scheduler unreachable: leave no half-made sweep directory
-        raise
-    finally:
-        bar.close()
-    wall = time.perf_counter() - t0
-    df = results_table(out, points)
-    write_table(out, df)
+    with _Signals() as signals:
+        try:
+            res = _execute(todo, out, workers, scheduler, bar, log, timeout, signals)
+        except BaseException:
+            if made is not None:
+                _unmake(out, made)  # e.g. --scheduler unreachable: leave no half-made sweep directory
+            raise
+        finally:
+            bar.close()
+        wall = time.perf_counter() - t0
+        df = results_table(out, points)
+        write_table(out, df)  # also when stopped: the table of what finished
+    if signals.signum is not None:
+        import signal as _signal
+
+        stopped = [r["name"] for r in res if r.get("interrupted") and not r.get("not_started")]
+        done = int((df["status"] == "done").sum())
+        raise SweepInterrupted(signals.signum, f"stopped by {_signal.Signals(signals.signum).name}: {len(stopped)} "
+                                               f"run(s) in flight checkpointed, {done}/{len(points)} done (table "
+                                               f"{out / RESULTS_PARQUET}); rerun the same command to resume")
     failed = [r["name"] for r in res if not r["ok"] and not r.get("busy") and not r.get("interrupted")]
     busy = [r["name"] for r in res if r.get("busy")]
     return {"out": out, "points": len(points), "ran": len(todo), "failed": failed, "busy": busy, "wall_s": wall,
@@ -703,14 +825,31 @@ def read_results(path):
             p = p / RESULTS_PARQUET
         elif (p / RESULTS_CSV).exists():
             p = p / RESULTS_CSV
+        elif (p / "sweep.toml").is_file():  # a sweep still running, or stopped before its table: read its runs
+            return results_table(p)
         else:
-            raise SweepError(f"{str(path)!r} has no {RESULTS_PARQUET} or {RESULTS_CSV} (not a finished sweep?)")
+            raise SweepError(f"{str(path)!r} has no {RESULTS_PARQUET} or {RESULTS_CSV} nor sweep.toml (not a sweep "
+                             "directory?)")
     if not p.exists():
         raise SweepError(f"results {str(path)!r} do not exist")
     try:
         return pd.read_parquet(p) if p.suffix == ".parquet" else pd.read_csv(p)
     except Exception as e:
         raise SweepError(f"{str(p)!r} is not a results table ({' '.join(str(e).split())[:120]})") from None
+
+
+def unfinished_note(df) -> str:
+    """"" when every run of results table ``df`` is done, else one phrase saying how many are not
+    (failed, missing or in progress): what ``outcomes`` and the figures say about a partial sweep."""
+    if df is None or "status" not in df or len(df) == 0:
+        return ""
+    n = len(df)
+    done = int((df["status"] == "done").sum())
+    if done == n:
+        return ""
+    failed = int((df["status"] == "failed").sum())
+    return (f"{n - done} of {n} runs are not finished ({failed} failed, {n - done - failed} missing or in progress); "
+            "only the finished ones are counted")
 
 
 # ----------------------------------------------------------------------------------------------- CLI
@@ -753,7 +892,14 @@ def main(argv=None) -> int:
                 "the same command when it ends to collect them")
         return 1 if r["failed"] or r["busy"] else 0
 
-    return guarded("beadpress sweep", sweep, {SweepError: (2, "error: ")},
+    def stoppable() -> int:
+        try:
+            return sweep()
+        except SweepInterrupted as e:  # the in-flight runs are checkpointed and the table written
+            print(f"beadpress sweep: {e}", file=sys.stderr)
+            return 128 + int(e.signum)
+
+    return guarded("beadpress sweep", stoppable, {SweepError: (2, "error: ")},
                    interrupted="interrupted; rerun the same command to resume")
 
 
