@@ -35,6 +35,7 @@ import sys
 import time
 from pathlib import Path
 
+from beadpress import files as bfiles
 from beadpress.errors import BeadpressError
 
 SWEEPS = ("size", "stress", "seeds", "evolution")
@@ -305,7 +306,7 @@ def reproduce(out, quick=False, sweeps=None, workers=None, scheduler=None, progr
     step("structure time series", lambda: series.update(
         stress=structure_series(out / "sweeps" / "stress", results["stress"], log),
         evolution=structure_series(out / "sweeps" / "evolution", ev, log)))
-    step("outcomes", lambda: (out / "outcomes.json").write_text(json.dumps(
+    step("outcomes", lambda: bfiles.atomic_write(out / "outcomes.json", json.dumps(
         {n: [g.to_dict() for g in bo.table(results[n])] for n in results if n != "evolution"}, indent=1) + "\n"))
     step("figure outcome-map size", lambda: fig("outcome-map", out / "sweeps" / "size", "outcome-map-size"))
     step("figure outcome-map stress", lambda: fig("outcome-map", out / "sweeps" / "stress", "outcome-map-stress"))
@@ -339,11 +340,11 @@ def reproduce(out, quick=False, sweeps=None, workers=None, scheduler=None, progr
     base = Config()
     refs = bph.table(base.loading.sigma0)
     phases_txt = bph.format_table(refs)
-    (out / "phases.txt").write_text(phases_txt + "\n")
+    bfiles.atomic_write(out / "phases.txt", phases_txt + "\n")  # a full disk leaves no partial file
     timing["phases"] = time.perf_counter() - t0
     wall = time.perf_counter() - t_all
     report = _report(out, quick, src, results, timing, info, phases_txt, wall, ev_run, series, dev_run)
-    (out / "report.md").write_text(report)
+    bfiles.atomic_write(out / "report.md", report)
     return {"report": out / "report.md", "wall_s": wall, "steps": timing, "info": info, "results": results}
 
 
