@@ -180,7 +180,8 @@ _RULES = {
                                       "one of extxyz, gsd, lammps-dump"),
     ("output", "stability"): ("bool", None, "true or false"),
     ("engine", "skin"): ("float", lambda v: 0 < v <= 2, "a number in (0, 2] (units of R)"),
-    ("engine", "threads"): ("int", lambda v: 0 <= v <= MAX_THREADS, f"an integer in [0, {MAX_THREADS}] (0: all cores)"),
+    ("engine", "threads"): ("int", lambda v: 0 <= v <= MAX_THREADS,
+                            f"an integer >= 0 and <= {MAX_THREADS} (0: all cores)"),
     ("engine", "memory_check"): ("bool", None, "true or false"),
 }
 

@@ -41,6 +41,10 @@ _PHASE_ORDER = ["defect-free sc", "defective sc", "defect-free bcc", "defective 
                 "defect-free sh", "defective sh", "defect-free cI8", "defective cI8", "other crystal", "amorphous"]
 
 
+#: notes about the figure being made (a partial sweep), printed by ``main`` after the figure is written
+NOTES: list = []
+
+
 class FigureError(BeadpressError, ValueError):
     """Unusable input for a figure (one-line message)."""
 
@@ -99,8 +103,8 @@ def _results(source):
     from beadpress.study.sweep import unfinished_note
 
     note = unfinished_note(df)
-    if note:  # a partial sweep is drawn, and said to be partial
-        print(f"beadpress figure: note: {source}: {note}", file=sys.stderr)
+    if note:  # a partial sweep is drawn, and said to be partial (printed once the figure is written)
+        NOTES.append(f"{source}: {note}")
     need = {"lattice", "phi", "E/E0", "H/H0", "status"}
     if not need <= set(df.columns):
         raise FigureError(f"{str(source)!r} lacks the columns {', '.join(sorted(need - set(df.columns)))}")
@@ -540,9 +544,13 @@ def main(argv=None) -> int:
         for o in outs:
             save(fig, o)
             print(f"wrote {o}", file=sys.stderr)
+        for note in dict.fromkeys(NOTES):
+            print(f"beadpress figure: note: {note}", file=sys.stderr)
     except FigureError as e:
         print(f"beadpress figure: error: {e}", file=sys.stderr)
         return 2
+    finally:
+        NOTES.clear()
     return 0
 
 

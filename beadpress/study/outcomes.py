@@ -310,10 +310,10 @@ def main(argv=None) -> int:
     def show() -> int:
         from beadpress.study.sweep import unfinished_note
 
-        note = unfinished_note(read(args.results))
-        if note:
-            print(f"beadpress outcomes: note: {note}", file=sys.stderr)
         groups = outcomes(args.results, by=args.by, outcome=args.outcome)
+        note = unfinished_note(read(args.results))
+        if note:  # after the table is made: an error stays one line
+            print(f"beadpress outcomes: note: {note}", file=sys.stderr)
         print(json.dumps([g.to_dict() for g in groups], indent=2) if args.json else format_text(groups))
         return 0
 
