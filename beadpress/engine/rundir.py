@@ -79,11 +79,12 @@ class RunLock:
     """An advisory lock on a run directory: ``DIR/.lock`` holds the holder's pid and an exclusive ``flock``.
 
     The kernel drops the flock when the holder dies (even by ``kill -9``), so a lock file left by a dead
-    process is taken over.  Released (and the file removed) by :meth:`release` or on ``with`` exit.  Taken
-    again by the thread that holds it (a sweep locks a run directory before it looks inside, then calls
-    :func:`beadpress.run`), it is a no-op handle that leaves the outer lock in place."""
+    process is taken over.  Released (and the file removed) by :meth:`release` or on ``with`` exit.  A lock
+    taken with ``reentrant=True`` (a sweep locks a run directory before it looks inside, then calls
+    :func:`beadpress.run`) may be taken again by the thread that holds it: a no-op handle that leaves the
+    outer lock in place.  Any other lock refuses every second taker, in this process too."""
 
-    def __init__(self, directory):
+    def __init__(self, directory, reentrant: bool = False):
         self.path = Path(directory) / LOCK
         self.fd = None
         self.created = False  # set by prepare(): release() then removes the directory if nothing is in it
@@ -95,7 +96,8 @@ class RunLock:
             fd = self._try()
             if fd is not None:
                 self.fd = fd
-                _HELD[self._key] = self
+                if reentrant:
+                    _HELD[self._key] = self
                 return
         raise Locked(f"run directory {str(self.path.parent)!r} could not be locked (its lock file keeps "
                      "changing); try again")
@@ -186,10 +188,10 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def lock(directory) -> RunLock:
+def lock(directory, reentrant: bool = False) -> RunLock:
     """Lock run directory ``directory`` (which must exist): :class:`Locked` (exit 2) when another live
-    process holds it."""
-    return RunLock(directory)
+    process holds it (see :class:`RunLock` for ``reentrant``)."""
+    return RunLock(directory, reentrant)
 
 
 def read_summary(d):

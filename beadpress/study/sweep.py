@@ -219,7 +219,7 @@ def run_point(config: dict, rundir: str) -> dict:
         return out
     try:
         rd.mkdir(parents=True, exist_ok=True)
-        lk = brd.lock(rd)
+        lk = brd.lock(rd, reentrant=True)  # beadpress.run below takes it again
     except brd.Locked as e:
         out.update(busy=True, error=f"Locked: {' '.join(str(e).split())}")
         return out
