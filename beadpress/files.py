@@ -130,10 +130,12 @@ def open_nofollow(path, mode: str = "a", truncate: int | None = None):
         if truncate is not None:
             os.ftruncate(fd, truncate)
         os.set_blocking(fd, True)
-        return os.fdopen(fd, mode)
+        fh = os.fdopen(fd, mode)
     except BaseException:
         os.close(fd)
         raise
+    fh.buffer.raw.name = str(path)  # as open() names it (error messages name the file, not its descriptor)
+    return fh
 
 
 def is_link(path) -> bool:

@@ -254,7 +254,7 @@ def run_point(config: dict, rundir: str) -> dict:
             from beadpress.errors import one_line
 
             if isinstance(e, Interrupted):  # a checkpoint is written: the run resumes with the sweep
-                out.update(interrupted=True, error=str(e), wall_s=time.perf_counter() - t0)
+                out.update(interrupted=True, signum=int(e.signum), error=str(e), wall_s=time.perf_counter() - t0)
                 return out
             msg = one_line(e, 500) or type(e).__name__
             out["error"] = f"{type(e).__name__}: {msg}"
@@ -479,10 +479,8 @@ def _execute(todo: list, out: Path, workers: int, scheduler: str | None, bar: _B
             results.append(r)
             _log_result(r, log)
             bar.update(r["ok"])
-            if r.get("interrupted"):
-                import signal
-
-                signals.signum = signals.signum or signal.SIGINT
+            if r.get("interrupted"):  # the run's own handlers caught the signal (and wrote its checkpoint)
+                signals.signum = signals.signum or r.get("signum") or 2
                 break
         return results
     from distributed import wait
