@@ -232,3 +232,10 @@ def test_a_movie_that_is_not_all_there_never_gets_the_final_name(tmp_path, monke
     assert not out.exists() and not list(tmp_path.glob(".m.tmp*"))
     monkeypatch.undo()
     assert cli.main(["movie", str(finished), "-o", str(out)]) == 0 and out.stat().st_size > 1000
+
+
+def test_outcomes_of_an_empty_table_is_exit_2(tmp_path, capsys):
+    (tmp_path / "results.csv").write_text("name,status,phase,lattice\n")
+    assert cli.main(["outcomes", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "has no runs" in err[0], err

@@ -311,6 +311,8 @@ def main(argv=None) -> int:
         from beadpress.study.sweep import unfinished_note
 
         groups = outcomes(args.results, by=args.by, outcome=args.outcome)
+        if not groups:
+            raise OutcomesError(f"{', '.join(map(str, args.results))}: the results table has no runs")
         note = unfinished_note(read(args.results))
         if note:  # after the table is made: an error stays one line
             print(f"beadpress outcomes: note: {note}", file=sys.stderr)
