@@ -31,8 +31,9 @@ def test_default_run_writes_a_complete_directory(tmp_path):
     assert len(final) == 16 and np.allclose(final.cell.lengths(), np.exp(summary["strain"]) * 4 * 0.02 / 3**0.5)
     assert {"velo", "forces", "radius"} <= set(final.arrays) | set(final.calc.results if final.calc else {})
     frames = ase.io.read(d / "trajectory.extxyz", index=":")
-    assert len(frames) == summary["steps"] // 5000 + 1  # a frame at step 0, then every 5000 steps
-    assert frames[0].info["step"] == 0
+    # a frame at step 0, then every 5000 steps, and the final state
+    assert len(frames) == summary["steps"] // 5000 + 1 + (summary["steps"] % 5000 != 0)
+    assert frames[0].info["step"] == 0 and frames[-1].info["step"] == summary["steps"]
     lines = (d / "timeseries.csv").read_text().splitlines()
     header = lines[0].split(",")
     for col in ("step", "sxx", "syy", "szz", "ex", "volume", "energy_per_bead", "phi", "enthalpy_per_bead",
@@ -201,7 +202,15 @@ def test_trajectory_formats_and_their_resume(tmp_path, fmt):
     ref = run(cfg, out=tmp_path / "ref").summary
     want = frames(tmp_path / "ref" / name)
     n = len(want) if fmt == "gsd" else len(want[0])
-    assert n == ref["steps"] // 3000 + 1
+    assert n == ref["steps"] // 3000 + 1 + (ref["steps"] % 3000 != 0)  # ... and the final state
+    assert (want[-1][0] if fmt == "gsd" else int(want[0][-1])) == ref["steps"]
+    if fmt == "gsd":  # HOOMD's log/ quantities of every frame; the last one's are the summary's
+        with gsd.hoomd.open(str(tmp_path / "ref" / name), "r") as t:
+            log = t[-1].log
+            assert [int(f.log["beadpress/step"][0]) for f in t] == [s for s, _ in want]
+        assert np.allclose(log["beadpress/stress"][:3], ref["stress"], rtol=1e-12)
+        assert np.allclose(log["beadpress/stress"][3:], ref["stress_offdiag"], rtol=1e-12, atol=1e-9)
+        assert log["beadpress/energy_per_bead"][0] == ref["energy_per_bead"] and log["beadpress/phi"][0] == ref["phi"]
     d = tmp_path / "cut"
     w = default_writers(cfg, d, 16, False)
     w.insert(0, _SigintAt(9000))
@@ -209,3 +218,63 @@ def test_trajectory_formats_and_their_resume(tmp_path, fmt):
         run(cfg, out=d, writers=w)
     resume(d)
     assert frames(d / name) == want
+
+
+def test_eta_extrapolates_the_stress_error_and_is_unknown_when_it_cannot_be():
+    from beadpress.engine.writers import Eta
+
+    eta = Eta(tol=1e-3, max_steps=10_000)
+    assert eta.update(0, 0.0, 0.5) is None  # one sample: no rate yet
+    # the error falls by 0.1 per 1000 steps, at 1 s per 1000 steps: (0.4 - 1e-3) / 1e-4 steps = 3.99 s
+    assert eta.update(1000, 1.0, 0.4) == pytest.approx(3.99)
+    # oldest to newest: 0.05 per 2000 steps; (0.45 - 1e-3) / 2.5e-5 = 17 960 steps, capped at the 8000 left: 8 s
+    assert eta.update(2000, 2.0, 0.45) == pytest.approx(8.0)
+    assert Eta(1e-3, 2500).update(0, 0.0, 0.5) is None
+    capped = Eta(1e-3, 2500)
+    capped.update(0, 0.0, 0.5)
+    assert capped.update(1000, 1.0, 0.4) == pytest.approx(1.5)  # at most the 1500 steps to max_steps
+    rising = Eta(1e-3, 10_000)
+    rising.update(0, 0.0, 0.1)
+    assert rising.update(1000, 1.0, 0.2) is None  # a collapse: the error grows
+    done = Eta(1e-3, 10_000)
+    done.update(0, 0.0, 0.1)
+    assert done.update(1000, 1.0, 5e-4) is None  # within tolerance: the unbalanced force's decay is unknown
+
+
+def test_writers_are_told_each_phase_of_the_run_loop(tmp_path):
+    class Phases(Writer):
+        def __init__(self):
+            self.seen = []
+
+        def phase(self, run, name):
+            self.seen.append((run.step, name))
+
+    w = Phases()
+    res = run(Config().with_overrides(["packing.cells=2"]), writers=[w], out=tmp_path / "r")
+    steps = {s for s, _ in w.seen}
+    assert [n for _, n in w.seen][-2:] == ["certifying stability", "identifying the structure"]
+    assert steps == {res.summary["steps"]} or any(n.startswith("unstable") for _, n in w.seen)
+
+
+def test_a_kick_is_a_phase_writers_see():
+    class Phases(Writer):
+        seen: list = []
+
+        def phase(self, run, name):
+            self.seen.append(name)
+
+    w = Phases()
+    cfg = Config().with_overrides(["packing.cells=2", "packing.perturbation=0.0", "output.identify=false"])
+    s = run(cfg, write=False, writers=[w]).summary
+    kicks = [n for n in w.seen if "kick" in n]
+    assert s["kicks"] >= 1 and len(kicks) == s["kicks"] and kicks[0].endswith(f"kick 1/{cfg.loading.max_kicks}")
+
+
+def test_library_errors_name_no_command_line_flags(tmp_path):
+    from beadpress.engine.config import ConfigError
+    from beadpress.engine.simulate import resume
+
+    for call in (lambda: beadpress.load(tmp_path / "nothere"), lambda: resume(tmp_path / "nothere")):
+        with pytest.raises(ConfigError) as ei:
+            call()
+        assert "not a run directory" in str(ei.value) and "--" not in str(ei.value)

@@ -50,6 +50,13 @@ class Packing(_Section):
     start: str = ""
     start_frame: int = -1
 
+    def __post_init__(self):
+        super().__post_init__()
+        if self.noise_model not in COUNTED_NOISE and self.noise > 1e-3:
+            raise ConfigError(f"packing.noise = {self.noise!r}: must be 0 or a number in (0, 1e-3] (units of R, per "
+                              f"bead, component and step) with noise_model = {self.noise_model!r} (\"ulp\" and "
+                              f"\"splitting\" count ulps or a factor, up to {MAX_NOISE_ULPS:g})")
+
 
 @dataclass(frozen=True)
 class Material(_Section, Hertz):
@@ -86,6 +93,14 @@ class Loading(_Section):
         if not _MATERIAL_KNOWN.get():
             _check_stress(self, Hertz.young)
 
+    def kick_size(self, perturbation: float) -> float:
+        """The kick [units of R]: ``kick``, or with ``kick = 0`` the symmetry-breaking amplitude
+        ``perturbation`` (packing.perturbation; :data:`TIED_KICK` when it is 0), so that one amplitude sets
+        both how a run leaves the exact lattice and how it leaves a saddle."""
+        if self.kick:
+            return self.kick
+        return perturbation if perturbation > 0 else TIED_KICK
+
     def controller(self) -> PeriTriax:
         """The PeriTriax controller of this loading: goal (-sigma0 + dsigma sigma0, -sigma0, -sigma0)."""
         return PeriTriax.triaxial(self.sigma0, self.dsigma, max_strain_rate=self.max_strain_rate,
@@ -100,9 +115,11 @@ class Output(_Section):
     sample_every: int = 100
     frame_every: int = 0
     checkpoint_every: int = 100_000
+    checkpoint_wall_s: float = 600.0
     identify: bool = True
     trajectory_format: str = "extxyz"
     stability: bool = True
+    stability_relax_steps: int = 20_000
 
 
 @dataclass(frozen=True)
@@ -116,13 +133,24 @@ class Engine(_Section):
 #: what the run does when the stability certificate finds the converged state unstable (docs/validation.md):
 #: "kick" -- displace the beads along the softest mode by ``loading.kick`` R and keep running (at most
 #: ``loading.max_kicks`` times, then end as "unstable"), accepting no convergence for ``loading.kick_steps``
-#: steps after a kick (time for a weakly unstable mode to grow); "stop" -- end at once as "unstable".
+#: steps after a kick (time for a weakly unstable mode to grow) or until the unbalanced force has risen above
+#: ``loading.max_unbalanced`` (the mode has grown); "stop" -- end at once as "unstable".
 ON_UNSTABLE = ("kick", "stop")
+#: loading.kick = 0 without an initial perturbation: a kick of this size (units of R)
+TIED_KICK = 1e-6
 #: persistent noise models (packing.noise_model): "bead" -- an independent random displacement of every bead,
 #: keyed by (seed, step, bead id, component); "roundoff" -- keyed by (seed, step, the bit pattern of the
 #: bead's net force component, component), so beads in bitwise identical environments move alike, as
-#: round-off treats equal numbers alike (exact symmetries are kept, broken ones fed).
-NOISE_MODELS = ("bead", "roundoff")
+#: round-off treats equal numbers alike (exact symmetries are kept, broken ones fed); "ulp" -- keyed as
+#: "roundoff", with ``packing.noise`` counting ulps of each bead's absolute coordinate (YADE's round-off,
+#: which grows with the cell; kernel ``add_ulp_noise``); "splitting" -- not noise: the residues of YADE's
+#: first-order splitting of the homothetic motion (kernel ``add_splitting_residue``), times ``packing.noise``
+#: (1 = YADE's), YADE's own, deterministic symmetry breaking.
+NOISE_MODELS = ("bead", "roundoff", "ulp", "splitting")
+#: the models whose packing.noise is a pure number (ulps, or a factor), not a length in R
+COUNTED_NOISE = ("ulp", "splitting")
+#: largest packing.noise of the "ulp" model (ulps per component and step)
+MAX_NOISE_ULPS = 1000.0
 #: A displacement below this fraction of the cell edge cannot be represented in scaled coordinates: it is
 #: machine epsilon, 2^-52 = 2.2e-16, i.e. 2 ulp of a scaled coordinate in [0.5, 1) (smaller ones are rounded
 #: to 0 or to whole ulps there, so the requested distribution is not what the beads get).
@@ -149,8 +177,10 @@ _RULES = {
     ("packing", "start"): ("path", None, "a path to a structure file or run directory, or \"\" (build the lattice)"),
     ("packing", "start_frame"): ("int", lambda v: True, "an integer (Python index of the frame; -1 = last)"),
     ("packing", "noise_model"): ("str", lambda v: v in NOISE_MODELS, "one of " + ", ".join(NOISE_MODELS)),
-    ("packing", "noise"): ("float", lambda v: 0 <= v <= 1e-3,
-                           "0 or a number in (0, 1e-3] (units of R, per bead, component and step)"),
+    ("packing", "noise"): ("float", lambda v: 0 <= v <= MAX_NOISE_ULPS,
+                           "0 or a number in (0, 1e-3] (units of R, per bead, component and step; with "
+                           f"noise_model = \"ulp\" or \"splitting\": in (0, {MAX_NOISE_ULPS:g}], ulps or a "
+                           "factor)"),
     ("material", "radius"): ("float",) + _POS,
     ("material", "young"): ("float",) + _POS,
     ("material", "poisson"): ("float", lambda v: -1 < v < 0.5, "a number in (-1, 0.5)"),
@@ -169,12 +199,17 @@ _RULES = {
     ("loading", "max_steps"): ("int", lambda v: v >= 1, "an integer >= 1"),
     ("loading", "allow_high_stress"): ("bool", None, "true or false"),
     ("loading", "on_unstable"): ("str", lambda v: v in ON_UNSTABLE, "one of " + ", ".join(ON_UNSTABLE)),
-    ("loading", "kick"): ("float", lambda v: 1e-9 <= v <= 0.05, "a number in [1e-9, 0.05] (units of R)"),
+    ("loading", "kick"): ("float", lambda v: v == 0 or 1e-12 <= v <= 0.05,
+                          "0 (tied to the symmetry breaking: packing.perturbation, or 1e-6 without one) or a number "
+                          "in [1e-12, 0.05] (units of R)"),
     ("loading", "max_kicks"): ("int", lambda v: v >= 0, "an integer >= 0"),
     ("loading", "kick_steps"): ("int", lambda v: v >= 0, "an integer >= 0 (steps)"),
     ("output", "sample_every"): ("int", lambda v: v >= 1, "an integer >= 1"),
     ("output", "frame_every"): ("int", lambda v: v >= 0, "an integer >= 0 (0: final frame only)"),
     ("output", "checkpoint_every"): ("int", lambda v: v >= 0, "an integer >= 0 (0: never)"),
+    ("output", "checkpoint_wall_s"): ("float", lambda v: v >= 0,
+                                      "a number >= 0 (seconds of wall time between checkpoints; 0: never)"),
+    ("output", "stability_relax_steps"): ("int", lambda v: 0 <= v <= 10**9, "an integer in [0, 1e9] (steps)"),
     ("output", "identify"): ("bool", None, "true or false"),
     ("output", "trajectory_format"): ("str", lambda v: v in ("extxyz", "gsd", "lammps-dump"),
                                       "one of extxyz, gsd, lammps-dump"),
@@ -415,7 +450,8 @@ class Config:
         m, p = self.material, self.packing
         for key, top in (("perturbation", "0.5)"), ("noise", "1e-3]")):
             value = getattr(p, key)
-            if not value or (p.start and key == "perturbation"):  # a start structure is not perturbed
+            if not value or (p.start and key == "perturbation") or (key == "noise" and p.noise_model in COUNTED_NOISE):
+                # a start structure is not perturbed; ulps are representable by definition
                 continue
             from beadpress.engine.lattice import unit_cell
 

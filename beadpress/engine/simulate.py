@@ -6,6 +6,7 @@ updates the progress bar.  ``run(config, out=None) -> Result`` is the API behind
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from dataclasses import dataclass, field
@@ -21,14 +22,14 @@ from beadpress.engine import limits, rundir
 from beadpress.engine import start as bstart
 from beadpress.engine._kernels import engine as _k
 from beadpress.engine._kernels import layout as _layout
-from beadpress.engine.config import MIN_PERTURBATION_OVER_CELL, NOISE_MODELS, Config, ConfigError
+from beadpress.engine.config import COUNTED_NOISE, MIN_PERTURBATION_OVER_CELL, NOISE_MODELS, Config, ConfigError
 from beadpress.engine.contact import Hertz
 from beadpress.engine.controller import PeriTriax
 from beadpress.engine.integrator import time_step
 from beadpress.engine.neighbours import PairList, spatial_sort
 from beadpress.engine.observables import evaluate, sample
 from beadpress.engine.state import State
-from beadpress.engine.writers import Periodic, ProgressWriter, Run, default_writers
+from beadpress.engine.writers import Periodic, Run, default_writers, progress_writers
 from beadpress.errors import BeadpressError
 from beadpress.provenance import provenance
 
@@ -39,6 +40,13 @@ PARALLEL_MIN_BEADS = 4000
 #: pair pass 1.6x slower, re-sorting recovers most of it; the initial lattice order is better than bin order,
 #: so it is kept until the beads have wandered).
 SORT_MIN_BEADS = 4000
+#: The certificate's relaxation (Simulation.relaxed) stops below this unbalanced force (far below the
+#: resolvable floor's NEGATIVE_TOL, so the floor is NEGATIVE_TOL there) ...
+RELAX_TARGET = 1e-8
+#: ... checking every this many damped steps at fixed cell.
+RELAX_CHUNK = 500
+#: stream key of the kick directions' generator (numpy SeedSequence entropy beside the seed and kick number)
+KICK_STREAM = 0x6B1C4
 #: Numerical-failure thresholds: overlap above this fraction of R is a blow-up.
 MAX_OVERLAP_OVER_R = 0.2
 
@@ -50,13 +58,14 @@ class SimulationError(BeadpressError, RuntimeError):
 @dataclass
 class Result:
     """Outcome of a run: ``summary`` (the summary.json dict), ``samples`` (list of timeseries rows),
-    ``state`` (final State), ``config``, ``outdir`` (Path or None)."""
+    ``state`` (final State), ``config``, ``outdir`` (Path or None), ``reused`` (an earlier run's result)."""
 
     summary: dict
     samples: list
     state: State
     config: Config
     outdir: Path | None = None
+    reused: bool = False  # True: ``run`` found this run finished in ``outdir`` and returned it without running
 
     @property
     def converged(self) -> bool:
@@ -105,6 +114,9 @@ class Simulation:
     kicks: int = 0
     hold_until: int = 0  # no convergence is accepted before this step (set after a kick)
     start_source: dict | None = None  # where a start structure came from (summary.json "start")
+    as_stopped: dict | None = None  # the state where the controller's test first passed (stopped_record)
+    last_kick: dict | None = None  # the random combination of negative modes of the last kick
+    pending_certificate: bool = False  # the controller's test passed, its certificate is not finished
     timers: dict = field(default_factory=lambda: {"rebuild": 0.0, "steps": 0.0, "sample": 0.0})
 
     @classmethod
@@ -115,6 +127,7 @@ class Simulation:
         p, m, ld = config.packing, config.material, config.loading
         if start is None and p.start:
             start = bstart.read(p.start, p.start_frame)
+            bstart.check_scale(*start, m.radius, f"packing.start {p.start}")
         if start is not None:
             box, pos = start
             bstart.check_cell(box, m.radius)
@@ -212,7 +225,10 @@ class Simulation:
                                 self.min_cell, st.ids, self.noise_amplitude,
                                 NOISE_MODELS.index(self.config.packing.noise_model), int(self.config.packing.seed))
         pairs = _layout.Pairs(pl.i, pl.j, pl.shift, pl.drift, pl.lengths, pl.rlist, pl.minimum_image)
-        return system, pairs, self.controller.kernel_control(st.controller), self._work
+        ctl = self.controller
+        if st.step < self.hold_until:  # after a kick: no convergence test (it would stop every step unmoved)
+            ctl = dataclasses.replace(ctl, max_unbalanced=-1.0)
+        return system, pairs, ctl.kernel_control(st.controller), self._work
 
     @property
     def work_arrays(self) -> tuple:
@@ -275,28 +291,80 @@ class Simulation:
         self._spread = ck.index_spread
         self.kicks = ck.kicks
         self.hold_until = ck.hold_until
+        self.as_stopped = ck.as_stopped
+        self.pending_certificate = ck.pending_certificate
 
     @property
     def goal(self) -> np.ndarray:
         """Goal stress (3,) [Pa] of the controller (compression < 0)."""
         return np.asarray(self.controller.goal, dtype=np.float64)
 
+    def relaxed(self, target: float = RELAX_TARGET, max_steps: int | None = None):
+        """A copy of the present packing relaxed by damped steps at fixed cell (no noise), for the certificate.
+
+        The controller stops at an unbalanced force of 1e-3, where eigenvalues are resolved only to ~1e-3 x
+        the stiffness scale (:func:`beadpress.engine.stability.resolvable_floor`); relaxing the forces first
+        makes the counted negative modes real.  Chunks of :data:`RELAX_CHUNK` steps until the unbalanced force
+        is below ``target``, or it grows past 10 x the best seen (the state runs away from a saddle: the
+        instability is real, and the best state is kept), or ``max_steps`` (``output.stability_relax_steps``).
+        Returns ``(box (3,), positions (K, 3) in this simulation's bead order, info)``, info: steps,
+        unbalanced_before, unbalanced (of the returned state), ending (converged / runaway / budget)."""
+        import dataclasses
+
+        st, m = self.state, self.material
+        max_steps = self.config.output.stability_relax_steps if max_steps is None else max_steps
+        quiet = dataclasses.replace(self.config, packing=dataclasses.replace(self.config.packing, noise=0.0))
+        relax = Simulation.from_arrays(quiet, st.lengths.copy(), st.positions, m, PeriTriax.fixed_cell())
+        u0 = float(relax.sample()["unbalanced"])
+        best = (u0, relax.state.positions)
+        ending = "converged" if u0 < target else "budget"
+        while ending == "budget" and relax.state.step < max_steps:
+            relax.advance(min(RELAX_CHUNK, max_steps - relax.state.step))
+            u = float(relax.sample()["unbalanced"])
+            if u < best[0]:
+                best = (u, relax.state.positions)
+            if u < target:
+                ending = "converged"
+            elif not u < 10.0 * best[0]:
+                ending = "runaway"
+        numba.set_num_threads(max(1, self.threads))
+        pos = np.empty_like(best[1])
+        pos[relax.state.ids] = best[1]  # undo any spatial re-sort of the copy
+        return relax.state.lengths.copy(), pos, dict(steps=int(relax.state.step), unbalanced_before=u0,
+                                                     unbalanced=best[0], ending=ending)
+
     def certify(self):
         """Stability certificate of the present state at the goal stress
-        (:func:`beadpress.engine.stability.certify`)."""
+        (:func:`beadpress.engine.stability.certify`), taken on the :meth:`relaxed` copy (the run's own state is
+        not changed) with the floor that copy's residual force resolves; ``certificate.relaxation`` says how
+        the relaxation ended."""
         from beadpress.engine import stability
 
-        return stability.certify_state(self.state, self.material, self.goal)
+        t0 = time.perf_counter()
+        box, pos, info = self.relaxed()
+        m = self.material
+        cert = stability.certify(box, pos, m.radius, m.k, self.goal,
+                                 floor=stability.resolvable_floor(info["unbalanced"]))
+        cert.relaxation = info
+        self.timers["certify"] = self.timers.get("certify", 0.0) + time.perf_counter() - t0
+        return cert
 
-    def kick(self, mode, amplitude: float, strain=None) -> None:
-        """Move the packing along an unstable mode: beads by ``mode`` (K, 3) [m] and the cell by the log-strains
-        ``strain`` (3,) of the same mode, scaled so that the largest displacement (a bead's own, or half a cell
-        edge's change) is ``amplitude`` x R (the run loop's response to an unstable converged state,
-        loading.kick).  The pair-list drift bound grows by the bead displacement; the cell change is checked
+    def kick(self, cert, amplitude: float) -> None:
+        """Move the packing down from the saddle ``cert`` (an unstable :class:`~beadpress.engine.stability.
+        Certificate`): along a direction drawn at random within the subspace of its negative modes (Gaussian
+        weights, so uniform on the unit sphere of that subspace, either sign), seeded by (packing.seed, kick
+        number) so a resumed run draws the same; beads and cell strains of that combination scaled so that the
+        largest displacement (a bead's own, or half a cell edge's change) is ``amplitude`` x R
+        (loading.kick).  The pair-list drift bound grows by the bead displacement; the cell change is checked
         by the step kernel's rebuild test; convergence is tested afresh (see below)."""
+        modes = np.asarray(cert.modes if cert.modes is not None and len(cert.modes) else [cert.mode])
+        strains = np.asarray(cert.modes_strain if cert.modes is not None and len(cert.modes) else
+                             [np.zeros(3) if cert.mode_strain is None else cert.mode_strain])
+        rng = np.random.default_rng([int(self.config.packing.seed), int(self.kicks), KICK_STREAM])
+        g = rng.standard_normal(len(modes))
+        mode = np.tensordot(g, modes, axes=1)
+        strain = g @ strains
         st, R = self.state, self.material.radius
-        mode = np.asarray(mode, dtype=np.float64)
-        strain = np.zeros(3) if strain is None else np.asarray(strain, dtype=np.float64)
         big = max(float(np.sqrt((mode**2).sum(1)).max()), float((np.abs(strain) * st.lengths).max()) / 2)
         if big == 0.0:
             return
@@ -308,12 +376,23 @@ class Simulation:
         # so the run cannot be called converged again before the kicked state has been measured
         st.memory.unbalanced[0] = np.nan
         self.kicks += 1
+        self.last_kick = dict(modes=int(len(modes)), weights=[float(x) for x in g])
+
+    def stopped_record(self) -> dict:
+        """The as-stopped record of now (the controller's test has just passed for the first time): step,
+        phi, energy_per_bead, enthalpy_per_bead, strain, stress, unbalanced; ``phase`` filled in later."""
+        row = self.sample()
+        return dict(step=int(self.state.step), phi=row["phi"], energy_per_bead=row["energy_per_bead"],
+                    enthalpy_per_bead=row["enthalpy_per_bead"], strain=[row["ex"], row["ey"], row["ez"]],
+                    stress=[row["sxx"], row["syy"], row["szz"]], unbalanced=row["unbalanced"], phase=None)
 
     @property
     def noise_amplitude(self) -> float:
         """Amplitude [m] of the persistent random displacement, ``packing.noise`` x R, per bead, component and
-        step (uniform in [-1, 1) times this); 0 = none."""
-        return float(self.config.packing.noise * self.material.radius)
+        step (uniform in [-1, 1) times this); 0 = none.  For the "ulp" and "splitting" models the number itself
+        (ulps, which the kernel scales by each coordinate's ulp; the factor of YADE's splitting residues)."""
+        p = self.config.packing
+        return float(p.noise if p.noise_model in COUNTED_NOISE else p.noise * self.material.radius)
 
     @property
     def min_cell(self) -> float:
@@ -382,7 +461,7 @@ class Interrupted(KeyboardInterrupt):
         self.signum, self.step, self.outdir = signum, step, outdir
         name = _signal.Signals(signum).name
         super().__init__(f"stopped by {name} at step {step}; checkpoint written to {outdir / rundir.CHECKPOINT}; "
-                         f"continue with: beadpress run --resume {outdir}")
+                         f"continue with beadpress.resume({str(outdir)!r}) or: beadpress run --resume {outdir}")
 
     def __str__(self) -> str:
         return str(self.args[0])
@@ -392,16 +471,21 @@ def run(config: Config | None = None, out=None, progress: bool = False, write: b
         writers: list | None = None, force: bool = False, start=None, frame: int = -1) -> Result:
     """Run one compression to convergence (or ``loading.max_steps``).
 
-    ``out``: run directory (default :func:`beadpress.engine.rundir.default_outdir`); ``write=False`` runs
+    ``out``: run directory (default :func:`beadpress.engine.rundir.default_outdir`); ``progress``: True
+    (or "bar") a progress line on stderr for a terminal, "log" thermo-style log lines on stderr for a batch
+    job (:func:`beadpress.engine.writers.progress_writers`); ``write=False`` runs
     with no writers (everything stays in memory); ``writers`` replaces the default writers
     (:func:`beadpress.engine.writers.default_writers`).  ``start``: a structure to start from instead of the
     config's lattice -- a file or run directory (frame ``frame``), ASE Atoms or a ``(box, positions)``
     pair (:mod:`beadpress.engine.start`); the run directory keeps a copy (``start.extxyz``) that
     ``packing.start`` then names, so it resumes.  Returns a :class:`Result`; raises ConfigError on bad
     input (a run too large for the memory available: ``limits.SizeError``; a directory in use by another
-    process: ``rundir.Locked``; a finished run in ``out``: :class:`AlreadyComplete`, unless ``force``),
-    SimulationError on blow-up, OutputError (an OSError) when a file cannot be written and
-    :class:`Interrupted` after SIGINT/SIGTERM (checkpoint written).
+    process: ``rundir.Locked``), SimulationError on blow-up, OutputError (an OSError) when a file cannot be
+    written and :class:`Interrupted` after SIGINT/SIGTERM (checkpoint written).
+
+    A run already finished in ``out`` (its summary.json exists, same config) is not run again: its
+    :class:`Result` is returned (:func:`load`, with ``reused`` True) and a line on stderr says so, so a notebook
+    cell can be re-run.  ``force=True`` discards it and runs afresh.
     """
     import dataclasses
 
@@ -415,6 +499,7 @@ def run(config: Config | None = None, out=None, progress: bool = False, write: b
         source = dict(source=os.path.realpath(start) if isinstance(start, (str, Path)) else type(start).__name__,
                       frame=int(frame))
         start = bstart.read(start, frame)  # read before the run directory is prepared (it may be the source)
+        bstart.check_scale(*start, config.material.radius, f"start structure {source['source']}")
     else:
         limits.check(config)  # before anything is allocated or written
     outdir = Path(out) if out is not None else rundir.default_outdir(config)
@@ -426,7 +511,14 @@ def run(config: Config | None = None, out=None, progress: bool = False, write: b
         copy = (outdir / bstart.START_FILE).resolve()
         config = dataclasses.replace(config, packing=dataclasses.replace(config.packing, start=str(copy),
                                                                          start_frame=-1))
-    with rundir.prepare(outdir, config, force=force), _ResumeHint(outdir):
+    try:
+        held = rundir.prepare(outdir, config, force=force)
+    except AlreadyComplete as e:  # a notebook re-running its cell: the finished run's result, not an error
+        print(f"beadpress: {e}; returning its result (beadpress.load)", file=sys.stderr)
+        res = load(outdir)
+        res.reused = True
+        return res
+    with held, _ResumeHint(outdir):
         # built before anything is written: a packing refused here leaves no half-made run directory
         sim = Simulation.from_config(config, start=start)
         sim.start_source = source
@@ -496,8 +588,7 @@ def _writers(sim: Simulation, outdir: Path, progress: bool, write: bool, writers
         return list(writers)
     if write:
         return default_writers(sim.config, outdir, sim.beads, progress)
-    o = sim.config.output
-    return [ProgressWriter(o.sample_every, sim.config, sim.beads)] if progress else []
+    return progress_writers(sim.config, sim.beads, progress)
 
 
 #: the stop flags of the runs going on in other threads of this process (a Dask worker's), which
@@ -519,8 +610,10 @@ def request_stop(signum: int) -> int:
     return len(_RUNNING)
 
 
-def _install_signal_handlers(stop: list):
-    """SIGINT/SIGTERM set a flag the run loop checks between chunks (a second signal interrupts at once).
+def _install_signal_handlers(stop: list, armed: list):
+    """SIGINT/SIGTERM set a flag the run loop checks between chunks (a second signal interrupts at once, and
+    so does the first once ``armed`` is non-empty: stepping is over and its checkpoint on disk, so the
+    certificate and the identification that follow are cut short, not waited for).
     Only in the main thread (Dask workers and other threads keep the process's handlers; there
     :func:`request_stop` sets the flag)."""
     import signal
@@ -533,9 +626,10 @@ def _install_signal_handlers(stop: list):
         return {"running": stop}
 
     def handler(signum, frame):
-        if stop:
-            raise KeyboardInterrupt
+        first = not stop
         stop.append(signum)
+        if not first or armed:
+            raise KeyboardInterrupt
 
     old = {}
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -579,44 +673,82 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
                 w.write(run_)
 
     stop: list = []
-    old_handlers = _install_signal_handlers(stop) if outdir is not None else {}
+    armed: list = []  # non-empty while a signal interrupts at once (a checkpoint holds what the run would lose)
+    old_handlers = _install_signal_handlers(stop, armed) if outdir is not None else {}
     # a checkpoint written after the last step (before the final files): only the final files are left to write
     status = _k.CONVERGED if ck is not None and ck.done and ck.converged else _k.CHUNK_DONE
     certificate = None  # the stability certificate of the final state (output.stability)
+
+    def settle(status):
+        """The controller's test has passed (status CONVERGED): record the as-stopped state the first time,
+        then certify and accept, or kick and go on (CHUNK_DONE).  A signal during the certificate interrupts
+        it at once: the state is untouched (the certificate works on a copy), and the checkpoint written then
+        says the certificate is pending, which a resume takes first."""
+        nonlocal certificate
+        if status != _k.CONVERGED:
+            return status
+        if sim.as_stopped is None:
+            sim.as_stopped = sim.stopped_record()  # what YADE's controller would report (as_stopped)
+        if sim.state.step < sim.hold_until:
+            return _k.CHUNK_DONE  # a kicked mode is still being given time to grow
+        if not o.stability:
+            return status
+        sim.pending_certificate = True
+        armed.append(True)
+        run_.phase("certifying stability")
+        cert = sim.certify()
+        if not cert.stable and ld.on_unstable == "kick" and sim.kicks < ld.max_kicks:
+            # an instability in progress: push the packing down from the saddle and keep running
+            if o.identify and sim.as_stopped["phase"] is None:
+                sim.as_stopped["phase"] = _phase(sim)[0]  # the as-stopped state is about to change
+            armed.clear()
+            sim.pending_certificate = False
+            run_.phase(f"unstable ({cert.negative_modes} negative modes): kick {sim.kicks + 1}/{ld.max_kicks}")
+            sim.kick(cert, ld.kick_size(config.packing.perturbation))
+            sim.hold_until = sim.state.step + ld.kick_steps
+            return _k.CHUNK_DONE
+        armed.clear()
+        sim.pending_certificate = False
+        certificate = cert
+        return status
+
     try:
         for w in writers:
             w.start(run_)
         fire(status)
+        if ck is not None and ck.pending_certificate:
+            status = settle(_k.CONVERGED)  # interrupted while certifying: certify again, then go on
         while sim.state.step < ld.max_steps and status != _k.CONVERGED:
             if stop:
                 for w in writers:
                     w.interrupted(run_)
                 raise Interrupted(stop[0], sim.state.step, outdir)
             step = sim.state.step
-            nxt = min([ld.max_steps, sampling.next_after(step)] + [w.trigger.next_after(step) for w in triggered])
+            nxt = min([ld.max_steps, sampling.next_after(step)] + [w.trigger.next_after(step) for w in triggered]
+                      + ([sim.hold_until] if sim.hold_until > step else []))
             good = sim.snapshot()
             try:
                 status = sim.advance(nxt - step)
             except SimulationError as e:
                 extra = "".join(w.failed(run_, e, good) for w in writers)
                 raise _failed(sim, e, good, extra) from None
-            if status == _k.CONVERGED and sim.state.step < sim.hold_until:
-                status = _k.CHUNK_DONE  # a kicked mode is still being given time to grow
-            elif status == _k.CONVERGED and o.stability:
-                cert = sim.certify()
-                if not cert.stable and ld.on_unstable == "kick" and sim.kicks < ld.max_kicks:
-                    # an instability in progress: push the packing along it and keep running
-                    sim.kick(cert.mode, ld.kick, cert.mode_strain)
-                    sim.hold_until = sim.state.step + ld.kick_steps
-                    status = _k.CHUNK_DONE
-                else:
-                    certificate = cert
+            if sim.hold_until > sim.state.step and sim.state.memory.unbalanced[0] > ld.max_unbalanced:
+                sim.hold_until = sim.state.step  # the kicked mode has grown: a convergence from now on is new
+            status = settle(status)
             run_.done = status == _k.CONVERGED or sim.state.step >= ld.max_steps
             fire(status)
         wall = run_.wall()
         if run_.samples[-1]["step"] != sim.state.step:
             run_.samples.append(sim.sample())
+        # stepping is over: from here a checkpoint holds it (a signal now ends the run at once, losing nothing)
+        run_.converged = status == _k.CONVERGED
+        for w in writers:
+            w.stepped(run_)
+        armed.append(True)
+        if stop:  # a signal came while the last chunk or its certificate ran: the checkpoint is on disk now
+            raise KeyboardInterrupt
         if o.stability and certificate is None:
+            run_.phase("certifying stability")
             certificate = sim.certify()
         unstable = status == _k.CONVERGED and certificate is not None and not certificate.stable
         run_.converged = status == _k.CONVERGED and not unstable
@@ -624,17 +756,44 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
         if certificate is not None:
             run_.summary["stability"] = certificate.to_dict()
         if o.identify:
-            from beadpress.structure import phase_summary
-
-            run_.summary["phase"], run_.summary["phase_fractions"] = phase_summary(sim.state.lengths,
-                                                                                   sim.state.positions)
+            run_.phase("identifying the structure")
+            run_.summary["phase"], run_.summary["phase_fractions"] = _phase(sim)
+        run_.summary["as_stopped"] = _as_stopped(sim, run_.summary)
         for w in writers:
             w.finish(run_)
+    except KeyboardInterrupt as e:
+        if not armed or isinstance(e, Interrupted) or outdir is None:
+            raise
+        for w in writers:
+            w.interrupted(run_)
+        raise Interrupted(stop[0] if stop else 2, sim.state.step, outdir) from None
     finally:
         _restore_signal_handlers(old_handlers)
         for w in writers:
             w.close()
     return Result(summary=run_.summary, samples=run_.samples, state=sim.state, config=config, outdir=outdir)
+
+
+def _phase(sim: Simulation) -> tuple:
+    """(verdict, fractions) of the present packing (:func:`beadpress.structure.phase_summary`)."""
+    from beadpress.structure import phase_summary
+
+    t0 = time.perf_counter()
+    out = phase_summary(sim.state.lengths, sim.state.positions)
+    sim.timers["identify"] = sim.timers.get("identify", 0.0) + time.perf_counter() - t0
+    return out
+
+
+def _as_stopped(sim: Simulation, summary: dict) -> dict | None:
+    """summary.json ``as_stopped``: the state where the controller's test first passed (None if it never
+    did); its phase is the final one when the run ended there (no kick since)."""
+    a = sim.as_stopped
+    if a is None:
+        return None
+    a = dict(a)
+    if a["phase"] is None and a["step"] == summary["steps"]:
+        a["phase"] = summary.get("phase")
+    return a
 
 
 def _failed(sim: Simulation, err: SimulationError, good, extra: str) -> SimulationError:

@@ -1,10 +1,12 @@
-"""Pictures of a packing: ``beadpress render RUN|FILE -o OUT.png [--colour class|speed] [--view y] [--slab 2]``.
+"""Pictures of a packing: ``beadpress render RUN|FILE -o OUT.png [--colour class|speed|grain] [--view y] [--slab 2]``.
 
 The initial and the final state side by side (as the study's Fig. 1): a side projection of the periodic cell
 (viewed along ``--view``, default y: x to the right, z up), every bead a disc of 50 % of its radius, drawn
-back to front.  Only the beads of a thin slab across the view are drawn (``--slab W``: |depth - L/2| < W R / 2,
+back to front, with their periodic images on every side where they cross the cell's edge.  Only the beads of a
+thin slab across the view are drawn (``--slab W``: |depth - L/2| < W R / 2,
 default W = 2, one bead diameter: about two lattice planes of BCC, which do not overlap in projection;
-``--slab 0`` draws every bead), with a depth cue: the farther a bead, the paler it is.  Colouring:
+``--slab 0`` draws every bead), with a depth cue: the farther a bead, the paler it is (a legend below the
+panel says so).  Colouring:
 
 * ``class`` (default) -- the per-bead structure class of :class:`beadpress.structure.Classifier`
   (sc, bcc, fcc, hcp, sh, cI16, other), with a legend giving each class's fraction (of all beads, not only
@@ -32,11 +34,8 @@ from pathlib import Path
 import numpy as np
 
 from beadpress.errors import BeadpressError
+from beadpress.study.palette import CLASS_COLOURS, CLASS_NAMES
 
-CLASS_COLOURS = {"sc": "#1f77b4", "bcc": "#d62728", "fcc": "#2ca02c", "hcp": "#9467bd", "sh": "#8c564b",
-                 "ci16": "#ff7f0e", "ci8": "#17becf", "other": "#b0b0b0"}
-CLASS_NAMES = {"sc": "SC", "bcc": "BCC", "fcc": "FCC", "hcp": "HCP", "sh": "SH", "ci16": "cI16", "ci8": "cI8",
-               "other": "other"}
 _AXES = {"x": (1, 2, 0), "y": (0, 2, 1), "z": (0, 1, 2)}  # view axis -> (horizontal, vertical, depth)
 _AXNAME = "xyz"
 
@@ -165,6 +164,53 @@ def slab_mask(box, pos, radius, view="y", slab=2.0):
     return np.abs(depth - mid) < 0.5 * slab * radius
 
 
+def periodic_images(order, xy, dep, a, b, reach):
+    """The discs to draw with their periodic images on every side: a disc of radius ``reach`` at ``xy`` (n, 2)
+    that crosses an edge of the projected cell (in-plane edge vectors ``a``, ``b`` (2,)) is drawn again one
+    cell over (left/right, up/down, diagonally), so no row at a cell edge is cut or missing.  Returns
+    (order, xy, dep) extended by the images (``order`` indexes the same beads as before, with repeats), still
+    back to front."""
+    basis = np.array([a, b], dtype=float).T  # columns a, b
+    f = np.linalg.solve(basis, np.asarray(xy, dtype=float).T).T  # in-plane fractional coordinates
+    mf = reach / np.array([np.linalg.norm(a), np.linalg.norm(b)])
+    src, off = [np.arange(len(xy))], [np.zeros((len(xy), 2))]
+    for i in (-1, 0, 1):
+        for j in (-1, 0, 1):
+            if i == 0 and j == 0:
+                continue
+            g = f + (i, j)
+            hit = np.flatnonzero(((g > -mf) & (g < 1 + mf)).all(axis=1))
+            src.append(hit)
+            off.append(np.tile(i * np.asarray(a, float) + j * np.asarray(b, float), (len(hit), 1)))
+    src = np.concatenate(src)
+    xy2 = np.asarray(xy, dtype=float)[src] + np.concatenate(off)
+    dep2 = np.asarray(dep, dtype=float)[src]
+    back = np.argsort(-dep2, kind="stable")  # far beads first, images among them
+    return np.asarray(order)[src][back], xy2[back], dep2[back]
+
+
+def depth_legend(fig, view, half=None, strength=0.55):
+    """A legend explaining the depth cue, once per figure: a bead at the front of the slab and one at its back
+    (paler by ``strength``), ``half`` the slab's half-width [m] if any, below the panels; only in a figure
+    with a constrained layout (a hand-laid figure, as the movie's, places its own).  ``ax.get_legend()``
+    stays the colour legend."""
+    from matplotlib.lines import Line2D
+
+    if getattr(fig, "_depth_legend", None) is not None:
+        return fig._depth_legend
+    grey = np.array([[0.35, 0.35, 0.35, 1.0]])
+    far = _depth_cue(grey, np.array([1.0]), strength)[0]
+    span = f", slab ±{half:.3g} m" if half else ""
+    handles = [Line2D([], [], ls="", marker="o", mfc=grey[0], mec="k", ms=8, label=f"nearest along {view}"),
+               Line2D([], [], ls="", marker="o", mfc=far, mec="k", ms=8, label=f"farthest{span}")]
+    if type(fig.get_layout_engine()).__name__ != "ConstrainedLayoutEngine":
+        return None
+    fig._depth_legend = fig.legend(handles=handles, loc="outside lower center",
+                                   ncols=2, title="depth cue: the farther a bead, the paler", fontsize=8,
+                                   title_fontsize=8, frameon=False)
+    return fig._depth_legend
+
+
 def draw(ax, box, pos, radius, *, colour="class", velocities=None, labels=None, fractions=None, view="y",
          vmax=None, legend=True, colorbar_to=None, slab=2.0, depth_cue=True, info=None):
     """Draw one frame on ``ax`` (the beads of a slab of ``slab`` radii across the view, all if 0; paler with
@@ -195,6 +241,7 @@ def draw(ax, box, pos, radius, *, colour="class", velocities=None, labels=None, 
     order = np.argsort(-xyz[:, d])  # viewer on the -depth side: far beads first
     xy = xyz[order][:, [h, v]]
     dep = xyz[order][:, d]
+    order, xy, dep = periodic_images(order, xy, dep, m[h][[h, v]], m[v][[h, v]], 0.5 * radius)
     span = float(dep.max() - dep.min())
     depth01 = (dep - dep.min()) / span if (depth_cue and span > 0.25 * radius) else np.zeros(len(dep))
     size = np.full(len(xy), radius)  # 50 % of R: discs of diameter R
@@ -231,8 +278,15 @@ def draw(ax, box, pos, radius, *, colour="class", velocities=None, labels=None, 
             ax.figure.colorbar(mappable, ax=colorbar_to or ax, shrink=0.8, label="non-affine speed |v − ε̇x| [m/s]"
                                + ("" if top > 0 or vmax else " (all beads at rest)"))
         ec.speed = sp  # the values drawn (for tests and callers)
+    elif colour == "grain":
+        from .grainmap import draw_grains
+
+        ec = draw_grains(ax, box, pos, keep, order, xy, size, depth01, legend=legend, depth_cue=_depth_cue)
     else:
-        raise RenderError(f"--colour {colour!r}: must be class or speed")
+        raise RenderError(f"--colour {colour!r}: must be class, speed or grain")
+    ec.beads = np.flatnonzero(keep)[order]  # the bead each disc draws (periodic images repeat it)
+    if depth_cue and depth01.any():
+        depth_legend(ax.figure, view, 0.5 * slab * radius if slab and slab > 0 else None)
     # cell outline (the projected parallelogram of the two in-plane edges)
     a, b = m[h][[h, v]], m[v][[h, v]]
     poly = np.array([[0, 0], a, a + b, b, [0, 0]])
@@ -322,12 +376,12 @@ def main(argv=None) -> int:
 
     argv = list(sys.argv[1:] if argv is None else argv)
     p = OneLineParser(prog="beadpress render", description="Initial and final state side by side, beads at 50 % "
-                                                           "radius in a thin slab, coloured by structure class or "
-                                                           "non-affine speed.")
+                                                           "radius in a thin slab, coloured by structure class, "
+                                                           "non-affine speed or grain.")
     p.add_argument("file", help="run directory, or extxyz (final.extxyz, trajectory.extxyz: first and last frame), "
                                 "LAMMPS dump or GSD file")
     p.add_argument("-o", "--out", action="append", help="output .png or .pdf (repeatable; default FILE stem + .png)")
-    p.add_argument("--colour", "--color", dest="colour", default="class", choices=["class", "speed"])
+    p.add_argument("--colour", "--color", dest="colour", default="class", choices=["class", "speed", "grain"])
     p.add_argument("--view", default="y", choices=["x", "y", "z"], help="projection axis (default y)")
     p.add_argument("--radius", type=float, help="bead radius [m] if the file has none")
     p.add_argument("--slab", type=float, default=2.0, help="draw the beads within W/2 bead radii of the cell's "
