@@ -71,7 +71,8 @@ def test_start_cell_of_absurd_size_is_refused(tmp_path, capsys, edge):
     for argv in (["run", "--from", str(f), "--out", str(d), "--quiet"], ["stability", str(f)]):
         rc = cli.main(argv)
         err = capsys.readouterr().err.strip().splitlines()
-        assert rc == 2 and len(err) == 1 and "bead radii" in err[0], err
+        # refused for its size in bead radii (or, where the units check comes first, for its units)
+        assert rc == 2 and len(err) == 1 and ("bead radii" in err[0] or "radius" in err[0]), err
     assert not d.exists()
 
 
