@@ -246,7 +246,11 @@ def run_point(config: dict, rundir: str) -> dict:
                 except CheckpointError:
                     resumed = False
             if not resumed:
-                (rd / "config.toml").unlink(missing_ok=True)  # an incomplete attempt without checkpoint: afresh
+                try:  # an incomplete attempt of another config (none else: run() reuses the directory afresh)
+                    if (rd / "config.toml").exists() and Config.from_toml(rd / "config.toml") != cfg:
+                        (rd / "config.toml").unlink()
+                except BeadpressError:
+                    (rd / "config.toml").unlink(missing_ok=True)
                 run(cfg, out=rd, progress=False)
             out.update(ok=True, resumed=resumed)
         except BaseException as e:
@@ -255,6 +259,9 @@ def run_point(config: dict, rundir: str) -> dict:
 
             if isinstance(e, Interrupted):  # a checkpoint is written: the run resumes with the sweep
                 out.update(interrupted=True, signum=int(e.signum), error=str(e), wall_s=time.perf_counter() - t0)
+                return out
+            if isinstance(e, brd.Locked):  # another process holds it after all: its files are not ours
+                out.update(busy=True, error=f"Locked: {' '.join(str(e).split())}")
                 return out
             msg = one_line(e, 500) or type(e).__name__
             out["error"] = f"{type(e).__name__}: {msg}"
