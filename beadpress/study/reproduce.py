@@ -231,6 +231,7 @@ def reproduce(out, quick=False, sweeps=None, workers=None, scheduler=None, progr
         # one cluster for all the sweeps (each sweep connects to it by address)
         nw = workers or max(1, os.cpu_count() or 1)
         client = stack.enter_context(bsw.dask_client(nw))
+        client.register_worker_callbacks(bsw._worker_signals)  # a Ctrl-C checkpoints its runs, as in a sweep
         scheduler = client.scheduler_info()["address"]
         info["workers"] = nw
     try:
