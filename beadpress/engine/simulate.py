@@ -130,6 +130,7 @@ class Simulation:
             bstart.check_scale(*start, m.radius, f"packing.start {p.start}")
         if start is not None:
             box, pos = start
+            bstart.check_cell(box, m.radius)
             low = MIN_PERTURBATION_OVER_CELL * float(np.max(box)) / m.radius
             if 0 < p.noise < low:
                 raise ConfigError(f"packing.noise = {p.noise!r}: must be 0 or in [{low:.2g}, 1e-3] for this cell "
@@ -493,7 +494,9 @@ def run(config: Config | None = None, out=None, progress: bool = False, write: b
     if start is None and config.packing.start:
         start, frame = config.packing.start, config.packing.start_frame
     if start is not None:
-        source = dict(source=str(Path(start).resolve()) if isinstance(start, (str, Path)) else type(start).__name__,
+        import os
+
+        source = dict(source=os.path.realpath(start) if isinstance(start, (str, Path)) else type(start).__name__,
                       frame=int(frame))
         start = bstart.read(start, frame)  # read before the run directory is prepared (it may be the source)
         bstart.check_scale(*start, config.material.radius, f"start structure {source['source']}")
@@ -516,11 +519,12 @@ def run(config: Config | None = None, out=None, progress: bool = False, write: b
         res.reused = True
         return res
     with held, _ResumeHint(outdir):
+        # built before anything is written: a packing refused here leaves no half-made run directory
+        sim = Simulation.from_config(config, start=start)
+        sim.start_source = source
         if start is not None:
             bstart.write(copy, *start, config.material.radius)
         files.write_toml(outdir / rundir.CONFIG, config.to_dict())
-        sim = Simulation.from_config(config, start=start)
-        sim.start_source = source
         return _drive(sim, outdir, _writers(sim, outdir, progress, write, writers), None)
 
 
@@ -541,6 +545,7 @@ def resume(out, progress: bool = False) -> Result:
         if rundir.read_summary(outdir) is not None:  # finished while we waited for the lock
             raise AlreadyComplete(f"run {str(outdir)!r} is already complete (summary.json exists); nothing to "
                                   "resume")
+        rundir.remove_stale_temps(outdir)
         return _resume_locked(outdir, config, progress)
 
 
@@ -586,16 +591,39 @@ def _writers(sim: Simulation, outdir: Path, progress: bool, write: bool, writers
     return progress_writers(sim.config, sim.beads, progress)
 
 
+#: the stop flags of the runs going on in other threads of this process (a Dask worker's), which
+#: :func:`request_stop` sets; (the flag list, the thread) pairs
+_RUNNING: list = []
+#: set by :func:`request_stop` (a sweep stopping): a run starting afterwards in this process stops at once
+STOPPING: list = []
+
+
+def request_stop(signum: int) -> int:
+    """Ask every run going on in a non-main thread of this process to stop as SIGINT/SIGTERM would (a
+    checkpoint, then :class:`Interrupted`), and runs started later to stop at their first chunk: how a
+    stopping sweep reaches the runs of its Dask workers, which receive no signals.  Returns how many runs
+    were told."""
+    STOPPING.append(signum)
+    for stop in list(_RUNNING):
+        if not stop:
+            stop.append(signum)
+    return len(_RUNNING)
+
+
 def _install_signal_handlers(stop: list, armed: list):
     """SIGINT/SIGTERM set a flag the run loop checks between chunks (a second signal interrupts at once, and
     so does the first once ``armed`` is non-empty: stepping is over and its checkpoint on disk, so the
     certificate and the identification that follow are cut short, not waited for).
-    Only in the main thread (Dask workers and other threads keep the process's handlers)."""
+    Only in the main thread (Dask workers and other threads keep the process's handlers; there
+    :func:`request_stop` sets the flag)."""
     import signal
     import threading
 
     if threading.current_thread() is not threading.main_thread():
-        return {}
+        _RUNNING.append(stop)
+        if STOPPING:
+            stop.append(STOPPING[0])
+        return {"running": stop}
 
     def handler(signum, frame):
         first = not stop
@@ -615,6 +643,10 @@ def _install_signal_handlers(stop: list, armed: list):
 def _restore_signal_handlers(old: dict) -> None:
     import signal
 
+    if "running" in old:
+        stop = old["running"]
+        _RUNNING[:] = [s for s in _RUNNING if s is not stop]
+        return
     for sig, h in old.items():
         signal.signal(sig, h)
 

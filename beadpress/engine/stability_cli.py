@@ -61,6 +61,8 @@ def main(argv=None) -> int:
     import sys
     from pathlib import Path
 
+    import numpy as np
+
     from beadpress.cli import OneLineParser, parse
     from beadpress.engine import start as bstart
     from beadpress.engine.config import Config, ConfigError
@@ -87,11 +89,16 @@ def main(argv=None) -> int:
         cfg = cfg.with_overrides(args.set)
         box, pos = bstart.read(src, args.frame)
         m = cfg.material
+        bstart.check_cell(box, m.radius, f"{str(src)!r}")
         c = certify(box, pos, m.radius, m.k, goal_of(cfg))
     except ConfigError as e:
         from beadpress.errors import one_line
 
         print(f"beadpress stability: error: {one_line(e)}", file=sys.stderr)
+        return 2
+    except (np.linalg.LinAlgError, ArithmeticError) as e:
+        print(f"beadpress stability: error: {str(src)!r}: the Hessian cannot be analysed ({type(e).__name__}: "
+              f"{' '.join(str(e).split())[:120]}); is it a packing of touching beads in metres?", file=sys.stderr)
         return 2
     d = c.to_dict()
     print(json.dumps(d, indent=2) if args.json else describe(d, str(src), len(pos)))

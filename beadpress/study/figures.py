@@ -40,6 +40,10 @@ _PHASE_ORDER = ["defect-free sc", "defective sc", "defect-free bcc", "defective 
                 "defect-free sh", "defective sh", "defect-free cI8", "defective cI8", "other crystal", "amorphous"]
 
 
+#: notes about the figure being made (a partial sweep), printed by ``main`` after the figure is written
+NOTES: list = []
+
+
 class FigureError(BeadpressError, ValueError):
     """Unusable input for a figure (one-line message)."""
 
@@ -62,8 +66,16 @@ def save(fig, out) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     from beadpress import files
 
-    with files.atomic_path(out, keep_suffix=True) as tmp:
-        fig.savefig(tmp, dpi=200, bbox_inches="tight")
+    try:
+        with files.atomic_path(out, keep_suffix=True) as tmp:
+            fig.savefig(tmp, dpi=200, bbox_inches="tight")
+    except files.OutputError:
+        raise
+    except Exception as e:  # e.g. zlib's "inconsistent stream state" after the PDF backend hit a full disk
+        cause = files.write_failure(e)
+        if cause is None:
+            raise
+        raise files.output_error(out, cause) from None
     return out
 
 
@@ -87,6 +99,11 @@ def _results(source):
         df = read_results(source)
     except SweepError as e:
         raise FigureError(str(e)) from None
+    from beadpress.study.sweep import unfinished_note
+
+    note = unfinished_note(df)
+    if note:  # a partial sweep is drawn, and said to be partial (printed once the figure is written)
+        NOTES.append(f"{source}: {note}")
     need = {"lattice", "phi", "E/E0", "H/H0", "status"}
     if not need <= set(df.columns):
         raise FigureError(f"{str(source)!r} lacks the columns {', '.join(sorted(need - set(df.columns)))}")
@@ -515,9 +532,13 @@ def main(argv=None) -> int:
         for o in outs:
             save(fig, o)
             print(f"wrote {o}", file=sys.stderr)
+        for note in dict.fromkeys(NOTES):
+            print(f"beadpress figure: note: {note}", file=sys.stderr)
     except FigureError as e:
         print(f"beadpress figure: error: {e}", file=sys.stderr)
         return 2
+    finally:
+        NOTES.clear()
     return 0
 
 

@@ -339,7 +339,14 @@ def main(argv=None) -> int:
         return rc
 
     def show() -> int:
+        from beadpress.study.sweep import unfinished_note
+
         groups = outcomes(args.results, by=args.by, outcome=args.outcome, verdict=args.verdict)
+        if not groups:
+            raise OutcomesError(f"{', '.join(map(str, args.results))}: the results table has no runs")
+        note = unfinished_note(read(args.results))
+        if note:  # after the table is made: an error stays one line
+            print(f"beadpress outcomes: note: {note}", file=sys.stderr)
         print(json.dumps([g.to_dict() for g in groups], indent=2) if args.json else format_text(groups))
         return 0
 

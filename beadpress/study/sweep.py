@@ -99,8 +99,9 @@ def safe_name(name: str) -> str:
 
 #: A grid with more points than this is refused unless ``[sweep] max_points`` allows it.
 MAX_POINTS = 10_000
-#: How long ``--scheduler ADDRESS`` is tried before the sweep gives up (nothing is made before it connects).
-CONNECT_TIMEOUT = "20s"
+#: How long (s) ``--scheduler ADDRESS`` is tried, and its first answer waited for, before the sweep gives up
+#: (nothing is made before it connects); ``--timeout`` sets it.
+CONNECT_TIMEOUT = 20.0
 
 
 def grid_size(data: dict):
@@ -201,51 +202,94 @@ def expand(data: dict) -> list:
 
 # ----------------------------------------------------------------------------------------------- worker
 def run_point(config: dict, rundir: str) -> dict:
-    """Dask task: one run into ``rundir``.  Returns {"name", "ok", "error", "wall_s"}; never raises."""
+    """Dask task: one run into ``rundir``.  Returns {"name", "ok", "error", "wall_s"} (and "skipped",
+    "resumed", "busy": another process holds the run, "interrupted": stopped by a signal with a checkpoint
+    written); never raises (a second Ctrl-C in a serial sweep excepted).
+
+    The run directory is locked before anything in it is looked at or touched, so two sweeps on one
+    directory never remove each other's files: the second finds the run busy and leaves it alone."""
+    from beadpress.engine import rundir as brd
+    from beadpress.engine import simulate
+
     t0 = time.perf_counter()
     rd = Path(rundir)
     out = {"name": rd.name, "ok": False, "error": "", "wall_s": 0.0}
+    if simulate.STOPPING:  # the sweep is stopping: a run not started yet is left untouched
+        out.update(interrupted=True, not_started=True, error="not started (the sweep was stopped)")
+        return out
     try:
-        if (rd / "summary.json").exists():
-            out.update(ok=True, skipped=True)
-            return out
         rd.mkdir(parents=True, exist_ok=True)
-        (rd / "error.txt").unlink(missing_ok=True)
-        from beadpress.engine.checkpoint import CheckpointError
-        from beadpress.engine.config import Config
-        from beadpress.engine.simulate import resume, run
-
-        cfg = Config.from_dict(config)
-        resumed = False
-        if (rd / "config.toml").exists() and (rd / "checkpoint.npz").exists():
-            try:  # an interrupted earlier attempt: continue it from its last checkpoint
-                if Config.from_toml(rd / "config.toml") == cfg:
-                    resume(rd, progress=False)
-                    resumed = True
-            except CheckpointError:
-                resumed = False
-        if not resumed:
-            (rd / "config.toml").unlink(missing_ok=True)  # an incomplete attempt without checkpoint: afresh
-            run(cfg, out=rd, progress=False)
-        out.update(ok=True, resumed=resumed)
-    except BaseException as e:
-        from beadpress.engine.rundir import Locked
-        from beadpress.errors import one_line
-
-        msg = one_line(e, 500) or type(e).__name__
-        out["error"] = f"{type(e).__name__}: {msg}"
-        if isinstance(e, Locked):  # another process runs it: its files are not ours to touch
-            out["wall_s"] = time.perf_counter() - t0
-            return out
+        lk = brd.lock(rd, reentrant=True)  # beadpress.run below takes it again
+    except brd.Locked as e:
+        out.update(busy=True, error=f"Locked: {' '.join(str(e).split())}")
+        return out
+    except (OSError, BeadpressError) as e:
+        out["error"] = f"{type(e).__name__}: {' '.join(str(e).split())}"
+        return out
+    with lk:
         try:
-            (rd / "summary.json").unlink(missing_ok=True)
-            (rd / "error.txt").write_text(out["error"] + "\n")
-        except OSError:
-            pass
-        if isinstance(e, KeyboardInterrupt):
-            raise
+            if (rd / "summary.json").exists():
+                out.update(ok=True, skipped=True)
+                return out
+            (rd / "error.txt").unlink(missing_ok=True)
+            from beadpress.engine.checkpoint import CheckpointError
+            from beadpress.engine.config import Config
+            from beadpress.engine.simulate import resume, run
+
+            cfg = Config.from_dict(config)
+            resumed = False
+            if (rd / "config.toml").exists() and (rd / "checkpoint.npz").exists():
+                try:  # an interrupted earlier attempt: continue it from its last checkpoint
+                    if Config.from_toml(rd / "config.toml") == cfg:
+                        resume(rd, progress=False)
+                        resumed = True
+                except CheckpointError:
+                    resumed = False
+            if not resumed:
+                try:  # an incomplete attempt of another config (none else: run() reuses the directory afresh)
+                    if (rd / "config.toml").exists() and Config.from_toml(rd / "config.toml") != cfg:
+                        (rd / "config.toml").unlink()
+                except BeadpressError:
+                    (rd / "config.toml").unlink(missing_ok=True)
+                run(cfg, out=rd, progress=False)
+            out.update(ok=True, resumed=resumed)
+        except BaseException as e:
+            from beadpress.engine.simulate import Interrupted
+            from beadpress.errors import one_line
+
+            if isinstance(e, Interrupted):  # a checkpoint is written: the run resumes with the sweep
+                out.update(interrupted=True, signum=int(e.signum), error=str(e), wall_s=time.perf_counter() - t0)
+                return out
+            if isinstance(e, brd.Locked):  # another process holds it after all: its files are not ours
+                out.update(busy=True, error=f"Locked: {' '.join(str(e).split())}")
+                return out
+            msg = one_line(e, 500) or type(e).__name__
+            out["error"] = f"{type(e).__name__}: {msg}"
+            try:
+                (rd / "summary.json").unlink(missing_ok=True)
+                from beadpress import files
+
+                files.atomic_write(rd / "error.txt", out["error"] + "\n")
+            except OSError:
+                pass
+            if isinstance(e, KeyboardInterrupt):
+                raise
     out["wall_s"] = time.perf_counter() - t0
     return out
+
+
+def mark_failed(rd: Path, error: str) -> None:
+    """Write ``error.txt`` into run directory ``rd`` (a run whose worker died), unless the run finished or
+    another process holds it."""
+    from beadpress import files
+    from beadpress.engine import rundir as brd
+
+    try:
+        with brd.lock(rd):
+            if not (rd / "summary.json").exists():
+                files.atomic_write(rd / "error.txt", error + "\n")
+    except (OSError, BeadpressError):
+        pass
 
 
 # ----------------------------------------------------------------------------------------------- driver
@@ -272,6 +316,7 @@ def prepare_dir(out: Path, points: list, text: str) -> list:
                                  "file gives it; use another --out or remove that run")
             continue
         todo.append(pt)
+    _check_bound(out, points)
     try:
         (out / "runs").mkdir(parents=True, exist_ok=True)
         old = out / "sweep.toml"
@@ -280,8 +325,35 @@ def prepare_dir(out: Path, points: list, text: str) -> list:
 
             files.atomic_write(old, text)
     except OSError as e:
+        from beadpress.files import WRITE_ERRNOS, OutputError
+
+        if isinstance(e, OutputError) or e.errno in WRITE_ERRNOS:  # a full disk: exit 4
+            raise OutputError(e.errno, f"sweep directory {str(out)!r}: {e}") from None
         raise SweepError(f"output directory {str(out)!r} is not writable: {e.strerror}") from None
     return todo
+
+
+def _check_bound(out: Path, points: list) -> None:
+    """SweepError unless the sweep directory ``out`` is new or holds this sweep: every grid point of its
+    ``sweep.toml`` must be a point of this sweep with the same config (a sweep may grow, e.g. by seeds, but
+    a different sweep never takes over another's directory)."""
+    f = Path(out) / "sweep.toml"
+    if not f.exists() and not f.is_symlink():
+        return
+    where = f"{str(out)!r} holds another sweep"
+    try:
+        if f.is_symlink():
+            raise SweepError("sweep.toml is a symbolic link")
+        old = {pt.name: pt.config for pt in expand(load_sweep(f))}
+    except SweepError as e:
+        raise SweepError(f"{where} (its sweep.toml cannot be used: {e}); use another --out") from None
+    new = {pt.name: pt.config for pt in points}
+    lost = [n for n in old if n not in new]
+    changed = [n for n in old if n in new and new[n] != old[n]]
+    if lost or changed:
+        what = f"{len(lost)} of its {len(old)} runs are not in this sweep file" if lost else \
+            f"{len(changed)} of its runs have another config in this sweep file (e.g. {changed[0]})"
+        raise SweepError(f"{where}: {what}; use another --out (or the sweep file of that directory)")
 
 
 class _Bar:
@@ -316,48 +388,162 @@ class _Bar:
             self.p.stop()
 
 
-def _execute(todo: list, out: Path, workers: int, scheduler: str | None, bar: _Bar, log) -> list:
+class SweepInterrupted(KeyboardInterrupt):
+    """SIGINT/SIGTERM stopped a sweep: every run in flight wrote a checkpoint, the results table holds what
+    finished; rerunning the same command resumes it."""
+
+    def __init__(self, signum: int, message: str):
+        self.signum = signum
+        super().__init__(message)
+
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+
+#: How long (s) a stopping sweep waits for its in-flight runs to write their checkpoints.
+STOP_WAIT = 120.0
+
+
+class _Signals:
+    """SIGINT/SIGTERM while a sweep runs: the first sets ``signum`` (the driver then stops every run in flight,
+    each writing its checkpoint); a second one interrupts at once.  Main thread only."""
+
+    def __init__(self):
+        self.signum = None
+        self.old = {}
+
+    def __enter__(self):
+        self.install()
+        return self
+
+    def install(self) -> None:
+        """(Re)install the handlers (distributed's LocalCluster installs its own when it starts)."""
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                try:
+                    old = signal.signal(sig, self._handler)
+                    self.old.setdefault(sig, old)
+                except (ValueError, OSError):
+                    pass
+
+    def _handler(self, signum, frame):
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+
+    def __exit__(self, *exc):
+        import signal
+
+        for sig, h in self.old.items():
+            signal.signal(sig, h)
+        return False
+
+
+def _worker_signals(dask_worker=None) -> bool:
+    """On a Dask worker process (its main thread): SIGINT and SIGTERM no longer kill it but make its runs
+    checkpoint and stop (a Ctrl-C in the terminal reaches every worker of a LocalCluster, a batch system's
+    SIGTERM every process of the job); the driver collects their results."""
+    import signal
+    import threading
+
+    from beadpress.engine.simulate import request_stop
+
+    if threading.current_thread() is not threading.main_thread():
+        return False
+
+    def handler(signum, frame):
+        request_stop(signum)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, handler)
+    return True
+
+
+def _stop_worker_runs(signum: int) -> int:
+    """On a Dask worker: tell its runs to checkpoint and stop (:func:`beadpress.engine.simulate.request_stop`)."""
+    from beadpress.engine.simulate import request_stop
+
+    return request_stop(signum)
+
+
+def _execute(todo: list, out: Path, workers: int, scheduler: str | None, bar: _Bar, log, timeout=None,
+             signals: _Signals | None = None) -> list:
+    """Run the points of ``todo``; the list of :func:`run_point` results.  When ``signals`` records a signal,
+    no further run is started and every run in flight checkpoints and stops (``"interrupted"`` results)."""
     todo = sorted(todo, key=lambda pt: -pt.beads)  # larger runs first
+    signals = signals or _Signals()
     results = []
     if not todo:
         return results
     if workers == 0 and not scheduler:
         for pt in todo:
-            r = run_point(pt.config, str(out / "runs" / pt.name))
+            if signals.signum is not None:
+                break
+            r = run_point(pt.config, str(out / "runs" / pt.name))  # run() has the signal handlers meanwhile
             results.append(r)
+            _log_result(r, log)
             bar.update(r["ok"])
+            if r.get("interrupted"):  # the run's own handlers caught the signal (and wrote its checkpoint)
+                signals.signum = signals.signum or r.get("signum") or 2
+                break
         return results
-    from distributed import as_completed
+    from distributed import wait
 
-    with dask_client(workers, scheduler) as client:
+    with dask_client(workers, scheduler, timeout) as client:
+        signals.install()
+        if not scheduler:  # our own workers: a signal makes them checkpoint, not die (see _worker_signals)
+            client.register_worker_callbacks(_worker_signals)
         futs = []
         for i, pt in enumerate(todo):
             # priority keeps the larger-first order on the scheduler too
             futs.append(client.submit(run_point, pt.config, str((out / "runs" / pt.name).resolve()),
                                       key=f"beadpress-run-{pt.name}-{os.getpid()}-{i}",
                                       priority=len(todo) - i, pure=False))
-        for fut in as_completed(futs):
+        pending, deadline = set(futs), None
+        while pending:
+            if signals.signum is not None and deadline is None:
+                log(f"stopping: every run in flight writes its checkpoint (up to {STOP_WAIT:g} s) ...")
+                client.run(_stop_worker_runs, int(signals.signum))
+                deadline = time.monotonic() + STOP_WAIT
+            if deadline is not None and time.monotonic() > deadline:
+                break
             try:
-                r = fut.result()
-            except Exception as e:
-                name = fut.key.split("beadpress-run-", 1)[-1].rsplit("-", 2)[0]
-                r = {"name": name, "ok": False, "error": f"{type(e).__name__}: {' '.join(str(e).split())}"}
+                done, pending = wait(list(pending), timeout=0.5, return_when="FIRST_COMPLETED")
+                pending = set(pending)
+            except TimeoutError:
+                continue
+            for fut in done:
                 try:
-                    rd = out / "runs" / name
-                    if not (rd / "summary.json").exists():
-                        (rd / "error.txt").write_text(r["error"] + "\n")
-                except OSError:
-                    pass
-            results.append(r)
-            if not r["ok"]:
-                log(f"run {r['name']} failed: {r['error']}")
-            bar.update(r["ok"])
+                    r = fut.result()
+                except Exception as e:
+                    name = fut.key.split("beadpress-run-", 1)[-1].rsplit("-", 2)[0]
+                    r = {"name": name, "ok": False, "error": f"{type(e).__name__}: {' '.join(str(e).split())}"}
+                    mark_failed(out / "runs" / name, r["error"])
+                results.append(r)
+                if not r.get("not_started"):
+                    _log_result(r, log)
+                bar.update(r["ok"])
     return results
 
 
-def _probe(scheduler: str, timeout: float = 5.0) -> None:
-    """SweepError at once when nothing listens at a ``tcp://HOST:PORT`` scheduler address (distributed would
-    retry a refused connection for the whole CONNECT_TIMEOUT); other addresses are left to distributed."""
+def _log_result(r: dict, log) -> None:
+    if r.get("busy"):
+        log(f"run {r['name']} is in use by another process; left to it")
+    elif r.get("interrupted"):
+        log(f"run {r['name']} interrupted; its checkpoint is written")
+    elif not r["ok"]:
+        log(f"run {r['name']} failed: {r['error']}")
+
+
+def _probe(scheduler: str, timeout: float = 20.0) -> None:
+    """SweepError at once when nothing listens at a ``tcp://HOST:PORT`` (or ``tls://``) scheduler address
+    (distributed would retry a refused connection for the whole timeout), and, for ``tcp://``, when what
+    listens there does not send its handshake within ``timeout`` seconds (a Dask scheduler sends it as soon as
+    it accepts; a socket that accepts and never answers would hang the client forever).  Other addresses are
+    left to distributed."""
     import socket
     from urllib.parse import urlsplit
 
@@ -366,31 +552,48 @@ def _probe(scheduler: str, timeout: float = 5.0) -> None:
         host, port = u.hostname, u.port
     except ValueError:
         return
-    if u.scheme != "tcp" or not host or not port:
+    if u.scheme not in ("tcp", "tls") or not host or not port:
         return
     try:
-        socket.create_connection((host, port), timeout=timeout).close()
+        sock = socket.create_connection((host, port), timeout=min(timeout, 5.0))
     except OSError as e:
         why = e.strerror or type(e).__name__ if not isinstance(e, TimeoutError) else f"no answer in {timeout:g} s"
         raise SweepError(f"--scheduler {scheduler!r}: cannot connect ({why}); is the scheduler running?") from None
+    try:
+        if u.scheme != "tcp":  # TLS: the client speaks first; reachability is all that can be probed here
+            return
+        sock.settimeout(timeout)
+        try:
+            first = sock.recv(1)
+        except TimeoutError:
+            raise SweepError(f"--scheduler {scheduler!r}: it accepted the connection but sent nothing in {timeout:g} s "
+                             "(not a Dask scheduler, or a hung one; --timeout sets the wait)") from None
+        except OSError as e:
+            raise SweepError(f"--scheduler {scheduler!r}: the connection failed ({e.strerror or e})") from None
+        if not first:
+            raise SweepError(f"--scheduler {scheduler!r}: it closed the connection at once (not a Dask scheduler?)")
+    finally:
+        sock.close()
 
 
 @contextlib.contextmanager
-def dask_client(workers: int, scheduler: str | None = None):
+def dask_client(workers: int, scheduler: str | None = None, timeout: float | None = None):
     """A ``distributed.Client``: connected to ``scheduler`` (an address) if given, else to a new
     ``LocalCluster`` of ``workers`` single-threaded worker processes on this machine; both closed on exit.
-    SweepError (one line) when the scheduler cannot be reached."""
+    SweepError (one line) when the scheduler cannot be reached or does not answer within ``timeout`` seconds."""
     import logging
 
     from distributed import Client, LocalCluster
 
     cluster = None
+    timeout = float(CONNECT_TIMEOUT if timeout is None else timeout)
     if scheduler:
-        _probe(scheduler)
+        _probe(scheduler, timeout)
         try:
-            client = Client(scheduler, timeout=CONNECT_TIMEOUT)
-        except (OSError, TimeoutError, ValueError) as e:
-            raise SweepError(f"--scheduler {scheduler!r}: cannot connect ({' '.join(str(e).split())})") from None
+            client = Client(scheduler, timeout=f"{timeout:g}s")
+        except (OSError, TimeoutError, ValueError, TypeError) as e:  # TypeError: tls:// without a security setup
+            raise SweepError(f"--scheduler {scheduler!r}: cannot connect ({type(e).__name__}: "
+                             f"{' '.join(str(e).split())[:200]})") from None
     else:
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
                                silence_logs=logging.ERROR)
@@ -404,14 +607,17 @@ def dask_client(workers: int, scheduler: str | None = None):
 
 
 def run_sweep(sweep_file, out=None, workers: int | None = None, scheduler: str | None = None,
-              progress: bool = False, log=None) -> dict:
-    """Run (or resume) a sweep; returns {"out", "points", "ran", "failed", "wall_s", "table"}."""
+              progress: bool = False, log=None, timeout: float | None = None) -> dict:
+    """Run (or resume) a sweep; returns {"out", "points", "ran", "failed", "busy", "wall_s", "table"}.
+    ``timeout``: seconds to wait for ``scheduler`` to connect and answer (default :data:`CONNECT_TIMEOUT`)."""
     log = log or (lambda msg: None)
     data = load_sweep(sweep_file)
     opts = sweep_options(data)
     name = opts["name"]
     if workers is not None and workers < 0:
         raise SweepError(f"--workers {workers}: must be >= 0")
+    if timeout is not None and not 0 < timeout <= 86400:
+        raise SweepError(f"--timeout {timeout!r}: must be a number of seconds in (0, 86400]")
     count = grid_size(data)
     if count is not None and 1000 <= count <= opts["max_points"]:
         log(f"checking the configs of {count} grid points ...")
@@ -420,22 +626,38 @@ def run_sweep(sweep_file, out=None, workers: int | None = None, scheduler: str |
     if workers is None:
         workers = max(1, min(os.cpu_count() or 1, len(points)))
     made = _missing_ancestor(out)
-    todo = prepare_dir(out, points, data["_text"])
-    t0 = time.perf_counter()
-    bar = _Bar(len(points), len(points) - len(todo), progress)
     try:
-        res = _execute(todo, out, workers, scheduler, bar, log)
+        todo = prepare_dir(out, points, data["_text"])
     except BaseException:
         if made is not None:
-            _unmake(out, made)  # e.g. --scheduler unreachable: leave no half-made sweep directory
+            _unmake(out, made)  # a full disk: leave no half-made sweep directory
         raise
-    finally:
-        bar.close()
-    wall = time.perf_counter() - t0
-    df = results_table(out, points)
-    write_table(out, df)
-    failed = [r["name"] for r in res if not r["ok"]]
-    return {"out": out, "points": len(points), "ran": len(todo), "failed": failed, "wall_s": wall, "table": df}
+    t0 = time.perf_counter()
+    bar = _Bar(len(points), len(points) - len(todo), progress)
+    with _Signals() as signals:
+        try:
+            res = _execute(todo, out, workers, scheduler, bar, log, timeout, signals)
+        except BaseException:
+            if made is not None:
+                _unmake(out, made)  # e.g. --scheduler unreachable: leave no half-made sweep directory
+            raise
+        finally:
+            bar.close()
+        wall = time.perf_counter() - t0
+        df = results_table(out, points)
+        write_table(out, df)  # also when stopped: the table of what finished
+    if signals.signum is not None:
+        import signal as _signal
+
+        stopped = [r["name"] for r in res if r.get("interrupted") and not r.get("not_started")]
+        done = int((df["status"] == "done").sum())
+        raise SweepInterrupted(signals.signum, f"stopped by {_signal.Signals(signals.signum).name}: {len(stopped)} "
+                                               f"run(s) in flight checkpointed, {done}/{len(points)} done (table "
+                                               f"{out / RESULTS_PARQUET}); rerun the same command to resume")
+    failed = [r["name"] for r in res if not r["ok"] and not r.get("busy") and not r.get("interrupted")]
+    busy = [r["name"] for r in res if r.get("busy")]
+    return {"out": out, "points": len(points), "ran": len(todo), "failed": failed, "busy": busy, "wall_s": wall,
+            "table": df}
 
 
 def _missing_ancestor(out: Path):
@@ -619,8 +841,11 @@ def read_results(path):
             p = p / RESULTS_PARQUET
         elif (p / RESULTS_CSV).exists():
             p = p / RESULTS_CSV
+        elif (p / "sweep.toml").is_file():  # a sweep still running, or stopped before its table: read its runs
+            return results_table(p)
         else:
-            raise SweepError(f"{str(path)!r} has no {RESULTS_PARQUET} or {RESULTS_CSV} (not a finished sweep?)")
+            raise SweepError(f"{str(path)!r} has no {RESULTS_PARQUET} or {RESULTS_CSV} nor sweep.toml (not a sweep "
+                             "directory?)")
     if not p.exists():
         raise SweepError(f"results {str(path)!r} do not exist")
     try:
@@ -629,7 +854,26 @@ def read_results(path):
         raise SweepError(f"{str(p)!r} is not a results table ({' '.join(str(e).split())[:120]})") from None
 
 
+def unfinished_note(df) -> str:
+    """"" when every run of results table ``df`` is done, else one phrase saying how many are not
+    (failed, missing or in progress): what ``outcomes`` and the figures say about a partial sweep."""
+    if df is None or "status" not in df or len(df) == 0:
+        return ""
+    n = len(df)
+    done = int((df["status"] == "done").sum())
+    if done == n:
+        return ""
+    failed = int((df["status"] == "failed").sum())
+    return (f"{n - done} of {n} runs are not finished ({failed} failed, {n - done - failed} missing or in progress); "
+            "only the finished ones are counted")
+
+
 # ----------------------------------------------------------------------------------------------- CLI
+def _names(names: list, limit: int = 5) -> str:
+    more = f" and {len(names) - limit} more" if len(names) > limit else ""
+    return ", ".join(names[:limit]) + more
+
+
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     from beadpress.cli import OneLineParser, guarded, parse
@@ -640,6 +884,8 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, help="sweep directory (default sweeps/<name>)")
     p.add_argument("--workers", type=int, help="local worker processes (default: cores; 0: serial, no Dask)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="use the Dask cluster at ADDRESS (e.g. tcp://host:8786)")
+    p.add_argument("--timeout", type=float, metavar="SECONDS",
+                   help=f"wait at most this long for --scheduler to connect and answer (default {CONNECT_TIMEOUT:g})")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     args, rc = parse(p, argv)
     if args is None:
@@ -650,13 +896,26 @@ def main(argv=None) -> int:
 
     def sweep() -> int:
         r = run_sweep(args.sweep, out=args.out, workers=args.workers, scheduler=args.scheduler,
-                      progress=sys.stderr.isatty() and not args.quiet, log=log)
+                      progress=sys.stderr.isatty() and not args.quiet, log=log, timeout=args.timeout)
         done = int((r["table"]["status"] == "done").sum())
         print(f"{r['out']}: {done}/{r['points']} runs done ({r['ran']} run now, {len(r['failed'])} failed) "
               f"in {r['wall_s']:.1f} s; table {r['out'] / RESULTS_PARQUET}")
-        return 1 if r["failed"] else 0
+        if r["failed"]:
+            log(f"{len(r['failed'])} run(s) failed: {_names(r['failed'])} (each run's error.txt says why); "
+                "rerun the same command to retry them")
+        if r["busy"]:
+            log(f"{len(r['busy'])} run(s) in use by another process, left to it: {_names(r['busy'])}; rerun "
+                "the same command when it ends to collect them")
+        return 1 if r["failed"] or r["busy"] else 0
 
-    return guarded("beadpress sweep", sweep, {SweepError: (2, "error: ")},
+    def stoppable() -> int:
+        try:
+            return sweep()
+        except SweepInterrupted as e:  # the in-flight runs are checkpointed and the table written
+            print(f"beadpress sweep: {e}", file=sys.stderr)
+            return 128 + int(e.signum)
+
+    return guarded("beadpress sweep", stoppable, {SweepError: (2, "error: ")},
                    interrupted="interrupted; rerun the same command to resume")
 
 
