@@ -46,8 +46,9 @@ Phys. Rev. E 72, 051306 (2005)): the -F/r transverse term is what makes compress
 
 from __future__ import annotations
 
+import copy
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -95,12 +96,15 @@ class Certificate:
     enthalpy: str = ENTHALPY
     mode: np.ndarray | None = None  # softest mode: bead part (K, 3) [m, unit norm overall]; not in to_dict
     mode_strain: np.ndarray | None = None  # its cell part as log-strains (3,) (same normalisation); not in to_dict
+    modes: np.ndarray | None = None  # every computed negative mode, bead parts (negative_modes, K, 3); not in to_dict
+    modes_strain: np.ndarray | None = None  # their cell parts as log-strains (negative_modes, 3); not in to_dict
 
     def to_dict(self) -> dict:
-        d = asdict(self)
-        d.pop("mode")
-        d.pop("mode_strain")
-        return d
+        return {f.name: copy.deepcopy(getattr(self, f.name)) for f in fields(self) if f.name not in _VECTORS}
+
+
+#: The Certificate's vector fields (not serialised).
+_VECTORS = ("mode", "mode_strain", "modes", "modes_strain")
 
 
 def _pairs(box, s, radius):
@@ -114,15 +118,9 @@ def _pairs(box, s, radius):
     return i[keep].astype(np.int64), j[keep].astype(np.int64), d[keep], r[keep]
 
 
-def hessian(box, positions, radius: float, k: float, goal, cell: bool = True):
-    """Sparse enthalpy Hessian (csr, (3K [+3]) square, N/m) of beads at ``positions`` (K, 3) [m] in the
-    orthorhombic cell ``box`` (3,) [m], Hertz constant ``k`` [N m^-1.5], goal stress ``goal`` (3,) [Pa,
-    compression < 0]; ``cell``: include the three strain coordinates (as lengths, see the module docstring).
-    Returns ``(H, ell)``, ell (3,) the lengths [m] the strains are scaled by (dH/deta = dH/deps / ell)."""
-    import scipy.sparse as sp
-
-    box = np.asarray(box, dtype=np.float64)
-    pos = np.asarray(positions, dtype=np.float64)
+def _pair_terms(box, pos, radius: float, k: float, goal, cell: bool):
+    """The per-pair terms of the module docstring's Hessian: (i, j, Kp (P, 3, 3), C (P, 3, 3) bead component x
+    strain coordinate, already divided by ell, or None; E (3, 3) cell-cell block in eta, or None; ell (3,))."""
     K = pos.shape[0]
     i, j, d, r = _pairs(box, pos / box, radius)
     delta = 2.0 * radius - r
@@ -132,6 +130,31 @@ def hessian(box, positions, radius: float, k: float, goal, cell: bool = True):
     nn = nv[:, :, None] * nv[:, None, :]
     eye = np.eye(3)[None]
     Kp = kn[:, None, None] * nn - (F / r)[:, None, None] * (eye - nn)  # (P, 3, 3)
+    ell = box * math.sqrt(K / 12.0)
+    C = E = None
+    if cell:
+        goal = np.asarray(goal, dtype=np.float64)
+        p = -float(goal.mean())
+        V = float(np.prod(box))
+        C = Kp * d[:, None, :] - (F[:, None, None] * eye) * nv[:, :, None]  # (P, 3 bead comp, 3 strain)
+        C = C / ell[None, None, :]
+        E = (d[:, :, None] * Kp * d[:, None, :]).sum(0) - np.diag((F[:, None] * nv * d).sum(0))
+        E = (E + p * V) / np.outer(ell, ell)
+    return i, j, Kp, C, E, ell
+
+
+def hessian(box, positions, radius: float, k: float, goal, cell: bool = True):
+    """Sparse enthalpy Hessian (csr, (3K [+3]) square, N/m) of beads at ``positions`` (K, 3) [m] in the
+    orthorhombic cell ``box`` (3,) [m], Hertz constant ``k`` [N m^-1.5], goal stress ``goal`` (3,) [Pa,
+    compression < 0]; ``cell``: include the three strain coordinates (as lengths, see the module docstring).
+    Returns ``(H, ell)``, ell (3,) the lengths [m] the strains are scaled by (dH/deta = dH/deps / ell).
+    The readable reference of :class:`HessianOperator` (the large systems' compiled form)."""
+    import scipy.sparse as sp
+
+    box = np.asarray(box, dtype=np.float64)
+    pos = np.asarray(positions, dtype=np.float64)
+    K = pos.shape[0]
+    i, j, Kp, C, E, ell = _pair_terms(box, pos, radius, k, goal, cell)
     rows, cols, vals = [], [], []
     bi = 3 * i[:, None] + np.arange(3)[None]
     bj = 3 * j[:, None] + np.arange(3)[None]
@@ -146,71 +169,351 @@ def hessian(box, positions, radius: float, k: float, goal, cell: bool = True):
     put(bi, bj, -Kp)
     put(bj, bi, -Kp)
     n = 3 * K
-    ell = box * math.sqrt(K / 12.0)
     if cell:
         n += 3
-        goal = np.asarray(goal, dtype=np.float64)
-        p = -float(goal.mean())
-        V = float(np.prod(box))
-        C = Kp * d[:, None, :] - (F[:, None, None] * eye) * nv[:, :, None]  # (P, 3 bead comp, 3 strain)
-        C = C / ell[None, None, :]
         ce = 3 * K + np.arange(3)
         cidx = np.broadcast_to(ce[None], (len(i), 3))
         put(bj, cidx, C)
         put(bi, cidx, -C)
         put(cidx, bj, np.transpose(C, (0, 2, 1)))
         put(cidx, bi, -np.transpose(C, (0, 2, 1)))
-        E = (d[:, :, None] * Kp * d[:, None, :]).sum(0) - np.diag((F[:, None] * nv * d).sum(0))
-        E = (E + p * V) / np.outer(ell, ell)
         put(ce[None], ce[None], E[None])
     H = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n)).tocsr()
     return ((H + H.T) * 0.5).tocsr(), ell  # exactly symmetric (duplicate entries are summed in any order)
 
 
+class HessianOperator:
+    """The enthalpy Hessian of :func:`hessian` as a compiled block-sparse operator (the sparse path's form:
+    ~(Z + 1) 3x3 blocks per bead and a (K, 3, 3) bead-cell coupling, no scipy.sparse assembly).
+
+    ``matmat(X)``: H X for X (n, m) [N/m], n = 3K (+3 with the cell).  ``diag_blocks``: (K, 3, 3) the beads'
+    diagonal blocks; ``cell_block``: (3, 3) the cell-cell block (None without the cell); ``ell`` (3,) [m]."""
+
+    def __init__(self, box, positions, radius: float, k: float, goal, cell: bool = True):
+        from beadpress.engine._kernels import hessian as _kh
+
+        box = np.asarray(box, dtype=np.float64)
+        pos = np.asarray(positions, dtype=np.float64)
+        self.K = K = pos.shape[0]
+        i, j, Kp, C, E, self.ell = _pair_terms(box, pos, radius, k, goal, cell)
+        Cz = C if cell else np.zeros_like(Kp)
+        self.indptr, self.indices, self.blocks, coupling = _kh.assemble(K, i, j, Kp, Cz)
+        self.pair_blocks = (i, j, Kp)  # for the coarse matrix of the preconditioner
+        self.scaled = np.ascontiguousarray(np.mod(pos / box, 1.0))
+        self.coupling = coupling.reshape(3 * K, 3) if cell else None  # H[u, eta] (3K, 3)
+        self.cell_block = 0.5 * (E + E.T) if cell else None
+        self.n = 3 * K + (3 if cell else 0)
+        self._mm = _kh.block_matmat
+
+    @property
+    def diag_blocks(self) -> np.ndarray:
+        return self.blocks[self.indptr[:-1]]
+
+    def matmat(self, X: np.ndarray) -> np.ndarray:
+        K = self.K
+        X = np.ascontiguousarray(X, dtype=np.float64).reshape(self.n, -1)
+        m = X.shape[1]
+        Y = np.empty_like(X)
+        Yb = Y[:3 * K].reshape(K, 3, m)
+        self._mm(self.indptr, self.indices, self.blocks, X[:3 * K].reshape(K, 3, m), Yb)
+        if self.coupling is not None:
+            Y[:3 * K] += self.coupling @ X[3 * K:]
+            Y[3 * K:] = self.coupling.T @ X[:3 * K] + self.cell_block @ X[3 * K:]
+        return Y
+
+
+#: Block size of the iterative solver beyond the eigenvalues reported (guard vectors: faster convergence).
+GUARD = 6
+#: Convergence of the iterative solver: residual norm |H x - lambda x| of each reported pair, in units of the
+#: scale (the eigenvalue error is about residual^2 / gap, far below NEGATIVE_TOL for gaps above 1e-5).
+RESIDUAL_TOL = 1e-6
+#: ... or the reported Ritz values moved less than this (units of the scale) over the last STALL_ITERS
+#: iterations (a near-degenerate cluster cut by the block's edge, where residuals stall at the cluster's width).
+STALL_TOL = 1e-10
+STALL_ITERS = 5
+#: Iteration cap of the iterative solver (reached: the method string says so).
+MAX_ITER = 2000
+#: Memory for the iterative solver's blocks, bytes (caps how far the block grows over a negative cluster).
+BLOCK_BYTES = 300e6
+
+
+def _svqb(Z, drop=1e-8):
+    """Orthonormal basis of the columns of Z (singular value QR, Stathopoulos & Wu, SIAM J. Sci. Comput. 23, 2165
+    (2002)); columns of negligible norm and directions with relative squared norm below ``drop`` are dropped.
+    Returns (Q, T), Q = Z T (n, r), r <= the columns of Z."""
+    d = np.sqrt((Z * Z).sum(0))
+    live = np.flatnonzero(d > 1e-12 * max(float(d.max(initial=0.0)), 1e-300))
+    T = np.zeros((Z.shape[1], 0))
+    if not len(live):
+        return Z[:, :0], T
+    Zl = Z[:, live] / d[live]
+    w, V = np.linalg.eigh(Zl.T @ Zl)
+    keep = w > drop * float(w.max())
+    Tl = (V[:, keep] / np.sqrt(w[keep])) / d[live][:, None]
+    T = np.zeros((Z.shape[1], int(keep.sum())))
+    T[live] = Tl
+    return Z[:, live] @ Tl, T
+
+
+def _combine(basis, edges, coef, k):
+    """sum_u basis[u][k] @ coef[rows of u]: a combination of the blocks of [X, W, P] (k = 0) or [AX, AW, AP]."""
+    out = basis[0][k] @ coef[:edges[1]]
+    for u in range(1, len(basis)):
+        out += basis[u][k] @ coef[edges[u]:edges[u + 1]]
+    return out
+
+
+def _lobpcg(matmat, prec, proj, X, nev: int, maxiter: int = MAX_ITER):
+    """Lowest eigenpairs of the symmetric operator ``matmat`` (scaled to ~1) in the complement of the
+    constraints removed by ``proj``: locally optimal block preconditioned conjugate gradient (Knyazev, SIAM J. Sci.
+    Comput. 23, 517 (2001)) with an orthonormal basis [X, W, P] every iteration, P made orthonormal and
+    orthogonal to X in the coefficients of the Rayleigh-Ritz step (Hetmaniuk & Lehoucq, J. Comput. Phys. 218, 324
+    (2006)).  ``prec``: the (SPD) preconditioner; X (n, m) start block.  Converged: the first ``nev`` residuals
+    below RESIDUAL_TOL, or their Ritz values still by STALL_TOL over STALL_ITERS iterations.  Returns
+    (theta (m,) ascending, X (n, m), iterations, converged, max residual of the first nev)."""
+    X, _ = _svqb(proj(X))
+    AX = matmat(X)
+    theta, C = np.linalg.eigh(0.5 * (X.T @ AX + AX.T @ X))
+    X, AX = X @ C, AX @ C
+    m = X.shape[1]
+    P = AP = None
+    hist = []
+    converged = False
+    it = 0
+    res = np.inf
+    for it in range(1, maxiter + 1):  # noqa: B007 -- the count is returned
+        R = AX - X * theta
+        rn = np.sqrt((R * R).sum(0))
+        res = float(rn[:nev].max())
+        hist.append(theta[:nev].copy())
+        if res <= RESIDUAL_TOL or (len(hist) > STALL_ITERS
+                                   and np.abs(hist[-1] - hist[-1 - STALL_ITERS]).max() <= STALL_TOL):
+            converged = True
+            break
+        active = rn > 0.1 * RESIDUAL_TOL  # converged columns are locked softly: no new directions from them
+        W = proj(prec(R[:, active]))
+        del R
+        for _ in range(2):  # twice is enough (orthogonality to round-off)
+            W -= X @ (X.T @ W)
+            if P is not None:
+                W -= P @ (P.T @ W)
+            W, _ = _svqb(W)
+        if not W.shape[1]:
+            converged = True
+            break
+        AW = matmat(W)
+        basis = [(X, AX), (W, AW)] + ([(P, AP)] if P is not None else [])
+        sizes = [b[0].shape[1] for b in basis]
+        edges = np.concatenate([[0], np.cumsum(sizes)])
+        G = np.zeros((edges[-1], edges[-1]))
+        for u, (Bu, _) in enumerate(basis):
+            for v, (_, ABv) in enumerate(basis):
+                if v >= u:
+                    G[edges[u]:edges[u + 1], edges[v]:edges[v + 1]] = Bu.T @ ABv
+        G = np.triu(G) + np.triu(G, 1).T
+        w, Cs = np.linalg.eigh(G)
+        Cx = Cs[:, :m]
+        theta = w[:m]
+        Y = Cx.copy()
+        Y[:m] = 0.0  # the step beyond the old X, made orthonormal and orthogonal to the new X in coefficients
+        for _ in range(2):
+            Y -= Cx @ (Cx.T @ Y)
+            Y, _ = _svqb(Y)
+        X, AX = _combine(basis, edges, Cx, 0), _combine(basis, edges, Cx, 1)
+        P, AP = (_combine(basis, edges, Y, 0), _combine(basis, edges, Y, 1)) if Y.shape[1] else (None, None)
+        del basis, W, AW
+    return theta, X, it, converged, res
+
+
+def _start_block(box, pos, ell, n, m, cell, guess, rng):
+    """Start vectors: ``guess`` (n, g) if any, the longest plane waves cos/sin(2 pi s_a) x 3 polarisations (the
+    soft acoustic modes of a crystal), the three cell strains, and random vectors (m of them)."""
+    K = pos.shape[0]
+    s = np.mod(pos / box, 1.0)
+    cols = [] if guess is None else [np.asarray(guess, dtype=np.float64).reshape(n, -1)]
+    waves = np.zeros((n, 18))
+    c = 0
+    for a in range(3):
+        for f in (np.cos, np.sin):
+            ph = f(2.0 * np.pi * s[:, a])
+            for b in range(3):
+                waves[b:3 * K:3, c] = ph
+                c += 1
+    cols.append(waves)
+    if cell:
+        e = np.zeros((n, 3))
+        e[3 * K:, :] = np.eye(3)
+        cols.append(e)
+    cols.append(rng.standard_normal((n, m)))
+    return np.hstack(cols)
+
+
+def _block_jacobi(op: HessianOperator, scale: float):
+    """Preconditioner: the inverse of every bead's 3x3 diagonal block (and of the cell block), made positive
+    definite (|eigenvalues|, floored at 1e-2 x scale: beads without contacts, planar contacts)."""
+    w, U = np.linalg.eigh(op.diag_blocks)
+    w = np.maximum(np.abs(w), 1e-2 * scale)
+    Binv = np.einsum("kab,kb,kcb->kac", U, 1.0 / w, U)
+    Cinv = None
+    if op.cell_block is not None:
+        wc, Uc = np.linalg.eigh(op.cell_block)
+        Cinv = (Uc / np.maximum(np.abs(wc), 1e-2 * scale)) @ Uc.T
+    K = op.K
+
+    def apply(R):
+        m = R.shape[1]
+        Y = np.empty_like(R)
+        Y[:3 * K] = np.einsum("kab,kbm->kam", Binv, R[:3 * K].reshape(K, 3, m)).reshape(3 * K, m)
+        if Cinv is not None:
+            Y[3 * K:] = Cinv @ R[3 * K:]
+        return Y
+
+    return apply
+
+
+#: The preconditioner's coarse grid: G^3 nodes, G = (beads / COARSE_BEADS)^(1/3) within [2, COARSE_MAX].
+COARSE_BEADS = 32
+COARSE_MAX = 10
+
+
+def _two_level(op: HessianOperator, scale: float):
+    """Preconditioner: block Jacobi plus a coarse-grid correction, M^-1 = D^-1 + P A_c^-1 P^T (additive two-level
+    Schwarz; Toselli & Widlund, Domain Decomposition Methods, Springer 2005, ch. 2).  P interpolates bead
+    displacements trilinearly from a periodic G^3 grid of nodes (3 components each; the cell strains are coarse
+    unknowns of their own), A_c = P^T H P, Cholesky-factorised (shifted until positive definite: the grid's
+    translations are exact zero modes).  The soft modes of a packing are long waves, which Jacobi alone
+    resolves in O(N) iterations and the coarse grid in O(1)."""
+    import scipy.linalg as sl
+
+    from beadpress.engine._kernels import hessian as _kh
+
+    jac = _block_jacobi(op, scale)
+    K = op.K
+    G = int(min(COARSE_MAX, round((K / COARSE_BEADS) ** (1.0 / 3.0))))
+    if G < 2:
+        return jac
+    nodes = G**3
+    nc = 3 * nodes
+    idx, w = _kh.coarse_weights(op.scaled, G)
+    i, j, Kp = op.pair_blocks
+    A = _kh.coarse_matrix(i, j, Kp, idx, w, nodes)
+    cell = op.cell_block is not None
+    if cell:
+        PC = _kh.restrict(idx, w, op.coupling.reshape(K, 3, 3), nodes).reshape(nc, 3)
+        A = np.block([[A, PC], [PC.T, op.cell_block]])
+    A = 0.5 * (A + A.T)
+    shift = 1e-6 * float(np.abs(np.diag(A)).mean())
+    while True:
+        try:
+            cf = sl.cho_factor(A + shift * np.eye(len(A)), check_finite=False)
+            break
+        except np.linalg.LinAlgError:
+            shift *= 10.0
+    del A
+
+    def apply(R):
+        m = R.shape[1]
+        Y = jac(R)
+        rc = _kh.restrict(idx, w, np.ascontiguousarray(R[:3 * K]).reshape(K, 3, m), nodes).reshape(nc, m)
+        if cell:
+            rc = np.vstack([rc, R[3 * K:]])
+        zc = sl.cho_solve(cf, rc, check_finite=False)
+        Yb = np.ascontiguousarray(Y[:3 * K]).reshape(K, 3, m)
+        _kh.prolong(idx, w, np.ascontiguousarray(zc[:nc]).reshape(nodes, 3, m), Yb)
+        Y[:3 * K] = Yb.reshape(3 * K, m)
+        if cell:
+            Y[3 * K:] += zc[nc:]
+        return Y
+
+    return apply
+
+
+def _sparse_lowest(op: HessianOperator, box, pos, scale: float, nev: int, guess=None):
+    """Lowest eigenpairs of the operator without the three translations (constraints): (w (c,) [N/m]
+    ascending, v (n, c) orthonormal, note), the c >= nev converged ones (a block of c + GUARD).  While every
+    converged eigenvalue is negative, c doubles (the block is capped by BLOCK_BYTES), so that a degenerate
+    negative cluster is held whole where it fits: its eigenvectors span it, and a count below c is complete."""
+    K, n = op.K, op.n
+    cell = op.cell_block is not None
+    rng = np.random.default_rng(0)  # fixed random start: the certificate is deterministic
+
+    def proj(Z):  # remove the translations: uniform bead displacements
+        Z = np.array(Z, dtype=np.float64, copy=True)
+        Zb = Z[:3 * K].reshape(K, 3, -1)
+        Zb -= Zb.mean(0)[None]
+        return Z
+
+    def matmat(Z):
+        return op.matmat(Z) / scale
+
+    prec = _two_level(op, scale)
+    cap = max(nev + GUARD, min(n - 3, int(BLOCK_BYTES / (12 * 8 * n))))
+    want = max(1, min(nev, cap - GUARD, n - 3))  # eigenpairs to converge
+    m = min(want + GUARD, n - 3)
+    X0 = _start_block(box, pos, op.ell, n, m, cell, guess, rng)
+    # a Rayleigh-Ritz step on the whole start set picks the m best start vectors
+    Q, _ = _svqb(proj(X0))
+    AQ = matmat(Q)
+    w0, C0 = np.linalg.eigh(0.5 * (Q.T @ AQ + AQ.T @ Q))
+    X = Q @ C0[:, :m]
+    # made generic: an exact eigenvector (a plane wave of an ideal lattice) has no residual, and a block of them
+    # would pass the residual test without the lower modes ever being searched for
+    X = X + 1e-3 * proj(rng.standard_normal(X.shape)) / math.sqrt(n)
+    iters = 0
+    while True:
+        theta, X, it, converged, res = _lobpcg(matmat, prec, proj, X, want)
+        iters += it
+        if theta[want - 1] >= 0 or m >= min(cap, n - 3):
+            break
+        # every converged eigenvalue is negative: converge more, to hold a degenerate negative cluster whole
+        want = min(2 * want, cap - GUARD, n - 3 - GUARD)
+        grow = min(want + GUARD, n - 3) - m
+        m += grow
+        X = np.hstack([X, proj(rng.standard_normal((n, grow)))])
+    note = f"{iters} iterations, {want} converged of a block of {m}"
+    note += "" if converged else f", NOT converged (residual {res:.1e} x scale)"
+    return theta[:want] * scale, X[:, :want], note
+
+
 def certify(box, positions, radius: float, k: float, goal, *, cell: bool = True, eigenvalues: int = REPORTED,
-            dense_max: int = DENSE_MAX) -> Certificate:
+            dense_max: int = DENSE_MAX, warm=None) -> Certificate:
     """The stability certificate of a packing (see the module docstring for H, the DOFs and the test).
 
-    ``box`` (3,) m, ``positions`` (K, 3) m, ``radius`` m, ``k`` Hertz constant, ``goal`` (3,) Pa."""
+    ``box`` (3,) m, ``positions`` (K, 3) m, ``radius`` m, ``k`` Hertz constant, ``goal`` (3,) Pa.  ``warm``:
+    start vectors for the iterative solver, ``(modes (g, K, 3), modes_strain (g, 3))`` as a previous
+    certificate's ``modes``/``modes_strain`` (same bead order), or None."""
     box = np.asarray(box, dtype=np.float64)
     pos = np.asarray(positions, dtype=np.float64)
     K = pos.shape[0]
-    H, ell = hessian(box, pos, radius, k, goal, cell=cell)
-    n = H.shape[0]
-    diag = H.diagonal()[:3 * K]
-    scale = float(np.abs(diag).mean()) if K else 1.0
-    scale = scale if scale > 0 else 1.0
-    # move the translations (uniform u, zero strain) to the top: H + c T T^T
-    T = np.zeros((n, 3))
-    for c in range(3):
-        T[c:3 * K:3, c] = 1.0 / math.sqrt(K)
-    top = 4.0 * float(np.abs(H).sum(1).max()) + scale
+    n = 3 * K + (3 if cell else 0)
     nev = max(1, min(eigenvalues, n - 4))
     if n <= dense_max:
+        H, ell = hessian(box, pos, radius, k, goal, cell=cell)
+        diag = H.diagonal()[:3 * K]
+        scale = float(np.abs(diag).mean()) if K else 1.0
+        scale = scale if scale > 0 else 1.0
+        # move the translations (uniform u, zero strain) to the top: H + c T T^T
+        T = np.zeros((n, 3))
+        for c in range(3):
+            T[c:3 * K:3, c] = 1.0 / math.sqrt(K)
+        top = 4.0 * float(np.abs(H).sum(1).max()) + scale
         A = H.toarray() + top * (T @ T.T)
         w, v = np.linalg.eigh(A)
         w = w[:n - 3]  # the whole spectrum but the translations: the negative modes are all counted
         method = "dense (numpy.linalg.eigh)"
     else:
-        from scipy.sparse.linalg import eigsh
-
-        # shift-invert Lanczos about sigma = SHIFT * scale, below the eigenvalues wanted: the ones nearest to it
-        # are the lowest (the translations, exact zeros, among them: removed below by their overlap with T)
-        rng = np.random.default_rng(0)  # fixed start vector: the certificate is deterministic
-        k = min(nev + 3, n - 2)
-        import scipy.sparse as sp
-        from scipy.sparse.linalg import LinearOperator, splu
-
-        lu = splu((H - SHIFT * scale * sp.identity(n)).tocsc())  # our own factorisation: eigsh's is far slower
-        op = LinearOperator((n, n), matvec=lu.solve, dtype=np.float64)
-        w, v = eigsh(H, k=k, sigma=SHIFT * scale, which="LM", OPinv=op, v0=rng.standard_normal(n), tol=1e-10,
-                     ncv=min(n - 1, max(2 * k + 1, 40)))
-        overlap = np.sqrt(((T.T @ v) ** 2).sum(0))
-        keep = np.sort(np.argsort(overlap)[:k - 3])
-        w, v = w[keep], v[:, keep]
-        order = np.argsort(w)
-        w, v = w[order], v[:, order]
-        method = "sparse (scipy.sparse.linalg.eigsh, shift-invert Lanczos about -0.05 x scale)"
+        op = HessianOperator(box, pos, radius, k, goal, cell=cell)
+        ell = op.ell
+        scale = float(np.abs(np.diagonal(op.diag_blocks, axis1=1, axis2=2)).mean()) if K else 1.0
+        scale = scale if scale > 0 else 1.0
+        guess = None
+        if warm is not None and np.shape(warm[0])[1:] == (K, 3) and len(warm[0]):
+            g = np.asarray(warm[0], dtype=np.float64)
+            guess = g.reshape(len(g), 3 * K).T
+            if cell:
+                guess = np.vstack([guess, (np.asarray(warm[1], dtype=np.float64) * ell[None]).T])
+        w, v, note = _sparse_lowest(op, box, pos, scale, nev, guess)
+        method = f"sparse (LOBPCG, block-Jacobi preconditioner, translations as constraints; {note})"
     tol = NEGATIVE_TOL * scale
     neg = int((w < -tol).sum())
     zero = int((np.abs(w) <= tol).sum())
@@ -228,7 +531,9 @@ def certify(box, positions, radius: float, k: float, goal, *, cell: bool = True,
                        strain_fraction=sfrac,
                        strain_direction=(strain / snorm).tolist() if snorm > 0 else [0.0, 0.0, 0.0],
                        goal=[float(x) for x in np.asarray(goal, dtype=float)], dof=int(n), method=method, mode=bead,
-                       mode_strain=np.asarray(strain, dtype=np.float64))
+                       mode_strain=np.asarray(strain, dtype=np.float64),
+                       modes=np.ascontiguousarray(v[:3 * K, :neg].T).reshape(neg, K, 3),
+                       modes_strain=(v[3 * K:, :neg] / ell[:, None]).T if cell else np.zeros((neg, 3)))
 
 
 def dominant_wave_vector(box, positions, field, radius: float, max_n: int = 16) -> np.ndarray:
@@ -238,10 +543,13 @@ def dominant_wave_vector(box, positions, field, radius: float, max_n: int = 16) 
     s = np.mod(np.asarray(positions, dtype=np.float64) / box, 1.0)
     M = [int(min(math.ceil(box[a] / (2.0 * radius)), max_n)) for a in range(3)]
     ns = [np.arange(-m, m + 1) for m in M]
-    E = [np.exp(-2j * np.pi * s[:, a:a + 1] * ns[a][None, :]) for a in range(3)]  # (K, 2M+1)
-    E01 = (E[0][:, :, None] * E[1][:, None, :]).reshape(len(s), -1)  # (K, n0*n1)
-    B = E[2][:, :, None] * field[:, None, :]  # (K, n2, 3)
-    A = E01.T @ B.reshape(len(s), -1)  # (n0*n1, n2*3)
+    A = 0.0
+    for c in range(0, len(s), 2048):  # in chunks of beads: E01 of all beads at once is ~1 GB at 54 000 beads
+        sc, fc = s[c:c + 2048], field[c:c + 2048]
+        E = [np.exp(-2j * np.pi * sc[:, a:a + 1] * ns[a][None, :]) for a in range(3)]  # (k, 2M+1)
+        E01 = (E[0][:, :, None] * E[1][:, None, :]).reshape(len(sc), -1)  # (k, n0*n1)
+        B = E[2][:, :, None] * fc[:, None, :]  # (k, n2, 3)
+        A = A + E01.T @ B.reshape(len(sc), -1)  # (n0*n1, n2*3)
     P = (np.abs(A) ** 2).reshape(len(ns[0]), len(ns[1]), len(ns[2]), 3).sum(-1)
     best = P.max()
     cand = np.argwhere(best * (1 - 1e-6) <= P)

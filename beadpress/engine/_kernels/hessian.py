@@ -1,0 +1,159 @@
+"""The stability certificate's enthalpy Hessian as a block-sparse operator (:mod:`beadpress.engine.stability`).
+
+The bead part is stored as block rows (one per bead, 3x3 blocks, ``indptr``/``indices``/``blocks`` as in a
+block-CSR matrix): row r holds its diagonal block first, then -K_p for every contact p with a partner bead.
+A pair of a bead with its own periodic image adds nothing to the bead part (K_p + K_p - K_p - K_p = 0) and is
+skipped; the same partner reached through two images keeps two blocks (a product sums them).  The readable
+reference is :func:`beadpress.engine.stability.hessian` (scipy.sparse, the same entries).
+"""
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+
+@njit(cache=True)
+def assemble(K, i, j, Kp, C):
+    """Block rows of the bead part and the bead-cell coupling from per-pair blocks.
+
+    i, j (P,) int64 bead indices; Kp (P, 3, 3) the pair Hessians d^2 phi / dd dd; C (P, 3, 3) the coupling
+    dF/deta (bead component, strain coordinate), entering +C at bead j and -C at bead i.  Returns
+    (indptr (K+1,), indices (nb,), blocks (nb, 3, 3), coupling (K, 3, 3)): coupling[r, a, c] = H[u_r,a, eta_c]."""
+    P = i.shape[0]
+    deg = np.ones(K, dtype=np.int64)
+    for p in range(P):
+        if i[p] != j[p]:
+            deg[i[p]] += 1
+            deg[j[p]] += 1
+    indptr = np.zeros(K + 1, dtype=np.int64)
+    for r in range(K):
+        indptr[r + 1] = indptr[r] + deg[r]
+    nb = indptr[K]
+    indices = np.empty(nb, dtype=np.int64)
+    blocks = np.zeros((nb, 3, 3))
+    fill = indptr[:K].copy() + 1  # slot 0 of every row: its diagonal block
+    for r in range(K):
+        indices[indptr[r]] = r
+    coupling = np.zeros((K, 3, 3))
+    for p in range(P):
+        a_, b_ = i[p], j[p]
+        for x in range(3):
+            for y in range(3):
+                coupling[b_, x, y] += C[p, x, y]
+                coupling[a_, x, y] -= C[p, x, y]
+        if a_ == b_:
+            continue
+        da, db = indptr[a_], indptr[b_]
+        sa, sb = fill[a_], fill[b_]
+        fill[a_] += 1
+        fill[b_] += 1
+        indices[sa] = b_
+        indices[sb] = a_
+        for x in range(3):
+            for y in range(3):
+                v = Kp[p, x, y]
+                blocks[da, x, y] += v
+                blocks[db, x, y] += v
+                blocks[sa, x, y] = -v
+                blocks[sb, x, y] = -v
+    return indptr, indices, blocks, coupling
+
+
+@njit(cache=True, parallel=True)
+def block_matmat(indptr, indices, blocks, X, Y):
+    """Y[r] = sum_b blocks[b] @ X[indices[b]] over the blocks b of row r; X, Y (K, 3, m), one row per thread."""
+    K = X.shape[0]
+    m = X.shape[2]
+    for r in prange(K):
+        for a in range(3):
+            for q in range(m):
+                Y[r, a, q] = 0.0
+        for b in range(indptr[r], indptr[r + 1]):
+            c = indices[b]
+            for a in range(3):
+                for e in range(3):
+                    v = blocks[b, a, e]
+                    for q in range(m):
+                        Y[r, a, q] += v * X[c, e, q]
+
+
+@njit(cache=True)
+def coarse_weights(s, G):
+    """Trilinear interpolation from a periodic G^3 grid of nodes: for scaled positions s (K, 3) in [0, 1), the 8
+    node indices (K, 8) and weights (K, 8) of every bead (weights >= 0, summing to 1)."""
+    K = s.shape[0]
+    idx = np.empty((K, 8), dtype=np.int64)
+    w = np.empty((K, 8))
+    for r in range(K):
+        base = np.empty(3, dtype=np.int64)
+        t = np.empty(3)
+        for a in range(3):
+            x = s[r, a] * G
+            f = math.floor(x)
+            base[a] = int(f) % G
+            t[a] = x - f
+        q = 0
+        for c0 in range(2):
+            for c1 in range(2):
+                for c2 in range(2):
+                    n0 = (base[0] + c0) % G
+                    n1 = (base[1] + c1) % G
+                    n2 = (base[2] + c2) % G
+                    idx[r, q] = (n0 * G + n1) * G + n2
+                    w[r, q] = ((t[0] if c0 else 1.0 - t[0]) * (t[1] if c1 else 1.0 - t[1])
+                               * (t[2] if c2 else 1.0 - t[2]))
+                    q += 1
+    return idx, w
+
+
+@njit(cache=True)
+def coarse_matrix(i, j, Kp, idx, w, nodes):
+    """The bead part of the Galerkin coarse matrix P^T H P (3 nodes x 3 nodes, dense) for the interpolation P
+    of :func:`coarse_weights`: every pair adds (P_j - P_i)^T K_p (P_j - P_i), 16 node weights x 3x3."""
+    A = np.zeros((3 * nodes, 3 * nodes))
+    nd = np.empty(16, dtype=np.int64)
+    wt = np.empty(16)
+    for p in range(i.shape[0]):
+        a_, b_ = i[p], j[p]
+        if a_ == b_:
+            continue
+        for q in range(8):
+            nd[q] = idx[b_, q]
+            wt[q] = w[b_, q]
+            nd[8 + q] = idx[a_, q]
+            wt[8 + q] = -w[a_, q]
+        for u in range(16):
+            for v in range(16):
+                c = wt[u] * wt[v]
+                ru, rv = 3 * nd[u], 3 * nd[v]
+                for x in range(3):
+                    for y in range(3):
+                        A[ru + x, rv + y] += c * Kp[p, x, y]
+    return A
+
+
+@njit(cache=True)
+def restrict(idx, w, R, nodes):
+    """P^T R: R (K, 3, m) bead vectors -> (nodes, 3, m)."""
+    K, m = R.shape[0], R.shape[2]
+    out = np.zeros((nodes, 3, m))
+    for r in range(K):
+        for q in range(8):
+            g, c = idx[r, q], w[r, q]
+            for a in range(3):
+                for e in range(m):
+                    out[g, a, e] += c * R[r, a, e]
+    return out
+
+
+@njit(cache=True, parallel=True)
+def prolong(idx, w, Zc, out):
+    """out += P Zc: Zc (nodes, 3, m) -> bead vectors out (K, 3, m)."""
+    K, m = out.shape[0], out.shape[2]
+    for r in prange(K):
+        for q in range(8):
+            g, c = idx[r, q], w[r, q]
+            for a in range(3):
+                for e in range(m):
+                    out[r, a, e] += c * Zc[g, a, e]
