@@ -223,13 +223,13 @@ class HessianOperator:
 
 
 #: Block size of the iterative solver beyond the eigenvalues reported (guard vectors: faster convergence).
-GUARD = 6
+GUARD = 3
 #: Convergence of the iterative solver: residual norm |H x - lambda x| of each reported pair, in units of the
 #: scale (the eigenvalue error is about residual^2 / gap, far below NEGATIVE_TOL for gaps above 1e-5).
 RESIDUAL_TOL = 1e-6
 #: ... or the reported Ritz values moved less than this (units of the scale) over the last STALL_ITERS
 #: iterations (a near-degenerate cluster cut by the block's edge, where residuals stall at the cluster's width).
-STALL_TOL = 1e-10
+STALL_TOL = 1e-9
 STALL_ITERS = 5
 #: Iteration cap of the iterative solver (reached: the method string says so).
 MAX_ITER = 2000
@@ -241,18 +241,20 @@ def _svqb(Z, drop=1e-8):
     """Orthonormal basis of the columns of Z (singular value QR, Stathopoulos & Wu, SIAM J. Sci. Comput. 23, 2165
     (2002)); columns of negligible norm and directions with relative squared norm below ``drop`` are dropped.
     Returns (Q, T), Q = Z T (n, r), r <= the columns of Z."""
-    d = np.sqrt((Z * Z).sum(0))
+    G = Z.T @ Z
+    d = np.sqrt(np.maximum(np.diag(G), 0.0))
     live = np.flatnonzero(d > 1e-12 * max(float(d.max(initial=0.0)), 1e-300))
-    T = np.zeros((Z.shape[1], 0))
     if not len(live):
-        return Z[:, :0], T
-    Zl = Z[:, live] / d[live]
-    w, V = np.linalg.eigh(Zl.T @ Zl)
+        return Z[:, :0], np.zeros((Z.shape[1], 0))
+    dl = d[live]
+    w, V = np.linalg.eigh(G[np.ix_(live, live)] / np.outer(dl, dl))
     keep = w > drop * float(w.max())
-    Tl = (V[:, keep] / np.sqrt(w[keep])) / d[live][:, None]
     T = np.zeros((Z.shape[1], int(keep.sum())))
-    T[live] = Tl
-    return Z[:, live] @ Tl, T
+    T[live] = (V[:, keep] / np.sqrt(w[keep])) / dl[:, None]
+    return Z @ T, T
+
+
+_TRACE = None
 
 
 def _combine(basis, edges, coef, k):
@@ -283,15 +285,17 @@ def _lobpcg(matmat, prec, proj, X, nev: int, maxiter: int = MAX_ITER):
     res = np.inf
     for it in range(1, maxiter + 1):  # noqa: B007 -- the count is returned
         R = AX - X * theta
-        rn = np.sqrt((R * R).sum(0))
+        rn = np.sqrt(np.einsum("ij,ij->j", R, R))
         res = float(rn[:nev].max())
         hist.append(theta[:nev].copy())
+        if _TRACE is not None:
+            _TRACE.append((theta.copy(), rn.copy()))
         if res <= RESIDUAL_TOL or (len(hist) > STALL_ITERS
                                    and np.abs(hist[-1] - hist[-1 - STALL_ITERS]).max() <= STALL_TOL):
             converged = True
             break
         active = rn > 0.1 * RESIDUAL_TOL  # converged columns are locked softly: no new directions from them
-        W = proj(prec(R[:, active]))
+        W = proj(prec(R[:, active]))  # a new array: projected in place
         del R
         for _ in range(2):  # twice is enough (orthogonality to round-off)
             W -= X @ (X.T @ W)
@@ -325,29 +329,6 @@ def _lobpcg(matmat, prec, proj, X, nev: int, maxiter: int = MAX_ITER):
     return theta, X, it, converged, res
 
 
-def _start_block(box, pos, ell, n, m, cell, guess, rng):
-    """Start vectors: ``guess`` (n, g) if any, the longest plane waves cos/sin(2 pi s_a) x 3 polarisations (the
-    soft acoustic modes of a crystal), the three cell strains, and random vectors (m of them)."""
-    K = pos.shape[0]
-    s = np.mod(pos / box, 1.0)
-    cols = [] if guess is None else [np.asarray(guess, dtype=np.float64).reshape(n, -1)]
-    waves = np.zeros((n, 18))
-    c = 0
-    for a in range(3):
-        for f in (np.cos, np.sin):
-            ph = f(2.0 * np.pi * s[:, a])
-            for b in range(3):
-                waves[b:3 * K:3, c] = ph
-                c += 1
-    cols.append(waves)
-    if cell:
-        e = np.zeros((n, 3))
-        e[3 * K:, :] = np.eye(3)
-        cols.append(e)
-    cols.append(rng.standard_normal((n, m)))
-    return np.hstack(cols)
-
-
 def _block_jacobi(op: HessianOperator, scale: float):
     """Preconditioner: the inverse of every bead's 3x3 diagonal block (and of the cell block), made positive
     definite (|eigenvalues|, floored at 1e-2 x scale: beads without contacts, planar contacts)."""
@@ -359,11 +340,13 @@ def _block_jacobi(op: HessianOperator, scale: float):
         wc, Uc = np.linalg.eigh(op.cell_block)
         Cinv = (Uc / np.maximum(np.abs(wc), 1e-2 * scale)) @ Uc.T
     K = op.K
+    from beadpress.engine._kernels import hessian as _kh
 
     def apply(R):
+        R = np.ascontiguousarray(R)
         m = R.shape[1]
         Y = np.empty_like(R)
-        Y[:3 * K] = np.einsum("kab,kbm->kam", Binv, R[:3 * K].reshape(K, 3, m)).reshape(3 * K, m)
+        _kh.block_diag_apply(Binv, R[:3 * K].reshape(K, 3, m), Y[:3 * K].reshape(K, 3, m))
         if Cinv is not None:
             Y[3 * K:] = Cinv @ R[3 * K:]
         return Y
@@ -428,19 +411,18 @@ def _two_level(op: HessianOperator, scale: float):
     return apply
 
 
-def _sparse_lowest(op: HessianOperator, box, pos, scale: float, nev: int, guess=None):
+def _sparse_lowest(op: HessianOperator, scale: float, nev: int, guess=None):
     """Lowest eigenpairs of the operator without the three translations (constraints): (w (c,) [N/m]
     ascending, v (n, c) orthonormal, note), the c >= nev converged ones (a block of c + GUARD).  While every
     converged eigenvalue is negative, c doubles (the block is capped by BLOCK_BYTES), so that a degenerate
     negative cluster is held whole where it fits: its eigenvectors span it, and a count below c is complete."""
     K, n = op.K, op.n
-    cell = op.cell_block is not None
     rng = np.random.default_rng(0)  # fixed random start: the certificate is deterministic
 
-    def proj(Z):  # remove the translations: uniform bead displacements
-        Z = np.array(Z, dtype=np.float64, copy=True)
+    def proj(Z):  # remove the translations (uniform bead displacements), in place
+        Z = np.ascontiguousarray(Z, dtype=np.float64)
         Zb = Z[:3 * K].reshape(K, 3, -1)
-        Zb -= Zb.mean(0)[None]
+        Zb -= Zb.sum(0) / K
         return Z
 
     def matmat(Z):
@@ -450,15 +432,13 @@ def _sparse_lowest(op: HessianOperator, box, pos, scale: float, nev: int, guess=
     cap = max(nev + GUARD, min(n - 3, int(BLOCK_BYTES / (12 * 8 * n))))
     want = max(1, min(nev, cap - GUARD, n - 3))  # eigenpairs to converge
     m = min(want + GUARD, n - 3)
-    X0 = _start_block(box, pos, op.ell, n, m, cell, guess, rng)
-    # a Rayleigh-Ritz step on the whole start set picks the m best start vectors
-    Q, _ = _svqb(proj(X0))
-    AQ = matmat(Q)
-    w0, C0 = np.linalg.eigh(0.5 * (Q.T @ AQ + AQ.T @ Q))
-    X = Q @ C0[:, :m]
-    # made generic: an exact eigenvector (a plane wave of an ideal lattice) has no residual, and a block of them
-    # would pass the residual test without the lower modes ever being searched for
-    X = X + 1e-3 * proj(rng.standard_normal(X.shape)) / math.sqrt(n)
+    # start: the previous certificate's modes (warm start) and random vectors.  No plane waves or pure strains:
+    # in an ideal lattice they are exact eigenvectors, and a block of exact eigenvectors passes the convergence
+    # test without the lower modes ever being searched for.
+    X = rng.standard_normal((n, m))
+    if guess is not None:
+        g = np.asarray(guess, dtype=np.float64).reshape(n, -1)[:, :m]
+        X[:, :g.shape[1]] = g / np.sqrt((g * g).sum(0) + 1e-300) * math.sqrt(n) + 1e-3 * X[:, :g.shape[1]]
     iters = 0
     while True:
         theta, X, it, converged, res = _lobpcg(matmat, prec, proj, X, want)
@@ -512,8 +492,8 @@ def certify(box, positions, radius: float, k: float, goal, *, cell: bool = True,
             guess = g.reshape(len(g), 3 * K).T
             if cell:
                 guess = np.vstack([guess, (np.asarray(warm[1], dtype=np.float64) * ell[None]).T])
-        w, v, note = _sparse_lowest(op, box, pos, scale, nev, guess)
-        method = f"sparse (LOBPCG, block-Jacobi preconditioner, translations as constraints; {note})"
+        w, v, note = _sparse_lowest(op, scale, nev, guess)
+        method = f"sparse (LOBPCG, block-Jacobi + coarse-grid preconditioner, translations as constraints; {note})"
     tol = NEGATIVE_TOL * scale
     neg = int((w < -tol).sum())
     zero = int((np.abs(w) <= tol).sum())

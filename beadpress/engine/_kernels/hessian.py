@@ -157,3 +157,13 @@ def prolong(idx, w, Zc, out):
             for a in range(3):
                 for e in range(m):
                     out[r, a, e] += c * Zc[g, a, e]
+
+
+@njit(cache=True, parallel=True)
+def block_diag_apply(Binv, R, Y):
+    """Y[r] = Binv[r] @ R[r] for R, Y (K, 3, m), Binv (K, 3, 3): the block-Jacobi preconditioner."""
+    K, m = R.shape[0], R.shape[2]
+    for r in prange(K):
+        for a in range(3):
+            for q in range(m):
+                Y[r, a, q] = Binv[r, a, 0] * R[r, 0, q] + Binv[r, a, 1] * R[r, 1, q] + Binv[r, a, 2] * R[r, 2, q]
