@@ -224,6 +224,10 @@ def _main(argv=None) -> int:
     b.add_argument("--threads", type=int, default=0, help="threads (0: all cores)")
     b.add_argument("--json", type=Path, help="write the results as a JSON list")
     b.add_argument("--skip-cold-start", action="store_true", help="do not measure the cold-start compile time")
+    b.add_argument("--study", action="store_true", help="profile a slice of the study instead: per run, bead-steps, "
+                   "wall and core-seconds split into kernel, certificate, identification, I/O, rest; efficiency")
+    b.add_argument("--large", action="store_true",
+                   help="with --study: a larger slice (up to BCC 30^3; about an hour on 2 cores)")
     args, rc = parse(p, argv)
     if args is None:
         return rc

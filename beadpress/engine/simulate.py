@@ -105,7 +105,8 @@ class Simulation:
     kicks: int = 0
     hold_until: int = 0  # no convergence is accepted before this step (set after a kick)
     start_source: dict | None = None  # where a start structure came from (summary.json "start")
-    timers: dict = field(default_factory=lambda: {"rebuild": 0.0, "steps": 0.0, "sample": 0.0})
+    timers: dict = field(default_factory=lambda: {"rebuild": 0.0, "steps": 0.0, "sample": 0.0, "certify": 0.0,
+                                                  "identify": 0.0})
 
     @classmethod
     def from_config(cls, config: Config, start=None) -> Simulation:
@@ -285,7 +286,18 @@ class Simulation:
         (:func:`beadpress.engine.stability.certify`)."""
         from beadpress.engine import stability
 
-        return stability.certify_state(self.state, self.material, self.goal)
+        t0 = time.perf_counter()
+        warm, last = None, getattr(self, "_last_certificate", None)
+        if last is not None and getattr(last[1], "modes", None) is not None and len(last[1].modes):
+            # warm start from the last certificate's negative modes (beads may have been re-sorted since)
+            ids, c = last
+            row = np.empty_like(ids)
+            row[ids] = np.arange(len(ids))
+            warm = (c.modes[:, row[self.state.ids]], c.modes_strain)
+        cert = stability.certify_state(self.state, self.material, self.goal, **({"warm": warm} if warm else {}))
+        self._last_certificate = (self.state.ids.copy(), cert)
+        self.timers["certify"] = self.timers.get("certify", 0.0) + time.perf_counter() - t0
+        return cert
 
     def kick(self, mode, amplitude: float, strain=None) -> None:
         """Move the packing along an unstable mode: beads by ``mode`` (K, 3) [m] and the cell by the log-strains
@@ -594,8 +606,10 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
         if o.identify:
             from beadpress.structure import phase_summary
 
+            t_id = time.perf_counter()
             run_.summary["phase"], run_.summary["phase_fractions"] = phase_summary(sim.state.lengths,
                                                                                    sim.state.positions)
+            sim.timers["identify"] = sim.timers.get("identify", 0.0) + time.perf_counter() - t_id
         for w in writers:
             w.finish(run_)
     finally:

@@ -7,6 +7,12 @@ stiffness sums every ``global_update`` steps, as in a run), pair-list upkeep, a 
 array bytes per bead), threads, and the split of the time between pair-list rebuilds, the compiled step loop
 (of which the force pass is estimated by timing it alone) and the rest (samples, Python). A cold-start compile
 time is measured once in a subprocess with an empty numba cache.
+
+``beadpress bench --study [--large]``: the study profile (:func:`study_profile`): a slice of the study's runs
+(small, medium and large N, hydrostatic and deviatoric, trajectory frames with their identification, the
+stability certificate and its kicks, every writer of a sweep's run), each with its bead-steps, wall time and
+core-seconds split into kernel, certificate, identification, I/O and the rest, and the study's efficiency
+against the kernel alone.  Sweep scheduling (Dask) is not in it.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 _COLD = """
 import time
@@ -47,11 +54,11 @@ def _array_bytes(sim) -> int:
     return int(sum(a.nbytes for a in arrays))
 
 
-def bench_size(n: int, steps: int = 0, threads: int = 0) -> dict:
+def bench_size(n: int, steps: int = 0, threads: int = 0, overrides=()) -> dict:
     from beadpress.engine.config import Config
     from beadpress.engine.simulate import Simulation
 
-    cfg = Config().with_overrides([f"packing.cells={n}", f"engine.threads={threads}"])
+    cfg = Config().with_overrides([f"packing.cells={n}", f"engine.threads={threads}", *overrides])
     sim = Simulation.from_config(cfg)
     K = sim.beads
     if not steps:
@@ -88,6 +95,164 @@ def bench_size(n: int, steps: int = 0, threads: int = 0) -> dict:
                 "pairs_per_bead": len(pl) / K}
 
 
+# ------------------------------------------------------------------------------------------ the study profile
+#: The study's run settings (beadpress/study/paper/: size.toml, stress.toml, evolution.toml).
+STUDY_BASE = ("packing.perturbation=1e-6", "loading.sigma0=1e6")
+#: The default slice: (name, overrides) -- small, medium and large N, hydrostatic and deviatoric, with
+#: trajectory frames (and their identification) as the stress and evolution sweeps write them.
+SLICE = [
+    ("sc 4^3", ["packing.lattice='sc'", "packing.cells=4"]),
+    ("bcc 4^3", ["packing.lattice='bcc'", "packing.cells=4"]),
+    ("bcc 4^3 dsigma 0.1", ["packing.lattice='bcc'", "packing.cells=4", "loading.dsigma=0.1",
+                            "output.sample_every=200", "output.frame_every=5000"]),
+    ("bcc 8^3", ["packing.lattice='bcc'", "packing.cells=8"]),
+    ("bcc 12^3 frames", ["packing.lattice='bcc'", "packing.cells=12", "output.frame_every=1000"]),
+    ("bcc 16^3", ["packing.lattice='bcc'", "packing.cells=16"]),
+]
+#: Added by ``--large``: the stress sweep's own cell, and larger size-sweep cells.
+LARGE = [
+    ("bcc 12^3 dsigma 0.1", ["packing.lattice='bcc'", "packing.cells=12", "loading.dsigma=0.1",
+                             "output.sample_every=500", "output.frame_every=5000"]),
+    ("sc 16^3", ["packing.lattice='sc'", "packing.cells=16"]),
+    ("bcc 20^3", ["packing.lattice='bcc'", "packing.cells=20"]),
+    ("bcc 30^3", ["packing.lattice='bcc'", "packing.cells=30"]),
+]
+#: The parts of a run's wall time (kernel: the compiled steps and pair-list upkeep; certificate: the stability
+#: certificates; identification: structure of frames and of the end state; io: every other writer; rest).
+PARTS = ("kernel", "certificate", "identification", "io", "rest")
+
+
+class _Timed:
+    """A writer wrapped to add its time to ``totals[part]`` (outermost calls only: a checkpoint's sync of the
+    other writers is the checkpoint's time)."""
+
+    _depth = [0]
+
+    def __init__(self, writer, part: str, totals: dict, seen: dict):
+        self._w, self._part, self._totals, self._seen = writer, part, totals, seen
+        self.trigger = writer.trigger
+
+    def _call(self, name, *a):
+        if self._depth[0]:
+            return getattr(self._w, name)(*a)
+        self._depth[0] += 1
+        t0 = time.perf_counter()
+        try:
+            return getattr(self._w, name)(*a)
+        finally:
+            self._depth[0] -= 1
+            self._totals[self._part] += time.perf_counter() - t0
+
+    def start(self, run):
+        self._seen["sim"] = run.sim
+        return self._call("start", run)
+
+    def write(self, run):
+        return self._call("write", run)
+
+    def sync(self, run):
+        return self._call("sync", run)
+
+    def interrupted(self, run):
+        return self._call("interrupted", run)
+
+    def failed(self, run, err, good):
+        return self._call("failed", run, err, good)
+
+    def finish(self, run):
+        return self._call("finish", run)
+
+    def close(self):
+        return self._call("close")
+
+
+def profile_run(name: str, overrides, outdir) -> dict:
+    """One run of the study (its default writers into ``outdir``, as a sweep runs it) with its wall time split
+    into :data:`PARTS` [s] and core-seconds = wall x the threads the run holds (a run keeps its cores for its
+    whole wall time); ``cpu_s``: the process's CPU time over the run (all threads) for comparison."""
+    from beadpress.engine.config import Config
+    from beadpress.engine.simulate import run
+    from beadpress.engine.writers import StructureFractionsWriter, default_writers
+
+    cfg = Config().with_overrides([*STUDY_BASE, *overrides])
+    totals = {"identification": 0.0, "io": 0.0}
+    seen: dict = {}
+    ws = [_Timed(w, "identification" if isinstance(w, StructureFractionsWriter) else "io", totals, seen)
+          for w in default_writers(cfg, Path(outdir), 0, False)]
+    c0, t0 = time.process_time(), time.perf_counter()
+    res = run(cfg, out=outdir, writers=ws, force=True)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    sim = seen["sim"]
+    tm = sim.timers
+    parts = {"kernel": tm["steps"] + tm["rebuild"], "certificate": tm.get("certify", 0.0),
+             "identification": totals["identification"] + tm.get("identify", 0.0), "io": totals["io"]}
+    parts["rest"] = wall - sum(parts.values())
+    s = res.summary
+    return {"name": name, "lattice": s["lattice"], "cells": s["cells"][0], "beads": s["beads"],
+            "dsigma": s["dsigma"], "steps": s["steps"], "kicks": s["kicks"], "threads": sim.threads,
+            "bead_steps": s["beads"] * s["steps"], "wall_s": wall, "cpu_s": cpu,
+            "parts_s": parts, "core_s": {k: v * sim.threads for k, v in parts.items()},
+            "status": s["status"], "phase": s.get("phase")}
+
+
+def _warm_up(outdir) -> None:
+    """Compile (or load) every kernel a study run uses, outside the profile: a small run with frames,
+    identification and a certificate, and the certificate's sparse path."""
+    import numpy as np
+
+    from beadpress.engine import lattice as blat
+    from beadpress.engine import stability
+    from beadpress.engine.contact import Hertz
+
+    profile_run("warm-up", ["packing.cells=2", "output.frame_every=100"], outdir)
+    m = Hertz()
+    box, pos = blat.build("bcc", 3, m.radius)
+    stability.certify(box * 0.99, pos * 0.99, m.radius, m.k, np.full(3, -1e6), dense_max=0)
+
+
+def study_profile(large: bool = False, slice_=None, reference_steps: int = 0, log=print) -> dict:
+    """The study profile (``beadpress bench --study``): every run of the slice (:data:`SLICE`, plus
+    :data:`LARGE` with ``large``) profiled by :func:`profile_run`, and the efficiency
+
+        efficiency = (sum bead-steps / sum core-seconds) / (kernel bead-steps per core-second at the same size),
+
+    the kernel's rate from :func:`bench_size` (same lattice, size and threads; per core-second: / threads),
+    summed over runs as the core-seconds the kernel would need for the same bead-steps."""
+    import tempfile
+
+    runs = []
+    with tempfile.TemporaryDirectory(prefix="beadpress-study-") as tmp:
+        _warm_up(Path(tmp) / "warm-up")
+        for i, (name, ov) in enumerate(slice_ if slice_ is not None else SLICE + (LARGE if large else [])):
+            r = profile_run(name, ov, Path(tmp) / f"run{i}")
+            lat = [o for o in ov if o.startswith("packing.lattice")]
+            ref = bench_size(r["cells"], reference_steps, r["threads"], overrides=lat)
+            r["kernel_bead_steps_per_core_s"] = ref["bead_steps_per_s"] / ref["threads"]
+            r["ideal_core_s"] = r["bead_steps"] / r["kernel_bead_steps_per_core_s"]
+            r["efficiency"] = r["ideal_core_s"] / sum(r["core_s"].values())
+            runs.append(r)
+            log(_profile_line(r))
+    tot_core = {k: sum(r["core_s"][k] for r in runs) for k in PARTS}
+    total = {"runs": len(runs), "bead_steps": sum(r["bead_steps"] for r in runs),
+             "wall_s": sum(r["wall_s"] for r in runs), "cpu_s": sum(r["cpu_s"] for r in runs),
+             "parts_s": {k: sum(r["parts_s"][k] for r in runs) for k in PARTS}, "core_s": tot_core,
+             "efficiency": sum(r["ideal_core_s"] for r in runs) / sum(tot_core.values())}
+    log(_profile_line(dict(total, name="total", beads=0, threads=0)))
+    return {"runs": runs, "total": total}
+
+
+def _profile_header() -> str:
+    return (f"{'run':<20} {'beads':>6} {'thr':>3} {'bead-steps':>10} {'wall s':>7} {'core-s':>7} "
+            + " ".join(f"{p[:8]:>8}" for p in PARTS) + f" {'eff':>5}")
+
+
+def _profile_line(r: dict) -> str:
+    core = sum(r["core_s"].values())
+    return (f"{r['name']:<20} {r['beads']:>6} {r['threads']:>3} {r['bead_steps']:>10.3e} {r['wall_s']:>7.1f} "
+            f"{core:>7.1f} " + " ".join(f"{r['core_s'][p] / core:>8.1%}" for p in PARTS)
+            + f" {r['efficiency']:>5.2f}")
+
+
 def main(args) -> int:
     from beadpress.engine.config import ConfigError
 
@@ -105,6 +270,15 @@ def main(args) -> int:
                 pass
         except OSError as e:
             raise ConfigError(f"--json {str(args.json)!r}: cannot be written ({e.strerror})") from None
+    if getattr(args, "study", False):
+        print("study profile: core-seconds split (kernel = compiled steps + pair-list upkeep); eff = study "
+              "bead-steps per core-s / the kernel's at the same size", file=sys.stderr)
+        print(_profile_header(), flush=True)
+        out = study_profile(large=args.large, log=lambda line: print(line, flush=True))
+        if args.json:
+            with open(args.json, "w") as fh:
+                json.dump(out, fh, indent=2)
+        return 0
     cold = None if args.skip_cold_start else cold_start_seconds()
     if cold is not None:
         print(f"cold start (compile, empty numba cache): {cold:.1f} s", file=sys.stderr)
