@@ -108,3 +108,57 @@ def test_unstable_end_exits_6_with_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 6 and "unstable mode(s)" in err and (tmp_path / "r" / "summary.json").exists()
     assert main(["stability", str(tmp_path / "r")]) == 6
+
+
+@pytest.mark.parametrize("cells, cell", [(2, True), (3, True), (3, False)])
+def test_compiled_operator_matches_the_readable_hessian(cells, cell):
+    from beadpress.engine.stability import HessianOperator
+
+    # BCC 2^3: partners met through two images; perturbed and compressed: every term of the Hessian is exercised
+    box, pos = blat.build("bcc", cells, M.radius, perturbation=0.02, seed=3)
+    box, pos = box * 0.985, pos * 0.985
+    goal = np.array([-1.05e6, -1e6, -0.95e6])
+    H, _ = hessian(box, pos, M.radius, M.k, goal, cell=cell)
+    op = HessianOperator(box, pos, M.radius, M.k, goal, cell=cell)
+    X = np.random.default_rng(0).standard_normal((H.shape[0], 4))
+    assert op.n == H.shape[0]
+    np.testing.assert_allclose(op.matmat(X), H @ X, rtol=0, atol=1e-12 * np.abs(H @ X).max())
+    np.testing.assert_allclose(op.diag_blocks[:, 0, 0], H.diagonal()[:3 * len(pos):3], rtol=1e-13)
+
+
+def _full(c, box, K):
+    """The certificate's negative modes as (n, m) vectors in the solver's coordinates (eta = strain x ell)."""
+    ell = box * np.sqrt(K / 12.0)
+    return np.hstack([c.modes.reshape(len(c.modes), -1), c.modes_strain * ell]).T
+
+
+@pytest.mark.parametrize("case", ["fcc", "ci16", "bcc-perturbed", "bcc-ideal"])
+def test_iterative_solver_agrees_with_dense_eigh(case):
+    lat, cells = {"fcc": ("fcc", 4), "ci16": ("ci16", 2), "bcc-perturbed": ("bcc", 3), "bcc-ideal": ("bcc", 4)}[case]
+    box, pos = _ideal(lat, cells)
+    if case == "bcc-perturbed":  # splits the degenerate negative cluster of the ideal lattice
+        pos = pos + np.random.default_rng(2).normal(0, 1e-3 * M.radius, pos.shape)
+    d = certify(box, pos, M.radius, M.k, P, dense_max=10**6)
+    s = certify(box, pos, M.radius, M.k, P, dense_max=0)
+    assert s.method.startswith("sparse") and "NOT converged" not in s.method
+    np.testing.assert_allclose(s.relative, d.relative, rtol=0, atol=1e-8)
+    assert s.stable == d.stable
+    if s.negative_modes_complete:
+        assert s.negative_modes == d.negative_modes
+    assert s.modes.shape == (s.negative_modes, len(pos), 3) and s.modes_strain.shape == (s.negative_modes, 3)
+    if case == "bcc-ideal":
+        # 20 degenerate negative modes: all found, and their vectors span the dense solver's negative subspace
+        assert d.negative_modes == s.negative_modes == 20 and s.negative_modes_complete
+        sv = np.linalg.svd(_full(d, box, len(pos)).T @ _full(s, box, len(pos)), compute_uv=False)
+        assert sv.min() > 1 - 1e-6
+
+
+def test_warm_start_from_the_last_certificate_gives_the_same_certificate():
+    box, pos = _ideal("bcc", 3)
+    pos = pos + np.random.default_rng(4).normal(0, 1e-3 * M.radius, pos.shape)
+    cold = certify(box, pos, M.radius, M.k, P, dense_max=0)
+    warm = certify(box, pos, M.radius, M.k, P, dense_max=0, warm=(cold.modes, cold.modes_strain))
+    np.testing.assert_allclose(warm.relative, cold.relative, rtol=0, atol=1e-8)
+    assert warm.negative_modes == cold.negative_modes
+    it = [int(c.method.split("; ")[1].split()[0]) for c in (cold, warm)]
+    assert it[1] < it[0]  # the warm start is closer
