@@ -284,6 +284,8 @@ class Simulation:
     def certify(self):
         """Stability certificate of the present state at the goal stress
         (:func:`beadpress.engine.stability.certify`)."""
+        from threadpoolctl import threadpool_limits
+
         from beadpress.engine import stability
 
         t0 = time.perf_counter()
@@ -294,7 +296,8 @@ class Simulation:
             row = np.empty_like(ids)
             row[ids] = np.arange(len(ids))
             warm = (c.modes[:, row[self.state.ids]], c.modes_strain)
-        cert = stability.certify_state(self.state, self.material, self.goal, **({"warm": warm} if warm else {}))
+        with threadpool_limits(1, "blas"):  # BLAS threads only contend with the numba ones (and a sweep's runs)
+            cert = stability.certify_state(self.state, self.material, self.goal, **({"warm": warm} if warm else {}))
         self._last_certificate = (self.state.ids.copy(), cert)
         self.timers["certify"] = self.timers.get("certify", 0.0) + time.perf_counter() - t0
         return cert
