@@ -310,9 +310,10 @@ def _lobpcg(matmat, prec, proj, X, nev: int, maxiter: int = MAX_ITER):
         sizes = [b[0].shape[1] for b in basis]
         edges = np.concatenate([[0], np.cumsum(sizes)])
         G = np.zeros((edges[-1], edges[-1]))
+        G[:m, :m] = np.diag(theta)  # X^T A X: X are the Ritz vectors
         for u, (Bu, _) in enumerate(basis):
             for v, (_, ABv) in enumerate(basis):
-                if v >= u:
+                if v >= u and v:
                     G[edges[u]:edges[u + 1], edges[v]:edges[v + 1]] = Bu.T @ ABv
         G = np.triu(G) + np.triu(G, 1).T
         w, Cs = np.linalg.eigh(G)
@@ -523,14 +524,17 @@ def dominant_wave_vector(box, positions, field, radius: float, max_n: int = 16) 
     s = np.mod(np.asarray(positions, dtype=np.float64) / box, 1.0)
     M = [int(min(math.ceil(box[a] / (2.0 * radius)), max_n)) for a in range(3)]
     ns = [np.arange(-m, m + 1) for m in M]
+    # the field is real, so P(-n) = P(n): only n0 >= 0 is computed, the rest mirrored
+    n0 = np.arange(0, M[0] + 1)
     A = 0.0
     for c in range(0, len(s), 2048):  # in chunks of beads: E01 of all beads at once is ~1 GB at 54 000 beads
         sc, fc = s[c:c + 2048], field[c:c + 2048]
-        E = [np.exp(-2j * np.pi * sc[:, a:a + 1] * ns[a][None, :]) for a in range(3)]  # (k, 2M+1)
+        E = [np.exp(-2j * np.pi * sc[:, a:a + 1] * (n0 if a == 0 else ns[a])[None, :]) for a in range(3)]
         E01 = (E[0][:, :, None] * E[1][:, None, :]).reshape(len(sc), -1)  # (k, n0*n1)
         B = E[2][:, :, None] * fc[:, None, :]  # (k, n2, 3)
         A = A + E01.T @ B.reshape(len(sc), -1)  # (n0*n1, n2*3)
-    P = (np.abs(A) ** 2).reshape(len(ns[0]), len(ns[1]), len(ns[2]), 3).sum(-1)
+    half = (np.abs(A) ** 2).reshape(len(n0), len(ns[1]), len(ns[2]), 3).sum(-1)
+    P = np.concatenate([half[:0:-1, ::-1, ::-1], half], axis=0)  # n0 = -M0 .. M0
     best = P.max()
     cand = np.argwhere(best * (1 - 1e-6) <= P)
     vecs = np.stack([ns[a][cand[:, a]] for a in range(3)], 1)
