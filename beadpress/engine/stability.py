@@ -251,6 +251,7 @@ def _svqb(Z, drop=1e-8):
     keep = w > drop * float(w.max())
     T = np.zeros((Z.shape[1], int(keep.sum())))
     T[live] = (V[:, keep] / np.sqrt(w[keep])) / dl[:, None]
+    _svqb.conditioning = float(w[keep].min() / w.max())  # lost orthogonality ~ eps / this
     return Z @ T, T
 
 
@@ -297,11 +298,13 @@ def _lobpcg(matmat, prec, proj, X, nev: int, maxiter: int = MAX_ITER):
         active = rn > 0.1 * RESIDUAL_TOL  # converged columns are locked softly: no new directions from them
         W = proj(prec(R[:, active]))  # a new array: projected in place
         del R
-        for _ in range(2):  # twice is enough (orthogonality to round-off)
+        for _ in range(2):  # twice is enough (orthogonality to round-off); once when W was well conditioned
             W -= X @ (X.T @ W)
             if P is not None:
                 W -= P @ (P.T @ W)
             W, _ = _svqb(W)
+            if not W.shape[1] or _svqb.conditioning > 1e-3:
+                break
         if not W.shape[1]:
             converged = True
             break
