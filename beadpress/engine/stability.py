@@ -229,7 +229,7 @@ GUARD = 3
 RESIDUAL_TOL = 1e-6
 #: ... or the reported Ritz values moved less than this (units of the scale) over the last STALL_ITERS
 #: iterations (a near-degenerate cluster cut by the block's edge, where residuals stall at the cluster's width).
-STALL_TOL = 1e-9
+STALL_TOL = 3e-9
 STALL_ITERS = 5
 #: Iteration cap of the iterative solver (reached: the method string says so).
 MAX_ITER = 2000
