@@ -27,12 +27,12 @@ Hessian, per pair with r = |d|, n = d / r, phi'(r) = -F, phi''(r) = kn = 3/2 k s
 The cell coordinates are scaled to lengths, eta_a = eps_a L_a sqrt(K / 12) (the root-sum-square bead
 displacement of a homogeneous strain eps_a), so every eigenvalue is a stiffness in N/m (the bead part equals
 M omega^2 of the undamped vibration at fixed cell).  The three rigid translations, exact zero modes, are
-moved to the top of the spectrum (H + c T T^T).  The matrix is sparse (scipy.sparse, ~9 (Z + 1) entries per
-bead row); up to :data:`DENSE_MAX` unknowns its whole spectrum is taken (``numpy.linalg.eigh``; every
-negative mode is counted),
-above that the lowest eigenvalues come from ``scipy.sparse.linalg.eigsh`` in shift-invert mode about
-:data:`SHIFT` x scale (a sparse LU factorisation of H - sigma I, then Lanczos; the factorisation of a 3-d
-contact network grows a little faster than linearly with the beads).
+removed: up to :data:`DENSE_MAX` unknowns the matrix is assembled (scipy.sparse, ~9 (Z + 1) entries per bead
+row), the translations moved to the top of the spectrum (H + c T T^T) and the whole spectrum taken
+(``numpy.linalg.eigh``; every negative mode is counted).  Above that H is a compiled block-sparse operator
+(:class:`HessianOperator`) and the lowest eigenpairs, in the complement of the translations, come from LOBPCG
+(:func:`_lobpcg`) with a block-Jacobi + coarse-grid preconditioner (:func:`_two_level`); cost and memory
+linear in the beads (docs/performance.md).
 
 The packing is *stable* when no eigenvalue is below -:data:`NEGATIVE_TOL` x the mean diagonal stiffness
 (zero modes of beads without contacts are counted as zero, not negative).  The softest mode is described by
@@ -58,9 +58,6 @@ DENSE_MAX = 400
 NEGATIVE_TOL = 1e-7
 #: Eigenvalues reported (lowest first).
 REPORTED = 6
-#: Shift of the sparse solver's shift-invert mode, in units of the mean diagonal stiffness (below every
-#: negative eigenvalue seen in compressed crystals, -0.08 at most, and close to the lowest positive ones).
-SHIFT = -0.05
 
 ENTHALPY = ("H = U + p V - V' sum_a (sigma_goal_a + p) eps_a, p = -mean(sigma_goal); DOFs: bead displacements "
             "and the 3 diagonal log-strains (as lengths eps_a L_a sqrt(K/12)); translations removed")
@@ -255,9 +252,6 @@ def _svqb(Z, drop=1e-8):
     return Z @ T, T
 
 
-_TRACE = None
-
-
 def _combine(basis, edges, coef, k):
     """sum_u basis[u][k] @ coef[rows of u]: a combination of the blocks of [X, W, P] (k = 0) or [AX, AW, AP]."""
     out = basis[0][k] @ coef[:edges[1]]
@@ -289,8 +283,6 @@ def _lobpcg(matmat, prec, proj, X, nev: int, maxiter: int = MAX_ITER):
         rn = np.sqrt(np.einsum("ij,ij->j", R, R))
         res = float(rn[:nev].max())
         hist.append(theta[:nev].copy())
-        if _TRACE is not None:
-            _TRACE.append((theta.copy(), rn.copy()))
         if res <= RESIDUAL_TOL or (len(hist) > STALL_ITERS
                                    and np.abs(hist[-1] - hist[-1 - STALL_ITERS]).max() <= STALL_TOL):
             converged = True
