@@ -289,23 +289,15 @@ class Simulation:
         from beadpress.engine import stability
 
         t0 = time.perf_counter()
-        warm, last, here = None, getattr(self, "_last_certificate", None), None
-        if last is not None:
+        warm, last = None, getattr(self, "_last_certificate", None)
+        if last is not None and getattr(last[1], "modes", None) is not None and len(last[1].modes):
+            # warm start from the last certificate's negative modes (beads may have been re-sorted since)
             ids, c = last
             row = np.empty_like(ids)
             row[ids] = np.arange(len(ids))
-            here = row[self.state.ids]  # the last certificate's rows in the present bead order
-            if getattr(c, "modes", None) is not None and len(c.modes):
-                warm = (c.modes[:, here], c.modes_strain)  # warm start from its negative modes
+            warm = (c.modes[:, row[self.state.ids]], c.modes_strain)
         with threadpool_limits(1, "blas"):  # BLAS threads only contend with the numba ones (and a sweep's runs)
             cert = stability.certify_state(self.state, self.material, self.goal, **({"warm": warm} if warm else {}))
-        if (here is not None and not cert.stable and not last[1].stable and last[1].mode is not None
-                and _aligned(last[1].mode[here], cert.mode)):
-            # the same unstable mode again after a kick along it: the next kick goes the other way
-            cert.mode, cert.mode_strain = -cert.mode, -cert.mode_strain
-            cert.strain_direction = [-x for x in cert.strain_direction]
-            if getattr(cert, "modes", None) is not None and len(cert.modes):
-                cert.modes[0], cert.modes_strain[0] = -cert.modes[0], -cert.modes_strain[0]
         self._last_certificate = (self.state.ids.copy(), cert)
         self.timers["certify"] = self.timers.get("certify", 0.0) + time.perf_counter() - t0
         return cert
@@ -349,11 +341,6 @@ class Simulation:
         return (f"numerical failure at step {self.state.step}: {what}. Likely cause: the time step is too "
                 f"large for the contact stiffness (dt_factor = {self.config.loading.dt_factor:g}) or the "
                 "stress is too high; fix: lower loading.dt_factor (e.g. 0.25) or loading.max_strain_rate.")
-
-
-def _aligned(a: np.ndarray, b: np.ndarray) -> bool:
-    """Whether two bead fields point the same way (cosine above 0.5)."""
-    return float((a * b).sum()) > 0.5 * float(np.sqrt((a * a).sum() * (b * b).sum()))
 
 
 def _index_spread(pl: PairList) -> float:
