@@ -117,7 +117,8 @@ class Simulation:
     as_stopped: dict | None = None  # the state where the controller's test first passed (stopped_record)
     last_kick: dict | None = None  # the random combination of negative modes of the last kick
     pending_certificate: bool = False  # the controller's test passed, its certificate is not finished
-    timers: dict = field(default_factory=lambda: {"rebuild": 0.0, "steps": 0.0, "sample": 0.0})
+    timers: dict = field(default_factory=lambda: {"rebuild": 0.0, "steps": 0.0, "sample": 0.0, "certify": 0.0,
+                                                  "identify": 0.0})
 
     @classmethod
     def from_config(cls, config: Config, start=None) -> Simulation:
@@ -337,14 +338,19 @@ class Simulation:
         """Stability certificate of the present state at the goal stress
         (:func:`beadpress.engine.stability.certify`), taken on the :meth:`relaxed` copy (the run's own state is
         not changed) with the floor that copy's residual force resolves; ``certificate.relaxation`` says how
-        the relaxation ended."""
+        the relaxation ended.  No warm start from an earlier certificate: its basis of a degenerate negative
+        subspace would depend on the run's history, which a checkpoint does not hold, and the random kick is
+        drawn in that basis (a resumed run must kick as the uninterrupted one)."""
+        from threadpoolctl import threadpool_limits
+
         from beadpress.engine import stability
 
         t0 = time.perf_counter()
         box, pos, info = self.relaxed()
         m = self.material
-        cert = stability.certify(box, pos, m.radius, m.k, self.goal,
-                                 floor=stability.resolvable_floor(info["unbalanced"]))
+        with threadpool_limits(1, "blas"):  # BLAS threads only contend with the numba ones (and a sweep's runs)
+            cert = stability.certify(box, pos, m.radius, m.k, self.goal,
+                                     floor=stability.resolvable_floor(info["unbalanced"]))
         cert.relaxation = info
         self.timers["certify"] = self.timers.get("certify", 0.0) + time.perf_counter() - t0
         return cert
