@@ -156,6 +156,12 @@ class _Timed:
     def interrupted(self, run):
         return self._call("interrupted", run)
 
+    def stepped(self, run):
+        return self._call("stepped", run)
+
+    def phase(self, run, name):
+        return self._call("phase", run, name)
+
     def failed(self, run, err, good):
         return self._call("failed", run, err, good)
 
