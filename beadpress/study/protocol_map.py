@@ -32,7 +32,7 @@ from beadpress.errors import BeadpressError
 FILES = ("cap", "cap-sc", "seed", "seed-sc", "stiffness", "stress")
 #: the columns that name a protocol, and how a label shows them
 PROTOCOL_COLUMNS = {"loading.max_strain_rate": "cap {:g}/s", "packing.perturbation": "A {:g} R",
-                    "loading.sigma0": "σ0/Y {:.0e}", "packing.noise_model": "{}"}
+                    "loading.sigma0": "σ0 {:.0e} Pa", "packing.noise_model": "{}"}
 #: the symmetry breaking of each sweep, where its files fix it
 BREAKING = {"cap": "YADE splitting", "cap-sc": "YADE splitting", "stiffness": "YADE splitting",
             "stress": "YADE splitting", "seed": "initial", "seed-sc": "initial"}
