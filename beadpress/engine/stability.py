@@ -569,45 +569,7 @@ def goal_of(config) -> np.ndarray:
 
 
 def main(argv=None) -> int:
-    """``beadpress stability FILE [--frame K] [CONFIG] [--set ...]``: the certificate of any packing, as JSON.
+    """``beadpress stability``: see :func:`beadpress.engine.stability_cli.main` (text; ``--json`` for JSON)."""
+    from beadpress.engine.stability_cli import main as cli_main
 
-    Material and goal stress come from CONFIG/--set (a run directory: its config.toml); exit 0 when stable,
-    6 when unstable (as ``beadpress run``), 2 on bad input."""
-    import argparse
-    import json
-    import sys
-    from pathlib import Path
-
-    from beadpress.engine import start as bstart
-    from beadpress.engine.config import Config, ConfigError
-
-    class _P(argparse.ArgumentParser):
-        def error(self, message):
-            print(f"beadpress stability: error: {message}", file=sys.stderr)
-            raise SystemExit(2)
-
-    ap = _P(prog="beadpress stability", description="Lowest eigenvalues of the enthalpy Hessian of a packing "
-            "at the goal stress (beadpress.engine.stability).")
-    ap.add_argument("file", type=Path, help="structure file (extended XYZ, LAMMPS dump, GSD) or run directory")
-    ap.add_argument("config", nargs="?", type=Path, help="TOML config for material and loading (default: the "
-                    "run directory's config.toml, else the defaults)")
-    ap.add_argument("--frame", type=int, default=-1, help="frame of FILE (default -1: the last)")
-    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a key")
-    ap.add_argument("--json", action="store_true", help="print JSON (the only output format; accepted for symmetry)")
-    args = ap.parse_args(argv)
-    try:
-        src = args.file
-        if args.config is not None:
-            cfg = Config.from_toml(args.config)
-        else:
-            rd = src if src.is_dir() else src.parent
-            cfg = Config.from_toml(rd / "config.toml") if (rd / "config.toml").exists() else Config()
-        cfg = cfg.with_overrides(args.set)
-        box, pos = bstart.read(src, args.frame)
-        m = cfg.material
-        c = certify(box, pos, m.radius, m.k, goal_of(cfg))
-    except ConfigError as e:
-        print(f"beadpress stability: error: {e}", file=sys.stderr)
-        return 2
-    print(json.dumps(c.to_dict(), indent=2))
-    return 0 if c.stable else 6
+    return cli_main(argv)
