@@ -466,6 +466,23 @@ def add_noise(s, ids, seed, step, amplitude, L):
     return math.sqrt(3.0) * amplitude
 
 
+@njit(cache=True, inline="always")
+def _bits(x, buf, bits):
+    """The bit pattern (uint64) of the double x, -0 taken as +0 (``buf``/``bits``: a float64 scratch cell and
+    its uint64 view)."""
+    buf[0] = x + 0.0
+    return bits[0]
+
+
+@njit(cache=True, inline="always")
+def _net_force(fbuf, i, c):
+    """Bead i's net force component c, sum_t fbuf[t, i, c] (the thread buffers in their fixed order)."""
+    f = 0.0
+    for t in range(fbuf.shape[0]):
+        f += fbuf[t, i, c]
+    return f
+
+
 @njit(cache=True)
 def add_roundoff_noise(s, fbuf, seed, step, amplitude, L):
     """The round-off-like model: s[i, c] += amplitude * noise_uniform(seed, step, key, c) / L[c] with key the
@@ -478,11 +495,8 @@ def add_roundoff_noise(s, fbuf, seed, step, amplitude, L):
     bits = buf.view(np.uint64)
     for i in range(s.shape[0]):
         for c in range(3):
-            f = 0.0
-            for t in range(fbuf.shape[0]):
-                f += fbuf[t, i, c]
-            buf[0] = f + 0.0
-            s[i, c] += amplitude * noise_uniform(seed, step, bits[0], c) / L[c]
+            key = _bits(_net_force(fbuf, i, c), buf, bits)
+            s[i, c] += amplitude * noise_uniform(seed, step, key, c) / L[c]
     return math.sqrt(3.0) * amplitude
 
 
@@ -508,17 +522,12 @@ def add_ulp_noise(s, fbuf, seed, step, ulps, L):
     simple cubic stays straight) and the ones its arithmetic breaks are broken, by an amount that grows with
     the cell; relative to the tiny overlaps of the first steps it is what seeds a collapse.  ``ulps`` is the
     number of ulps.  Returns the largest displacement, sqrt(3) ulps ulp(max L)."""
-    buf = np.empty(2)
+    buf = np.empty(1)
     bits = buf.view(np.uint64)
     for i in range(s.shape[0]):
         for c in range(3):
-            f = 0.0
-            for t in range(fbuf.shape[0]):
-                f += fbuf[t, i, c]
             x = s[i, c] * L[c]
-            buf[0] = f + 0.0
-            buf[1] = x + 0.0
-            key = bits[0] ^ _mix64(bits[1])
+            key = _bits(_net_force(fbuf, i, c), buf, bits) ^ _mix64(_bits(x, buf, bits))
             s[i, c] += ulps * ulp(x) * noise_uniform(seed, step, key, c) / L[c]
     return math.sqrt(3.0) * ulps * ulp(max(L[0], max(L[1], L[2])))
 
