@@ -258,6 +258,13 @@ def _fit(vs, u, m, t, frames, n_f, cos_seeds, n_types, seed_a, seed_b, rot, best
                 if r < best:
                     best = r
                     best_rot[:] = rot
+    return _polish(vs, t, m, k, h, best_rot, best)
+
+
+@numba.njit(cache=True, nogil=True)
+def _polish(vs, t, m, k, h, best_rot, best):
+    """Two rounds of nearest-neighbour re-assignment and Kabsch rotation of the template ``t`` (m, 3) onto the
+    shell ``vs`` (k, 3), from ``best_rot`` (updated in place; ``h`` a 3x3 scratch); returns the residual."""
     res = best
     for _ in range(2):
         h[:] = 0.0
@@ -508,27 +515,7 @@ def _fit_env(vs, u, envs, frames, cosines, rot0, rot, best_rot, h):
                     best_rot[:] = rot
     t = envs[bv]
     k = vs.shape[0]
-    res = best
-    for _ in range(2):
-        h[:] = 0.0
-        res = 0.0
-        for j in range(m):
-            y0 = best_rot[0, 0] * t[j, 0] + best_rot[1, 0] * t[j, 1] + best_rot[2, 0] * t[j, 2]
-            y1 = best_rot[0, 1] * t[j, 0] + best_rot[1, 1] * t[j, 1] + best_rot[2, 1] * t[j, 2]
-            y2 = best_rot[0, 2] * t[j, 0] + best_rot[1, 2] * t[j, 1] + best_rot[2, 2] * t[j, 2]
-            bd = np.inf
-            bk = 0
-            for kk in range(k):
-                dd = (vs[kk, 0] - y0) ** 2 + (vs[kk, 1] - y1) ** 2 + (vs[kk, 2] - y2) ** 2
-                if dd < bd:
-                    bd = dd
-                    bk = kk
-            res += bd
-            for a in range(3):
-                for b in range(3):
-                    h[a, b] += t[j, a] * vs[bk, b]
-        best_rot[:] = _rotation(h)[0]
-    return res
+    return _polish(vs, t, m, k, h, best_rot, best)
 
 
 @numba.njit(cache=True, nogil=True)
