@@ -142,3 +142,25 @@ def test_sigterm_during_the_certificate_ends_at_once_with_a_checkpoint(tmp_path,
     assert r.summary["steps"] == ck.step and r.summary["stability"]["stable"]
     ref = run(cfg, write=False)  # the same as never interrupted
     assert ref.summary["steps"] == ck.step and np.array_equal(ref.state.scaled, r.state.scaled)
+
+
+def test_wall_time_checkpoints(tmp_path, monkeypatch):
+    """output.checkpoint_wall_s: a checkpoint whenever that much wall time has passed (at a sample), beside the
+    step-based ones; 0: none but the one written when stepping ends."""
+    from beadpress.engine import writers
+
+    real = writers.CheckpointWriter.save
+    for wall_s, many in ((1e-6, True), (0.0, False)):
+        steps = []
+
+        def save(self, run_, done=False, steps=steps):
+            steps.append((run_.step, done))
+            real(self, run_, done)
+
+        monkeypatch.setattr(writers.CheckpointWriter, "save", save)
+        cfg = Config().with_overrides(["packing.cells=2", "output.checkpoint_every=0", "output.identify=false",
+                                       "output.stability=false", f"output.checkpoint_wall_s={wall_s}"])
+        r = run(cfg, out=tmp_path / f"r{wall_s}")
+        timed = [s for s, done in steps if not done]
+        assert (len(timed) > 10) == many and all(s % cfg.output.sample_every == 0 for s in timed)
+        assert (r.summary["steps"], True) in steps  # the checkpoint of the end of stepping
