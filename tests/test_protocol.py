@@ -1,4 +1,4 @@
-"""Protocol pieces of issue 19: the as-stopped record beside the certified end, the seeded random kick within
+"""Protocol pieces: the as-stopped record beside the certified end, the seeded random kick within
 the unstable subspace, the relaxation before certifying and the resolvable floor."""
 
 import json

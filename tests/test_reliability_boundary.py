@@ -1,4 +1,4 @@
-"""Round 3 of the reliability work (issue 23): the error boundary of every command -- a config refused in one
+"""The error boundary of every command -- a config refused in one
 line with exit 2 and no run directory left, a full disk in one line with exit 4 and no partial output.
 The full disk is a 256 kB tmpfs filled up where one can be mounted (root), and an ENOSPC-raising write
 everywhere.  See docs/reliability.md."""

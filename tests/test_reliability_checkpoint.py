@@ -166,7 +166,7 @@ def test_array_header_claiming_more_than_the_file_is_refused(tmp_path, good):
 
 @pytest.mark.parametrize("name", ["controller-length-1", "pair-index-1e6"])
 def test_crafted_checkpoint_on_the_command_line_exits_2(tmp_path, good, name):
-    """The two files that segfaulted (exit 139) in the issue, in a real process."""
+    """The two files that once segfaulted (exit 139), in a real process."""
     craft = dict((c[0], c[1]) for c in CRAFTED)[name]
     arrays = {k: v.copy() for k, v in good[0].items()}
     meta = json.loads(json.dumps(good[1]))

@@ -1,4 +1,4 @@
-"""Round 3 of the reliability work (issue 23): planted links are never written through, a resumed trajectory
+"""Planted links are never written through, a resumed trajectory
 never holds half a frame, temporary files get fresh exclusive names, and the one bounded structure reader
 refuses lying headers, devices, FIFOs and link loops at once.  See docs/reliability.md."""
 

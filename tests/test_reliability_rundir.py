@@ -61,7 +61,7 @@ def test_too_large_is_refused_before_allocating_or_writing(tmp_path, monkeypatch
 
 
 def test_cells_400_in_a_real_process(tmp_path):
-    """The issue's case: it allocated 4 GB in 50 s and kept growing; now refused at once (exit 2)."""
+    """A case that once allocated 4 GB in 50 s and kept growing: refused at once (exit 2)."""
     out = tmp_path / "o"
     t0 = time.monotonic()
     p = _bp("run", "--set", "packing.cells=400", "--out", str(out), "--quiet", timeout=60)

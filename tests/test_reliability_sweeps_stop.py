@@ -1,4 +1,4 @@
-"""Round 3 of the reliability work (issues 21 and 23) for sweeps: two sweeps on one directory lose no run's
+"""Sweeps under concurrency and signals: two sweeps on one directory lose no run's
 files, a sweep directory is bound to its sweep file, a silent scheduler is given up on, and SIGINT/SIGTERM
 checkpoint every run in flight and write the table of what finished.  See docs/reliability.md."""
 

@@ -3,7 +3,7 @@ against YADE 2023.02a (validation/yade_reference: rates 0.1/s in the top folder,
 
     python validation/yade_onset.py [--model splitting] [--noise 1] [--out validation/yade_onset_MODEL.json]
 
-Onset: the first sample from step 1000 on with unbalanced force > 1e-2 (issue 19's definition).  YADE's runs
+Onset: the first sample from step 1000 on with unbalanced force > 1e-2.  YADE's runs
 are deterministic (no perturbation), so one run per case; so is beadpress's splitting model (the ulp and
 round-off models are seeded: seed 0).
 """

@@ -1,4 +1,4 @@
-"""Grains and coexisting phases against OVITO 3.17's grain segmentation (issue 22).
+"""Grains and coexisting phases against OVITO 3.17's grain segmentation.
 
 Run from the repository root (OVITO only here; it is not a beadpress dependency)::
 
