@@ -2,6 +2,7 @@
 against YADE 2023.02a (validation/yade_reference: rates 0.1/s in the top folder, 0.3/0.5/1 in rates/).
 
     python validation/yade_onset.py [--model splitting] [--noise 1] [--out validation/yade_onset_MODEL.json]
+    python validation/yade_onset.py --table [--out ...]    # the markdown table of docs/validation.md
 
 Onset: the first sample from step 1000 on with unbalanced force > 1e-2.  YADE's runs
 are deterministic (no perturbation), so one run per case; so is beadpress's splitting model (the ulp and
@@ -31,7 +32,7 @@ def yade(n, rate):
     if not f.exists():
         return None
     s = json.loads(f.read_text())
-    rows = list(csv.DictReader(open(str(f) + ".csv")))
+    rows = list(csv.DictReader(Path(str(f) + ".csv").read_text().splitlines()))
     return dict(steps=s["steps"], phi=s["phi"], onset=onset(rows))
 
 
@@ -40,8 +41,12 @@ def main():
     ap.add_argument("--model", default="splitting")
     ap.add_argument("--noise", type=float, default=1.0)
     ap.add_argument("--out")
+    ap.add_argument("--table", action="store_true", help="print the stored rows as a markdown table")
     a = ap.parse_args()
     a.out = a.out or str(Path(__file__).parent / f"yade_onset_{a.model}.json")
+    if a.table:
+        print(table(json.loads(Path(a.out).read_text())))
+        return
     cases = [(n, 0.1) for n in (4, 6, 8, 10, 12)] + [(n, r) for r in (0.3, 0.5, 1.0) for n in (4, 6, 8)]
     out = []
     for n, rate in cases:
@@ -56,7 +61,26 @@ def main():
                    as_stopped_phase=st.get("phase"), as_stopped_phi=st.get("phi"), yade=yade(n, rate))
         print(json.dumps(rec), flush=True)
         out.append(rec)
-    Path(a.out).write_text(json.dumps(out, indent=1) + "\n")
+    from beadpress.provenance import provenance
+
+    Path(a.out).write_text(json.dumps(dict(provenance=provenance(1), rows=out), indent=1) + "\n")
+
+
+def table(data) -> str:
+    """Markdown: per case YADE's and beadpress's onset, their difference and the as-stopped states."""
+    lines = ["| BCC N³ | cap [1/s] | YADE onset | beadpress onset | Δ | YADE stop: step, φ | "
+             "beadpress as-stopped: step, verdict, φ |", "|---|---|---|---|---|---|---|"]
+    for r in data["rows"]:
+        y = r["yade"] or {}
+        on, yo = r["onset"], y.get("onset")
+        delta = f"{(on - yo) / yo * 100:+.1f} %" if on and yo else "–"
+        lines.append(f"| {r['N']} | {r['rate']:g} | {yo or '–'} | {on or '–'} | {delta} | {y.get('steps')}, "
+                     f"{y.get('phi', float('nan')):.5f} | {r['steps']}, {r['as_stopped_phase']}, "
+                     f"{r['as_stopped_phi']:.5f} |")
+    p = data["provenance"]
+    lines.append(f"\n(beadpress {p.get('beadpress')}, commit {str(p.get('commit'))[:7]}, classifier of that "
+                 f"commit, {p.get('date')})")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":
