@@ -115,7 +115,6 @@ class Simulation:
     hold_until: int = 0  # no convergence is accepted before this step (set after a kick)
     start_source: dict | None = None  # where a start structure came from (summary.json "start")
     as_stopped: dict | None = None  # the state where the controller's test first passed (stopped_record)
-    last_kick: dict | None = None  # the random combination of negative modes of the last kick
     pending_certificate: bool = False  # the controller's test passed, its certificate is not finished
     timers: dict = field(default_factory=lambda: {"rebuild": 0.0, "steps": 0.0, "sample": 0.0, "certify": 0.0,
                                                   "identify": 0.0})
@@ -363,13 +362,10 @@ class Simulation:
         largest displacement (a bead's own, or half a cell edge's change) is ``amplitude`` x R
         (loading.kick).  The pair-list drift bound grows by the bead displacement; the cell change is checked
         by the step kernel's rebuild test; convergence is tested afresh (see below)."""
-        modes = np.asarray(cert.modes if cert.modes is not None and len(cert.modes) else [cert.mode])
-        strains = np.asarray(cert.modes_strain if cert.modes is not None and len(cert.modes) else
-                             [np.zeros(3) if cert.mode_strain is None else cert.mode_strain])
         rng = np.random.default_rng([int(self.config.packing.seed), int(self.kicks), KICK_STREAM])
-        g = rng.standard_normal(len(modes))
-        mode = np.tensordot(g, modes, axes=1)
-        strain = g @ strains
+        g = rng.standard_normal(len(cert.modes))
+        mode = np.tensordot(g, cert.modes, axes=1)
+        strain = g @ cert.modes_strain
         st, R = self.state, self.material.radius
         big = max(float(np.sqrt((mode**2).sum(1)).max()), float((np.abs(strain) * st.lengths).max()) / 2)
         if big == 0.0:
@@ -382,7 +378,6 @@ class Simulation:
         # so the run cannot be called converged again before the kicked state has been measured
         st.memory.unbalanced[0] = np.nan
         self.kicks += 1
-        self.last_kick = dict(modes=int(len(modes)), weights=[float(x) for x in g])
 
     def stopped_record(self) -> dict:
         """The as-stopped record of now (the controller's test has just passed for the first time): step,
@@ -703,20 +698,19 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
         armed.append(True)
         run_.phase("certifying stability")
         cert = sim.certify()
-        if not cert.stable and ld.on_unstable == "kick" and sim.kicks < ld.max_kicks:
-            # an instability in progress: push the packing down from the saddle and keep running
-            if o.identify and sim.as_stopped["phase"] is None:
-                sim.as_stopped["phase"] = _phase(sim)[0]  # the as-stopped state is about to change
-            armed.clear()
-            sim.pending_certificate = False
-            run_.phase(f"unstable ({cert.negative_modes} negative modes): kick {sim.kicks + 1}/{ld.max_kicks}")
-            sim.kick(cert, ld.kick_size(config.packing.perturbation))
-            sim.hold_until = sim.state.step + ld.kick_steps
-            return _k.CHUNK_DONE
+        kick = not cert.stable and ld.on_unstable == "kick" and sim.kicks < ld.max_kicks
+        if kick and o.identify and sim.as_stopped["phase"] is None:
+            sim.as_stopped["phase"] = _phase(sim)[0]  # the as-stopped state is about to change
         armed.clear()
         sim.pending_certificate = False
-        certificate = cert
-        return status
+        if not kick:
+            certificate = cert
+            return status
+        # an instability in progress: push the packing down from the saddle and keep running
+        run_.phase(f"unstable ({cert.negative_modes} negative modes): kick {sim.kicks + 1}/{ld.max_kicks}")
+        sim.kick(cert, ld.kick_size(config.packing.perturbation))
+        sim.hold_until = sim.state.step + ld.kick_steps
+        return _k.CHUNK_DONE
 
     try:
         for w in writers:

@@ -262,6 +262,23 @@ def _fit(vs, u, m, t, frames, n_f, cos_seeds, n_types, seed_a, seed_b, rot, best
 
 
 @numba.njit(cache=True, nogil=True)
+def _normalise_shell(vec, i, k, m, u, vs):
+    """Bead i's first k neighbour vectors as unit vectors ``u`` and scaled to the mean length of the first m
+    (its shell) ``vs`` (both (>= k, 3) scratch, filled in place)."""
+    mean = 0.0
+    for kk in range(k):
+        ln = math.sqrt(vec[i, kk, 0] ** 2 + vec[i, kk, 1] ** 2 + vec[i, kk, 2] ** 2)
+        for a in range(3):
+            u[kk, a] = vec[i, kk, a] / ln
+        if kk < m:
+            mean += ln
+    mean /= m
+    for kk in range(k):
+        for a in range(3):
+            vs[kk, a] = vec[i, kk, a] / mean
+
+
+@numba.njit(cache=True, nogil=True)
 def _polish(vs, t, m, k, h, best_rot, best):
     """Two rounds of nearest-neighbour re-assignment and Kabsch rotation of the template ``t`` (m, 3) onto the
     shell ``vs`` (k, 3), from ``best_rot`` (updated in place; ``h`` a 3x3 scratch); returns the residual."""
@@ -305,17 +322,7 @@ def _orient_all(lo, hi, vec, codes, tpl, n_t, frm, n_f, cos_seed, retry, quat, r
             rms[i] = np.nan
             continue
         k = min(m + EXTRA, kmax)
-        mean = 0.0
-        for kk in range(k):
-            ln = math.sqrt(vec[i, kk, 0] ** 2 + vec[i, kk, 1] ** 2 + vec[i, kk, 2] ** 2)
-            for a in range(3):
-                u[kk, a] = vec[i, kk, a] / ln
-            if kk < m:
-                mean += ln
-        mean /= m
-        for kk in range(k):
-            for a in range(3):
-                vs[kk, a] = vec[i, kk, a] / mean
+        _normalise_shell(vec, i, k, m, u, vs)
         t = tpl[c, :m]
         n_types = 0
         while n_types < n_f.shape[1] and n_f[c, n_types] > 0:
@@ -530,17 +537,7 @@ def _refine_displaced(lo, hi, rows, vec, xi, envs, frames, cosines, quat, rms):
     h = np.empty((3, 3))
     for q in range(lo, hi):
         i = rows[q]
-        mean = 0.0
-        for kk in range(kmax):
-            ln = math.sqrt(vec[i, kk, 0] ** 2 + vec[i, kk, 1] ** 2 + vec[i, kk, 2] ** 2)
-            for a in range(3):
-                u[kk, a] = vec[i, kk, a] / ln
-            if kk < m:
-                mean += ln
-        mean /= m
-        for kk in range(kmax):
-            for a in range(3):
-                vs[kk, a] = vec[i, kk, a] / mean
+        _normalise_shell(vec, i, kmax, m, u, vs)
         w, x, y, z = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
         rot0[0, 0], rot0[0, 1], rot0[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
         rot0[1, 0], rot0[1, 1], rot0[1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
