@@ -246,7 +246,10 @@ def run(out, only=None, workers=None, scheduler=None, progress=False, log=print,
         plt.close(fig)
     with bfiles.atomic_path(out / "protocol_map.csv") as tmp:
         agree.to_csv(tmp, index=False)
-    bfiles.atomic_write(out / "protocol_map.md", "# Protocol map\n\n" + markdown(agree) + "\n")
+    made = sorted({str(c)[:7] for df in tables.values() for c in df.get("prov_commit", []) if c})
+    head = (f"# Protocol map\n\nRuns made by beadpress commits {', '.join(made) or '?'} (engine and structure "
+            "classifier of those commits: the verdicts are their labels).\n\n")
+    bfiles.atomic_write(out / "protocol_map.md", head + markdown(agree) + "\n")
     written += [out / "protocol_map.csv", out / "protocol_map.md"]
     return {"tables": tables, "agreement": agree, "written": written}
 
