@@ -26,5 +26,10 @@ def __getattr__(name):
         return getattr(importlib.import_module(_LAZY[name]), name)
     raise AttributeError(f"module 'beadpress' has no attribute {name!r}")
 
+
+def __dir__():
+    # the lazy names are part of the API: dir(), tab completion and help() list them
+    return sorted(set(globals()) | set(_LAZY))
+
 __all__ = ["BeadpressError", "Config", "ConfigError", "Engine", "Loading", "Material", "Output", "Packing", "Result",
            "Simulation", "SimulationError", "__version__", "load", "resume", "run"]

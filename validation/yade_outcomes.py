@@ -21,7 +21,18 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-YADE_DIRS = [HERE / "yade_reference", Path("/tmp/yaderuns")]
+YADE_DIRS = [HERE / "yade_reference"]  # more with --yade DIR (e.g. a scratch directory of fresh YADE runs)
+
+
+def _rel(path) -> str | None:
+    """The protocol file as stored in a row: relative to the repository root when inside it (no machine paths)."""
+    if not path:
+        return None
+    p = Path(path).resolve()
+    try:
+        return str(p.relative_to(HERE.parent))
+    except ValueError:
+        return p.name
 
 
 def _case(text):
@@ -42,7 +53,7 @@ def run_cases(out, protocol, seeds, cases) -> None:
             t = time.time()
             s = run(cfg, write=False).summary
             st = s.get("stability", {})
-            row = dict(lattice=lat, cells=n, dsigma=ds, seed=seed, protocol=str(protocol), steps=s["steps"],
+            row = dict(lattice=lat, cells=n, dsigma=ds, seed=seed, protocol=_rel(protocol), steps=s["steps"],
                        status=s["status"].split(" (")[0], kicks=s.get("kicks"), phase=s.get("phase"),
                        phi=s["phi"], strain=[float(x) for x in s["strain"]], coordination=s["coordination"],
                        stable=st.get("stable"), lowest_relative=(st.get("relative") or [None])[0],

@@ -1,4 +1,4 @@
-"""Validation of beadpress.structure against OVITO 3.17 (PTM, a-CNA) and per-bead truth (issue 14).
+"""Validation of beadpress.structure against OVITO 3.17 (PTM, a-CNA) and per-bead truth.
 
 Run from the repository root (OVITO is needed here only; it is not a beadpress dependency)::
 
