@@ -15,9 +15,10 @@ def test_bench_json(tmp_path):
     outer = time.perf_counter() - t0
     rows = json.loads(out.read_text())
     assert [r["cells"] for r in rows] == [2, 3]
+    assert [r["beads"] for r in rows] == [16, 54]  # BCC 2^3 and 3^3, counted by hand
     for r in rows:
         assert {"cells", "beads", "steps", "wall_s", "bead_steps_per_s", "peak_memory_mb", "threads"} <= set(r)
-        assert r["beads"] == 2 * r["cells"] ** 3 and r["steps"] == 200
+        assert r["steps"] == 200
         # the timed window lies inside the process's lifetime, so the reported rate cannot be overstated
         assert 0 < r["wall_s"] < outer and r["bead_steps_per_s"] >= r["beads"] * r["steps"] / outer
         assert r["array_bytes_per_bead"] < 2048

@@ -4,11 +4,14 @@ import json
 import subprocess
 import sys
 
+import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 import pytest
 
-from beadpress.study import figures, movie, render
+from beadpress.study import figures, movie, outcomes, render
+
+pytestmark = pytest.mark.slow  # the module's study fixture runs a whole small reproduce (~40 s)
 
 SIZE = '[grid]\n"packing.lattice" = ["sc", "bcc"]\n"packing.cells" = [2, 3]\n"packing.seed" = [0, 1]\n'
 STRESS = ('[base.packing]\nlattice = "bcc"\ncells = 2\n[base.output]\nframe_every = 20000\n'
@@ -45,6 +48,10 @@ def test_reproduce_writes_figures_renders_movie_report(study):
             assert (figs / f"{stem}.{ext}").stat().st_size > 5000, stem
     for f in ("render-class.png", "render-speed.png", "render-class-deviatoric.png", "evolution.mp4"):
         assert (figs / f).stat().st_size > 5000, f
+    for png in sorted(figs.glob("*.png")):  # each picture has content: not one flat colour, several colours
+        img = plt.imread(png)[..., :3]
+        assert img.shape[0] > 200 and img.shape[1] > 200 and img.std() > 0.05, png.name
+        assert len(np.unique((img * 255).astype(np.uint8).reshape(-1, 3), axis=0)) > 20, png.name
     rep = (out / "report.md").read_text()
     assert "defect-free cI16" in rep and "defect-free fcc" in rep  # BCC 2^3: cI16 at 0, FCC at dsigma 0.3
     assert "![size sweep](figures/size-sweep.png)" in rep and "Total wall time" in rep
@@ -67,8 +74,13 @@ def test_reproduce_writes_figures_renders_movie_report(study):
         assert (out / "sweeps" / "stress" / "runs" / name / "structure_timeseries.csv").exists()
     oc = json.loads((out / "outcomes.json").read_text())
     assert set(oc) == {"size", "stress"}
-    for g in oc["size"]:
-        assert sum(o["p"] for o in g["outcomes"]) == pytest.approx(1.0) and g["runs"] == 2
+    done = pd.read_parquet(out / "sweeps" / "size" / "results.parquet")
+    done = done[done.status == "done"]
+    for g in oc["size"]:  # each probability is the frequency of its verdict among the group's runs
+        runs = done[(done.lattice == g["group"]["lattice"]) & (done["N"] == g["group"]["N"])]
+        assert g["runs"] == 2 == len(runs)
+        assert {o["outcome"]: o["p"] for o in g["outcomes"]} == \
+            pytest.approx((runs.phase.value_counts() / len(runs)).to_dict())
 
 
 def test_stress_sweep_outcome_switches_to_fcc_on_the_bain_path(study):
@@ -199,10 +211,16 @@ def test_outcome_map_and_error_bars(study, tmp_path):
         if not ax.get_visible():
             continue
         heights = {}
-        for patch in ax.patches:  # stacked bars: the segments at each x sum to 1
+        for patch in ax.patches:  # stacked bars: one segment per outcome, its height the outcome's frequency
             x = round(patch.get_x() + patch.get_width() / 2, 6)
-            heights[x] = heights.get(x, 0.0) + patch.get_height()
-        assert heights and all(abs(h - 1.0) < 1e-12 for h in heights.values())
+            if patch.get_height() > 0:  # an outcome absent at this N has a zero-height segment
+                heights.setdefault(x, []).append(patch.get_height())
+        lattice = ax.get_title().split()[0].strip(",;:").lower()
+        groups = sorted((g for g in outcomes.table(pd.read_parquet(out / "sweeps" / "size" / "results.parquet"))
+                         if g.key["lattice"] == lattice), key=lambda g: g.key["N"])  # one bar per N, in order
+        assert len(groups) == len(heights) == 2
+        for (_, h), g in zip(sorted(heights.items()), groups):
+            assert sorted(h) == pytest.approx(sorted(o.p for o in g.outcomes))
     fig = figures.outcome_map(out / "sweeps" / "stress")
     assert any("Delta" in ax.get_xlabel() for ax in fig.axes)
     # size and stress figures: error bars (mean ± sd over seeds), log strains

@@ -1,5 +1,8 @@
 """Leapfrog: energy conservation without damping in a fixed cell; exact homothety without contacts."""
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -16,8 +19,10 @@ def _sim(box, x, controller, damping=0.0, dt_factor=0.2, overrides=()):
     return Simulation.from_arrays(cfg, box, x, Hertz(), controller)
 
 
-def test_dt_is_pwave_times_factor():
-    assert time_step(0.01, 1e9, 2600.0, 0.5) == pytest.approx(8.06225774829855e-06, rel=1e-14)
+def test_dt_is_yades_pwave_times_factor():
+    # YADE 2023.02a's own time step for these beads (PWaveTimeStep() x 0.5), stored with its BCC 4^3 run
+    yade = json.loads((Path(__file__).parents[1] / "validation" / "yade_reference" / "bcc_N4_ds0.json").read_text())
+    assert time_step(0.01, 1e9, 2600.0, 0.5) == pytest.approx(yade["dt"], rel=1e-14)
 
 
 def test_energy_conserved_without_damping_in_fixed_cell():

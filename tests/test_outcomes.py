@@ -67,15 +67,23 @@ def _table():
     return pd.DataFrame(rows)
 
 
-def test_groups_probabilities_sum_to_one_and_stats(tmp_path):
+def _frequencies(df):
+    """Each group's outcome frequencies counted directly from the table (pandas), the check of bo.table."""
+    done = df[df.status == "done"]
+    return {(lat, n): (done[(done.lattice == lat) & (done["N"] == n)].phase.value_counts() /
+                       ((done.lattice == lat) & (done["N"] == n)).sum()).to_dict()
+            for lat, n in {(r.lattice, r.N) for r in df.itertuples()}}
+
+
+def test_groups_probabilities_are_the_frequencies_and_stats(tmp_path):
     df = _table()
     groups = bo.table(df)
     assert [tuple(g.key.values()) for g in groups] == [("bcc", 4, 0.0, 1e6), ("bcc", 8, 0.0, 1e6),
                                                        ("sc", 4, 0.0, 1e6)]
     assert list(groups[0].key) == ["lattice", "N", "dsigma", "sigma0"]  # seed is what the ensemble runs over
+    freq = _frequencies(df)
     for g in groups:
-        assert sum(o.p for o in g.outcomes) == pytest.approx(1.0)
-        assert sum(o.count for o in g.outcomes) == g.n
+        assert {o.outcome: o.p for o in g.outcomes} == pytest.approx(freq[(g.key["lattice"], g.key["N"])])
     b8 = groups[1]
     assert b8.n == 5 and b8.failed == 1
     assert [(o.outcome, o.count) for o in b8.outcomes] == [("defect-free cI16", 3), ("defective cI16", 2)]
@@ -122,8 +130,10 @@ def test_cli_text_json_same_numbers(tmp_path):
     assert j.returncode == 0, j.stderr
     data = json.loads(j.stdout)
     assert len(data) == 3
+    freq = _frequencies(df)
     for g in data:
-        assert sum(o["p"] for o in g["outcomes"]) == pytest.approx(1.0)
+        assert {o["outcome"]: o["p"] for o in g["outcomes"]} == \
+            pytest.approx(freq[(g["group"]["lattice"], g["group"]["N"])])
     g8 = data[1]
     assert g8["group"] == {"lattice": "bcc", "N": 8, "dsigma": 0.0, "sigma0": 1e6} and g8["failed"] == 1
     o = g8["outcomes"][1]

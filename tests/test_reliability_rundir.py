@@ -121,6 +121,7 @@ def test_stale_lock_of_a_dead_process_is_taken_over(tmp_path, capsys, small_ref)
     assert not (d / ".lock").exists() and _numbers(d) == _numbers(small_ref)
 
 
+@pytest.mark.slow
 def test_two_concurrent_runs_on_one_directory(tmp_path):
     """A real second process (fresh, or --resume) exits 2 at once naming the first; the first is undisturbed
     (stopped with SIGTERM, its checkpoint, rows and frames agree)."""
@@ -131,16 +132,17 @@ def test_two_concurrent_runs_on_one_directory(tmp_path):
     first = subprocess.Popen([sys.executable, "-m", "beadpress.cli", "run", *_sets(sets), "--out", str(d),
                               "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
-        t0 = time.monotonic()
-        while not (d / "timeseries.csv").exists():
-            assert first.poll() is None and time.monotonic() - t0 < 120
+        while not (d / "timeseries.csv").exists():  # the first run holds the lock once it writes rows
+            assert first.poll() is None, first.stderr.read()
             time.sleep(0.01)
+        first.send_signal(signal.SIGSTOP)  # frozen, alive, holding the lock: the collision cannot race its end
         for argv in (["run", *_sets(sets), "--out", str(d)], ["run", "--resume", str(d)]):
             p = _bp(*argv, "--quiet")
             lines = p.stderr.strip().splitlines()
             assert p.returncode == 2 and len(lines) == 1 and f"in use by process {first.pid}" in lines[0], p.stderr
-        assert first.poll() is None, "the first run ended before the second could collide with it"
-        first.send_signal(signal.SIGTERM)
+        assert first.poll() is None
+        first.send_signal(signal.SIGTERM)  # delivered when it continues
+        first.send_signal(signal.SIGCONT)
         assert first.wait(timeout=120) == 128 + signal.SIGTERM, first.stderr.read()
     finally:
         first.kill()

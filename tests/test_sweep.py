@@ -114,6 +114,7 @@ identify = false
 """
 
 
+@pytest.mark.slow
 def test_killed_sweep_resumes_missing_runs_only(tmp_path):
     f = tmp_path / "kill.toml"
     f.write_text(KILL)
@@ -122,11 +123,9 @@ def test_killed_sweep_resumes_missing_runs_only(tmp_path):
                              "--workers", "1"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)
     try:
-        deadline = time.monotonic() + 240
-        while time.monotonic() < deadline and proc.poll() is None:
-            if len(list(out.glob("runs/*/summary.json"))) >= 2:
-                break
-            time.sleep(0.05)
+        while proc.poll() is None and len(list(out.glob("runs/*/summary.json"))) < 2:  # wait on the files
+            time.sleep(0.02)
+        os.killpg(proc.pid, signal.SIGSTOP)  # frozen at once: no further run finishes while it is counted
     finally:
         os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its Dask workers (same new session)
         proc.wait()
