@@ -66,6 +66,7 @@ class Checkpoint:
     hold_until: int = 0  # no convergence accepted before this step (after a kick)
     as_stopped: dict | None = None  # where the controller's test first passed (Simulation.stopped_record)
     pending_certificate: bool = False  # interrupted while certifying a converged state: certify it first
+    branched_from: dict | None = None  # {"run": name, "step": k}: continued from another seed's branch point
 
     @property
     def step(self) -> int:
@@ -79,7 +80,8 @@ def encode(ck: Checkpoint) -> bytes:
                 wall_s=float(ck.wall_s), threads=int(ck.threads), trajectory_bytes=int(ck.trajectory_bytes),
                 version=ck.version, index_spread=float(ck.index_spread), done=bool(ck.done),
                 converged=bool(ck.converged), kicks=int(ck.kicks), hold_until=int(ck.hold_until),
-                as_stopped=ck.as_stopped, pending_certificate=bool(ck.pending_certificate))
+                as_stopped=ck.as_stopped, pending_certificate=bool(ck.pending_certificate),
+                branched_from=ck.branched_from)
     buf = _io.BytesIO()
     np.savez(buf, meta=np.array(json.dumps(meta, default=files.jsonable)), scaled=st.scaled,
              velocity=st.velocity, ids=st.ids, lengths=st.lengths, reference=st.reference, controller=st.controller,
@@ -146,7 +148,8 @@ def load(path) -> Checkpoint:
                       index_spread=float(meta["index_spread"]), done=bool(meta.get("done", False)),
                       converged=bool(meta.get("converged", False)), kicks=int(meta.get("kicks", 0)),
                       hold_until=int(meta.get("hold_until", 0)), as_stopped=meta.get("as_stopped"),
-                      pending_certificate=bool(meta.get("pending_certificate", False)))
+                      pending_certificate=bool(meta.get("pending_certificate", False)),
+                      branched_from=meta.get("branched_from"))
 
 
 def _check_sizes(path) -> None:
@@ -243,6 +246,10 @@ def validate(meta: dict, a: dict) -> str:
                                 and all(_num(a_s.get(c)) for c in ("phi", "energy_per_bead", "enthalpy_per_bead"))
                                 and isinstance(a_s.get("phase"), (str, type(None)))):
         return f"metadata as_stopped = {short(a_s)} is not an as-stopped record"
+    b_f = meta.get("branched_from")
+    if b_f is not None and not (isinstance(b_f, dict) and isinstance(b_f.get("run"), str) and _int(b_f.get("step"))
+                                and 0 <= b_f["step"] <= meta["step"]):
+        return f"metadata branched_from = {short(b_f)} is not a branch record"
     for n, row in enumerate(meta["samples"]):
         if not isinstance(row, dict) or any(not _num(row.get(c)) for c in COLUMNS):
             return f"sample {n} is not a row of {', '.join(COLUMNS[:3])}, ..."

@@ -24,13 +24,14 @@ TIMESERIES = "timeseries.csv"
 FINAL = "final.extxyz"
 TRAJECTORY = "trajectory.extxyz"
 CHECKPOINT = "checkpoint.npz"
+BRANCH = "branch.npz"  # the state at the controller's first stop, before any seed acted (simulate.branch)
 ERROR = "error.txt"
 LAST_GOOD = "last_good.extxyz"
 LOCK = ".lock"
 
 #: Files a fresh run removes from its directory (a resume rewrites or removes them itself).
 RUN_FILES = (SUMMARY, TIMESERIES, FINAL, TRAJECTORY, "trajectory.gsd", "trajectory.dump", "structure_timeseries.csv",
-             CHECKPOINT, ERROR, LAST_GOOD)
+             CHECKPOINT, BRANCH, ERROR, LAST_GOOD)
 
 
 def default_outdir(config: Config) -> Path:

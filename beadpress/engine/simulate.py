@@ -7,6 +7,7 @@ updates the progress bar.  ``run(config, out=None) -> Result`` is the API behind
 from __future__ import annotations
 
 import dataclasses
+import json
 import sys
 import time
 from dataclasses import dataclass, field
@@ -116,6 +117,7 @@ class Simulation:
     start_source: dict | None = None  # where a start structure came from (summary.json "start")
     as_stopped: dict | None = None  # the state where the controller's test first passed (stopped_record)
     pending_certificate: bool = False  # the controller's test passed, its certificate is not finished
+    branched_from: dict | None = None  # {"run", "step"}: continued from another seed's branch point (branch)
     timers: dict = field(default_factory=lambda: {"rebuild": 0.0, "steps": 0.0, "sample": 0.0, "certify": 0.0,
                                                   "identify": 0.0})
 
@@ -293,6 +295,7 @@ class Simulation:
         self.hold_until = ck.hold_until
         self.as_stopped = ck.as_stopped
         self.pending_certificate = ck.pending_certificate
+        self.branched_from = ck.branched_from
 
     @property
     def goal(self) -> np.ndarray:
@@ -469,20 +472,22 @@ class Interrupted(KeyboardInterrupt):
 
 
 def run(config: Config | None = None, out=None, progress: bool = False, write: bool = True,
-        writers: list | None = None, force: bool = False, start=None, frame: int = -1) -> Result:
+        writers: list | None = None, force: bool = False, start=None, frame: int = -1,
+        branch_point: bool = False) -> Result:
     """Run one compression to convergence (or ``loading.max_steps``).
 
-    ``out``: run directory (default :func:`beadpress.engine.rundir.default_outdir`); ``progress``: True
-    (or "bar") a progress line on stderr for a terminal, "log" thermo-style log lines on stderr for a batch
-    job (:func:`beadpress.engine.writers.progress_writers`); ``write=False`` runs
-    with no writers (everything stays in memory); ``writers`` replaces the default writers
-    (:func:`beadpress.engine.writers.default_writers`).  ``start``: a structure to start from instead of the
-    config's lattice -- a file or run directory (frame ``frame``), ASE Atoms or a ``(box, positions)``
-    pair (:mod:`beadpress.engine.start`); the run directory keeps a copy (``start.extxyz``) that
-    ``packing.start`` then names, so it resumes.  Returns a :class:`Result`; raises ConfigError on bad
-    input (a run too large for the memory available: ``limits.SizeError``; a directory in use by another
-    process: ``rundir.Locked``), SimulationError on blow-up, OutputError (an OSError) when a file cannot be
-    written and :class:`Interrupted` after SIGINT/SIGTERM (checkpoint written).
+    ``out``: run directory (default :func:`beadpress.engine.rundir.default_outdir`); ``progress``: True (or "bar") a
+    progress line on stderr for a terminal, "log" thermo-style log lines on stderr for a batch job
+    (:func:`beadpress.engine.writers.progress_writers`); ``write=False`` runs with no writers (everything stays in
+    memory); ``writers`` replaces the default writers (:func:`beadpress.engine.writers.default_writers`).
+    ``start``: a structure to start from instead of the config's lattice -- a file or run directory (frame
+    ``frame``), ASE Atoms or a ``(box, positions)`` pair (:mod:`beadpress.engine.start`); the run directory keeps a
+    copy (``start.extxyz``) that ``packing.start`` then names, so it resumes.  ``branch_point``: keep the state of
+    the controller's first stop in ``branch.npz``, from which :func:`branch` continues the same run with other
+    seeds.  Returns a :class:`Result`; raises ConfigError on bad input (a run too large for the memory available:
+    ``limits.SizeError``; a directory in use by another process: ``rundir.Locked``), SimulationError on blow-up,
+    OutputError (an OSError) when a file cannot be written and :class:`Interrupted` after SIGINT/SIGTERM (checkpoint
+    written).
 
     A run already finished in ``out`` (its summary.json exists, same config) is not run again: its
     :class:`Result` is returned (:func:`load`, with ``reused`` True) and a line on stderr says so, so a notebook
@@ -526,7 +531,7 @@ def run(config: Config | None = None, out=None, progress: bool = False, write: b
         if start is not None:
             bstart.write(copy, *start, config.material.radius)
         files.write_toml(outdir / rundir.CONFIG, config.to_dict())
-        return _drive(sim, outdir, _writers(sim, outdir, progress, write, writers), None)
+        return _drive(sim, outdir, _writers(sim, outdir, progress, write, writers, branch_point), None)
 
 
 def resume(out, progress: bool = False) -> Result:
@@ -547,6 +552,54 @@ def resume(out, progress: bool = False) -> Result:
             raise AlreadyComplete(f"run {str(outdir)!r} is already complete (summary.json exists); nothing to "
                                   "resume")
         rundir.remove_stale_temps(outdir)
+        return _resume_locked(outdir, config, progress)
+
+
+def seed_free(config: Config) -> bool:
+    """True when the protocol draws nothing from ``packing.seed`` before a kick (no initial perturbation; no
+    noise, or YADE's deterministic splitting residues): runs that differ only in the seed are then one
+    trajectory up to the controller's first stop, and :func:`branch` can continue them from there."""
+    p = config.packing
+    return p.perturbation == 0 and (p.noise == 0 or p.noise_model == "splitting") and not p.start
+
+
+def branch(trunk, config: Config, out, progress: bool = False) -> Result:
+    """Run ``config`` in ``out`` from the branch point of the run in ``trunk`` (its ``branch.npz``, written by
+    ``run(..., branch_point=True)``): the same run with another ``packing.seed``, from the controller's first
+    stop on, instead of from step 0.  The result equals, bit for bit, that of ``run(config)`` (the seed only
+    acts from the first kick on, :func:`seed_free`); its summary says ``branched_from`` (run, step) and its
+    ``wall_s`` counts only the work done here.  ConfigError when the trunk's config differs in anything but
+    the seed, the protocol is not seed-free, the branch point is missing or unusable, or ``out`` holds a
+    finished run (:class:`AlreadyComplete`)."""
+    import shutil
+
+    from beadpress.engine import checkpoint as bck
+
+    trunk, outdir = Path(trunk), Path(out)
+    if not seed_free(config):
+        raise ConfigError("branch: the protocol draws from packing.seed before a kick (packing.perturbation "
+                          "> 0, or a seeded noise model); run it from step 0")
+    ck = bck.load(trunk / rundir.BRANCH)
+    mine = config.to_dict()
+    theirs = json.loads(json.dumps(ck.config))
+    theirs.get("packing", {}).pop("seed", None)
+    ours = json.loads(json.dumps(mine))
+    ours["packing"].pop("seed", None)
+    if theirs != ours:
+        raise ConfigError(f"branch: the run in {str(trunk)!r} has another config than this one (not only "
+                          "packing.seed)")
+    if ck.kicks or not ck.pending_certificate or ck.as_stopped is None:
+        raise bck.CheckpointError(f"{str(trunk / rundir.BRANCH)!r} is not a branch point (a first stop before "
+                                  "its certificate)")
+    limits.check(config)
+    held = rundir.prepare(outdir, config)
+    with held, _ResumeHint(outdir):
+        files.write_toml(outdir / rundir.CONFIG, mine)
+        for name in (n for n in rundir.RUN_FILES if n.startswith("trajectory.")):  # frames before the branch
+            if (trunk / name).is_file():  # (the resume cuts the copy back to the branch point)
+                shutil.copyfile(trunk / name, outdir / name)
+        bck.save(outdir / rundir.CHECKPOINT, dataclasses.replace(
+            ck, config=mine, wall_s=0.0, branched_from={"run": trunk.name, "step": ck.step}))
         return _resume_locked(outdir, config, progress)
 
 
@@ -584,11 +637,11 @@ def _resume_locked(outdir: Path, config: Config, progress: bool) -> Result:
     return _drive(sim, outdir, _writers(sim, outdir, progress, True, None), ck)
 
 
-def _writers(sim: Simulation, outdir: Path, progress: bool, write: bool, writers) -> list:
+def _writers(sim: Simulation, outdir: Path, progress: bool, write: bool, writers, branch_point=False) -> list:
     if writers is not None:
         return list(writers)
     if write:
-        return default_writers(sim.config, outdir, sim.beads, progress)
+        return default_writers(sim.config, outdir, sim.beads, progress, branch_point)
     return progress_writers(sim.config, sim.beads, progress)
 
 
@@ -688,13 +741,17 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
         nonlocal certificate
         if status != _k.CONVERGED:
             return status
-        if sim.as_stopped is None:
+        first = sim.as_stopped is None
+        if first:
             sim.as_stopped = sim.stopped_record()  # what YADE's controller would report (as_stopped)
         if sim.state.step < sim.hold_until:
             return _k.CHUNK_DONE  # a kicked mode is still being given time to grow
         if not o.stability:
             return status
         sim.pending_certificate = True
+        if first:  # nothing seeded has acted yet (if the protocol draws nothing before a kick): a branch point
+            for w in writers:
+                w.branch_point(run_)
         armed.append(True)
         run_.phase("certifying stability")
         cert = sim.certify()
@@ -759,6 +816,8 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
             run_.phase("identifying the structure")
             run_.summary["phase"], run_.summary["phase_fractions"] = _phase(sim)
         run_.summary["as_stopped"] = _as_stopped(sim, run_.summary)
+        if sim.branched_from is not None:
+            run_.summary["branched_from"] = dict(sim.branched_from)
         for w in writers:
             w.finish(run_)
     except KeyboardInterrupt as e:

@@ -12,6 +12,8 @@ Hooks of a writer (all optional):
 * ``interrupted(run)`` SIGINT/SIGTERM arrived (between chunks);
 * ``failed(run, err, good)`` a numerical failure (``good``: the last good state); returns a sentence
   to append to the error message, or "";
+* ``branch_point(run)`` the controller's test has passed for the first time, before the certificate: the
+  state that no seed has acted on yet where the protocol draws nothing before a kick (:class:`BranchPointWriter`);
 * ``phase(run, name)`` the run loop enters a phase between steps that takes time of its own ("certifying
   stability", "kick 1 of 3", "identifying the structure"): a display says so;
 * ``finish(run)``     after the last step, in list order (``run.summary`` is complete);
@@ -96,6 +98,9 @@ class Writer:
 
     def failed(self, run: Run, err: Exception, good) -> str:
         return ""
+
+    def branch_point(self, run: Run) -> None:
+        pass
 
     def phase(self, run: Run, name: str) -> None:
         pass
@@ -320,7 +325,7 @@ class CheckpointWriter(Writer):
                                   threads=sim.threads, trajectory_bytes=meta["trajectory_bytes"],
                                   version=_version(), done=done, converged=done and run.converged,
                                   kicks=sim.kicks, hold_until=sim.hold_until, as_stopped=sim.as_stopped,
-                                  pending_certificate=sim.pending_certificate)
+                                  pending_certificate=sim.pending_certificate, branched_from=sim.branched_from)
             bck.save(self.path, data)
         except files.OutputError as e:
             prev = f"the previous checkpoint (step {self._last}) is intact" if self._last is not None else \
@@ -333,6 +338,18 @@ class CheckpointWriter(Writer):
 
     def finish(self, run: Run) -> None:
         self.path.unlink(missing_ok=True)
+
+
+class BranchPointWriter(Writer):
+    """branch.npz: a checkpoint of the state where the controller's test first passed, before its certificate
+    (and any kick) -- kept after the run, so that runs of the same config with other ``packing.seed`` values
+    continue from it (:func:`beadpress.engine.simulate.branch`) instead of repeating the ramp."""
+
+    def __init__(self, path: Path):
+        self._ck = CheckpointWriter(path, None)
+
+    def branch_point(self, run: Run) -> None:
+        self._ck.save(run)
 
 
 class FinalCheckpointWriter(Writer):
@@ -719,9 +736,9 @@ def progress_writers(config, beads: int, progress) -> list:
     return [ProgressWriter(o.sample_every, config, beads)] if progress else []
 
 
-def default_writers(config, outdir: Path, beads: int, progress) -> list:
+def default_writers(config, outdir: Path, beads: int, progress, branch_point: bool = False) -> list:
     """The writers of ``beadpress run``, in the order their ``finish`` must run (``progress``: see
-    :func:`progress_writers`)."""
+    :func:`progress_writers`; ``branch_point``: keep the state of the first stop, :class:`BranchPointWriter`)."""
     from beadpress.engine.observables import COLUMNS
 
     o, outdir = config.output, Path(outdir)
@@ -735,6 +752,8 @@ def default_writers(config, outdir: Path, beads: int, progress) -> list:
     ck = CheckpointWriter(outdir / rundir.CHECKPOINT, o.checkpoint_every)
     if o.checkpoint_wall_s:
         ws.append(TimedCheckpointWriter(ck, o.checkpoint_wall_s, o.sample_every))
+    if branch_point:
+        ws.append(BranchPointWriter(outdir / rundir.BRANCH))
     ws += [FailureWriter(outdir), FinalCheckpointWriter(ck), FinalFrameWriter(outdir / rundir.FINAL),
            SummaryWriter(outdir / rundir.SUMMARY), ck]
     return ws

@@ -30,6 +30,12 @@ Execution: every run is one Dask task calling :func:`beadpress.run` in a worker 
 threads_per_worker=1, processes=True)`` by default or on the cluster at ``--scheduler ADDRESS``.  Larger runs
 (more beads) are submitted first.  numba's compiled kernels are cached on disk, so only the first run in each
 worker pays the (cached-load) start-up of a few seconds.  ``--workers 0`` runs serially in this process.
+
+Seeds that change nothing before a kick: where the protocol draws nothing from ``packing.seed`` before the
+controller's first stop (no initial perturbation; no noise or YADE's splitting residues,
+:func:`beadpress.engine.simulate.seed_free`), the points that differ only in the seed are one trajectory up to
+that stop.  The lowest seed's run (the trunk) keeps that state (``branch.npz``) and the others continue from it
+(:func:`beadpress.engine.simulate.branch`): the same results bit for bit, without repeating the ramp.
 """
 
 from __future__ import annotations
@@ -201,10 +207,13 @@ def expand(data: dict) -> list:
 
 
 # ----------------------------------------------------------------------------------------------- worker
-def run_point(config: dict, rundir: str) -> dict:
+def run_point(config: dict, rundir: str, trunk: str | None = None, branch_point: bool = False,
+              after=None) -> dict:
     """Dask task: one run into ``rundir``.  Returns {"name", "ok", "error", "wall_s"} (and "skipped",
-    "resumed", "busy": another process holds the run, "interrupted": stopped by a signal with a checkpoint
-    written); never raises (a second Ctrl-C in a serial sweep excepted).
+    "resumed", "branched", "busy": another process holds the run, "interrupted": stopped by a signal with a
+    checkpoint written); never raises (a second Ctrl-C in a serial sweep excepted).  ``branch_point``: keep
+    the state of the first stop (this run is a trunk); ``trunk``: the run directory to branch from when its
+    ``branch.npz`` exists (else the run starts at step 0); ``after``: the trunk's result (a Dask dependency).
 
     The run directory is locked before anything in it is looked at or touched, so two sweeps on one
     directory never remove each other's files: the second finds the run busy and leaves it alone."""
@@ -251,7 +260,11 @@ def run_point(config: dict, rundir: str) -> dict:
                         (rd / "config.toml").unlink()
                 except BeadpressError:
                     (rd / "config.toml").unlink(missing_ok=True)
-                run(cfg, out=rd, progress=False)
+                if trunk is not None and (Path(trunk) / brd.BRANCH).exists():
+                    simulate.branch(trunk, cfg, rd, progress=False)
+                    out["branched"] = True
+                else:
+                    run(cfg, out=rd, progress=False, branch_point=branch_point)
             out.update(ok=True, resumed=resumed)
         except BaseException as e:
             from beadpress.engine.simulate import Interrupted
@@ -469,11 +482,44 @@ def _stop_worker_runs(signum: int) -> int:
     return request_stop(signum)
 
 
+def trunks(points: list) -> dict:
+    """{point name: trunk point} for the points that can branch from another seed's run (module docstring):
+    among the points whose configs differ only in ``packing.seed`` and whose protocol is seed-free, the
+    lowest seed is the trunk of the others (a trunk maps to itself)."""
+    from beadpress.engine.config import Config
+    from beadpress.engine.simulate import seed_free
+
+    groups: dict = {}
+    for pt in points:
+        rest = json.loads(json.dumps(pt.config))
+        seed = rest["packing"].pop("seed", 0)
+        groups.setdefault(json.dumps(rest, sort_keys=True), []).append((seed, pt))
+    out = {}
+    for members in groups.values():
+        if len(members) < 2 or not seed_free(Config.from_dict(members[0][1].config)):
+            continue
+        members.sort(key=lambda m: m[0])
+        for _, pt in members:
+            out[pt.name] = members[0][1]
+    return out
+
+
 def _execute(todo: list, out: Path, workers: int, scheduler: str | None, bar: _Bar, log, timeout=None,
-             signals: _Signals | None = None) -> list:
-    """Run the points of ``todo``; the list of :func:`run_point` results.  When ``signals`` records a signal,
-    no further run is started and every run in flight checkpoints and stops (``"interrupted"`` results)."""
-    todo = sorted(todo, key=lambda pt: -pt.beads)  # larger runs first
+             signals: _Signals | None = None, points: list | None = None) -> list:
+    """Run the points of ``todo`` (of the sweep's ``points``); the list of :func:`run_point` results.  When
+    ``signals`` records a signal, no further run is started and every run in flight checkpoints and stops
+    (``"interrupted"`` results).  A point with a trunk (:func:`trunks`) runs after it and branches from it."""
+    seeds = {pt.name: pt.config["packing"].get("seed", 0) for pt in todo}
+    todo = sorted(todo, key=lambda pt: (-pt.beads, seeds[pt.name]))  # larger runs first; a trunk before its seeds
+    trunk_of = trunks(points if points is not None else todo)
+
+    def args(pt):
+        t = trunk_of.get(pt.name)
+        if t is None:
+            return pt.config, str((out / "runs" / pt.name).resolve())
+        if t.name == pt.name:
+            return pt.config, str((out / "runs" / pt.name).resolve()), None, True
+        return pt.config, str((out / "runs" / pt.name).resolve()), str((out / "runs" / t.name).resolve())
     signals = signals or _Signals()
     results = []
     if not todo:
@@ -482,7 +528,7 @@ def _execute(todo: list, out: Path, workers: int, scheduler: str | None, bar: _B
         for pt in todo:
             if signals.signum is not None:
                 break
-            r = run_point(pt.config, str(out / "runs" / pt.name))  # run() has the signal handlers meanwhile
+            r = run_point(*args(pt))  # run() has the signal handlers meanwhile
             results.append(r)
             _log_result(r, log)
             bar.update(r["ok"])
@@ -496,12 +542,15 @@ def _execute(todo: list, out: Path, workers: int, scheduler: str | None, bar: _B
         signals.install()
         if not scheduler:  # our own workers: a signal makes them checkpoint, not die (see _worker_signals)
             client.register_worker_callbacks(_worker_signals)
-        futs = []
+        futs, by_name = [], {}
         for i, pt in enumerate(todo):
-            # priority keeps the larger-first order on the scheduler too
-            futs.append(client.submit(run_point, pt.config, str((out / "runs" / pt.name).resolve()),
-                                      key=f"beadpress-run-{pt.name}-{os.getpid()}-{i}",
-                                      priority=len(todo) - i, pure=False))
+            # priority keeps the larger-first order on the scheduler too; a branch waits for its trunk's run
+            t = trunk_of.get(pt.name)
+            after = by_name.get(t.name) if t is not None and t.name != pt.name else None
+            fut = client.submit(run_point, *args(pt), after=after, key=f"beadpress-run-{pt.name}-{os.getpid()}-{i}",
+                                priority=len(todo) - i, pure=False)
+            futs.append(fut)
+            by_name[pt.name] = fut
         pending, deadline = set(futs), None
         while pending:
             if signals.signum is not None and deadline is None:
@@ -636,7 +685,7 @@ def run_sweep(sweep_file, out=None, workers: int | None = None, scheduler: str |
     bar = _Bar(len(points), len(points) - len(todo), progress)
     with _Signals() as signals:
         try:
-            res = _execute(todo, out, workers, scheduler, bar, log, timeout, signals)
+            res = _execute(todo, out, workers, scheduler, bar, log, timeout, signals, points)
         except BaseException:
             if made is not None:
                 _unmake(out, made)  # e.g. --scheduler unreachable: leave no half-made sweep directory

@@ -1,0 +1,94 @@
+"""Seeds that change nothing before a kick: a run continued from another seed's first stop (simulate.branch)
+equals the run made from step 0, bit for bit; a sweep branches such points from their lowest seed's run."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from beadpress.engine import simulate as S
+from beadpress.engine.checkpoint import CheckpointError
+from beadpress.engine.config import Config, ConfigError
+from beadpress.study.sweep import expand, load_sweep, run_sweep, trunks
+
+# BCC 4^3 at 1/s under YADE's splitting residues: stops on the unstable ideal BCC, is kicked (seeded), collapses
+YADE_FAST = {"packing": {"lattice": "bcc", "cells": 4, "perturbation": 0.0, "noise_model": "splitting", "noise": 1.0},
+             "loading": {"max_strain_rate": 1.0, "kick": 0.0}, "output": {"frame_every": 1000}}
+
+
+def _cfg(seed, **packing):
+    c = Config.from_dict(YADE_FAST)
+    return dataclasses.replace(c, packing=dataclasses.replace(c.packing, seed=seed, **packing))
+
+
+def _arrays(res):
+    st = res.state
+    return [np.ascontiguousarray(getattr(st, f)) for f in ("scaled", "velocity", "lengths", "controller", "ids")]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    t = tmp_path_factory.mktemp("branch")
+    trunk = S.run(_cfg(0), out=t / "s0", branch_point=True)
+    alone = S.run(_cfg(1), out=t / "s1")
+    branched = S.branch(t / "s0", _cfg(1), t / "b1")
+    return t, trunk, alone, branched
+
+
+def test_a_branch_is_the_run_from_step_zero_bit_for_bit(runs):
+    t, trunk, alone, branched = runs
+    assert trunk.summary["kicks"] >= 1 and (t / "s0" / "branch.npz").exists()  # the seed acted: a kick
+    for a, b in zip(_arrays(alone), _arrays(branched)):
+        assert a.tobytes() == b.tobytes()
+    assert any(a.tobytes() != b.tobytes() for a, b in zip(_arrays(trunk), _arrays(alone)))  # another kick
+    for f in ("timeseries.csv", "trajectory.extxyz", "final.extxyz"):
+        assert (t / "b1" / f).read_bytes() == (t / "s1" / f).read_bytes(), f
+    skip = {"wall_s", "provenance", "bead_steps_per_s", "branched_from"}
+    assert {k: v for k, v in branched.summary.items() if k not in skip} == \
+        {k: v for k, v in alone.summary.items() if k not in skip}
+    step = trunk.summary["as_stopped"]["step"]
+    assert branched.summary["branched_from"] == {"run": "s0", "step": step} and 0 < step < alone.summary["steps"]
+    assert not (t / "b1" / "branch.npz").exists() and not (t / "b1" / "checkpoint.npz").exists()
+    assert json.loads((t / "b1" / "summary.json").read_text())["branched_from"]["step"] == step
+
+
+def test_branch_refuses_what_it_cannot_continue(runs):
+    t = runs[0]
+    with pytest.raises(ConfigError, match="draws from packing.seed"):  # a seeded initial perturbation
+        S.branch(t / "s0", _cfg(2, perturbation=1e-6), t / "x1")
+    with pytest.raises(ConfigError, match="not only packing.seed"):
+        S.branch(t / "s0", _cfg(2, cells=3), t / "x2")
+    with pytest.raises(CheckpointError, match="does not exist"):
+        S.branch(t / "s1", _cfg(2), t / "x3")  # s1 ran without a branch point
+    assert not any((t / n).exists() for n in ("x1", "x2")) and not (t / "x3" / "summary.json").exists()
+
+
+def test_trunks_group_seed_free_points_by_everything_but_the_seed(tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text('[base.packing]\nperturbation = 0.0\nnoise_model = "splitting"\nnoise = 1.0\n'
+                 '[grid]\n"packing.cells" = [2, 3]\n"packing.seed" = [4, 1, 7]\n')
+    pts = expand(load_sweep(f))
+    tr = trunks(pts)
+    assert {n: t.name for n, t in tr.items()} == {p.name: f"cells={p.params['packing.cells']}_seed=1"
+                                                  for p in pts}
+    f.write_text('[base.packing]\nperturbation = 1e-6\n[grid]\n"packing.seed" = [0, 1]\n')  # seeded: none
+    assert trunks(expand(load_sweep(f))) == {}
+
+
+def test_a_sweep_branches_its_seed_free_seeds(tmp_path, runs):
+    _, _, alone, _ = runs
+    f = tmp_path / "s.toml"
+    f.write_text('[base.packing]\nlattice = "bcc"\ncells = 4\nperturbation = 0.0\nnoise_model = "splitting"\n'
+                 'noise = 1.0\n[base.loading]\nmax_strain_rate = 1.0\nkick = 0.0\n[base.output]\nframe_every = 1000\n'
+                 '[grid]\n"packing.seed" = [0, 1, 2]\n')
+    r = run_sweep(f, out=tmp_path / "sw", workers=0)
+    assert r["failed"] == [] and r["ran"] == 3
+    runs_dir = tmp_path / "sw" / "runs"
+    s = {k: json.loads((runs_dir / f"seed={k}" / "summary.json").read_text()) for k in range(3)}
+    assert "branched_from" not in s[0] and (runs_dir / "seed=0" / "branch.npz").exists()
+    for k in (1, 2):
+        assert s[k]["branched_from"] == {"run": "seed=0", "step": s[0]["as_stopped"]["step"]}
+    # seed 1 of the sweep is the run of seed 1 from step 0 (the module's fixture)
+    assert (runs_dir / "seed=1" / "final.extxyz").read_bytes() == \
+        (alone.outdir / "final.extxyz").read_bytes()
