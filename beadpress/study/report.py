@@ -93,6 +93,56 @@ def published_table(results) -> tuple:
     return table, missing
 
 
+#: the protocols the comparison is read under: (column title, results key, verdict)
+PROTOCOLS = (("default protocol, certified", "size", "certified"),
+             ("YADE's protocol, as-stopped", "size-yade", "as-stopped"),
+             ("YADE's protocol, certified", "size-yade", "certified"))
+
+
+def protocol_rows(results) -> tuple:
+    """([(point, published outcome, {column title: row of :func:`published_rows` or None})], {column title:
+    (points reproduced, points with data)}) of the published size points under each protocol and verdict of
+    :data:`PROTOCOLS` that ``results`` has (``size-yade``: :file:`beadpress/study/paper/size-yade.toml`)."""
+    from beadpress.study import outcomes as bo
+
+    cols = {}
+    for title, key, verdict in PROTOCOLS:
+        if key not in results:
+            continue
+        try:
+            df = bo.as_verdict(results[key], verdict)
+        except bo.OutcomesError:  # a table made before the as-stopped state was recorded
+            continue
+        cols[title] = {r["point"]: r for r in published_rows({"size": df})[0]}
+    order = []
+    for rows in cols.values():
+        order += [p for p in rows if p not in order]
+    table = []
+    for point in order:
+        pub = next(rows[point]["published"] for rows in cols.values() if point in rows)
+        table.append((point, pub, {t: rows.get(point) for t, rows in cols.items()}))
+    score = {t: (sum(r["verdict"] == "yes" for r in rows.values()), len(rows)) for t, rows in cols.items()}
+    return table, score
+
+
+def protocol_table(results) -> str | None:
+    """Markdown: each published size point with its probability under each protocol and verdict
+    (:func:`protocol_rows`); None unless ``results`` has a second protocol (``size-yade``)."""
+    from beadpress.study.reproduce import _md_table
+
+    if "size-yade" not in results:
+        return None
+    table, score = protocol_rows(results)
+    titles = list(score)
+
+    def cell(r):
+        return "–" if r is None else f"{r['k']}/{r['n']} ({r['p']:.2f}){' ✓' if r['verdict'] == 'yes' else ''}"
+
+    body = [[point, pub] + [cell(cols[t]) for t in titles] for point, pub, cols in table]
+    body.append(["**reproduced (P ≥ 0.5)**", ""] + [f"**{score[t][0]} of {score[t][1]}**" for t in titles])
+    return _md_table(["point", "published outcome"] + titles, body)
+
+
 def _p(r) -> str:
     return f"P = {r['p']:.2f} [{r['ci'][0]:.2f}, {r['ci'][1]:.2f}], {r['k']}/{r['n']}"
 
@@ -288,6 +338,13 @@ def write(out, quick, src, results, timing, info, phases_txt, wall, ev_run, seri
     lines += [table, ""]
     if missing:
         lines += [f"Not run here (no finished runs): {', '.join(missing)}.", ""]
+    ptable = protocol_table(results)
+    if ptable:
+        lines += ["### The size sweep under YADE's own protocol", "",
+                  ("The same published points under the protocol that reproduces YADE case by case (exact lattice, "
+                   "YADE's integrator-splitting residues, 0.1/s; `size-yade.toml`), read at the state where YADE's "
+                   "controller stops (*as-stopped*: what the paper tabulated) and after an unstable stop is followed "
+                   "down (*certified*), beside the default protocol.  k/n (P); ✓: P ≥ 0.5."), "", ptable, ""]
     lines += ["## Tables", "", "### Outcomes against cell size N (hydrostatic σ0)", "", size_table(results["size"]),
               "", "### Outcomes against Δσ0/σ0", "", stress_table(results["stress"]), "",
               ("Rigid-bead Bain path (BCC → FCC): ln(L/L0) = ln(√6/2) = +0.2027 along the reduced stress, "

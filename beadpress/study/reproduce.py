@@ -24,7 +24,9 @@ in ``beadpress/study/paper/`` and its ``quick/``).
 ``beadpress reproduce --protocols`` runs the protocol map instead (:mod:`beadpress.study.protocol_map`).
 
 Sweep files: ``size.toml`` (SC and BCC against N), ``stress.toml`` (BCC against dsigma), ``evolution.toml``
-(one run with trajectory frames) and, optional, ``seeds.toml`` (ensembles over the perturbation seed).
+(one run with trajectory frames) and, optional, ``seeds.toml`` (ensembles over the perturbation seed) and
+``size-yade.toml`` (the size sweep under YADE's own protocol; the report then compares the published points
+under both protocols and both verdicts, :func:`beadpress.study.report.protocol_table`).
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ from pathlib import Path
 from beadpress import files as bfiles
 from beadpress.errors import BeadpressError
 
-SWEEPS = ("size", "stress", "seeds", "evolution")
+SWEEPS = ("size", "size-yade", "stress", "seeds", "evolution")
 REQUIRED = ("size", "stress", "evolution")
 
 
