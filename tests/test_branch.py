@@ -92,3 +92,21 @@ def test_a_sweep_branches_its_seed_free_seeds(tmp_path, runs):
     # seed 1 of the sweep is the run of seed 1 from step 0 (the module's fixture)
     assert (runs_dir / "seed=1" / "final.extxyz").read_bytes() == \
         (alone.outdir / "final.extxyz").read_bytes()
+
+
+def test_a_run_that_never_stops_is_shared_whole(tmp_path):
+    short = {"loading.max_steps": 1500}  # the ramp is not over: the controller's test never passes
+
+    def cfg(seed):
+        c = _cfg(seed)
+        return dataclasses.replace(c, loading=dataclasses.replace(c.loading, max_steps=short["loading.max_steps"]))
+
+    trunk = S.run(cfg(0), out=tmp_path / "s0", branch_point=True)
+    assert trunk.summary["as_stopped"] is None and (tmp_path / "s0" / "branch.npz").exists()
+    alone = S.run(cfg(3), out=tmp_path / "s3")
+    branched = S.branch(tmp_path / "s0", cfg(3), tmp_path / "b3")
+    assert branched.summary["branched_from"] == {"run": "s0", "step": 1500}
+    for a, b in zip(_arrays(alone), _arrays(branched)):
+        assert a.tobytes() == b.tobytes()
+    for f in ("timeseries.csv", "final.extxyz"):
+        assert (tmp_path / "b3" / f).read_bytes() == (tmp_path / "s3" / f).read_bytes(), f

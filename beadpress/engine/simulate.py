@@ -588,9 +588,11 @@ def branch(trunk, config: Config, out, progress: bool = False) -> Result:
     if theirs != ours:
         raise ConfigError(f"branch: the run in {str(trunk)!r} has another config than this one (not only "
                           "packing.seed)")
-    if ck.kicks or not ck.pending_certificate or ck.as_stopped is None:
+    first_stop = ck.pending_certificate and ck.as_stopped is not None
+    never_stopped = ck.done and ck.as_stopped is None  # ran out of steps before any stop: nothing seeded acted
+    if ck.kicks or not (first_stop or never_stopped):
         raise bck.CheckpointError(f"{str(trunk / rundir.BRANCH)!r} is not a branch point (a first stop before "
-                                  "its certificate)")
+                                  "its certificate, or the end of a run that never stopped)")
     limits.check(config)
     held = rundir.prepare(outdir, config)
     with held, _ResumeHint(outdir):

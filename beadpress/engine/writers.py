@@ -342,14 +342,19 @@ class CheckpointWriter(Writer):
 
 class BranchPointWriter(Writer):
     """branch.npz: a checkpoint of the state where the controller's test first passed, before its certificate
-    (and any kick) -- kept after the run, so that runs of the same config with other ``packing.seed`` values
-    continue from it (:func:`beadpress.engine.simulate.branch`) instead of repeating the ramp."""
+    (and any kick) -- or of the end of stepping when the test never passed -- kept after the run, so that runs
+    of the same config with other ``packing.seed`` values continue from it
+    (:func:`beadpress.engine.simulate.branch`) instead of repeating the ramp."""
 
     def __init__(self, path: Path):
         self._ck = CheckpointWriter(path, None)
 
     def branch_point(self, run: Run) -> None:
         self._ck.save(run)
+
+    def stepped(self, run: Run) -> None:
+        if run.sim.as_stopped is None:  # stepping ended without a stop: no seed acted, the whole run is shared
+            self._ck.save(run, done=True)
 
 
 class FinalCheckpointWriter(Writer):
