@@ -60,3 +60,45 @@ def test_no_force_when_apart_or_just_touching():
     x = np.array([[0.0, 0.0, 0.0], [2 * R, 0.0, 0.0]]) + 3 * R
     fp = evaluate(box, x / box, R, m.k)
     assert fp.contacts == 0 and fp.energy == 0.0 and not fp.forces.any()
+
+
+def _johnson_force(delta, young=1e9, poisson=0.3, radius=0.01):
+    """Two identical elastic spheres (Johnson, Contact Mechanics, eq. 4.22): 1/E* = 2 (1 - nu^2) / Y,
+    1/R* = 2 / R, F = 4/3 E* sqrt(R*) delta^(3/2) -- written from the reduced modulus and radius, not from k."""
+    e_star = 1.0 / (2.0 * (1.0 - poisson**2) / young)
+    r_star = 1.0 / (2.0 / radius)
+    return 4.0 / 3.0 * e_star * math.sqrt(r_star) * delta**1.5
+
+
+@pytest.mark.parametrize("delta", [1e-8, 1e-6, 2.5e-4, 1e-3])
+def test_law_object_against_johnson(delta):
+    from scipy.integrate import quad
+
+    from beadpress.engine.contact import HERTZ
+
+    m = Hertz()
+    assert m.law is HERTZ
+    f = HERTZ.force(delta, m.k)
+    assert f == pytest.approx(_johnson_force(delta), rel=1e-13)
+    assert m.force(delta) == f and m.force(-delta) == 0.0
+    # U is the work of F from contact (quadrature), kn the slope of F (central difference of the law's force)
+    assert HERTZ.energy(delta, m.k) == pytest.approx(quad(_johnson_force, 0.0, delta, epsabs=0)[0], rel=1e-10)
+    h = delta * 1e-4
+    slope = (_johnson_force(delta + h) - _johnson_force(delta - h)) / (2 * h)
+    assert HERTZ.stiffness(delta, m.k) == pytest.approx(slope, rel=1e-7)
+    assert m.overlap(f) == pytest.approx(delta, rel=1e-12)
+    # the fused form the pair loop inlines gives the same three numbers, bit for bit
+    assert HERTZ.pair(delta, m.k) == (f, HERTZ.energy(delta, m.k), HERTZ.stiffness(delta, m.k))
+    assert HERTZ.pair(0.0, m.k) == (0.0, 0.0, 0.0)
+
+
+def test_force_pass_of_two_beads_is_johnsons_force():
+    m = Hertz()
+    R = m.radius
+    box = np.full(3, 10 * R)
+    d = np.array([0.6, -0.8, 0.0])
+    delta = 3e-4 * R
+    x = np.array([[0.4, 0.5, 0.5], [0.4, 0.5, 0.5]]) * box
+    x[1] += (2 * R - delta) * d
+    fp = evaluate(box, x / box, R, m.k, m.kso)
+    np.testing.assert_allclose(fp.forces[1], _johnson_force(delta) * d, rtol=1e-10)

@@ -180,3 +180,66 @@ def test_warm_start_from_the_last_certificate_gives_the_same_certificate():
     assert warm.negative_modes == cold.negative_modes
     it = [int(c.method.split("; ")[1].split()[0]) for c in (cold, warm)]
     assert it[1] < it[0]  # the warm start is closer
+
+
+def _two_beads(delta, direction=(1.0, 2.0, -0.5)):
+    box = np.full(3, 10 * M.radius)
+    n = np.asarray(direction) / np.linalg.norm(direction)
+    pos = np.array([[0.3, 0.4, 0.5], [0.3, 0.4, 0.5]]) * box
+    pos[1] += (2 * M.radius - delta) * n
+    return box, pos, n
+
+
+@pytest.mark.parametrize("delta_over_R", [1e-4, 1e-2])
+def test_hessian_pair_block_is_the_laws_stiffness_and_tension(delta_over_R):
+    """Two beads: the bead block along the contact normal is dF/d(delta), a central difference of the law's
+    force, and across it -F/r (the pre-stress term)."""
+    from beadpress.engine.contact import HERTZ
+
+    delta = delta_over_R * M.radius
+    box, pos, n = _two_beads(delta)
+    H, _ = hessian(box, pos, M.radius, M.k, P, cell=False)
+    Kp = H.toarray()[3:6, 3:6]  # bead 1's diagonal block = K_p
+    h = delta * 1e-4
+    slope = (HERTZ.force(delta + h, M.k) - HERTZ.force(delta - h, M.k)) / (2 * h)
+    assert n @ Kp @ n == pytest.approx(slope, rel=1e-7)
+    t = np.cross(n, [0.0, 0.0, 1.0])
+    t /= np.linalg.norm(t)
+    # rel 1e-9: delta is recomputed from positions of ~0.03 m
+    assert t @ Kp @ t == pytest.approx(-HERTZ.force(delta, M.k) / (2 * M.radius - delta), rel=1e-9)
+
+
+def test_hessian_takes_force_and_stiffness_from_the_law_it_is_given():
+    """A linear spring (F = k delta) handed to the Hessian changes its pair blocks to that law's: the certificate
+    does not restate Hertz."""
+    from numba import njit
+
+    from beadpress.engine.contact import ScalarLaw
+
+    @njit(inline="always")
+    def force(delta, k):
+        return k * delta
+
+    @njit(inline="always")
+    def stiffness(delta, k):
+        return k + 0.0 * delta
+
+    @njit(inline="always")
+    def energy(delta, k):
+        return 0.5 * k * delta * delta
+
+    @njit(inline="always")
+    def overlap(f, k):
+        return f / k
+
+    @njit(inline="always")
+    def pair(delta, k):
+        return force(delta, k), energy(delta, k), stiffness(delta, k)
+
+    spring = ScalarLaw("linear_spring_test", force, stiffness, energy, overlap, pair)
+    delta = 1e-3 * M.radius
+    box, pos, n = _two_beads(delta)
+    k = 1e5
+    Kp = hessian(box, pos, M.radius, k, P, cell=False, law=spring)[0].toarray()[3:6, 3:6]
+    assert n @ Kp @ n == pytest.approx(k, rel=1e-12)
+    assert np.trace(Kp) - n @ Kp @ n == pytest.approx(-2 * k * delta / (2 * M.radius - delta), rel=1e-9)

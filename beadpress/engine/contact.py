@@ -16,10 +16,12 @@ For two identical spheres of radius R, Young's modulus Y and Poisson ratio nu (Y
 
 Source: K. L. Johnson, *Contact Mechanics* (1985), ch. 4; YADE ``pkg/dem/HertzMindlin.cpp``.
 
-The law is a small scalar function (:func:`hertz`) that the generic neighbour loop in
-``beadpress.engine._kernels.engine`` is compiled with (``variants(law)``) and calls for every pair; a new law
-is a new numba function of the same signature ``law(delta, k) -> (force, energy, kn)`` and a material
-whose ``law`` property returns it.
+The law is one object, :data:`HERTZ` (a :class:`ScalarLaw`): three scalar numba functions of the overlap --
+force, stiffness (dF/d delta), energy -- each formula written once, here, and a fused ``pair`` that the
+generic neighbour loop of ``beadpress.engine._kernels.engine`` inlines for every pair (``variants(law)``
+compiles the loop with it).  The certificate's Hessian (``beadpress.engine.stability``) takes F and kn from
+the same functions, compiled the same way (``beadpress.engine._kernels.hessian.pair_law``).  A new law is a
+new :class:`ScalarLaw` of functions of the same signatures, and a material whose ``law`` property returns it.
 """
 
 from __future__ import annotations
@@ -31,14 +33,56 @@ from numba import njit
 
 
 @njit(cache=True, inline="always")
-def hertz(delta, k):
-    """Hertz normal force, energy and tangent stiffness for overlap ``delta`` (m) > 0 and constant ``k``.
+def hertz_force(delta, k):
+    """Hertz normal force F = k delta^(3/2) [N] for overlap ``delta`` >= 0 [m] and constant ``k`` [N m^-1.5]."""
+    return k * delta * math.sqrt(delta)
 
-    Returns ``(F [N], U [J], kn [N/m])`` with F = k delta^1.5, U = 0.4 k delta^2.5, kn = 1.5 k delta^0.5.
-    """
-    sd = math.sqrt(delta)
-    f = k * delta * sd
-    return f, 0.4 * f * delta, 1.5 * k * sd
+
+@njit(cache=True, inline="always")
+def hertz_stiffness(delta, k):
+    """Tangent normal stiffness kn = dF/d(delta) = 3/2 k delta^(1/2) [N/m]."""
+    return 1.5 * k * math.sqrt(delta)
+
+
+@njit(cache=True, inline="always")
+def hertz_energy(delta, k):
+    """Elastic energy U = 2/5 k delta^(5/2) = 2/5 F delta [J], so that F = dU/d(delta)."""
+    return 0.4 * hertz_force(delta, k) * delta
+
+
+@njit(cache=True, inline="always")
+def hertz_overlap(force, k):
+    """Inverse of :func:`hertz_force`: delta = (F / k)^(2/3) [m] for a force F >= 0 [N]."""
+    return (force / k) ** (2.0 / 3.0)
+
+
+@njit(cache=True, inline="always")
+def hertz(delta, k):
+    """``(F [N], U [J], kn [N/m])`` of overlap ``delta`` [m] >= 0 (zeros at 0): the fused law the pair loop
+    inlines (after inlining, the square root is computed once)."""
+    return hertz_force(delta, k), hertz_energy(delta, k), hertz_stiffness(delta, k)
+
+
+@dataclass(frozen=True)
+class ScalarLaw:
+    """A normal contact law of the overlap delta [m] and one constant k, as compiled numba functions.
+
+    ``force(delta, k)`` [N], ``stiffness(delta, k)`` = dF/d(delta) [N/m], ``energy(delta, k)`` [J] with
+    F = dU/d(delta), ``overlap(F, k)`` the inverse of ``force``, and ``pair(delta, k) -> (F, U, kn)`` the
+    three at once (what the pair loop calls).  Every function is valid for delta >= 0 and gives zeros at
+    delta = 0 (the loop calls it branch-free on pairs that do not touch).  ``name`` tells the compiled
+    variants apart (numba's on-disk cache)."""
+
+    name: str
+    force: object
+    stiffness: object
+    energy: object
+    overlap: object
+    pair: object
+
+
+#: Frictionless Hertz (the module docstring): YADE's Hertz-Mindlin with zero friction.
+HERTZ = ScalarLaw("hertz", hertz_force, hertz_stiffness, hertz_energy, hertz_overlap, hertz)
 
 
 @dataclass(frozen=True)
@@ -52,8 +96,8 @@ class Hertz:
 
     @property
     def law(self):
-        """The scalar contact law the step kernel is compiled with: :func:`hertz`."""
-        return hertz
+        """The scalar contact law the step kernel and the Hessian are compiled with: :data:`HERTZ`."""
+        return HERTZ
 
     @property
     def effective_modulus(self) -> float:
@@ -87,13 +131,17 @@ class Hertz:
         return 4.0 / 3.0 * math.pi * self.radius**3
 
     def force(self, delta: float) -> float:
-        """F = k delta^1.5 [N] (0 for delta <= 0)."""
-        return self.k * delta**1.5 if delta > 0 else 0.0
+        """The law's force at overlap ``delta`` [m] of these beads [N] (0 for delta <= 0)."""
+        return float(self.law.force(delta, self.k)) if delta > 0 else 0.0
+
+    def stiffness(self, delta: float) -> float:
+        """The law's tangent stiffness dF/d(delta) at overlap ``delta`` [N/m] (0 for delta <= 0)."""
+        return float(self.law.stiffness(delta, self.k)) if delta > 0 else 0.0
 
     def energy(self, delta: float) -> float:
-        """U = 2/5 k delta^2.5 [J] (0 for delta <= 0)."""
-        return 0.4 * self.k * delta**2.5 if delta > 0 else 0.0
+        """The law's elastic energy at overlap ``delta`` [J] (0 for delta <= 0)."""
+        return float(self.law.energy(delta, self.k)) if delta > 0 else 0.0
 
     def overlap(self, force: float) -> float:
-        """Inverse of :meth:`force`: delta = (F / k)^(2/3) [m]."""
-        return (force / self.k) ** (2.0 / 3.0)
+        """The overlap [m] at which the law's force is ``force`` [N] (inverse of :meth:`force`)."""
+        return float(self.law.overlap(force, self.k))

@@ -18,7 +18,7 @@ import numpy as np
 
 from beadpress.engine._kernels import engine as _k
 from beadpress.engine._kernels import neighbors as _nb
-from beadpress.engine.contact import hertz
+from beadpress.engine.contact import HERTZ
 
 #: Column order of timeseries.csv.
 COLUMNS = ("step", "time", "sxx", "syy", "szz", "syz", "sxz", "sxy", "ex", "ey", "ez", "volume",
@@ -54,11 +54,11 @@ def _tensor(v) -> np.ndarray:
     return np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
 
 
-def evaluate(box, scaled, radius, k, kso=0.0, pairs=None, threads: int = 1, law=hertz) -> ForcePass:
+def evaluate(box, scaled, radius, k, kso=0.0, pairs=None, threads: int = 1, law=HERTZ) -> ForcePass:
     """Forces, energy and virial of beads at scaled positions ``scaled`` (K, 3) in the cell ``box`` (3,).
 
     ``pairs`` = (i, j, shift) may be given; otherwise all pairs within 2R are listed afresh.  ``law``: the
-    contact law (:mod:`beadpress.engine.contact`) the force pass is compiled with.
+    contact law (a :class:`beadpress.engine.contact.ScalarLaw`) the force pass is compiled with.
     """
     box = np.asarray(box, dtype=np.float64)
     s = np.ascontiguousarray(np.mod(scaled, 1.0), dtype=np.float64)

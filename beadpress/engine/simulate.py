@@ -348,7 +348,7 @@ class Simulation:
         box, pos, info = self.relaxed()
         m = self.material
         with threadpool_limits(1, "blas"):  # BLAS threads only contend with the numba ones (and a sweep's runs)
-            cert = stability.certify(box, pos, m.radius, m.k, self.goal,
+            cert = stability.certify(box, pos, m.radius, m.k, self.goal, law=m.law,
                                      floor=stability.resolvable_floor(info["unbalanced"]))
         cert.relaxation = info
         self.timers["certify"] = self.timers.get("certify", 0.0) + time.perf_counter() - t0

@@ -17,7 +17,9 @@ since dU/deps_a = W_aa), vanishes exactly where the engine's controller stops, s
 are the states the engine converges to; the Cauchy-stress goal itself has no potential when it is not
 hydrostatic, and the two differ only at second order in the deviatoric strain.
 
-Hessian, per pair with r = |d|, n = d / r, phi'(r) = -F, phi''(r) = kn = 3/2 k sqrt(delta):
+Hessian, per pair with r = |d|, n = d / r, phi'(r) = -F, phi''(r) = kn = dF/d(delta), F and kn taken from the
+contact law the run is compiled with (:data:`beadpress.engine.contact.HERTZ`: F = k delta^(3/2),
+kn = 3/2 k sqrt(delta); :func:`beadpress.engine._kernels.hessian.pair_law`):
 
     K_ab        = kn n_a n_b - (F / r) (delta_ab - n_a n_b)                (d^2 phi / dd_a dd_b)
     H[u_j, u_j] = H[u_i, u_i] = K,   H[u_i, u_j] = -K
@@ -51,6 +53,8 @@ import math
 from dataclasses import dataclass, fields
 
 import numpy as np
+
+from beadpress.engine.contact import HERTZ
 
 #: Up to this many unknowns the full spectrum is computed densely (faster than Lanczos there).
 DENSE_MAX = 400
@@ -117,14 +121,18 @@ def _pairs(box, s, radius):
     return i[keep].astype(np.int64), j[keep].astype(np.int64), d[keep], r[keep]
 
 
-def _pair_terms(box, pos, radius: float, k: float, goal, cell: bool):
+def _pair_terms(box, pos, radius: float, k: float, goal, cell: bool, law=HERTZ):
     """The per-pair terms of the module docstring's Hessian: (i, j, Kp (P, 3, 3), C (P, 3, 3) bead component x
-    strain coordinate, already divided by ell, or None; E (3, 3) cell-cell block in eta, or None; ell (3,))."""
+    strain coordinate, already divided by ell, or None; E (3, 3) cell-cell block in eta, or None; ell (3,)).
+    F and kn of every contact are the contact ``law``'s (a :class:`beadpress.engine.contact.ScalarLaw`)."""
+    from beadpress.engine._kernels import hessian as _kh
+
     K = pos.shape[0]
     i, j, d, r = _pairs(box, pos / box, radius)
     delta = 2.0 * radius - r
-    F = k * delta**1.5
-    kn = 1.5 * k * np.sqrt(delta)
+    F = np.empty_like(delta)
+    kn = np.empty_like(delta)
+    _kh.pair_law(law)(delta, k, F, kn)
     nv = d / r[:, None]
     nn = nv[:, :, None] * nv[:, None, :]
     eye = np.eye(3)[None]
@@ -142,10 +150,11 @@ def _pair_terms(box, pos, radius: float, k: float, goal, cell: bool):
     return i, j, Kp, C, E, ell
 
 
-def hessian(box, positions, radius: float, k: float, goal, cell: bool = True):
+def hessian(box, positions, radius: float, k: float, goal, cell: bool = True, law=HERTZ):
     """Sparse enthalpy Hessian (csr, (3K [+3]) square, N/m) of beads at ``positions`` (K, 3) [m] in the
-    orthorhombic cell ``box`` (3,) [m], Hertz constant ``k`` [N m^-1.5], goal stress ``goal`` (3,) [Pa,
-    compression < 0]; ``cell``: include the three strain coordinates (as lengths, see the module docstring).
+    orthorhombic cell ``box`` (3,) [m], law constant ``k`` [N m^-1.5], goal stress ``goal`` (3,) [Pa,
+    compression < 0]; ``cell``: include the three strain coordinates (as lengths, see the module docstring);
+    ``law``: the contact law (:data:`beadpress.engine.contact.HERTZ`).
     Returns ``(H, ell)``, ell (3,) the lengths [m] the strains are scaled by (dH/deta = dH/deps / ell).
     The readable reference of :class:`HessianOperator` (the large systems' compiled form)."""
     import scipy.sparse as sp
@@ -153,7 +162,7 @@ def hessian(box, positions, radius: float, k: float, goal, cell: bool = True):
     box = np.asarray(box, dtype=np.float64)
     pos = np.asarray(positions, dtype=np.float64)
     K = pos.shape[0]
-    i, j, Kp, C, E, ell = _pair_terms(box, pos, radius, k, goal, cell)
+    i, j, Kp, C, E, ell = _pair_terms(box, pos, radius, k, goal, cell, law)
     rows, cols, vals = [], [], []
     bi = 3 * i[:, None] + np.arange(3)[None]
     bj = 3 * j[:, None] + np.arange(3)[None]
@@ -188,13 +197,13 @@ class HessianOperator:
     ``matmat(X)``: H X for X (n, m) [N/m], n = 3K (+3 with the cell).  ``diag_blocks``: (K, 3, 3) the beads'
     diagonal blocks; ``cell_block``: (3, 3) the cell-cell block (None without the cell); ``ell`` (3,) [m]."""
 
-    def __init__(self, box, positions, radius: float, k: float, goal, cell: bool = True):
+    def __init__(self, box, positions, radius: float, k: float, goal, cell: bool = True, law=HERTZ):
         from beadpress.engine._kernels import hessian as _kh
 
         box = np.asarray(box, dtype=np.float64)
         pos = np.asarray(positions, dtype=np.float64)
         self.K = K = pos.shape[0]
-        i, j, Kp, C, E, self.ell = _pair_terms(box, pos, radius, k, goal, cell)
+        i, j, Kp, C, E, self.ell = _pair_terms(box, pos, radius, k, goal, cell, law)
         Cz = C if cell else np.zeros_like(Kp)
         self.indptr, self.indices, self.blocks, coupling = _kh.assemble(K, i, j, Kp, Cz)
         self.pair_blocks = (i, j, Kp)  # for the coarse matrix of the preconditioner
@@ -454,10 +463,11 @@ def _sparse_lowest(op: HessianOperator, scale: float, nev: int, guess=None):
 
 
 def certify(box, positions, radius: float, k: float, goal, *, cell: bool = True, eigenvalues: int = REPORTED,
-            dense_max: int = DENSE_MAX, warm=None, floor: float = 0.0) -> Certificate:
+            dense_max: int = DENSE_MAX, warm=None, floor: float = 0.0, law=HERTZ) -> Certificate:
     """The stability certificate of a packing (see the module docstring for H, the DOFs and the test).
 
-    ``box`` (3,) m, ``positions`` (K, 3) m, ``radius`` m, ``k`` Hertz constant, ``goal`` (3,) Pa.  ``floor``:
+    ``box`` (3,) m, ``positions`` (K, 3) m, ``radius`` m, ``k`` the law's constant, ``goal`` (3,) Pa, ``law``
+    the contact law (:class:`beadpress.engine.contact.ScalarLaw`, Hertz by default).  ``floor``:
     the resolvable floor relative to the scale (:func:`resolvable_floor`); an eigenvalue is negative only below
     -max(floor, NEGATIVE_TOL) x scale.  ``warm``:
     start vectors for the iterative solver, ``(modes (g, K, 3), modes_strain (g, 3))`` as a previous
@@ -468,7 +478,7 @@ def certify(box, positions, radius: float, k: float, goal, *, cell: bool = True,
     n = 3 * K + (3 if cell else 0)
     nev = max(1, min(eigenvalues, n - 4))
     if n <= dense_max:
-        H, ell = hessian(box, pos, radius, k, goal, cell=cell)
+        H, ell = hessian(box, pos, radius, k, goal, cell=cell, law=law)
         diag = H.diagonal()[:3 * K]
         scale = float(np.abs(diag).mean()) if K else 1.0
         scale = scale if scale > 0 else 1.0
@@ -482,7 +492,7 @@ def certify(box, positions, radius: float, k: float, goal, *, cell: bool = True,
         w = w[:n - 3]  # the whole spectrum but the translations: the negative modes are all counted
         method = "dense (numpy.linalg.eigh)"
     else:
-        op = HessianOperator(box, pos, radius, k, goal, cell=cell)
+        op = HessianOperator(box, pos, radius, k, goal, cell=cell, law=law)
         ell = op.ell
         scale = float(np.abs(np.diagonal(op.diag_blocks, axis1=1, axis2=2)).mean()) if K else 1.0
         scale = scale if scale > 0 else 1.0
@@ -558,8 +568,8 @@ def dominant_wave_vector(box, positions, field, radius: float, max_n: int = 16) 
 
 
 def certify_state(state, material, goal, **kw) -> Certificate:
-    """:func:`certify` of an engine :class:`~beadpress.engine.state.State` with a Hertz ``material``."""
-    return certify(state.lengths, state.positions, material.radius, material.k, goal, **kw)
+    """:func:`certify` of an engine :class:`~beadpress.engine.state.State` with a ``material`` (its law)."""
+    return certify(state.lengths, state.positions, material.radius, material.k, goal, law=material.law, **kw)
 
 
 def goal_of(config) -> np.ndarray:
@@ -567,9 +577,3 @@ def goal_of(config) -> np.ndarray:
     :func:`beadpress.engine.controller.triaxial_goal`)."""
     return config.loading.goal
 
-
-def main(argv=None) -> int:
-    """``beadpress stability``: see :func:`beadpress.engine.stability_cli.main` (text; ``--json`` for JSON)."""
-    from beadpress.engine.stability_cli import main as cli_main
-
-    return cli_main(argv)

@@ -102,7 +102,7 @@ class _Cell:
 
         box = self.box0 * np.asarray(scale, dtype=float)
         s = self.s0 if ds is None else self.s0 + ds
-        return evaluate(box, s, self.mat.radius, self.mat.k), box
+        return evaluate(box, s, self.mat.radius, self.mat.k, law=self.mat.law), box
 
     def stress(self, scale, ds=None) -> np.ndarray:
         fp, box = self.evaluate(scale, ds)

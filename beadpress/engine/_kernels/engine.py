@@ -9,14 +9,14 @@ Units: SI.  Arrays: s (K, 3) scaled positions; u (K, 3) fluctuating velocities [
 
 import math
 import os
-import types
 
 import numba
 import numpy as np
 from numba import njit, prange
 
 from beadpress.engine._kernels.layout import Control, Pairs, System, Work
-from beadpress.engine.contact import hertz
+from beadpress.engine._kernels.specialise import clone, law_suffix
+from beadpress.engine.contact import HERTZ
 
 # OpenMP layer, with passive waiting unless the user chose otherwise: a step has two parallel regions, and
 # spinning (OpenMP's default, and TBB's) turns into a 10x slow-down as soon as another process wants the
@@ -669,39 +669,32 @@ def lean_pass_py(sy: System, pr: Pairs, wk: Work):
 def _compile(parallel: bool, law) -> dict:
     """Compile the templates ``*_py`` into serial or parallel (prange) variants, for the contact law ``law``.
 
-    ``law(delta, k) -> (force, energy, kn)`` is a numba function (e.g. :func:`beadpress.engine.contact.hertz`)
-    inlined into the pair loop.  Each variant is a clone of the template with its own name (so numba's
-    on-disk cache keeps every variant) and its own globals, in which ``contact_law`` is ``law`` and the
+    ``law`` is a :class:`beadpress.engine.contact.ScalarLaw` (e.g. :data:`~beadpress.engine.contact.HERTZ`);
+    its fused ``pair(delta, k) -> (force, energy, kn)`` is inlined into the pair loop.  Each variant is a
+    clone of the template (:func:`beadpress.engine._kernels.specialise.clone`) with its own name (so numba's
+    on-disk cache keeps every variant) and its own globals, in which ``contact_law`` is ``law.pair`` and the
     names ``_pair_law``, ``force_pass``, ``sum_forces``, ``kick_drift`` resolve to the same variant.  Serial
     variants avoid the fixed cost of launching parallel regions (~100 us per step), which dominates below a
     few thousand beads.
     """
     ns = dict(globals())
-    ns["contact_law"] = law
-    suffix = ("_parallel" if parallel else "_serial") + ("" if law is hertz else "_" + law.__name__)
+    ns["contact_law"] = law.pair
+    suffix = ("_parallel" if parallel else "_serial") + law_suffix(law, HERTZ)
     out = {}
-
-    def clone(tpl, name):
-        c = types.FunctionType(tpl.__code__, ns, name, tpl.__defaults__)
-        c.__qualname__ = name
-        c.__doc__ = tpl.__doc__
-        c.__module__ = tpl.__module__
-        return c
-
-    ns["_pair_law"] = njit(cache=True, inline="always")(clone(_pair_law_py, "_pair_law" + suffix))
+    ns["_pair_law"] = njit(cache=True, inline="always")(clone(_pair_law_py, ns, "_pair_law" + suffix))
     for name in ("force_pass", "sum_forces", "kick_drift", "run_chunk", "lean_pass"):  # sum_forces: evaluate()
         fm = FASTMATH if name in ("force_pass", "kick_drift") else set()
         # error_model="numpy": x / 0 gives inf (caught as a failure) instead of a Python exception check,
         # which would stop LLVM from vectorising the law
         out[name] = ns[name] = njit(cache=True, parallel=parallel and name != "run_chunk", fastmath=fm,
-                                    error_model="numpy")(clone(globals()[name + "_py"], name + suffix))
+                                    error_model="numpy")(clone(globals()[name + "_py"], ns, name + suffix))
     return out
 
 
 _VARIANTS: dict = {}
 
 
-def variants(law=hertz, parallel: bool = False) -> dict:
+def variants(law=HERTZ, parallel: bool = False) -> dict:
     """The compiled kernels {force_pass, sum_forces, kick_drift, run_chunk} for ``law``, serial or parallel
     (compiled once per process, cached on disk)."""
     key = (law, parallel)
@@ -710,8 +703,8 @@ def variants(law=hertz, parallel: bool = False) -> dict:
     return _VARIANTS[key]
 
 
-SERIAL = variants(hertz, False)
-PARALLEL = variants(hertz, True)
+SERIAL = variants(HERTZ, False)
+PARALLEL = variants(HERTZ, True)
 force_pass = SERIAL["force_pass"]
 sum_forces = SERIAL["sum_forces"]
 
@@ -721,7 +714,7 @@ def new_work(threads: int, beads: int) -> Work:
     return Work(np.zeros((threads, beads, 3)), np.zeros((threads, NACC)), np.zeros(NACC))
 
 
-def force_sums(s, box, pairs, radius, k, kso, *, law=hertz, threads: int = 1, full: bool = True,
+def force_sums(s, box, pairs, radius, k, kso, *, law=HERTZ, threads: int = 1, full: bool = True,
                mic: bool = False, parallel: bool = False) -> dict:
     """One force pass at scaled positions ``s`` (K, 3) in the cell ``box`` (3,) over ``pairs`` = (i, j, shift).
 

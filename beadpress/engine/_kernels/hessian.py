@@ -5,12 +5,39 @@ block-CSR matrix): row r holds its diagonal block first, then -K_p for every con
 A pair of a bead with its own periodic image adds nothing to the bead part (K_p + K_p - K_p - K_p = 0) and is
 skipped; the same partner reached through two images keeps two blocks (a product sums them).  The readable
 reference is :func:`beadpress.engine.stability.hessian` (scipy.sparse, the same entries).
+
+The pair terms' force and stiffness come from the contact law the step kernel is compiled with
+(:func:`pair_law`, a clone of :func:`pair_law_py` bound to one :class:`beadpress.engine.contact.ScalarLaw`).
 """
 
 import math
 
 import numpy as np
 from numba import njit, prange
+
+from beadpress.engine._kernels.specialise import clone, law_suffix
+from beadpress.engine.contact import HERTZ
+
+
+def pair_law_py(delta, k, F, kn):
+    """F[p] = force(delta[p], k) [N] and kn[p] = stiffness(delta[p], k) = dF/d(delta) [N/m] of the law bound as
+    ``contact_force`` / ``contact_stiffness`` (by :func:`pair_law`), for overlaps delta (P,) >= 0 [m]."""
+    for p in range(delta.shape[0]):
+        F[p] = contact_force(delta[p], k)  # noqa: F821 (bound by pair_law)
+        kn[p] = contact_stiffness(delta[p], k)  # noqa: F821 (bound by pair_law)
+
+
+_PAIR_LAW: dict = {}
+
+
+def pair_law(law=HERTZ):
+    """:func:`pair_law_py` compiled for ``law`` (once per process, cached on disk): ``(delta, k, F, kn)``."""
+    if law not in _PAIR_LAW:
+        ns = dict(globals())
+        ns["contact_force"] = law.force
+        ns["contact_stiffness"] = law.stiffness
+        _PAIR_LAW[law] = njit(cache=True)(clone(pair_law_py, ns, "pair_law" + law_suffix(law, HERTZ)))
+    return _PAIR_LAW[law]
 
 
 @njit(cache=True)
