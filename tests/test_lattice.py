@@ -68,3 +68,18 @@ def test_anisotropic_cells_and_errors():
         d -= np.rint(d / box) * box
         r = np.linalg.norm(d, axis=2)[~np.eye(len(x), dtype=bool)] if len(x) > 1 else np.array([box.min()])
         assert r.min() == pytest.approx(0.02, rel=1e-9) or box.min() == pytest.approx(0.02, rel=1e-9)
+
+
+@pytest.mark.parametrize("lattice", LATTICES)
+def test_beads_per_cell_counts_what_build_makes(lattice):
+    """One owner of beads per cell: the size limits and the sweep grid count the beads a build makes."""
+    from beadpress.engine.lattice import beads_per_cell
+    from beadpress.engine.limits import beads
+    from beadpress.study.sweep import Point
+
+    cells = (2, 3, 1)
+    built = len(build(lattice, cells, 0.01)[1])
+    assert beads_per_cell(lattice) * 6 == built
+    cfg = Config.from_dict({"packing": {"lattice": lattice, "cells": list(cells)}})
+    assert beads(cfg) == built
+    assert Point({}, "p", {"packing": {"lattice": lattice, "cells": list(cells)}}).beads == built

@@ -36,3 +36,15 @@ def test_ideal_lattice_stress_and_energy(lattice, z, c):
     assert row["coordination"] == z
     assert row["enthalpy_per_bead"] == pytest.approx(row["energy_per_bead"] + 1e6 * V / K, rel=1e-14)
     assert row["max_overlap_over_R"] == pytest.approx(2 * c, rel=1e-9)
+
+
+def test_enthalpy_is_energy_plus_pressure_times_volume_per_bead():
+    """H = E + sigma0 V_c / K from the ideal crystal's own cell (not from phi and V_p) for the reference of
+    ``beadpress phases``, as for a run's sample (test_ideal_lattice_stress_and_energy)."""
+    from beadpress.study.phases import reference
+
+    sigma0 = 1e6
+    ref = reference("fcc", sigma0)
+    box0, pos = build("fcc", 2, M.radius)  # the reference's cell (phases._CELLS)
+    V = float(np.prod(box0 * np.asarray(ref.scale)))
+    assert ref.enthalpy_per_bead == pytest.approx(ref.energy_per_bead + sigma0 * V / len(pos), rel=1e-12)

@@ -31,10 +31,11 @@ import math
 
 import numpy as np
 
-# the crystal geometry is the structure package's (one supercell builder, one cI16 orbit)
-from beadpress.structure.reference import ci16_fractional, nn_distance, supercell
+# The crystal geometry (the one supercell builder, the cI16 orbit) is the structure package's; it is imported
+# where it is used, so that loading the engine does not load the structure package.
 
 LATTICES = ("sc", "bcc", "fcc", "hcp", "sh", "ci16")
+
 
 def unit_cell(lattice: str, radius: float = 0.01, *, c_over_a: float | None = None, x: float = 0.05):
     """Conventional unit cell of ``lattice`` with touching beads of ``radius`` (m).
@@ -70,11 +71,19 @@ def unit_cell(lattice: str, radius: float = 0.01, *, c_over_a: float | None = No
         frac = np.array([[0, 0, 0], [0.5, 0.5, 0]])
         return edges, frac
     if lattice == "ci16":
+        from beadpress.structure.reference import ci16_fractional, nn_distance
+
         frac = ci16_fractional(x)
         dmin = nn_distance(np.ones(3), frac)
         a = d / dmin
         return np.full(3, a), frac
     raise ValueError(f"unknown lattice {lattice!r}; allowed: {', '.join(LATTICES)}")
+
+
+def beads_per_cell(lattice: str) -> int:
+    """Beads in one conventional cell of ``lattice`` (the rows of :func:`unit_cell`'s fractional coordinates:
+    sc 1, bcc 2, fcc 4, hcp 4, sh 2, ci16 16).  ValueError for an unknown lattice."""
+    return int(unit_cell(lattice)[1].shape[0])
 
 
 def build(
@@ -98,6 +107,8 @@ def build(
     n = np.array([cells] * 3 if np.isscalar(cells) else list(cells), dtype=int)
     if n.shape != (3,) or (n < 1).any():
         raise ValueError(f"cells must be an int >= 1 or three ints >= 1, got {cells!r}")
+    from beadpress.structure.reference import supercell
+
     edges, frac = unit_cell(lattice, radius, c_over_a=c_over_a, x=x)
     box, pos = supercell(edges, frac, n)
     if perturbation:

@@ -19,9 +19,8 @@ import math
 import os
 
 from beadpress.engine.config import ConfigError
+from beadpress.engine.lattice import beads_per_cell
 
-#: Beads in one conventional cell of each lattice (lattice.unit_cell).
-BEADS_PER_CELL = {"sc": 1, "bcc": 2, "fcc": 4, "hcp": 4, "sh": 2, "ci16": 16}
 #: Peak bytes per bead of the run loop and its writers (measured, rounded up).
 RUN_BYTES_PER_BEAD = 1100
 #: Bytes per bead per thread of the force buffers.
@@ -39,7 +38,7 @@ class SizeError(ConfigError):
 def beads(config) -> int:
     """Bead count of ``config``'s packing (exact, a Python int: no overflow)."""
     p = config.packing
-    return BEADS_PER_CELL[p.lattice] * math.prod(int(c) for c in p.cells)
+    return beads_per_cell(p.lattice) * math.prod(int(c) for c in p.cells)
 
 
 def estimate(config) -> int:

@@ -73,6 +73,14 @@ def evaluate(box, scaled, radius, k, kso=0.0, pairs=None, threads: int = 1, law=
                      sum_net_force=r["sum_net_force"])
 
 
+def enthalpy_per_bead(energy_per_bead: float, sigma0: float, bead_volume: float, phi: float) -> float:
+    """H = E + sigma0 V_p / phi [J per bead]: the elastic energy per bead E [J] plus the work sigma0 V [Pa m^3] of
+    the hydrostatic goal pressure sigma0 > 0 on the cell's volume per bead V_c / K = V_p / phi (V_p the bead
+    volume [m^3], phi the packing fraction).  The crystal with the lowest H is the stable one at that pressure
+    (zero temperature); a run's ``enthalpy_per_bead`` and :mod:`beadpress.study.phases`' H0 are this."""
+    return energy_per_bead + sigma0 * bead_volume / phi
+
+
 def sample(state, fp: ForcePass, radius: float, sigma0: float, mass: float) -> dict:
     """One row of observables (keys = COLUMNS) for ``state`` and its force pass ``fp``."""
     K = state.scaled.shape[0]
@@ -84,7 +92,7 @@ def sample(state, fp: ForcePass, radius: float, sigma0: float, mass: float) -> d
     phi = K * vp / V
     return dict(step=state.step, time=state.time, sxx=sig[0, 0], syy=sig[1, 1], szz=sig[2, 2], syz=sig[1, 2],
                 sxz=sig[0, 2], sxy=sig[0, 1], ex=eps[0], ey=eps[1], ez=eps[2], volume=V, energy_per_bead=E,
-                phi=phi, enthalpy_per_bead=E + sigma0 * vp / phi,
+                phi=phi, enthalpy_per_bead=enthalpy_per_bead(E, sigma0, vp, phi),
                 kinetic_per_bead=0.5 * mass * float((state.velocity**2).sum()) / K,
                 unbalanced=fp.unbalanced, coordination=2.0 * fp.contacts / K,
                 max_overlap_over_R=fp.max_overlap / radius)

@@ -19,8 +19,9 @@ E0, H0, phi0 of a crystal are those of the *ideal* crystal (no perturbation) com
 * cI16 additionally has its Wyckoff parameter x relaxed: x minimises the enthalpy H(x) at the goal
   pressure (bounded scalar minimisation; at the minimum the symmetric internal force vanishes).
 
-H = E + sigma0 * V_p / phi per bead, the same definition as a run's ``enthalpy_per_bead``; the crystal
-with the lowest H is the stable one at that stress (frictionless Hertz beads at zero temperature).
+H = E + sigma0 * V_p / phi per bead (:func:`beadpress.engine.observables.enthalpy_per_bead`, also a run's
+``enthalpy_per_bead``); the crystal with the lowest H is the stable one at that stress (frictionless Hertz
+beads at zero temperature).
 """
 
 from __future__ import annotations
@@ -109,6 +110,8 @@ class _Cell:
         return np.diag(fp.virial) / float(np.prod(box))
 
     def state(self, scale, sigma0, ds=None) -> dict:
+        from beadpress.engine.observables import enthalpy_per_bead
+
         fp, box = self.evaluate(scale, ds)
         V = float(np.prod(box))
         phi = self.K * self.mat.volume / V
@@ -116,7 +119,8 @@ class _Cell:
         resid = 0.0
         if fp.contacts:
             resid = float(np.abs(fp.forces).max() / (fp.sum_contact_force / fp.contacts))
-        return {"phi": phi, "energy_per_bead": E, "enthalpy_per_bead": E + sigma0 * self.mat.volume / phi,
+        H = enthalpy_per_bead(E, sigma0, self.mat.volume, phi)
+        return {"phi": phi, "energy_per_bead": E, "enthalpy_per_bead": H,
                     "stress": (np.diag(fp.virial) / V).tolist(), "coordination": 2.0 * fp.contacts / self.K,
                     "max_overlap_over_R": fp.max_overlap / self.mat.radius, "residual_force": resid}
 

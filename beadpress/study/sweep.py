@@ -48,7 +48,6 @@ from beadpress.errors import BeadpressError
 
 RESULTS_PARQUET = "results.parquet"
 RESULTS_CSV = "results.csv"
-_BEADS_PER_CELL = {"sc": 1, "bcc": 2, "fcc": 4, "hcp": 4, "sh": 2, "ci16": 16}
 
 
 class SweepError(BeadpressError, ValueError):
@@ -65,8 +64,10 @@ class Point:
 
     @property
     def beads(self) -> int:
+        from beadpress.engine.lattice import LATTICES, beads_per_cell
+
         p = self.config["packing"]
-        return _BEADS_PER_CELL.get(p["lattice"], 1) * math.prod(p["cells"])
+        return (beads_per_cell(p["lattice"]) if p["lattice"] in LATTICES else 1) * math.prod(p["cells"])
 
 
 def _fmt_value(v) -> str:
