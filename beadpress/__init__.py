@@ -9,7 +9,7 @@ Quick use::
 
 __version__ = "0.1.0"
 
-_LAZY = {"Config": "beadpress.engine.config", "ConfigError": "beadpress.engine.config",
+_LAZY = {"Config": "beadpress.engine.config", "ConfigError": "beadpress.errors",
          "Packing": "beadpress.engine.config", "Material": "beadpress.engine.config",
          "Loading": "beadpress.engine.config", "Output": "beadpress.engine.config", "Engine": "beadpress.engine.config",
          "Result": "beadpress.engine.simulate", "Simulation": "beadpress.engine.simulate",

@@ -9,52 +9,17 @@ with 128 + signal.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
+
+# every subcommand's parser scaffolding; re-exported here, where it was first defined
+from beadpress.subcommand import OneLineParser, guarded, parse
 
 #: Exit status of ``beadpress run`` when it stopped at loading.max_steps without converging (summary written).
 NOT_CONVERGED = 5
 #: Exit status of ``beadpress run`` when the final state is unstable (``loading.on_unstable``; summary written).
 UNSTABLE = 6
-
-
-class OneLineParser(argparse.ArgumentParser):
-    """argparse whose errors are one line on stderr (no usage block) and exit status 2: every subcommand's
-    parser."""
-
-    def error(self, message):
-        print(f"{self.prog}: error: {message}", file=sys.stderr)
-        raise SystemExit(2)
-
-
-def parse(parser: argparse.ArgumentParser, argv):
-    """``(args, None)``, or ``(None, status)`` when argparse stopped (``--help``: 0, bad arguments: 2), so that
-    a subcommand's ``main(argv)`` returns its exit status instead of raising."""
-    try:
-        return parser.parse_args(argv), None
-    except SystemExit as e:
-        return None, (int(e.code) if isinstance(e.code, int) else 2)
-
-
-def guarded(prog: str, call, errors: dict, interrupted: str = "interrupted") -> int:
-    """``call()``'s exit status, or: for an exception of a type in ``errors`` (type -> (status, prefix)), one
-    line ``PROG: PREFIX message`` on stderr and that status; for Ctrl-C, ``PROG: INTERRUPTED`` and 130."""
-    from beadpress.files import OutputError
-
-    errors = {OutputError: (4, "error: "), **errors}
-    try:
-        return call()
-    except KeyboardInterrupt:
-        print(f"{prog}: {interrupted}", file=sys.stderr)
-        return 130
-    except tuple(errors) as e:
-        from beadpress.errors import one_line
-
-        status, prefix = next(v for cls, v in errors.items() if isinstance(e, cls))
-        print(f"{prog}: {prefix}{one_line(e)}", file=sys.stderr)
-        return status
 
 
 def _cmd_run(args) -> int:

@@ -10,6 +10,11 @@ class BeadpressError(Exception):
     """Base of beadpress's own errors; ``str()`` is one line that says what is wrong and what to do."""
 
 
+class ConfigError(BeadpressError, ValueError):
+    """Bad input: the message names the key, the value and what is allowed (a run's config, its size limits;
+    re-exported by :mod:`beadpress.engine.config`, which raises it)."""
+
+
 #: The most characters of a user's value that an error message echoes.
 SHORT = 60
 

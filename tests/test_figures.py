@@ -282,7 +282,7 @@ def test_an_outcome_has_one_colour_in_every_figure(study):
     the same as the per-bead class colour of cI16 in renders and structure panels."""
     from matplotlib.colors import to_rgb
 
-    from beadpress.study import palette
+    from beadpress.study import plotting as palette
 
     out, _ = study
     a = _legend_colours(figures.outcome_map(out / "sweeps" / "size"))

@@ -20,11 +20,10 @@ from beadpress.engine.contact import Hertz
 from beadpress.engine.controller import PeriTriax
 from beadpress.engine.integrator import MAX_DT_FACTOR
 from beadpress.engine.lattice import LATTICES
-from beadpress.errors import BeadpressError, clip, short
 
-
-class ConfigError(BeadpressError, ValueError):
-    """Bad input: the message names the key, the value and what is allowed."""
+# ConfigError lives in beadpress.errors (the size limits raise it too, without importing this module); it is
+# re-exported here, where it is raised most
+from beadpress.errors import ConfigError, clip, short
 
 
 class _Section:

@@ -18,8 +18,8 @@ from __future__ import annotations
 import math
 import os
 
-from beadpress.engine.config import ConfigError
 from beadpress.engine.lattice import beads_per_cell
+from beadpress.errors import ConfigError
 
 #: Peak bytes per bead of the run loop and its writers (measured, rounded up).
 RUN_BYTES_PER_BEAD = 1100

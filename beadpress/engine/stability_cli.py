@@ -63,10 +63,10 @@ def main(argv=None) -> int:
 
     import numpy as np
 
-    from beadpress.cli import OneLineParser, parse
     from beadpress.engine import start as bstart
     from beadpress.engine.config import Config, ConfigError
     from beadpress.engine.stability import certify, goal_of
+    from beadpress.subcommand import OneLineParser, parse
 
     ap = OneLineParser(prog="beadpress stability", description="Lowest eigenvalues of the enthalpy Hessian of a "
                        "packing at the goal stress (beadpress.engine.stability).")

@@ -27,8 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from beadpress.errors import BeadpressError
-from beadpress.study.palette import LATTICE_COLOURS, outcome_colours
+from beadpress.study.plotting import LATTICE_COLOURS, FigureError, outcome_colours, pyplot, save
 
 BAIN_ALONG = math.sqrt(6.0) / 2.0 - 1.0   # +0.2247: cell edge along the reduced stress, rigid beads
 BAIN_ACROSS = math.sqrt(3.0) / 2.0 - 1.0  # -0.1340: the two edges across it
@@ -42,41 +41,6 @@ _PHASE_ORDER = ["defect-free sc", "defective sc", "defect-free bcc", "defective 
 
 #: notes about the figure being made (a partial sweep), printed by ``main`` after the figure is written
 NOTES: list = []
-
-
-class FigureError(BeadpressError, ValueError):
-    """Unusable input for a figure (one-line message)."""
-
-
-def _plt():
-    import matplotlib
-
-    if matplotlib.get_backend().lower() not in ("agg", "pdf", "svg"):
-        matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    plt.rcParams.update({"font.size": 10, "axes.grid": True, "grid.alpha": 0.3, "legend.fontsize": 8})
-    return plt
-
-
-def save(fig, out) -> Path:
-    out = Path(out)
-    if out.suffix.lower() not in (".png", ".pdf"):
-        raise FigureError(f"-o {str(out)!r}: the file must end in .png or .pdf")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    from beadpress import files
-
-    try:
-        with files.atomic_path(out, keep_suffix=True) as tmp:
-            fig.savefig(tmp, dpi=200, bbox_inches="tight")
-    except files.OutputError:
-        raise
-    except Exception as e:  # e.g. zlib's "inconsistent stream state" after the PDF backend hit a full disk
-        cause = files.write_failure(e)
-        if cause is None:
-            raise
-        raise files.output_error(out, cause) from None
-    return out
 
 
 def phase_markers(phases) -> dict:
@@ -147,7 +111,7 @@ def _mean_sd(d, by, col):
 def size_sweep(source):
     """E/E0, H/H0, phi against N for SC and BCC: mean ± sd over the seeds of each N (error bars; SC and BCC
     drawn a little apart in N so that neither hides the other), every run a marker by its phase verdict."""
-    plt = _plt()
+    plt = pyplot()
     df = _results(source)
     df = df[df["lattice"].isin(["sc", "bcc"]) & df["N"].notna()]
     if df.empty:
@@ -247,7 +211,7 @@ def principal_stresses(df) -> np.ndarray:
 def structure_panel(ax, df, t_end=None):
     """Stacked class fractions of a structure time series (:mod:`beadpress.study.structure_timeseries`)
     against time on ``ax``; returns the classes drawn."""
-    from beadpress.study.palette import CLASS_NAMES, class_colour
+    from beadpress.study.plotting import CLASS_NAMES, class_colour
 
     cols = [c for c in df.columns if c.startswith("frac_")]
     names = [c[5:] for c in cols if df[c].max() > 0]
@@ -265,7 +229,7 @@ def structure_panel(ax, df, t_end=None):
 
 def evolution(run):
     """Energy, principal stresses, phi, principal strains and the structure fractions against time."""
-    plt = _plt()
+    plt = pyplot()
     df, s = _read_run(run)
     from beadpress.study import structure_timeseries as sts
 
@@ -313,7 +277,7 @@ def _sweep_dir(source) -> Path:
 def stress_sweep(source):
     """E/E0, principal log strains and phi against dsigma (mean ± sd over the seeds of each dsigma, every run
     a marker by its verdict), the rigid-bead Bain-path strains, and the phi(t) curves of the runs."""
-    plt = _plt()
+    plt = pyplot()
     import pandas as pd
 
     df = _results(source)
@@ -410,7 +374,7 @@ def outcome_map(source):
     segment's outcome as an error bar at its top; the run count above each bar): against N, one panel per lattice
     (and per other
     group value), and against Δσ0/σ0, one panel per lattice and N where Δσ0/σ0 varies."""
-    plt = _plt()
+    plt = pyplot()
     from beadpress.study import outcomes as bo
 
     try:
@@ -507,7 +471,7 @@ KINDS = {"size-sweep": size_sweep, "evolution": evolution, "stress-sweep": stres
 
 
 def main(argv=None) -> int:
-    from beadpress.cli import OneLineParser, parse
+    from beadpress.subcommand import OneLineParser, parse
 
     argv = list(sys.argv[1:] if argv is None else argv)
     p = OneLineParser(prog="beadpress figure", description="Figures of a sweep (results) or of one run.")

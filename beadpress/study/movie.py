@@ -53,13 +53,13 @@ def make_movie(run, out, *, colour="class", fps: int = 12, max_frames: int = 300
     """Write the movie; returns the number of frames."""
     import imageio.v2 as imageio
 
-    from beadpress.study.figures import _plt
+    from beadpress.study.plotting import pyplot
 
     out = Path(out)
     if out.suffix.lower() not in (".mp4", ".gif", ".mkv", ".avi", ".mov"):
         raise RenderError(f"-o {str(out)!r}: the file must end in .mp4 (or .gif, .mkv, .avi, .mov)")
     frames = load_frames(run, max_frames)
-    plt = _plt()
+    plt = pyplot()
     r0 = frames[0][3] or _guess_radius(frames[0][0], frames[0][1])
     vmax = None
     if colour == "speed":
@@ -80,7 +80,7 @@ def make_movie(run, out, *, colour="class", fps: int = 12, max_frames: int = 300
     ax = fig.add_axes([0.1, 0.33, 0.62, 0.62])
     cax = fig.add_axes([0.76, 0.33, 0.03, 0.62]) if colour == "speed" else None
     sax = fig.add_axes([0.1, 0.06, 0.62, 0.17])
-    from beadpress.study.palette import CLASS_COLOURS, CLASS_NAMES
+    from beadpress.study.plotting import CLASS_COLOURS, CLASS_NAMES
 
     names = [c for c in CLASS_COLOURS if any(fr.get(c, 0) > 0 for _, fr in classes)]
     sax.stackplot(times, [[fr.get(c, 0.0) for _, fr in classes] for c in names],
@@ -215,7 +215,7 @@ def _draw_frames(w, frames, classes, times, ax, cax, fig, cursor, colour, r0, vi
 
 
 def main(argv=None) -> int:
-    from beadpress.cli import OneLineParser, parse
+    from beadpress.subcommand import OneLineParser, parse
 
     argv = list(sys.argv[1:] if argv is None else argv)
     p = OneLineParser(prog="beadpress movie", description="Movie of a run's trajectory frames.")

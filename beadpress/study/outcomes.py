@@ -319,7 +319,7 @@ def format_markdown(groups, columns=None) -> str:
 
 # ----------------------------------------------------------------------------------------------- CLI
 def main(argv=None) -> int:
-    from beadpress.cli import OneLineParser, guarded, parse
+    from beadpress.subcommand import OneLineParser, guarded, parse
 
     argv = list(sys.argv[1:] if argv is None else argv)
     p = OneLineParser(prog="beadpress outcomes",

@@ -289,7 +289,7 @@ def _material_from(args) -> tuple:
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    from beadpress.cli import OneLineParser, guarded, parse
+    from beadpress.subcommand import OneLineParser, guarded, parse
 
     p = OneLineParser(prog="beadpress phases",
                                 description="Energy E, enthalpy H = E + sigma0 V_p / phi and density phi per bead "

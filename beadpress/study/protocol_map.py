@@ -2,7 +2,7 @@
 
     beadpress reproduce --protocols [--quick] [--out DIR] [--only cap,cap-sc,...] [--workers N] [--no-run]
 
-The published table (:data:`beadpress.study.reproduce.PUBLISHED`) was made with one protocol the paper does
+The published table (:data:`beadpress.study.published.PUBLISHED`) was made with one protocol the paper does
 not state (strain-rate cap, symmetry breaking, sigma0 / Y, stop rule).  The sweeps of
 ``beadpress/study/paper/protocols/`` vary those axes one plane at a time (``cap``: the cap under YADE's own
 symmetry breaking; ``seed``: the amplitude of a seeded initial perturbation at two caps; ``stiffness``:
@@ -51,8 +51,8 @@ def sweep_files(quick: bool = False) -> dict:
 
 def points():
     """The published points the map can hold: (kind, lattice, column, value, published, match) for BCC
-    N = 2..12, SC N = 2..8 and the deviatoric points, from :data:`beadpress.study.reproduce.PUBLISHED`."""
-    from beadpress.study.reproduce import PUBLISHED
+    N = 2..12, SC N = 2..8 and the deviatoric points, from :data:`beadpress.study.published.PUBLISHED`."""
+    from beadpress.study.published import PUBLISHED
 
     out = []
     for kind, lat, col, values, pub, _how, match in PUBLISHED:
@@ -255,8 +255,8 @@ def run(out, only=None, workers=None, scheduler=None, progress=False, log=print,
 
 
 def main(argv=None) -> int:
-    from beadpress.cli import OneLineParser, guarded, parse
     from beadpress.study.sweep import SweepError
+    from beadpress.subcommand import OneLineParser, guarded, parse
 
     p = OneLineParser(prog="beadpress reproduce --protocols",
                       description="The protocol map: which protocol gives which published outcome.")

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from beadpress.errors import BeadpressError
-from beadpress.study.palette import CLASS_COLOURS, CLASS_NAMES
+from beadpress.study.plotting import CLASS_COLOURS, CLASS_NAMES, class_colour
 
 _AXES = {"x": (1, 2, 0), "y": (0, 2, 1), "z": (0, 1, 2)}  # view axis -> (horizontal, vertical, depth)
 _AXNAME = "xyz"
@@ -247,7 +247,7 @@ def draw(ax, box, pos, radius, *, colour="class", velocities=None, labels=None, 
     size = np.full(len(xy), radius)  # 50 % of R: discs of diameter R
     mappable = None
     if colour == "class":
-        cols = [CLASS_COLOURS.get(str(lab), "#000000") for lab in np.asarray(labels)[keep][order]]
+        cols = [class_colour(lab) for lab in np.asarray(labels)[keep][order]]
         rgba = _depth_cue(mpl.colors.to_rgba_array(cols), depth01)
         ec = EllipseCollection(size, size, np.zeros(len(xy)), units="xy", offsets=xy, offset_transform=ax.transData,
                                facecolors=rgba, edgecolors="k", linewidths=0.3)
@@ -350,9 +350,9 @@ def states(path):
 
 def render(path, *, colour="class", view="y", radius=None, title=None, slab=2.0, initial=True):
     """Figure of the initial (left, where known and ``initial``) and final state of ``path``."""
-    from beadpress.study.figures import _plt
+    from beadpress.study.plotting import pyplot
 
-    plt = _plt()
+    plt = pyplot()
     first, last = states(path) if initial else (None, read_frames(path if not Path(path).is_dir() else
                                                                   Path(path) / "final.extxyz", index="-1")[-1])
     panels = [("initial", first), ("final", last)] if first is not None else [("final", last)]
@@ -371,8 +371,8 @@ def render(path, *, colour="class", view="y", radius=None, title=None, slab=2.0,
 
 
 def main(argv=None) -> int:
-    from beadpress.cli import OneLineParser, parse
-    from beadpress.study.figures import FigureError, save
+    from beadpress.study.plotting import FigureError, save
+    from beadpress.subcommand import OneLineParser, parse
 
     argv = list(sys.argv[1:] if argv is None else argv)
     p = OneLineParser(prog="beadpress render", description="Initial and final state side by side, beads at 50 % "

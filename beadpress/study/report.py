@@ -15,12 +15,128 @@ before "all N" or a range), so no point is counted twice.
 
 from __future__ import annotations
 
+import math
 import os
 import platform
 from pathlib import Path
 
+from beadpress.study.published import PUBLISHED, SWEEPS, default_sweeps
+
 #: a published outcome is reproduced at a point when P >= this, partly when 0 < P < this
 AGREES = 0.5
+
+
+# ------------------------------------------------------------------------------- the tables
+def _fmt(v, spec=".4f"):
+    try:
+        if isinstance(v, float) and math.isnan(v):
+            return "–"
+        return format(v, spec)
+    except (TypeError, ValueError):
+        return str(v)
+
+
+def _md_table(header, rows) -> str:
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def _outcome_cell(groups, **key) -> str:
+    gs = [g for g in groups if all(_same(g.key.get(k), v) for k, v in key.items())]
+    if not gs or not sum(g.n for g in gs):
+        return "–"
+    g = gs[0]
+    return "; ".join(f"{o.outcome} {o.count}/{g.n}" for o in g.outcomes)
+
+
+def _same(a, b) -> bool:
+    from beadpress.study.outcomes import _same as same
+
+    return same(a, b)
+
+
+def _pm(d, col, spec=".4f") -> str:
+    v = d[col].astype(float).dropna()
+    if not len(v):
+        return "–"
+    sd_spec = spec.lstrip("+")
+    return f"{v.mean():{spec}} ± {v.std(ddof=1):{sd_spec}}" if len(v) > 1 else f"{v.iloc[0]:{spec}}"
+
+
+def size_table(df) -> str:
+    """Per N and lattice: the outcomes over the seeds (k/n), mean ± sd of phi and H/H0."""
+    from beadpress.study import outcomes as bo
+
+    groups = bo.table(df, by=["lattice", "N"])
+    done = df[df["status"] == "done"]
+    rows = []
+    for n in sorted(df["N"].dropna().unique()):
+        row = [int(n)]
+        for lat in ("sc", "bcc"):
+            d = done[(done["lattice"] == lat) & (done["N"] == n)]
+            row += [_outcome_cell(groups, lattice=lat, N=n), _pm(d, "phi"), _pm(d, "H/H0")]
+        rows.append(row)
+    return _md_table(["N", "SC outcomes (k/n seeds)", "SC φ", "SC H/H0", "BCC outcomes (k/n seeds)", "BCC φ",
+                      "BCC H/H0"], rows)
+
+
+def stress_table(df) -> str:
+    """Per dsigma: the outcomes over the seeds, mean ± sd of phi, E/E0, H/H0 and the log strains."""
+    from beadpress.study import outcomes as bo
+
+    groups = bo.table(df, by=["dsigma"])
+    done = df[df["status"] == "done"]
+    rows = []
+    for ds in sorted(df["dsigma"].unique()):
+        d = done[done["dsigma"] == ds]
+        rows.append([_fmt(ds, "g"), _outcome_cell(groups, dsigma=ds), _pm(d, "phi"), _pm(d, "E/E0", ".3f"),
+                     _pm(d, "H/H0"), _pm(d, "ex", "+.4f"), _pm(d, "ey", "+.4f"), _pm(d, "ez", "+.4f"),
+                     f"{int(d['steps'].mean())}" if len(d) else "–"])
+    return _md_table(["Δσ0/σ0", "outcomes (k/n seeds)", "φ", "E/E0", "H/H0", "ln(Lx/Lx0)", "ln(Ly/Ly0)",
+                      "ln(Lz/Lz0)", "mean steps"], rows)
+
+
+def seeds_table(df) -> str:
+    from beadpress.study import outcomes as bo
+
+    return bo.format_markdown(bo.table(df, by=["lattice", "N"]))
+
+
+def passage_table(items) -> str:
+    rows = []
+    for row, p, st in sorted(items, key=lambda t: (float(t[0]["dsigma"]), str(t[0]["name"]))):
+        seed = row.get("packing.seed", "–")
+        way = ("yes" if p["passed"] else
+               (f"no (max cI16 fraction {p['max_via']:.2f})" if p["ends_in_to"] else
+                "– (does not end in FCC)"))
+        rows.append([_fmt(row["dsigma"], "g"), seed, row["phase"] or "–", len(st),
+                     f"{p['max_via']:.2f} (t = {p['time_max_via']:.3g} s)", p["final_dominant"],
+                     f"{p['final_to']:.2f}", way])
+    return _md_table(["Δσ0/σ0", "seed", "verdict", "frames", "max cI16 fraction before the end", "final dominant",
+                      "final FCC fraction", "through cI16 on the way to FCC"], rows)
+
+
+def provenance_lines(results: dict) -> list:
+    """The report's provenance section: this process's versions and machine, and every distinct
+    (version, commit, numba) that made the runs (the ``prov_*`` columns of the results tables)."""
+    from beadpress.provenance import provenance
+
+    p = provenance(None)
+    commit = p["commit"] or "unknown: not a git checkout"
+    out = ["## Provenance", "", f"Report written {p['date']} by beadpress {p['beadpress']} (commit {commit}), "
+           f"Python {p['python']}, numpy {p['numpy']}, numba {p['numba']}, on {p['cpu']} ({p['system']}).", ""]
+    cols = ["prov_beadpress", "prov_commit", "prov_numba", "prov_cpu", "threads"]
+    made = set()
+    for df in results.values():
+        if df is not None and all(c in df for c in cols[:3]):
+            # str() of each value: a missing one (no git checkout: commit None, NaN in the table) prints as such
+            made |= {tuple("-" if v is None or v != v or v == "" else str(v) for v in r)
+                     for r in df[[c for c in cols if c in df]].itertuples(index=False)}
+    if made:
+        out += ["Runs made by (version, commit, numba, CPU, threads):", ""]
+        out += [f"- {', '.join(m)}" for m in sorted(made)] + [""]
+    return out
 
 
 def _specificity(values) -> int:
@@ -32,11 +148,10 @@ def _specificity(values) -> int:
 
 def published_rows(results) -> tuple:
     """([row dict], [names of points not run]) of the study's published outcomes
-    (:data:`beadpress.study.reproduce.PUBLISHED`), one row per published point: point, published outcome,
+    (:data:`beadpress.study.published.PUBLISHED`), one row per published point: point, published outcome,
     reading, k, n, p, ci, most probable outcome here, its count, extra (means of the matching runs where the
     statement quotes a number), verdict ("yes", "partly", "no")."""
     from beadpress.study import outcomes as bo
-    from beadpress.study.reproduce import PUBLISHED, _pm, _same
 
     rows, missing, seen = [], [], set()
     for sweep, lat, col, values, pub, how, match in sorted(PUBLISHED, key=lambda e: _specificity(e[3])):
@@ -82,8 +197,6 @@ def published_rows(results) -> tuple:
 
 def published_table(results) -> tuple:
     """(markdown table of :func:`published_rows`, [points not run])."""
-    from beadpress.study.reproduce import _md_table
-
     rows, missing = published_rows(results)
     body = [[r["point"], r["published"], r["reading"], f"{r['k']}/{r['n']}",
              f"{r['p']:.2f} [{r['ci'][0]:.2f}, {r['ci'][1]:.2f}]" + (f"; those: {r['extra']}" if r["extra"] else ""),
@@ -266,15 +379,6 @@ def limitations(quick, rows, missing, info, results) -> list:
 def write(out, quick, src, results, timing, info, phases_txt, wall, ev_run, series, dev_run) -> str:
     """The text of report.md (see the module docstring)."""
     from beadpress.study import structure_timeseries as sts
-    from beadpress.study.reproduce import (
-        SWEEPS,
-        default_sweeps,
-        passage_table,
-        provenance_lines,
-        seeds_table,
-        size_table,
-        stress_table,
-    )
 
     mode = "quick subset" if quick else ("full study" if src == default_sweeps(False) else "custom sweeps")
     rows, missing = published_rows(results)

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import os
 import sys
 import time
@@ -39,125 +38,12 @@ from pathlib import Path
 
 from beadpress import files as bfiles
 from beadpress.errors import BeadpressError
-
-SWEEPS = ("size", "stress", "seeds", "evolution")
-REQUIRED = ("size", "stress", "evolution")
+from beadpress.study.published import PUBLISHED, REQUIRED, SWEEPS, default_sweeps  # noqa: F401 (the study's API)
+from beadpress.study.report import provenance_lines  # noqa: F401 (the study's API)
 
 
 class ReproduceError(BeadpressError, ValueError):
     """Unusable input (one-line message)."""
-
-
-def default_sweeps(quick: bool) -> Path:
-    root = Path(__file__).resolve().parent / "paper"  # package data: a wheel has it too
-    return root / "quick" if quick else root
-
-
-def _fmt(v, spec=".4f"):
-    try:
-        if isinstance(v, float) and math.isnan(v):
-            return "–"
-        return format(v, spec)
-    except (TypeError, ValueError):
-        return str(v)
-
-
-def _md_table(header, rows) -> str:
-    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
-    return "\n".join(out)
-
-
-def _outcome_cell(groups, **key) -> str:
-    gs = [g for g in groups if all(_same(g.key.get(k), v) for k, v in key.items())]
-    if not gs or not sum(g.n for g in gs):
-        return "–"
-    g = gs[0]
-    return "; ".join(f"{o.outcome} {o.count}/{g.n}" for o in g.outcomes)
-
-
-def _same(a, b) -> bool:
-    from beadpress.study.outcomes import _same as same
-
-    return same(a, b)
-
-
-def _pm(d, col, spec=".4f") -> str:
-    v = d[col].astype(float).dropna()
-    if not len(v):
-        return "–"
-    sd_spec = spec.lstrip("+")
-    return f"{v.mean():{spec}} ± {v.std(ddof=1):{sd_spec}}" if len(v) > 1 else f"{v.iloc[0]:{spec}}"
-
-
-def size_table(df) -> str:
-    """Per N and lattice: the outcomes over the seeds (k/n), mean ± sd of phi and H/H0."""
-    from beadpress.study import outcomes as bo
-
-    groups = bo.table(df, by=["lattice", "N"])
-    done = df[df["status"] == "done"]
-    rows = []
-    for n in sorted(df["N"].dropna().unique()):
-        row = [int(n)]
-        for lat in ("sc", "bcc"):
-            d = done[(done["lattice"] == lat) & (done["N"] == n)]
-            row += [_outcome_cell(groups, lattice=lat, N=n), _pm(d, "phi"), _pm(d, "H/H0")]
-        rows.append(row)
-    return _md_table(["N", "SC outcomes (k/n seeds)", "SC φ", "SC H/H0", "BCC outcomes (k/n seeds)", "BCC φ",
-                      "BCC H/H0"], rows)
-
-
-def stress_table(df) -> str:
-    """Per dsigma: the outcomes over the seeds, mean ± sd of phi, E/E0, H/H0 and the log strains."""
-    from beadpress.study import outcomes as bo
-
-    groups = bo.table(df, by=["dsigma"])
-    done = df[df["status"] == "done"]
-    rows = []
-    for ds in sorted(df["dsigma"].unique()):
-        d = done[done["dsigma"] == ds]
-        rows.append([_fmt(ds, "g"), _outcome_cell(groups, dsigma=ds), _pm(d, "phi"), _pm(d, "E/E0", ".3f"),
-                     _pm(d, "H/H0"), _pm(d, "ex", "+.4f"), _pm(d, "ey", "+.4f"), _pm(d, "ez", "+.4f"),
-                     f"{int(d['steps'].mean())}" if len(d) else "–"])
-    return _md_table(["Δσ0/σ0", "outcomes (k/n seeds)", "φ", "E/E0", "H/H0", "ln(Lx/Lx0)", "ln(Ly/Ly0)",
-                      "ln(Lz/Lz0)", "mean steps"], rows)
-
-
-def seeds_table(df) -> str:
-    from beadpress.study import outcomes as bo
-
-    return bo.format_markdown(bo.table(df, by=["lattice", "N"]))
-
-
-# ------------------------------------------------------------------------------- the published outcomes
-def _has(*words, exclude=()):
-    def match(label: str) -> bool:
-        low = label.lower().split(" (not converged)")[0]
-        return all(w in low for w in words) and not any(w in low for w in exclude)
-    return match
-
-
-def _is(phase):
-    return lambda label: label.split(" / ")[0] == phase
-
-
-#: (sweep, lattice, point column, values, published outcome, how it is read here, match)
-PUBLISHED = [
-    ("size", "bcc", "N", [3, 4, 5, 6, 7], "stays BCC", "verdict names bcc", _has("bcc")),
-    ("size", "bcc", "N", [2, 8, 10, 12, 14, 16, 20, 24], "defect-free cI16", "verdict = defect-free cI16",
-     _is("defect-free cI16")),
-    ("size", "bcc", "N", [11, 13, 15, 17, 18, 19, 23, 25, 27, 29, 30], "defective cI16",
-     "verdict = defective cI16", _is("defective cI16")),
-    ("size", "bcc", "N", [22, 26], "defective FCC", "verdict names fcc, not defect-free",
-     _has("fcc", exclude=("defect-free",))),
-    ("size", "bcc", "N", [21, 28], "SH grains", "verdict names sh", _has("sh")),
-    ("size", "sc", "N", [4], "defect-free HCP", "verdict = defect-free hcp", _is("defect-free hcp")),
-    ("size", "sc", "N", "even", "HCP likely at even N", "verdict names hcp", _has("hcp")),
-    ("size", "sc", "N", "all", "amorphous, φ ≈ 0.70", "verdict names amorphous", _has("amorphous")),
-    ("stress", "bcc", "dsigma", "≥0.03", "12³: FCC from Δσ0/σ0 ≈ 0.03 (E −35 %)", "verdict names fcc",
-     _has("fcc")),
-    ("stress", "bcc", "dsigma", [0.0], "12³: BCC → cI16 (E +37 %)", "verdict names cI16", _has("ci16")),
-]
 
 
 def published_table(results) -> tuple:
@@ -185,20 +71,6 @@ def structure_series(sweep_dir, df, log=print) -> list:
         except sts.StructureSeriesError as e:
             log(f"structure time series of {rd.name}: {e}")
     return out
-
-
-def passage_table(items) -> str:
-    rows = []
-    for row, p, st in sorted(items, key=lambda t: (float(t[0]["dsigma"]), str(t[0]["name"]))):
-        seed = row.get("packing.seed", "–")
-        way = ("yes" if p["passed"] else
-               (f"no (max cI16 fraction {p['max_via']:.2f})" if p["ends_in_to"] else
-                "– (does not end in FCC)"))
-        rows.append([_fmt(row["dsigma"], "g"), seed, row["phase"] or "–", len(st),
-                     f"{p['max_via']:.2f} (t = {p['time_max_via']:.3g} s)", p["final_dominant"],
-                     f"{p['final_to']:.2f}", way])
-    return _md_table(["Δσ0/σ0", "seed", "verdict", "frames", "max cI16 fraction before the end", "final dominant",
-                      "final FCC fraction", "through cI16 on the way to FCC"], rows)
 
 
 def reproduce(out, quick=False, sweeps=None, workers=None, scheduler=None, progress=False, log=print) -> dict:
@@ -326,28 +198,6 @@ def _deviatoric_example(out, items):
     return out / "sweeps" / "stress" / "runs" / str(pick[0]["name"])
 
 
-def provenance_lines(results: dict) -> list:
-    """The report's provenance section: this process's versions and machine, and every distinct
-    (version, commit, numba) that made the runs (the ``prov_*`` columns of the results tables)."""
-    from beadpress.provenance import provenance
-
-    p = provenance(None)
-    commit = p["commit"] or "unknown: not a git checkout"
-    out = ["## Provenance", "", f"Report written {p['date']} by beadpress {p['beadpress']} (commit {commit}), "
-           f"Python {p['python']}, numpy {p['numpy']}, numba {p['numba']}, on {p['cpu']} ({p['system']}).", ""]
-    cols = ["prov_beadpress", "prov_commit", "prov_numba", "prov_cpu", "threads"]
-    made = set()
-    for df in results.values():
-        if df is not None and all(c in df for c in cols[:3]):
-            # str() of each value: a missing one (no git checkout: commit None, NaN in the table) prints as such
-            made |= {tuple("-" if v is None or v != v or v == "" else str(v) for v in r)
-                     for r in df[[c for c in cols if c in df]].itertuples(index=False)}
-    if made:
-        out += ["Runs made by (version, commit, numba, CPU, threads):", ""]
-        out += [f"- {', '.join(m)}" for m in sorted(made)] + [""]
-    return out
-
-
 def _report(out, quick, src, results, timing, info, phases_txt, wall, ev_run, series, dev_run) -> str:
     from beadpress.study import report
 
@@ -355,7 +205,7 @@ def _report(out, quick, src, results, timing, info, phases_txt, wall, ev_run, se
 
 
 def main(argv=None) -> int:
-    from beadpress.cli import OneLineParser, parse
+    from beadpress.subcommand import OneLineParser, parse
 
     argv = list(sys.argv[1:] if argv is None else argv)
     if "--protocols" in argv:  # the protocol map is its own part (beadpress.study.protocol_map)

@@ -84,7 +84,7 @@ def sweep_status(d: Path) -> dict:
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    from beadpress.cli import OneLineParser, parse
+    from beadpress.subcommand import OneLineParser, parse
 
     p = OneLineParser(prog="beadpress status",
                                 description="State of a run directory or a sweep directory.")

@@ -877,7 +877,7 @@ def _names(names: list, limit: int = 5) -> str:
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    from beadpress.cli import OneLineParser, guarded, parse
+    from beadpress.subcommand import OneLineParser, guarded, parse
 
     p = OneLineParser(prog="beadpress sweep",
                                 description="Run the product of a [grid] of config values on Dask; resumes.")

@@ -1,24 +1,71 @@
-"""The one palette of the project: a colour per structure class, per lattice and per outcome label.
+"""The figures' common ground: the matplotlib set-up, :func:`save`, and the one colour table of the project.
 
-Every figure, render and movie takes its colours from here, so a structure has the same colour wherever it
-appears (cI16 orange, FCC green, HCP purple, BCC red, SC blue, SH brown, cI8 cyan) and an outcome label
-has the same colour in every figure and every run, whatever else the figure shows:
+Every figure, render and movie of the study draws through here (:func:`pyplot`: the Agg backend unless a
+file backend is chosen, one style) and writes through :func:`save` (PNG at 200 dpi or PDF by the suffix,
+atomically; :class:`FigureError` for an unusable name).
+
+Colours: a structure has the same colour wherever it appears (cI16 orange, FCC green, HCP purple, BCC red,
+SC blue, SH brown, cI8 cyan) and an outcome label has the same colour in every figure and every run,
+whatever else the figure shows:
 
 * :data:`CLASS_COLOURS` -- the per-bead classes of :class:`beadpress.structure.Classifier` (and the
-  lattices of :data:`LATTICE_COLOURS`, the same colours);
+  lattices of :data:`LATTICE_COLOURS`, the same colours); :func:`class_colour` for any class name;
 * :func:`outcome_colour` -- an outcome label (a verdict such as "defective cI16", "mixed fcc + hcp",
   "ordered crystal tI54 (I-4, 82)", with " / unstable" or " (not converged)" appended): the colour of
   the first structure it names, lighter for "defective", darker for "mixed", paler still when not
   converged; a label that names no structure gets a colour of :data:`EXTRA` chosen by a hash of the label
   (CRC-32), never by its place in a figure.
 
-Colours are matplotlib's tab10 where a class has one (the colours most readers already know).
+Colours are matplotlib's tab10 where a class has one (the colours most readers already know).  This module
+imports no other module of the study, so figures, renders and movies can all use it without importing
+one another.
 """
 
 from __future__ import annotations
 
 import re
 import zlib
+from pathlib import Path
+
+from beadpress.errors import BeadpressError
+
+
+class FigureError(BeadpressError, ValueError):
+    """Unusable input for a figure (one-line message)."""
+
+
+def pyplot():
+    """matplotlib.pyplot, on the Agg backend unless a file backend (agg, pdf, svg) is set, with the study's style."""
+    import matplotlib
+
+    if matplotlib.get_backend().lower() not in ("agg", "pdf", "svg"):
+        matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.rcParams.update({"font.size": 10, "axes.grid": True, "grid.alpha": 0.3, "legend.fontsize": 8})
+    return plt
+
+
+def save(fig, out) -> Path:
+    """Write ``fig`` to ``out`` (.png at 200 dpi or .pdf, atomically); returns the path."""
+    out = Path(out)
+    if out.suffix.lower() not in (".png", ".pdf"):
+        raise FigureError(f"-o {str(out)!r}: the file must end in .png or .pdf")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    from beadpress import files
+
+    try:
+        with files.atomic_path(out, keep_suffix=True) as tmp:
+            fig.savefig(tmp, dpi=200, bbox_inches="tight")
+    except files.OutputError:
+        raise
+    except Exception as e:  # e.g. zlib's "inconsistent stream state" after the PDF backend hit a full disk
+        cause = files.write_failure(e)
+        if cause is None:
+            raise
+        raise files.output_error(out, cause) from None
+    return out
+
 
 #: per-bead structure class -> colour (hex)
 CLASS_COLOURS = {"sc": "#1f77b4", "bcc": "#d62728", "fcc": "#2ca02c", "hcp": "#9467bd", "sh": "#8c564b",
