@@ -5,6 +5,7 @@ a step changes), ``neighbours`` (the Verlet list), ``integrator`` (time step, da
 ``controller`` (PeriTriax stress control), ``observables`` (force pass, stress, energy), ``simulate``
 (the run loop), ``writers`` (outputs applied by the loop on triggers), ``checkpoint`` (exact resume),
 ``config`` (validated run configuration), ``io`` (extended XYZ, time series).  The compiled kernels are
-private (``_kernels``).  The engine never imports ``beadpress.study`` or ``beadpress.structure``
-except to identify the final structure when asked (``output.identify``).
+private (``_kernels``).  The engine never imports ``beadpress.study``, and ``beadpress.structure`` only
+inside the functions that use it (the crystal geometry of ``lattice``, reading start structures, identifying
+the final structure when asked: ``output.identify``), so loading the engine does not load it.
 """
