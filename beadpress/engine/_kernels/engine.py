@@ -679,7 +679,7 @@ def _compile(parallel: bool, law) -> dict:
     """
     ns = dict(globals())
     ns["contact_law"] = law.pair
-    suffix = ("_parallel" if parallel else "_serial") + law_suffix(law, HERTZ)
+    suffix = ("_parallel" if parallel else "_serial") + law_suffix(law)
     out = {}
     ns["_pair_law"] = njit(cache=True, inline="always")(clone(_pair_law_py, ns, "_pair_law" + suffix))
     for name in ("force_pass", "sum_forces", "kick_drift", "run_chunk", "lean_pass"):  # sum_forces: evaluate()

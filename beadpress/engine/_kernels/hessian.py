@@ -36,7 +36,7 @@ def pair_law(law=HERTZ):
         ns = dict(globals())
         ns["contact_force"] = law.force
         ns["contact_stiffness"] = law.stiffness
-        _PAIR_LAW[law] = njit(cache=True)(clone(pair_law_py, ns, "pair_law" + law_suffix(law, HERTZ)))
+        _PAIR_LAW[law] = njit(cache=True)(clone(pair_law_py, ns, "pair_law" + law_suffix(law)))
     return _PAIR_LAW[law]
 
 

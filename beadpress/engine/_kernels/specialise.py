@@ -3,12 +3,13 @@
 A template is a plain Python function whose body names the law's functions as free globals (``contact_law``,
 ``contact_force``, ...).  :func:`clone` copies it with a namespace ``ns`` in which those names are bound to
 one law's numba functions; numba then compiles (and inlines) them as if they were written there.  Each clone
-has its own name, so numba's on-disk cache keeps one entry per variant.  Both the step kernel
-(:func:`beadpress.engine._kernels.engine.variants`) and the Hessian's pair terms
+has its own name (:func:`law_suffix`), so numba's on-disk cache keeps one entry per variant and law.  Both
+the step kernel (:func:`beadpress.engine._kernels.engine.variants`) and the Hessian's pair terms
 (:func:`beadpress.engine._kernels.hessian.pair_law`) are compiled this way, so they evaluate one law.
 """
 
 import types
+import zlib
 
 
 def clone(template, ns: dict, name: str):
@@ -20,6 +21,14 @@ def clone(template, ns: dict, name: str):
     return c
 
 
-def law_suffix(law, default) -> str:
-    """``""`` for the ``default`` law (the variants' historical names), ``"_" + law.name`` otherwise."""
-    return "" if law is default else "_" + law.name
+def law_suffix(law) -> str:
+    """``"_" + law.name + "_" + fingerprint``: the CRC-32 of the code of the law's functions (bytecode, constants
+    other than docstrings, names).  numba's cache checks only the file that defines a clone's template, not the
+    law's file, so a clone named after the law's code is compiled afresh when the law's formulas change instead
+    of being loaded stale from the cache."""
+    h = 0
+    for f in (law.force, law.stiffness, law.energy, law.overlap, law.pair):
+        code = getattr(f, "py_func", f).__code__
+        consts = tuple(c for c in code.co_consts if not (isinstance(c, str) and c == (f.__doc__ or "")))
+        h = zlib.crc32(code.co_code + repr((consts, code.co_names)).encode(), h)
+    return f"_{law.name}_{h:08x}"
