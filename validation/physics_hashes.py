@@ -25,6 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
+# fingerprint the checkout this script lives in, not whichever beadpress is installed (a script's own folder,
+# not the working directory, heads sys.path, so a worktree would otherwise hash the editable install's code)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
 CASES = {
     # name: (lattice, cells, overrides)
     "bcc4-default": ("bcc", 4, {}),
@@ -91,6 +95,9 @@ def main(argv=None) -> int:
     ap.add_argument("--only", nargs="*", default=None)
     a = ap.parse_args(argv)
     names = a.only or list(CASES)
+    import beadpress
+
+    print(f"package: {Path(beadpress.__file__).parent}", file=sys.stderr)
     got = {}
     for n in names:
         got[n] = fingerprint(n)
