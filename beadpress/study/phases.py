@@ -19,8 +19,9 @@ E0, H0, phi0 of a crystal are those of the *ideal* crystal (no perturbation) com
 * cI16 additionally has its Wyckoff parameter x relaxed: x minimises the enthalpy H(x) at the goal
   pressure (bounded scalar minimisation; at the minimum the symmetric internal force vanishes).
 
-H = E + sigma0 * V_p / phi per bead, the same definition as a run's ``enthalpy_per_bead``; the crystal
-with the lowest H is the stable one at that stress (frictionless Hertz beads at zero temperature).
+H = E + sigma0 * V_p / phi per bead (:func:`beadpress.engine.observables.enthalpy_per_bead`, also a run's
+``enthalpy_per_bead``); the crystal with the lowest H is the stable one at that stress (frictionless Hertz
+beads at zero temperature).
 """
 
 from __future__ import annotations
@@ -102,13 +103,15 @@ class _Cell:
 
         box = self.box0 * np.asarray(scale, dtype=float)
         s = self.s0 if ds is None else self.s0 + ds
-        return evaluate(box, s, self.mat.radius, self.mat.k), box
+        return evaluate(box, s, self.mat.radius, self.mat.k, law=self.mat.law), box
 
     def stress(self, scale, ds=None) -> np.ndarray:
         fp, box = self.evaluate(scale, ds)
         return np.diag(fp.virial) / float(np.prod(box))
 
     def state(self, scale, sigma0, ds=None) -> dict:
+        from beadpress.engine.observables import enthalpy_per_bead
+
         fp, box = self.evaluate(scale, ds)
         V = float(np.prod(box))
         phi = self.K * self.mat.volume / V
@@ -116,7 +119,8 @@ class _Cell:
         resid = 0.0
         if fp.contacts:
             resid = float(np.abs(fp.forces).max() / (fp.sum_contact_force / fp.contacts))
-        return {"phi": phi, "energy_per_bead": E, "enthalpy_per_bead": E + sigma0 * self.mat.volume / phi,
+        H = enthalpy_per_bead(E, sigma0, self.mat.volume, phi)
+        return {"phi": phi, "energy_per_bead": E, "enthalpy_per_bead": H,
                     "stress": (np.diag(fp.virial) / V).tolist(), "coordination": 2.0 * fp.contacts / self.K,
                     "max_overlap_over_R": fp.max_overlap / self.mat.radius, "residual_force": resid}
 
@@ -285,7 +289,7 @@ def _material_from(args) -> tuple:
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    from beadpress.cli import OneLineParser, guarded, parse
+    from beadpress.subcommand import OneLineParser, guarded, parse
 
     p = OneLineParser(prog="beadpress phases",
                                 description="Energy E, enthalpy H = E + sigma0 V_p / phi and density phi per bead "
