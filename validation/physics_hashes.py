@@ -11,7 +11,9 @@ hold, the YADE-like splitting noise, the certificate and the end-state identific
     python validation/physics_hashes.py --write F    # also store them as JSON in F
     python validation/physics_hashes.py --check F    # exit 1 unless every case hashes as stored in F
 
-``validation/physics_hashes.json`` holds the fingerprints of main when it was last written (commit inside).
+``validation/physics_hashes.json`` holds the fingerprints of main when it was last written (commit inside): per case
+one hash of the trajectory (``state``: end state, steps, kicks, verdicts, energies), one of the certificate's
+eigenvalues (``certificate``) and one of both (``sha256``).
 """
 
 from __future__ import annotations
@@ -75,17 +77,19 @@ def fingerprint(name: str) -> dict:
         res = beadpress.run(cfg, out=Path(tmp) / name)
         s = res.summary
         st = res.state
-        h = hashlib.sha256()
-        picked = {k: s.get(k) for k in KEYS if k in s}
-        stab = picked.get("stability")
-        if isinstance(stab, dict):  # the certificate's solver details (iterations, timings) are not physics
-            picked["stability"] = {k: v for k, v in stab.items() if k in ("stable", "lowest", "scale", "floor",
-                                                                           "negative_modes", "zero_modes")}
-        _digest(picked, h)
+        h, hs, hc = hashlib.sha256(), hashlib.sha256(), hashlib.sha256()
+        picked = {k: s.get(k) for k in KEYS if k in s and k != "stability"}
+        stab = s.get("stability")
+        cert = {k: v for k, v in stab.items() if k in ("stable", "lowest", "scale", "floor", "negative_modes",
+                                                       "zero_modes")} if isinstance(stab, dict) else stab
+        _digest(picked, hs)  # the trajectory: what the run loop decides
         for f in ("scaled", "velocity", "lengths", "reference", "controller", "ids", "step", "time"):
-            h.update(f.encode())
-            _digest(getattr(st, f), h)
-        return {"steps": s.get("steps"), "phase": s.get("phase"), "sha256": h.hexdigest()}
+            hs.update(f.encode())
+            _digest(getattr(st, f), hs)
+        _digest(cert, hc)  # the end state's certificate (eigenvalues to the last bit; solver details left out)
+        h.update(hs.digest() + hc.digest())
+        return {"steps": s.get("steps"), "phase": s.get("phase"), "sha256": h.hexdigest(),
+                "state": hs.hexdigest(), "certificate": hc.hexdigest()}
 
 
 def main(argv=None) -> int:
@@ -110,7 +114,10 @@ def main(argv=None) -> int:
         ref = json.loads(a.check.read_text())["cases"]
         bad = [n for n in names if ref.get(n, {}).get("sha256") != got[n]["sha256"]]
         if bad:
-            print("CHANGED: " + ", ".join(bad), file=sys.stderr)
+            what = {n: [k for k in ("state", "certificate") if k in ref.get(n, {}) and ref[n][k] != got[n][k]]
+                    for n in bad}
+            print("CHANGED: " + ", ".join(f"{n} ({' and '.join(w) or 'all'})" for n, w in what.items()),
+                  file=sys.stderr)
             return 1
         print("all cases hash as stored")
     return 0
