@@ -10,7 +10,6 @@ with 128 + signal.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -79,8 +78,10 @@ def _cmd_run(args) -> int:
             cfg = cfg.with_overrides(args.set or [])
             res = run(cfg, out=args.out, progress=progress, force=args.force, start=args.start, frame=args.frame)
             if res.reused:  # a finished run is never redone without --force (run() said so on stderr)
-                print(json.dumps(res.summary, indent=2) if args.json else
-                      human_summary(res.summary, res.outdir, res.config.loading.sigma0))
+                if args.json:
+                    _print_json(res.summary)
+                else:
+                    print(human_summary(res.summary, res.outdir, res.config.loading.sigma0))
                 return 0
     except Interrupted as e:
         print(f"beadpress: {e}", file=sys.stderr)
@@ -92,7 +93,7 @@ def _cmd_run(args) -> int:
         return 4
     s = res.summary
     if args.json:
-        print(json.dumps(s, indent=2))
+        _print_json(s)
     else:
         print(human_summary(s, res.outdir, res.config.loading.sigma0))
     if s.get("unstable"):
@@ -112,16 +113,24 @@ def _cmd_run(args) -> int:
 def _already_complete(e, outdir: Path, as_json: bool) -> int:
     """A finished run asked for again: say so, print its summary (JSON or human), exit 0."""
     from beadpress.engine.config import ConfigError
-    from beadpress.engine.rundir import SUMMARY, load_config
+    from beadpress.engine.rundir import RunDir
 
     print(f"beadpress: {e}", file=sys.stderr)
-    text = (outdir / SUMMARY).read_text()
+    rd = RunDir(outdir)
+    s = rd.summary()
     try:
-        sigma0 = load_config(outdir).loading.sigma0
+        sigma0 = rd.config().loading.sigma0
     except ConfigError:
         sigma0 = None
-    print(text, end="") if as_json else print(human_summary(json.loads(text), outdir, sigma0))
+    print(s.to_json(), end="") if as_json else print(human_summary(s.to_dict(), outdir, sigma0))
     return 0
+
+
+def _print_json(summary: dict) -> None:
+    """Print a run's summary as summary.json holds it."""
+    from beadpress.engine.rundir import Summary
+
+    print(Summary.from_dict(summary).to_json(), end="")
 
 
 def human_summary(s: dict, outdir, sigma0: float | None = None) -> str:

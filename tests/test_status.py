@@ -8,6 +8,7 @@ import pytest
 
 from beadpress import files
 from beadpress.engine import checkpoint as bck
+from beadpress.engine import rundir
 from beadpress.engine.config import Config
 from beadpress.engine.simulate import Simulation
 from beadpress.study.status import main, run_status, sweep_status
@@ -25,7 +26,7 @@ def _run_dir(d, state, step=None):
     elif state == "incomplete" and step is not None:
         sim = Simulation.from_config(cfg)
         sim.state.step = step
-        bck.save(d / bck.FILENAME, bck.Checkpoint(state=sim.state, pairs=sim.pairs, rebuilds=0, samples=[],
+        bck.save(d / rundir.CHECKPOINT, bck.Checkpoint(state=sim.state, pairs=sim.pairs, rebuilds=0, samples=[],
                                                   config=cfg.to_dict(), wall_s=0.0, threads=1,
                                                   trajectory_bytes=0))
     return d

@@ -37,7 +37,6 @@ from beadpress.engine.observables import COLUMNS
 from beadpress.engine.state import State
 from beadpress.errors import clip, short
 
-FILENAME = "checkpoint.npz"
 FORMAT = 2
 
 _ARRAYS = ("scaled", "velocity", "ids", "lengths", "reference", "controller", "pair_i", "pair_j", "pair_shift",

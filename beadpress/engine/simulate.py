@@ -421,26 +421,19 @@ def load(run_dir) -> Result:
 
     The state is rebuilt from final.extxyz (positions, non-affine velocities, cell; the reference cell from
     the summary's strain); bead order is the file's.  ConfigError when ``run_dir`` is not a finished run."""
-    import json
-
     import ase.io
 
     d = Path(run_dir)
-    config = rundir.load_config(d)
+    rd = rundir.RunDir(d)
+    config = rd.config()
     try:
-        summary = json.loads((d / rundir.SUMMARY).read_text())
+        summary = rundir.Summary.read(rd.summary_file).to_dict()
     except FileNotFoundError:
-        raise ConfigError(f"{str(d)!r} is not a finished run (no summary.json)") from None
-    except (OSError, ValueError) as e:
-        raise ConfigError(f"{str(d)!r}: summary.json unreadable ({e})") from None
-    samples = []
-    with open(d / rundir.TIMESERIES) as fh:
-        cols = fh.readline().strip().split(",")
-        for line in fh:
-            vals = line.strip().split(",")
-            if len(vals) == len(cols):
-                samples.append({c: (int(v) if c == "step" else float(v)) for c, v in zip(cols, vals)})
-    a = ase.io.read(d / rundir.FINAL)
+        raise ConfigError(f"{str(d)!r} is not a finished run (no {rundir.SUMMARY})") from None
+    except rundir.SummaryError as e:
+        raise ConfigError(f"{str(d)!r}: {rundir.SUMMARY} unreadable ({e.cause or e})") from None
+    samples = rd.timeseries()
+    a = ase.io.read(rd.final_file)
     box = a.cell.lengths()
     state = State.from_positions(box, a.get_positions())
     state.velocity[:] = a.get_velocities()
@@ -509,7 +502,7 @@ def run(config: Config | None = None, out=None, progress: bool = False, write: b
         sim.start_source = source
         return _drive(sim, None, _writers(sim, outdir, progress, write, writers), None)
     if start is not None:  # the run directory keeps a copy of the start, which its config names (for resume)
-        copy = (outdir / bstart.START_FILE).resolve()
+        copy = (outdir / rundir.START).resolve()
         config = dataclasses.replace(config, packing=dataclasses.replace(config.packing, start=str(copy),
                                                                          start_frame=-1))
     try:
@@ -752,13 +745,14 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
             certificate = sim.certify()
         unstable = status == _k.CONVERGED and certificate is not None and not certificate.stable
         run_.converged = status == _k.CONVERGED and not unstable
-        run_.summary = _summary(sim, run_.samples[-1], run_.converged, wall, unstable)
+        summary = _summary(sim, run_.samples[-1], run_.converged, wall, unstable)
         if certificate is not None:
-            run_.summary["stability"] = certificate.to_dict()
+            summary.stability = certificate.to_dict()
         if o.identify:
             run_.phase("identifying the structure")
-            run_.summary["phase"], run_.summary["phase_fractions"] = _phase(sim)
-        run_.summary["as_stopped"] = _as_stopped(sim, run_.summary)
+            summary.phase, summary.phase_fractions = _phase(sim)
+        summary.as_stopped = _as_stopped(sim, summary)
+        run_.summary = summary.to_dict()
         for w in writers:
             w.finish(run_)
     except KeyboardInterrupt as e:
@@ -784,15 +778,15 @@ def _phase(sim: Simulation) -> tuple:
     return out
 
 
-def _as_stopped(sim: Simulation, summary: dict) -> dict | None:
+def _as_stopped(sim: Simulation, summary: rundir.Summary) -> dict | None:
     """summary.json ``as_stopped``: the state where the controller's test first passed (None if it never
     did); its phase is the final one when the run ended there (no kick since)."""
     a = sim.as_stopped
     if a is None:
         return None
     a = dict(a)
-    if a["phase"] is None and a["step"] == summary["steps"]:
-        a["phase"] = summary.get("phase")
+    if a["phase"] is None and a["step"] == summary.steps:
+        a["phase"] = summary.phase
     return a
 
 
@@ -811,11 +805,13 @@ STATUS = {"converged": "converged", "max_steps": "not converged (max_steps reach
                       "modes; see summary.stability)"}
 
 
-def _summary(sim: Simulation, final: dict, converged: bool, wall: float, unstable: bool = False) -> dict:
+def _summary(sim: Simulation, final: dict, converged: bool, wall: float, unstable: bool = False) -> rundir.Summary:
+    """The :class:`~beadpress.engine.rundir.Summary` of the run as it ends (``final``: its last sample);
+    stability, phase and as_stopped are filled in by the run loop."""
     c = sim.config
     st = sim.state
     steps = st.step
-    return dict(
+    return rundir.Summary(
         lattice=c.packing.lattice, cells=list(c.packing.cells), beads=sim.beads, dsigma=c.loading.dsigma,
         seed=c.packing.seed, steps=steps, converged=converged,
         status=STATUS["converged" if converged else ("unstable" if unstable else "max_steps")],
@@ -829,8 +825,8 @@ def _summary(sim: Simulation, final: dict, converged: bool, wall: float, unstabl
         kinetic_per_bead=final["kinetic_per_bead"], dt=sim.dt, time=st.time, wall_s=wall,
         bead_steps_per_s=sim.beads * steps / wall if wall > 0 else 0.0, threads=sim.threads,
         pair_list_builds=sim.rebuilds + 1, version=_version(), provenance=provenance(sim.threads),
-        **({"start": sim.start_source or {"source": c.packing.start, "frame": c.packing.start_frame}}
-           if (sim.start_source or c.packing.start) else {}),
+        start=(sim.start_source or {"source": c.packing.start, "frame": c.packing.start_frame})
+        if (sim.start_source or c.packing.start) else None,
     )
 
 

@@ -64,6 +64,7 @@ def main(argv=None) -> int:
     import numpy as np
 
     from beadpress.cli import OneLineParser, parse
+    from beadpress.engine import rundir
     from beadpress.engine import start as bstart
     from beadpress.engine.config import Config, ConfigError
     from beadpress.engine.stability import certify, goal_of
@@ -85,7 +86,7 @@ def main(argv=None) -> int:
             cfg = Config.from_toml(args.config)
         else:
             rd = src if src.is_dir() else src.parent
-            cfg = Config.from_toml(rd / "config.toml") if (rd / "config.toml").exists() else Config()
+            cfg = Config.from_toml(rd / rundir.CONFIG) if (rd / rundir.CONFIG).exists() else Config()
         cfg = cfg.with_overrides(args.set)
         box, pos = bstart.read(src, args.frame)
         m = cfg.material

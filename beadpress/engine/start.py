@@ -23,10 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
+from beadpress.engine import rundir
 from beadpress.engine.config import ConfigError
 
 #: file written into a run directory when the start structure is given as an object (ASE Atoms, arrays)
-START_FILE = "start.extxyz"
+START_FILE = rundir.START
 
 
 def read(source, frame: int = -1):
@@ -40,9 +41,9 @@ def read(source, frame: int = -1):
     path = Path(source)
     try:
         if path.is_dir():
-            final = path / "final.extxyz"
+            final = rundir.RunDir(path).final_file
             if not final.exists():
-                raise ConfigError(f"start {str(path)!r} is a directory without final.extxyz (not a finished run)")
+                raise ConfigError(f"start {str(path)!r} is a directory without {rundir.FINAL} (not a finished run)")
             path = final
         if not path.exists() and not path.is_symlink():
             raise ConfigError(f"start structure {str(path)!r} does not exist")

@@ -284,8 +284,8 @@ def _warn_short(path: Path, what: str) -> None:
           "are missing", file=sys.stderr)
 
 
-#: trajectory formats: output.trajectory_format -> file suffix
-TRAJECTORY_FORMATS = {"extxyz": ".extxyz", "gsd": ".gsd", "lammps-dump": ".dump"}
+#: trajectory formats: output.trajectory_format -> file suffix (the names: ``rundir.TRAJECTORY_FILES``)
+TRAJECTORY_FORMATS = {fmt: Path(name).suffix for fmt, name in rundir.TRAJECTORY_FILES.items()}
 
 
 class CheckpointWriter(Writer):
@@ -390,7 +390,7 @@ class SummaryWriter(Writer):
         self.path = Path(path)
 
     def finish(self, run: Run) -> None:
-        files.write_json(self.path, run.summary)
+        rundir.Summary.from_dict(run.summary).write(self.path)
 
 
 class FailureWriter(Writer):
@@ -611,7 +611,7 @@ def _finite(x) -> bool:
 
 
 #: structure fractions along the run (see :class:`StructureFractionsWriter`)
-STRUCTURE_TIMESERIES = "structure_timeseries.csv"
+STRUCTURE_TIMESERIES = rundir.STRUCTURE_TIMESERIES
 
 
 def structure_row(step, time, box, positions) -> dict:
@@ -729,7 +729,7 @@ def default_writers(config, outdir: Path, beads: int, progress) -> list:
     ws += progress_writers(config, beads, progress)
     if o.frame_every:
         fmt = o.trajectory_format
-        ws.append(TrajectoryWriter(outdir / ("trajectory" + TRAJECTORY_FORMATS[fmt]), o.frame_every, fmt))
+        ws.append(TrajectoryWriter(outdir / rundir.TRAJECTORY_FILES[fmt], o.frame_every, fmt))
         if o.identify:  # the structure of every frame, as the run writes it
             ws.append(StructureFractionsWriter(outdir, o.frame_every))
     ck = CheckpointWriter(outdir / rundir.CHECKPOINT, o.checkpoint_every)

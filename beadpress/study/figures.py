@@ -20,7 +20,6 @@ writes it as PNG (200 dpi) or PDF by the file suffix.
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 from pathlib import Path
@@ -198,7 +197,9 @@ def _read_run(run):
     if not rd.is_dir():
         raise FigureError(f"run directory {str(run)!r} does not exist" if not rd.exists()
                           else f"{str(run)!r} is not a run directory")
-    ts = rd / "timeseries.csv"
+    from beadpress.engine.rundir import RunDir
+
+    ts = RunDir(rd).timeseries_file
     if not ts.exists():
         raise FigureError(f"{str(run)!r} has no timeseries.csv (not a run directory?)")
     try:
@@ -223,13 +224,11 @@ def _read_run(run):
         df = df.iloc[:-1]
     if df.empty:
         raise FigureError(f"{str(ts)!r} has no complete row of finite numbers (truncated or corrupt)")
-    summary = {}
-    if (rd / "summary.json").exists():
-        try:
-            summary = json.loads((rd / "summary.json").read_text())
-        except ValueError:
-            summary = {}
-    return df, summary
+    try:
+        summary = RunDir(rd).summary()
+    except BeadpressError:  # a corrupt summary.json: the time series alone
+        summary = None
+    return df, summary.to_dict() if summary is not None else {}
 
 
 def principal_stresses(df) -> np.ndarray:
@@ -316,6 +315,9 @@ def stress_sweep(source):
     plt = _plt()
     import pandas as pd
 
+    from beadpress.engine.rundir import RunDir
+    from beadpress.study.sweep import run_dir
+
     df = _results(source)
     if "dsigma" not in df or df["dsigma"].nunique() < 1 or df.empty:
         raise FigureError(f"{str(source)!r} has no finished runs with a dsigma column")
@@ -371,7 +373,7 @@ def stress_sweep(source):
     cmap = mpl.colormaps["viridis"]
     drawn = 0
     for _, row in df.iterrows():
-        ts = root / "runs" / str(row["name"]) / "timeseries.csv"
+        ts = RunDir(run_dir(root, row["name"])).timeseries_file
         if not ts.exists():
             continue
         try:  # a truncated or damaged run timeseries: draw its readable rows, skip it if none

@@ -30,14 +30,16 @@ from beadpress.study.render import (
 
 
 def load_frames(run, max_frames: int = 300):
+    from beadpress.engine.rundir import FINAL, TRAJECTORY
+
     rd = Path(run)
     if not rd.exists():
         raise RenderError(f"run directory {str(run)!r} does not exist")
-    traj = rd / "trajectory.extxyz" if rd.is_dir() else rd
+    traj = rd / TRAJECTORY if rd.is_dir() else rd
     if rd.is_dir() and not traj.exists():
         raise RenderError(f"{str(run)!r} has no trajectory.extxyz (run it with output.frame_every > 0)")
     frames = read_frames(traj)
-    final = rd / "final.extxyz" if rd.is_dir() else None
+    final = rd / FINAL if rd.is_dir() else None
     if final is not None and final.exists():
         last = read_frames(final, index="-1")[-1]
         if last[4].get("step") != frames[-1][4].get("step"):

@@ -204,7 +204,7 @@ def tables_of(out, quick: bool = False) -> dict:
     tables = {}
     for name, f in sweep_files(quick).items():
         d = Path(out) / "sweeps" / name
-        if not (d / "sweep.toml").exists():
+        if not (d / bsw.SWEEP_FILE).exists():
             continue
         pts = bsw.expand(bsw.load_sweep(f))
         tables[name] = bsw.results_table(d, pts)

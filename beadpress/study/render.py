@@ -50,7 +50,9 @@ def read_frames(path, index=":"):
     if not p.exists():
         raise RenderError(f"{str(path)!r}: no such file")
     if p.is_dir():
-        raise RenderError(f"{str(path)!r} is a directory (give a file, e.g. {str(p / 'final.extxyz')!r})")
+        from beadpress.engine.rundir import FINAL
+
+        raise RenderError(f"{str(path)!r} is a directory (give a file, e.g. {str(p / FINAL)!r})")
     if p.suffix in (".extxyz", ".xyz"):
         from beadpress.structure.io import StructureFileError, read_atoms
 
@@ -306,10 +308,11 @@ def _initial_from_config(rundir: Path):
     import tempfile
 
     from beadpress.engine.config import Config, ConfigError
+    from beadpress.engine.rundir import CONFIG
     from beadpress.engine.simulate import Simulation
 
     try:
-        cfg = Config.from_toml(rundir / "config.toml")
+        cfg = Config.from_toml(rundir / CONFIG)
     except ConfigError as e:
         raise RenderError(f"{str(rundir)!r}: cannot rebuild the initial state ({e})") from None
     text = Simulation.from_config(cfg).frame()
@@ -323,9 +326,11 @@ def _initial_from_config(rundir: Path):
 
 def states(path):
     """(initial frame or None, final frame) of a run directory or a file (see the module docstring)."""
+    from beadpress.engine.rundir import CONFIG, FINAL, TRAJECTORY
+
     p = Path(path)
     if p.is_dir():
-        final_f, traj = p / "final.extxyz", p / "trajectory.extxyz"
+        final_f, traj = p / FINAL, p / TRAJECTORY
         if not final_f.exists() and not traj.exists():
             raise RenderError(f"{str(path)!r} has no final.extxyz or trajectory.extxyz (not a finished run?)")
         final = read_frames(final_f if final_f.exists() else traj, index="-1")[-1]
@@ -335,26 +340,27 @@ def states(path):
         final = frames[-1]
         if len(frames) > 1:
             return frames[0], final
-        rundir = p.parent if (p.parent / "config.toml").exists() else None
+        rundir = p.parent if (p.parent / CONFIG).exists() else None
         if rundir is None:
             return None, final
-        traj = rundir / "trajectory.extxyz"
+        traj = rundir / TRAJECTORY
     if traj.exists():
         first = read_frames(traj, index="0")[0]
         if int(first[4].get("step", -1)) == 0:
             return first, final
-    if (rundir / "config.toml").exists():
+    if (rundir / CONFIG).exists():
         return _initial_from_config(rundir), final
     return None, final
 
 
 def render(path, *, colour="class", view="y", radius=None, title=None, slab=2.0, initial=True):
     """Figure of the initial (left, where known and ``initial``) and final state of ``path``."""
+    from beadpress.engine.rundir import FINAL
     from beadpress.study.figures import _plt
 
     plt = _plt()
     first, last = states(path) if initial else (None, read_frames(path if not Path(path).is_dir() else
-                                                                  Path(path) / "final.extxyz", index="-1")[-1])
+                                                                  Path(path) / FINAL, index="-1")[-1])
     panels = [("initial", first), ("final", last)] if first is not None else [("final", last)]
     radius = radius or last[3] or _guess_radius(last[0], last[1])
     fig, axes = plt.subplots(1, len(panels), figsize=(6.2 * len(panels) + 1.5, 5.6), constrained_layout=True,

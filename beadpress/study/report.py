@@ -137,7 +137,9 @@ def findings(rows, missing, series=None) -> list:
 def method(out, mode, src, results, info, wall) -> list:
     """The Method section: protocol (from a run's config.toml), seeds per point, engine and machine."""
     from beadpress.engine.config import Config, ConfigError
+    from beadpress.engine.rundir import CONFIG
     from beadpress.provenance import provenance
+    from beadpress.study.sweep import run_dir
 
     cfg = None
     for n in ("size", "stress", "seeds", "evolution"):
@@ -145,7 +147,7 @@ def method(out, mode, src, results, info, wall) -> list:
         if df is None or not len(df):
             continue
         for name in df["name"]:
-            f = Path(out) / "sweeps" / n / "runs" / str(name) / "config.toml"
+            f = run_dir(Path(out) / "sweeps" / n, name) / CONFIG
             if f.exists():
                 try:
                     cfg = Config.from_toml(f)

@@ -172,12 +172,14 @@ def published_table(results) -> tuple:
 def structure_series(sweep_dir, df, log=print) -> list:
     """Compute structure_timeseries.csv of every finished run of a sweep that has trajectory frames;
     returns [(row, passage dict)] (row: the results row)."""
+    from beadpress.engine.rundir import TRAJECTORY
     from beadpress.study import structure_timeseries as sts
+    from beadpress.study.sweep import run_dir
 
     out = []
     for _, row in df[df["status"] == "done"].iterrows():
-        rd = Path(sweep_dir) / "runs" / str(row["name"])
-        if not (rd / "trajectory.extxyz").exists():
+        rd = run_dir(sweep_dir, row["name"])
+        if not (rd / TRAJECTORY).exists():
             continue
         try:
             st = sts.load(rd)
@@ -267,7 +269,7 @@ def reproduce(out, quick=False, sweeps=None, workers=None, scheduler=None, progr
 
     ev = results["evolution"]
     ev_done = ev[ev["status"] == "done"]
-    ev_run = out / "sweeps" / "evolution" / "runs" / str(ev_done.iloc[0]["name"]) if len(ev_done) else None
+    ev_run = bsw.run_dir(out / "sweeps" / "evolution", ev_done.iloc[0]["name"]) if len(ev_done) else None
     series = {}
     step("structure time series", lambda: series.update(
         stress=structure_series(out / "sweeps" / "stress", results["stress"], log),

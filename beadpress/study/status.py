@@ -65,10 +65,12 @@ def grid_size(sweep_toml: Path) -> int:
 
 def sweep_status(d: Path) -> dict:
     """{"runs": {name: status}, "counts": {...}, "grid_points": n} of a sweep directory."""
+    from beadpress.study.sweep import RUNS, SWEEP_FILE
+
     d = Path(d)
-    n = grid_size(d / "sweep.toml")
+    n = grid_size(d / SWEEP_FILE)
     runs = {}
-    rd = d / "runs"
+    rd = d / RUNS
     if rd.is_dir():
         for sub in sorted(p for p in rd.iterdir() if p.is_dir()):
             st = run_status(sub)
@@ -97,7 +99,9 @@ def main(argv=None) -> int:
     if not d.is_dir():
         print(f"beadpress status: error: {str(d)!r} is not a directory", file=sys.stderr)
         return 2
-    if (d / "sweep.toml").is_file():
+    from beadpress.study.sweep import SWEEP_FILE
+
+    if (d / SWEEP_FILE).is_file():
         try:
             sw = sweep_status(d)
         except ValueError as e:

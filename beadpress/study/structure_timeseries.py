@@ -18,7 +18,9 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-FILE = "structure_timeseries.csv"
+from beadpress.engine import rundir as brd
+
+FILE = brd.STRUCTURE_TIMESERIES
 #: a run "passes through" a class when at least this fraction of its beads holds that class in some frame
 PASSAGE_THRESHOLD = 0.25
 
@@ -64,10 +66,10 @@ def _paths(run):
     if not rd.exists():
         raise StructureSeriesError(f"run directory {str(run)!r} does not exist")
     if rd.is_dir():
-        traj = rd / "trajectory.extxyz"
+        traj = rd / brd.TRAJECTORY
         if not traj.exists():
-            raise StructureSeriesError(f"{str(run)!r} has no trajectory.extxyz (run it with output.frame_every > 0)")
-        final = rd / "final.extxyz"
+            raise StructureSeriesError(f"{str(run)!r} has no {brd.TRAJECTORY} (run it with output.frame_every > 0)")
+        final = rd / brd.FINAL
         return rd, traj, final if final.exists() else None
     return rd.parent, rd, None
 
@@ -105,7 +107,7 @@ def load(run, *, compute: bool = True):
 
     rd = Path(run)
     f = rd / FILE
-    traj = rd / "trajectory.extxyz"
+    traj = rd / brd.TRAJECTORY
     if f.exists() and (not traj.exists() or f.stat().st_mtime_ns >= traj.stat().st_mtime_ns):
         try:
             df = pd.read_csv(f)

@@ -46,8 +46,17 @@ from pathlib import Path
 
 from beadpress.errors import BeadpressError
 
+# The file names of a sweep directory (its runs' files: beadpress.engine.rundir)
+SWEEP_FILE = "sweep.toml"
+RUNS = "runs"
 RESULTS_PARQUET = "results.parquet"
 RESULTS_CSV = "results.csv"
+
+
+def run_dir(out, name: str) -> Path:
+    """The run directory of grid point ``name`` in sweep directory ``out``: ``out/runs/<name>``."""
+    return Path(out) / RUNS / str(name)
+
 _BEADS_PER_CELL = {"sc": 1, "bcc": 2, "fcc": 4, "hcp": 4, "sh": 2, "ci16": 16}
 
 
@@ -226,31 +235,32 @@ def run_point(config: dict, rundir: str) -> dict:
     except (OSError, BeadpressError) as e:
         out["error"] = f"{type(e).__name__}: {' '.join(str(e).split())}"
         return out
+    rdir = brd.RunDir(rd)
     with lk:
         try:
-            if (rd / "summary.json").exists():
+            if rdir.summary_file.exists():
                 out.update(ok=True, skipped=True)
                 return out
-            (rd / "error.txt").unlink(missing_ok=True)
+            rdir.error_file.unlink(missing_ok=True)
             from beadpress.engine.checkpoint import CheckpointError
             from beadpress.engine.config import Config
             from beadpress.engine.simulate import resume, run
 
             cfg = Config.from_dict(config)
             resumed = False
-            if (rd / "config.toml").exists() and (rd / "checkpoint.npz").exists():
+            if rdir.config_file.exists() and rdir.checkpoint_file.exists():
                 try:  # an interrupted earlier attempt: continue it from its last checkpoint
-                    if Config.from_toml(rd / "config.toml") == cfg:
+                    if Config.from_toml(rdir.config_file) == cfg:
                         resume(rd, progress=False)
                         resumed = True
                 except CheckpointError:
                     resumed = False
             if not resumed:
                 try:  # an incomplete attempt of another config (none else: run() reuses the directory afresh)
-                    if (rd / "config.toml").exists() and Config.from_toml(rd / "config.toml") != cfg:
-                        (rd / "config.toml").unlink()
+                    if rdir.config_file.exists() and Config.from_toml(rdir.config_file) != cfg:
+                        rdir.config_file.unlink()
                 except BeadpressError:
-                    (rd / "config.toml").unlink(missing_ok=True)
+                    rdir.config_file.unlink(missing_ok=True)
                 run(cfg, out=rd, progress=False)
             out.update(ok=True, resumed=resumed)
         except BaseException as e:
@@ -266,10 +276,8 @@ def run_point(config: dict, rundir: str) -> dict:
             msg = one_line(e, 500) or type(e).__name__
             out["error"] = f"{type(e).__name__}: {msg}"
             try:
-                (rd / "summary.json").unlink(missing_ok=True)
-                from beadpress import files
-
-                files.atomic_write(rd / "error.txt", out["error"] + "\n")
+                rdir.summary_file.unlink(missing_ok=True)
+                rdir.write_error(out["error"])
             except OSError:
                 pass
             if isinstance(e, KeyboardInterrupt):
@@ -281,13 +289,12 @@ def run_point(config: dict, rundir: str) -> dict:
 def mark_failed(rd: Path, error: str) -> None:
     """Write ``error.txt`` into run directory ``rd`` (a run whose worker died), unless the run finished or
     another process holds it."""
-    from beadpress import files
     from beadpress.engine import rundir as brd
 
     try:
         with brd.lock(rd):
-            if not (rd / "summary.json").exists():
-                files.atomic_write(rd / "error.txt", error + "\n")
+            if not brd.RunDir(rd).summary_file.exists():
+                brd.RunDir(rd).write_error(error)
     except (OSError, BeadpressError):
         pass
 
@@ -299,27 +306,28 @@ def prepare_dir(out: Path, points: list, text: str) -> list:
     Refuses (SweepError) a directory whose finished runs used a different config than this sweep file
     gives them (mixing them would make a misleading table)."""
     from beadpress.engine.config import Config, ConfigError
+    from beadpress.engine.rundir import RunDir
 
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise SweepError(f"output directory {str(out)!r} exists and is not a directory")
     todo = []
     for pt in points:
-        rd = out / "runs" / pt.name
-        if (rd / "summary.json").exists():
+        rd = RunDir(run_dir(out, pt.name))
+        if rd.summary_file.exists():
             try:
-                old = Config.from_toml(rd / "config.toml").to_dict()
+                old = Config.from_toml(rd.config_file).to_dict()
             except ConfigError:
                 old = None
             if old != pt.config:
-                raise SweepError(f"{str(rd)!r} holds a finished run with a different config than this sweep "
+                raise SweepError(f"{str(rd.path)!r} holds a finished run with a different config than this sweep "
                                  "file gives it; use another --out or remove that run")
             continue
         todo.append(pt)
     _check_bound(out, points)
     try:
-        (out / "runs").mkdir(parents=True, exist_ok=True)
-        old = out / "sweep.toml"
+        (out / RUNS).mkdir(parents=True, exist_ok=True)
+        old = out / SWEEP_FILE
         if not old.exists() or old.read_text() != text:
             from beadpress import files
 
@@ -337,7 +345,7 @@ def _check_bound(out: Path, points: list) -> None:
     """SweepError unless the sweep directory ``out`` is new or holds this sweep: every grid point of its
     ``sweep.toml`` must be a point of this sweep with the same config (a sweep may grow, e.g. by seeds, but
     a different sweep never takes over another's directory)."""
-    f = Path(out) / "sweep.toml"
+    f = Path(out) / SWEEP_FILE
     if not f.exists() and not f.is_symlink():
         return
     where = f"{str(out)!r} holds another sweep"
@@ -482,7 +490,7 @@ def _execute(todo: list, out: Path, workers: int, scheduler: str | None, bar: _B
         for pt in todo:
             if signals.signum is not None:
                 break
-            r = run_point(pt.config, str(out / "runs" / pt.name))  # run() has the signal handlers meanwhile
+            r = run_point(pt.config, str(run_dir(out, pt.name)))  # run() has the signal handlers meanwhile
             results.append(r)
             _log_result(r, log)
             bar.update(r["ok"])
@@ -499,7 +507,7 @@ def _execute(todo: list, out: Path, workers: int, scheduler: str | None, bar: _B
         futs = []
         for i, pt in enumerate(todo):
             # priority keeps the larger-first order on the scheduler too
-            futs.append(client.submit(run_point, pt.config, str((out / "runs" / pt.name).resolve()),
+            futs.append(client.submit(run_point, pt.config, str(run_dir(out, pt.name).resolve()),
                                       key=f"beadpress-run-{pt.name}-{os.getpid()}-{i}",
                                       priority=len(todo) - i, pure=False))
         pending, deadline = set(futs), None
@@ -521,7 +529,7 @@ def _execute(todo: list, out: Path, workers: int, scheduler: str | None, bar: _B
                 except Exception as e:
                     name = fut.key.split("beadpress-run-", 1)[-1].rsplit("-", 2)[0]
                     r = {"name": name, "ok": False, "error": f"{type(e).__name__}: {' '.join(str(e).split())}"}
-                    mark_failed(out / "runs" / name, r["error"])
+                    mark_failed(run_dir(out, name), r["error"])
                 results.append(r)
                 if not r.get("not_started"):
                     _log_result(r, log)
@@ -675,13 +683,13 @@ def _unmake(out: Path, top: Path) -> None:
     """Remove what this sweep made (``sweep.toml``, an empty ``runs/``, empty directories up to ``top``),
     only if no run directory was started in it."""
     out = Path(out).absolute()
-    runs = out / "runs"
+    runs = out / RUNS
     try:
         if runs.exists() and any(runs.iterdir()):
             return
         if runs.exists():
             runs.rmdir()
-        (out / "sweep.toml").unlink(missing_ok=True)
+        (out / SWEEP_FILE).unlink(missing_ok=True)
         d = out
         while True:
             d.rmdir()
@@ -754,29 +762,30 @@ def results_table(out, points: list | None = None):
 
     out = Path(out)
     if points is None:
-        points = expand(load_sweep(out / "sweep.toml"))
+        points = expand(load_sweep(out / SWEEP_FILE))
+    from beadpress.engine.config import ConfigError
+    from beadpress.engine.rundir import RunDir
     from beadpress.structure import CLASSES
 
     rows = []
     for pt in points:
-        rd = out / "runs" / pt.name
+        rd = RunDir(run_dir(out, pt.name))
         row = dict(pt.params)
         row["name"] = pt.name
         cfg = pt.config
         cells = cfg["packing"]["cells"]
         row.update(lattice=cfg["packing"]["lattice"], N=cells[0] if len(set(cells)) == 1 else np.nan,
                    beads=pt.beads, sigma0=cfg["loading"]["sigma0"], dsigma=cfg["loading"]["dsigma"])
-        s = None
-        if (rd / "summary.json").exists():
-            try:
-                s = json.loads((rd / "summary.json").read_text())
-            except (OSError, ValueError):
-                s = None
+        try:
+            s = rd.summary()
+        except ConfigError:  # a corrupt summary.json: no result
+            s = None
+        error = rd.error()
         if s is not None:
+            s = s.to_dict()
             row.update(status="done", error="")
-        elif (rd / "error.txt").exists():
-            lines = (rd / "error.txt").read_text(errors="replace").strip().splitlines()
-            row.update(status="failed", error=lines[0] if lines else "")
+        elif error is not None:
+            row.update(status="failed", error=error)
         else:
             row.update(status="missing", error="")
         ref = _reference(cfg)
@@ -841,7 +850,7 @@ def read_results(path):
             p = p / RESULTS_PARQUET
         elif (p / RESULTS_CSV).exists():
             p = p / RESULTS_CSV
-        elif (p / "sweep.toml").is_file():  # a sweep still running, or stopped before its table: read its runs
+        elif (p / SWEEP_FILE).is_file():  # a sweep still running, or stopped before its table: read its runs
             return results_table(p)
         else:
             raise SweepError(f"{str(path)!r} has no {RESULTS_PARQUET} or {RESULTS_CSV} nor sweep.toml (not a sweep "
