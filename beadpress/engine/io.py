@@ -1,5 +1,7 @@
-"""Files of a run directory: config.toml, timeseries.csv, final.extxyz, trajectory.extxyz, summary.json,
-checkpoint.npz (while running), error.txt and last_good.extxyz (after a numerical failure).
+"""Writing the files of a run directory: frames (extended XYZ, LAMMPS text dump, GSD) and timeseries.csv.
+
+The frames are :class:`beadpress.frames.Frame` s (read back by :func:`beadpress.frames.read_frames`); the
+names of the files are :mod:`beadpress.engine.rundir`'s.
 
 Extended XYZ follows the ASE/OVITO convention (``Lattice="..." Properties=species:S:1:pos:R:3:...``).
 Whole files (config.toml, checkpoint.npz, final.extxyz, summary.json) are written atomically with
@@ -9,35 +11,15 @@ docs/reliability.md.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from beadpress.files import OutputError, atomic_write, open_nofollow, output_error, sync
+from beadpress.frames import GSD_LOG, Frame, StructureFileError, read_frame, read_frames
 
 __all__ = ["Frame", "OutputError", "TimeSeries", "append_text", "extxyz_frame", "gsd_append", "lammps_dump_frame",
-           "sync"]
-
-
-@dataclass
-class Frame:
-    """One snapshot as files store it (SI): box (3,) [m]; positions (K, 3) [m] wrapped into the cell;
-    velocities (K, 3) [m/s] *non-affine* (the bead's velocity minus the cell's homothetic field
-    strain_rate * x); forces (K, 3) [N]; radius and mass of every bead; step, time [s]; strain_rate (3,) [1/s]
-    (the absolute velocity is velocities + strain_rate * positions)."""
-
-    box: np.ndarray
-    positions: np.ndarray
-    velocities: np.ndarray | None = None
-    forces: np.ndarray | None = None
-    radius: float | None = None
-    mass: float | None = None
-    step: int = 0
-    time: float = 0.0
-    strain_rate: np.ndarray | None = None
-    note: str = ""
-    log: dict | None = None  # one timeseries row (observables.COLUMNS) of this step: GSD's log/ quantities
+           "StructureFileError", "read_frame", "read_frames", "sync"]
 
 
 def extxyz_frame(fr: Frame) -> str:
@@ -63,7 +45,7 @@ def extxyz_frame(fr: Frame) -> str:
         props += ":radius:R:1"
         cols.append(np.full((K, 1), fr.radius))
     data = np.hstack(cols)
-    lx, ly, lz = fr.box
+    lx, ly, lz = fr.lengths
     info = f"step={fr.step} time={fr.time:.17g}"
     if fr.strain_rate is not None:
         info += ' strain_rate="' + " ".join(f"{v:.17g}" for v in fr.strain_rate) + '"'
@@ -91,14 +73,10 @@ def lammps_dump_frame(fr: Frame) -> str:
         data.append(np.full((K, 1), fr.radius))
     arr = np.hstack(data)
     head = [f"ITEM: TIMESTEP\n{fr.step}", f"ITEM: NUMBER OF ATOMS\n{K}", "ITEM: BOX BOUNDS pp pp pp"]
-    head += [f"0 {L:.17g}" for L in fr.box]
+    head += [f"0 {L:.17g}" for L in fr.lengths]
     head.append("ITEM: ATOMS " + " ".join(cols))
     body = "\n".join(f"{int(r[0])} {int(r[1])} " + " ".join(f"{v:.17g}" for v in r[2:]) for r in arr)
     return "\n".join(head) + "\n" + body + "\n"
-
-
-#: prefix of beadpress's quantities in a GSD frame's log (read back as ``frame.log["beadpress/<name>"]``)
-GSD_LOG = "beadpress/"
 
 
 def gsd_log(fr: Frame) -> dict:
@@ -130,12 +108,13 @@ def gsd_append(path, fr: Frame, mode: str = "a") -> None:
 
     f = gsd.hoomd.Frame()
     f.configuration.step = int(fr.step)
-    f.configuration.box = [float(fr.box[0]), float(fr.box[1]), float(fr.box[2]), 0.0, 0.0, 0.0]
+    L = fr.lengths
+    f.configuration.box = [float(L[0]), float(L[1]), float(L[2]), 0.0, 0.0, 0.0]
     K = len(fr.positions)
     f.particles.N = K
     f.particles.types = ["X"]
     f.particles.typeid = np.zeros(K, dtype=np.uint32)
-    f.particles.position = (np.asarray(fr.positions) - 0.5 * np.asarray(fr.box)).astype(np.float32)
+    f.particles.position = (np.asarray(fr.positions) - 0.5 * L).astype(np.float32)
     if fr.velocities is not None:
         f.particles.velocity = np.asarray(fr.velocities, dtype=np.float32)
     if fr.radius is not None:

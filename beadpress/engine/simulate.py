@@ -419,10 +419,9 @@ def _index_spread(pl: PairList) -> float:
 def load(run_dir) -> Result:
     """The :class:`Result` of a finished run directory (summary.json, timeseries.csv, final.extxyz).
 
-    The state is rebuilt from final.extxyz (positions, non-affine velocities, cell; the reference cell from
-    the summary's strain); bead order is the file's.  ConfigError when ``run_dir`` is not a finished run."""
-    import ase.io
-
+    The state is rebuilt from final.extxyz (:func:`beadpress.frames.read_frame`: positions, non-affine
+    velocities, cell; the reference cell from the summary's strain); bead order is the file's.  ConfigError
+    when ``run_dir`` is not a finished run."""
     d = Path(run_dir)
     rd = rundir.RunDir(d)
     config = rd.config()
@@ -433,10 +432,13 @@ def load(run_dir) -> Result:
     except rundir.SummaryError as e:
         raise ConfigError(f"{str(d)!r}: {rundir.SUMMARY} unreadable ({e.cause or e})") from None
     samples = rd.timeseries()
-    a = ase.io.read(rd.final_file)
-    box = a.cell.lengths()
-    state = State.from_positions(box, a.get_positions())
-    state.velocity[:] = a.get_velocities()
+    try:
+        fr = bio.read_frame(rd.final_file)
+    except (bio.StructureFileError, IndexError, StopIteration) as e:
+        raise ConfigError(f"{str(d)!r}: {rundir.FINAL} unreadable ({e})") from None
+    box = fr.lengths
+    state = State.from_positions(box, fr.positions)
+    state.velocity[:] = fr.velocities
     state.reference = box / np.exp(np.asarray(summary["strain"]))
     state.step, state.time = int(summary["steps"]), float(summary["time"])
     return Result(summary=summary, samples=samples, state=state, config=config, outdir=d)

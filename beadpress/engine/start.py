@@ -5,16 +5,16 @@ from, by what ``source`` is:
 
 * a run directory: its ``final.extxyz`` (the state a finished run ended in);
 * an extended-XYZ file (``.xyz``/``.extxyz``, e.g. a run's ``final.extxyz``, ``trajectory.extxyz``,
-  ``last_good.extxyz``, or YADE's ``*.xyz`` of ``validation/yade_reference``), read with ``ase.io``;
-* a LAMMPS text dump (``.dump``, ``.lammpstrj``, or a file starting with ``ITEM: TIMESTEP``), via ``ase.io``;
-* a GSD file (``.gsd``, HOOMD-blue), via ``gsd.hoomd`` (its box is centred on the origin: positions are
-  shifted by L/2);
+  ``last_good.extxyz``, or YADE's ``*.xyz`` of ``validation/yade_reference``);
+* a LAMMPS text dump (``.dump``, ``.lammpstrj``, or a file starting with ``ITEM:``);
+* a GSD file (``.gsd``, HOOMD-blue; its box is centred on the origin: positions are shifted by L/2);
 * an ``ase.Atoms`` object, or a ``(box, positions)`` pair.
 
-``frame``: which frame of a multi-frame file (Python index, default -1 = the last).  The cell must be
-orthorhombic (the engine's cell); a tilted cell is refused.  Units are taken as they are (SI, m, like the
-engine's own files); :func:`check_scale` refuses a structure whose beads do not touch at ``material.radius``
-(Angstrom read as metres).  Errors are :class:`~beadpress.engine.config.ConfigError` with a one-line message.
+Files are read by :func:`beadpress.frames.read_frames`.  ``frame``: which frame of a multi-frame file (Python
+index, default -1 = the last).  The cell must be orthorhombic (the engine's cell); a tilted cell is refused.
+Units are taken as they are (SI, m, like the engine's own files); :func:`check_scale` refuses a structure
+whose beads do not touch at ``material.radius`` (Angstrom read as metres).  Errors are
+:class:`~beadpress.engine.config.ConfigError` with a one-line message.
 """
 
 from __future__ import annotations
@@ -35,8 +35,8 @@ def read(source, frame: int = -1):
     if isinstance(source, tuple) and len(source) == 2:
         return _check(np.asarray(source[0], dtype=np.float64), np.asarray(source[1], dtype=np.float64), "arrays")
     if hasattr(source, "get_positions") and hasattr(source, "cell"):
-        return _from_atoms(source, "ASE Atoms")
-    from beadpress.structure import io as sio
+        return _orthorhombic(np.asarray(source.cell[:], dtype=np.float64), source.get_positions(), "ASE Atoms")
+    from beadpress import frames as bfr
 
     path = Path(source)
     try:
@@ -47,51 +47,27 @@ def read(source, frame: int = -1):
             path = final
         if not path.exists() and not path.is_symlink():
             raise ConfigError(f"start structure {str(path)!r} does not exist")
-        sio.checked_file(path)  # devices, FIFOs, link loops, names too long: refused before opening
-        if path.suffix.lower() == ".gsd":
-            return _from_gsd(path, frame)
-        fmt = "extxyz"
-        if path.suffix.lower() in (".dump", ".lammpstrj") or _head(path).startswith("ITEM: TIMESTEP"):
-            fmt = "lammps-dump-text"
-        atoms = sio.read_atoms(path, index=frame, fmt=fmt)  # declared counts checked against the file size
+        fr = bfr.read_frame(path, frame)  # the one bounded reader: declared counts checked against the file size
     except ConfigError:
         raise
-    except sio.StructureFileError as e:
+    except bfr.StructureFileError as e:
         raise ConfigError(f"start structure {str(path)!r}: {e}") from None
     except OSError as e:
         raise ConfigError(f"start structure {str(path)!r} cannot be read ({e.strerror or e})") from None
     except (IndexError, KeyError, StopIteration) as e:
         raise ConfigError(f"start structure {str(path)!r}: no frame {frame} ({type(e).__name__}: {e})") from None
-    return _from_atoms(atoms, str(path))
+    return _orthorhombic(fr.box, fr.positions, str(path))
 
 
-def _head(path: Path) -> str:
-    from beadpress.structure.io import _open_regular
-
-    with _open_regular(path, "r", errors="replace") as fh:
-        return fh.read(64)
-
-
-def _from_atoms(atoms, what: str):
-    cell = np.asarray(atoms.cell[:], dtype=np.float64)
+def _orthorhombic(cell, positions, what: str):
+    """(edges, positions) of a structure whose cell matrix ``cell`` must be orthorhombic (the engine's)."""
     if cell.shape != (3, 3) or not np.all(np.isfinite(cell)):
         raise ConfigError(f"start structure {what}: no periodic cell")
     off = cell - np.diag(np.diag(cell))
     if np.abs(off).max() > 1e-12 * np.abs(np.diag(cell)).max():
         raise ConfigError(f"start structure {what}: the cell is not orthorhombic (tilt {np.abs(off).max():.3g}); "
                           "the engine's cell is")
-    return _check(np.diag(cell).copy(), np.asarray(atoms.get_positions(), dtype=np.float64), what)
-
-
-def _from_gsd(path: Path, frame: int):
-    from beadpress.structure.io import read_gsd_frame
-
-    box, pos = read_gsd_frame(path, frame)  # the declared particle count checked against the file size
-    if np.abs(box[3:]).max() > 0:
-        raise ConfigError(f"start structure {str(path)!r}: the GSD box is tilted {box[3:].tolist()}; the engine's "
-                          "cell is orthorhombic")
-    L = box[:3]
-    return _check(L, pos + 0.5 * L, str(path))
+    return _check(np.diag(cell).copy(), np.asarray(positions, dtype=np.float64), what)
 
 
 def _check(box, pos, what: str):
@@ -100,7 +76,7 @@ def _check(box, pos, what: str):
                           f"{box.tolist()} and {pos.shape}")
     if not np.all(np.isfinite(pos)) or not np.all(np.isfinite(box)):
         raise ConfigError(f"start structure {what}: positions or cell edges are not finite")
-    from beadpress.structure.io import StructureFileError, check_distinct
+    from beadpress.frames import StructureFileError, check_distinct
 
     pos = np.mod(pos, box)
     try:

@@ -45,7 +45,10 @@ class RenderError(BeadpressError, ValueError):
 
 
 def read_frames(path, index=":"):
-    """[(box (3, 3), positions (K, 3), velocities (K, 3) or None, radius or None, info dict)] of a file."""
+    """[(box (3, 3), positions (K, 3), velocities (K, 3) or None, radius or None, info dict)] of a file, read
+    by :func:`beadpress.frames.read_frames` (an extended XYZ: frames ``index``; a LAMMPS dump or GSD: the last)."""
+    from beadpress import frames as bfr
+
     p = Path(path)
     if not p.exists():
         raise RenderError(f"{str(path)!r}: no such file")
@@ -53,42 +56,28 @@ def read_frames(path, index=":"):
         from beadpress.engine.rundir import FINAL
 
         raise RenderError(f"{str(path)!r} is a directory (give a file, e.g. {str(p / FINAL)!r})")
-    if p.suffix in (".extxyz", ".xyz"):
-        from beadpress.structure.io import StructureFileError, read_atoms
-
-        try:
-            frames = read_atoms(str(p), index=index, fmt="extxyz")  # the one bounded reader
-        except StructureFileError as e:
-            raise RenderError(f"{str(path)!r}: {e}") from None
-        except Exception as e:
-            msg = " ".join(str(e).split())[:120] or type(e).__name__
-            raise RenderError(f"{str(path)!r}: cannot read as extended XYZ ({msg})") from None
-        if not isinstance(frames, list):
-            frames = [frames]
-        out = []
-        for a in frames:
-            cell = np.asarray(a.cell.array, dtype=float)
-            if len(a) == 0 or a.cell.rank < 3:
-                raise RenderError(f"{str(path)!r}: a frame has no beads or no periodic cell (Lattice=...)")
-            v = np.asarray(a.arrays["velo"], dtype=float) if "velo" in a.arrays else None
-            if v is None and a.has("momenta"):
-                v = a.get_velocities()
-            r = float(a.arrays["radius"][0]) if "radius" in a.arrays else None
-            pos = np.asarray(a.positions, dtype=float)
-            if not (np.isfinite(pos).all() and np.isfinite(cell).all()) or (v is not None and
-                                                                             not np.isfinite(v).all()):
-                raise RenderError(f"{str(path)!r}: a frame has NaN or inf positions, velocities or cell")
-            out.append((cell, pos, v, r, dict(a.info)))
-        if not out:
-            raise RenderError(f"{str(path)!r}: no frames")
-        return out
-    from beadpress.structure.io import StructureFileError, read_structure
-
+    ext = p.suffix in (".extxyz", ".xyz")
     try:
-        box, pos = read_structure(str(p))
-    except StructureFileError as e:
+        frames = bfr.read_frames(p, index if ext else -1, "extxyz" if ext else None)
+        if not ext:
+            bfr.check_distinct(frames[0].positions)
+    except bfr.StructureFileError as e:
         raise RenderError(f"{str(path)!r}: {e}") from None
-    return [(np.asarray(box, dtype=float), pos, None, None, {})]
+    except Exception as e:
+        msg = " ".join(str(e).split())[:120] or type(e).__name__
+        raise RenderError(f"{str(path)!r}: cannot read as {'extended XYZ' if ext else 'a particle file'} ({msg})") \
+            from None
+    out = []
+    for f in frames:
+        cell, pos, v = f.box, f.positions, f.velocities
+        if len(pos) == 0 or int(np.any(cell != 0, axis=1).sum()) < 3:
+            raise RenderError(f"{str(path)!r}: a frame has no beads or no periodic cell (Lattice=...)")
+        if not (np.isfinite(pos).all() and np.isfinite(cell).all()) or (v is not None and not np.isfinite(v).all()):
+            raise RenderError(f"{str(path)!r}: a frame has NaN or inf positions, velocities or cell")
+        out.append((cell, pos, v, f.radius, f.info))
+    if not out:
+        raise RenderError(f"{str(path)!r}: no frames")
+    return out
 
 
 def _guess_radius(box, pos) -> float:

@@ -43,22 +43,17 @@ def row(step, time, box, positions) -> dict:
 
 
 def _frames(path):
-    """Iterate (box 3x3, positions, info) over the frames of an extended XYZ file."""
-    import ase.io
-    import numpy as np
-
-    from beadpress.structure.io import StructureFileError, check_counts
+    """(box 3x3, positions, info) of every frame of an extended XYZ file (:func:`beadpress.frames.read_frames`)."""
+    from beadpress.frames import StructureFileError, read_frames
 
     try:
-        check_counts(str(path), "extxyz")  # the one bounded reader's checks, before ASE walks the file
+        frames = read_frames(path, ":", "extxyz")
     except StructureFileError as e:
         raise StructureSeriesError(f"{str(path)!r}: {e}") from None
-    try:
-        for a in ase.io.iread(str(path), index=":", format="extxyz"):
-            yield np.asarray(a.cell.array, dtype=float), np.asarray(a.positions, dtype=float), dict(a.info)
     except Exception as e:
         msg = " ".join(str(e).split())[:120] or type(e).__name__
         raise StructureSeriesError(f"{str(path)!r}: cannot read as extended XYZ ({msg})") from None
+    return [(f.box, f.positions, f.info) for f in frames]
 
 
 def _paths(run):

@@ -199,16 +199,19 @@ def test_triclinic_extxyz_and_tilted_gsd(tmp_path, capsys):
 
 @pytest.mark.parametrize("name", ["bcc4_sigma1e6_final.extxyz", "sc4_sigma1e7_final.extxyz"])
 def test_fast_extxyz_reader_equals_ase(name):
-    """The single-frame extended-XYZ fast path gives ASE's cell, positions and radius."""
-    from beadpress.structure.io import _read_extxyz_single_frame
+    """The single-frame extended-XYZ fast path gives ASE's cell, positions, velocities, radius and step."""
+    from beadpress.frames import _read_extxyz_single_frame
 
     path = os.path.join(os.path.dirname(__file__), "data", name)
     fast = _read_extxyz_single_frame(path)
     assert fast is not None
     atoms = ase.io.read(path, format="extxyz")
-    np.testing.assert_array_equal(fast[0], atoms.cell.array)
-    np.testing.assert_array_equal(fast[1], atoms.positions)
-    assert fast[2] == float(atoms.arrays["radius"][0])
+    np.testing.assert_array_equal(fast.box, atoms.cell.array)
+    np.testing.assert_array_equal(fast.positions, atoms.positions)
+    assert fast.radius == float(atoms.arrays["radius"][0])
+    if "velo" in atoms.arrays:
+        np.testing.assert_array_equal(fast.velocities, atoms.arrays["velo"])
+    assert fast.step == atoms.info.get("step")
 
 
 def test_multi_frame_extxyz_uses_the_last_frame(tmp_path):

@@ -41,8 +41,9 @@ def test_shipped_reference_table_is_up_to_date():
 
 
 def test_structure_package_does_not_import_the_engine():
-    """Static check: beadpress.structure imports only itself, numpy/scipy/numba/moyopy/ase/gsd/freud and the stdlib
-    (not subprocess: the symmetry search runs in-process)."""
+    """Static check: beadpress.structure imports only itself, numpy/scipy/numba/moyopy/ase/gsd/freud, the stdlib
+    (not subprocess: the symmetry search runs in-process) and beadpress.frames, the package's particle-file reader
+    (which imports neither the engine nor the structure package)."""
     import ast
     import pathlib
 
@@ -63,4 +64,4 @@ def test_structure_package_does_not_import_the_engine():
             else:
                 continue
             for n in names:
-                assert n.split(".")[0] in allowed, f"{path.name} imports {n}"
+                assert n.split(".")[0] in allowed or n == "beadpress.frames", f"{path.name} imports {n}"

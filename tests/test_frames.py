@@ -1,0 +1,121 @@
+"""One frame reader: :func:`beadpress.frames.read_frames` gives the same :class:`~beadpress.frames.Frame` for
+the same state whichever format holds it, and it is what every reader of the package uses."""
+
+import ast
+import pathlib
+
+import numpy as np
+import pytest
+
+import beadpress
+from beadpress import frames as bfr
+from beadpress.engine import io as bio
+from beadpress.engine import start as bstart
+from beadpress.engine.config import Config
+from beadpress.engine.simulate import Simulation, load, run
+
+PKG = pathlib.Path(beadpress.__file__).parent
+
+
+@pytest.fixture(scope="module")
+def state():
+    """A perturbed 2x2x2 BCC packing's frame (beads in id order, non-affine velocities of a few steps)."""
+    sim = Simulation.from_config(Config().with_overrides(["packing.cells=2", "packing.perturbation=0.01"]))
+    sim.advance(50)
+    return sim.frame_data()
+
+
+def _write_all(tmp_path, fr):
+    xyz, dump, gsd = tmp_path / "a.extxyz", tmp_path / "a.dump", tmp_path / "a.gsd"
+    xyz.write_text(bio.extxyz_frame(fr))
+    dump.write_text(bio.lammps_dump_frame(fr))
+    bio.gsd_append(gsd, fr, "w")
+    return xyz, dump, gsd
+
+
+def test_extxyz_dump_and_gsd_give_the_same_frame(tmp_path, state):
+    xyz, dump, gsd = _write_all(tmp_path, state)
+    a, b, c = (bfr.read_frame(p) for p in (xyz, dump, gsd))
+    assert (a.fmt, b.fmt, c.fmt) == ("extxyz", "lammps-dump-text", "gsd")
+    L = state.lengths
+    for f in (a, b):  # text at 17 digits: exact
+        np.testing.assert_array_equal(f.box, np.diag(L))
+        np.testing.assert_array_equal(f.positions, state.positions)
+        np.testing.assert_array_equal(f.velocities, state.velocities)
+    # GSD stores float32, and positions centred on the origin: the same corner frame to float32 precision
+    np.testing.assert_allclose(c.box, np.diag(L), rtol=1e-7)
+    np.testing.assert_allclose(c.positions, state.positions, rtol=0, atol=1e-6 * L.max())
+    np.testing.assert_allclose(c.velocities, state.velocities, rtol=1e-6, atol=1e-7 * np.abs(state.velocities).max())
+    assert a.step == c.step == state.step and a.time == state.time and c.time == state.time
+    np.testing.assert_array_equal(a.strain_rate, state.strain_rate)
+    assert a.radius == state.radius and c.radius == pytest.approx(state.radius, rel=1e-7)
+    # the engine's start reader and the structure reader see the same cell and beads in each
+    for p in (xyz, dump, gsd):
+        box, pos = bstart.read(p)
+        np.testing.assert_allclose(box, L, rtol=1e-7)
+        np.testing.assert_allclose(pos, state.positions, rtol=0, atol=1e-6 * L.max())
+
+
+def test_the_fast_single_frame_path_equals_the_multi_frame_reader(tmp_path, state):
+    one, two = tmp_path / "one.extxyz", tmp_path / "two.extxyz"
+    one.write_text(bio.extxyz_frame(state))
+    two.write_text(bio.extxyz_frame(state) * 2)  # two frames: read by ASE
+    fast, slow = bfr.read_frame(one), bfr.read_frames(two)[1]
+    assert bfr._read_extxyz_single_frame(one) is not None and bfr._read_extxyz_single_frame(two) is None
+    for k in ("box", "positions", "velocities", "strain_rate"):
+        np.testing.assert_array_equal(getattr(fast, k), getattr(slow, k))
+    assert (fast.step, fast.time, fast.radius, fast.mass) == (slow.step, slow.time, slow.radius, slow.mass)
+
+
+def test_frames_are_picked_by_index_and_missing_ones_refused(tmp_path, state):
+    p = tmp_path / "t.extxyz"
+    later = bio.Frame(box=state.lengths, positions=state.positions, step=7)
+    p.write_text(bio.extxyz_frame(state) + bio.extxyz_frame(later))
+    assert [f.step for f in bfr.read_frames(p)] == [state.step, 7]
+    assert bfr.read_frame(p, 0).step == state.step and bfr.read_frame(p, "-1").step == 7
+    with pytest.raises((IndexError, StopIteration)):
+        bfr.read_frame(p, 5)
+    g = tmp_path / "t.gsd"
+    bio.gsd_append(g, state, "w")
+    bio.gsd_append(g, later)
+    assert [f.step for f in bfr.read_frames(g)] == [state.step, 7]
+    with pytest.raises(IndexError):
+        bfr.read_frame(g, 2)
+
+
+def test_a_tilted_cell_keeps_its_matrix(tmp_path):
+    m = np.array([[4.0, 0, 0], [1.0, 4.0, 0], [0, 0, 4.0]])
+    f = bfr.Frame(box=m, positions=np.array([[0.5, 0.5, 0.5], [2.5, 2.5, 2.5]]))
+    assert not f.orthorhombic and f.tilt == 1.0
+    assert bfr.Frame(box=[1.0, 2.0, 3.0], positions=np.zeros((1, 3))).orthorhombic
+
+
+def test_load_gives_the_runs_exact_velocities(tmp_path):
+    """The final state's velocities come back bit for bit (the ``velo`` column, not momenta / masses)."""
+    res = run(Config().with_overrides(["packing.cells=2", "output.identify=false", "loading.max_steps=400",
+                                       "packing.perturbation=0.01"]), out=tmp_path / "r")
+    back = load(tmp_path / "r")
+    o = np.argsort(res.state.ids, kind="stable")
+    np.testing.assert_array_equal(back.state.velocity, res.state.velocity[o])
+    np.testing.assert_array_equal(back.state.lengths, res.state.lengths)
+
+
+def test_the_reader_module_imports_neither_engine_nor_structure():
+    tree = ast.parse((PKG / "frames.py").read_text())
+    names = [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
+    names += [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+    assert not [m for m in names if m.startswith(("beadpress.engine", "beadpress.structure", "beadpress.study"))]
+
+
+def test_no_other_module_parses_particle_files():
+    """ASE's and gsd's readers are called only in beadpress/frames.py (writers that copy a file through, and
+    ``write_classes`` keeping a source's columns, use its bounded ``read_atoms``)."""
+    bad = []
+    for p in PKG.rglob("*.py"):
+        if p.name == "frames.py":
+            continue
+        text = p.read_text()
+        for call in ("ase.io.read(", "ase.io.iread(", "np.loadtxt(", ".read_chunk("):
+            if call in text:
+                bad.append((p.name, call))
+    assert not bad
