@@ -4,7 +4,8 @@
 a step changes), ``neighbours`` (the Verlet list), ``integrator`` (time step, damped leapfrog),
 ``controller`` (PeriTriax stress control), ``observables`` (force pass, stress, energy), ``simulate``
 (the run loop), ``writers`` (outputs applied by the loop on triggers), ``checkpoint`` (exact resume),
-``config`` (validated run configuration), ``io`` (extended XYZ, time series).  The compiled kernels are
-private (``_kernels``).  The engine never imports ``beadpress.study`` or ``beadpress.structure``
-except to identify the final structure when asked (``output.identify``).
+``config`` (validated run configuration), ``rundir`` (the run directory's files and the schema of its
+summary), ``io`` (writing frames and the time series; frames are read by :mod:`beadpress.frames`).  The
+compiled kernels are private (``_kernels``).  The engine never imports ``beadpress.study`` or
+``beadpress.structure`` except to identify the final structure when asked (``output.identify``).
 """
