@@ -381,7 +381,9 @@ def _read_extxyz_single_frame(path) -> Frame | None:
     if data.shape != (n, len(use)) or any(len(ln.split()) != col for ln in (lines[0], lines[-1])):
         return None
     cell = lattice.reshape(3, 3)
-    if abs(np.linalg.det(cell)) < 1e-300:
+    with np.errstate(over="ignore", invalid="ignore"):  # a cell of 1e300 m: refused later, by its reader
+        degenerate = abs(np.linalg.det(cell)) < 1e-300
+    if degenerate:
         return None
     at, got = 0, {}
     for name, idx in want.items():
