@@ -331,10 +331,11 @@ def lock(directory, reentrant: bool = False) -> RunLock:
     return RunLock(directory, reentrant)
 
 
-def read_summary(d) -> Summary | None:
-    """The :class:`Summary` of run directory ``d``, None when there is none; ConfigError when it is corrupt
-    (unreadable, not JSON, not a table)."""
-    return RunDir(d).summary()
+def read_summary(d) -> dict | None:
+    """The summary.json of run directory ``d`` as a dict (:meth:`RunDir.summary`), None when there is none;
+    ConfigError when it is corrupt (unreadable, not JSON, not a table)."""
+    s = RunDir(d).summary()
+    return None if s is None else s.to_dict()
 
 
 def prepare(out, config: Config, force: bool = False) -> RunLock:
