@@ -34,7 +34,9 @@ def test_tree_shows_engine_study_structure():
     subpackages = {p.name for p in PKG.iterdir() if (p / "__init__.py").exists()}
     assert {"engine", "study", "structure"} <= subpackages
     top = sorted(p.name for p in PKG.glob("*.py"))
-    assert len(top) <= 6, top
+    # the top level holds only what every package shares (a new module belongs in one of the three)
+    assert set(top) <= {"__init__.py", "cli.py", "errors.py", "files.py", "frames.py", "provenance.py",
+                        "subcommand.py"}, top
 
 
 def test_engine_does_not_import_the_study():

@@ -45,48 +45,39 @@ class RenderError(BeadpressError, ValueError):
 
 
 def read_frames(path, index=":"):
-    """[(box (3, 3), positions (K, 3), velocities (K, 3) or None, radius or None, info dict)] of a file."""
+    """[(box (3, 3), positions (K, 3), velocities (K, 3) or None, radius or None, info dict)] of a file, read
+    by :func:`beadpress.frames.read_frames` (an extended XYZ: frames ``index``; a LAMMPS dump or GSD: the last)."""
+    from beadpress import frames as bfr
+
     p = Path(path)
     if not p.exists():
         raise RenderError(f"{str(path)!r}: no such file")
     if p.is_dir():
-        raise RenderError(f"{str(path)!r} is a directory (give a file, e.g. {str(p / 'final.extxyz')!r})")
-    if p.suffix in (".extxyz", ".xyz"):
-        from beadpress.structure.io import StructureFileError, read_atoms
+        from beadpress.engine.rundir import FINAL
 
-        try:
-            frames = read_atoms(str(p), index=index, fmt="extxyz")  # the one bounded reader
-        except StructureFileError as e:
-            raise RenderError(f"{str(path)!r}: {e}") from None
-        except Exception as e:
-            msg = " ".join(str(e).split())[:120] or type(e).__name__
-            raise RenderError(f"{str(path)!r}: cannot read as extended XYZ ({msg})") from None
-        if not isinstance(frames, list):
-            frames = [frames]
-        out = []
-        for a in frames:
-            cell = np.asarray(a.cell.array, dtype=float)
-            if len(a) == 0 or a.cell.rank < 3:
-                raise RenderError(f"{str(path)!r}: a frame has no beads or no periodic cell (Lattice=...)")
-            v = np.asarray(a.arrays["velo"], dtype=float) if "velo" in a.arrays else None
-            if v is None and a.has("momenta"):
-                v = a.get_velocities()
-            r = float(a.arrays["radius"][0]) if "radius" in a.arrays else None
-            pos = np.asarray(a.positions, dtype=float)
-            if not (np.isfinite(pos).all() and np.isfinite(cell).all()) or (v is not None and
-                                                                             not np.isfinite(v).all()):
-                raise RenderError(f"{str(path)!r}: a frame has NaN or inf positions, velocities or cell")
-            out.append((cell, pos, v, r, dict(a.info)))
-        if not out:
-            raise RenderError(f"{str(path)!r}: no frames")
-        return out
-    from beadpress.structure.io import StructureFileError, read_structure
-
+        raise RenderError(f"{str(path)!r} is a directory (give a file, e.g. {str(p / FINAL)!r})")
+    ext = p.suffix in (".extxyz", ".xyz")
     try:
-        box, pos = read_structure(str(p))
-    except StructureFileError as e:
+        frames = bfr.read_frames(p, index if ext else -1, "extxyz" if ext else None)
+        if not ext:
+            bfr.check_distinct(frames[0].positions)
+    except bfr.StructureFileError as e:
         raise RenderError(f"{str(path)!r}: {e}") from None
-    return [(np.asarray(box, dtype=float), pos, None, None, {})]
+    except Exception as e:
+        msg = " ".join(str(e).split())[:120] or type(e).__name__
+        raise RenderError(f"{str(path)!r}: cannot read as {'extended XYZ' if ext else 'a particle file'} ({msg})") \
+            from None
+    out = []
+    for f in frames:
+        cell, pos, v = f.box, f.positions, f.velocities
+        if len(pos) == 0 or int(np.any(cell != 0, axis=1).sum()) < 3:
+            raise RenderError(f"{str(path)!r}: a frame has no beads or no periodic cell (Lattice=...)")
+        if not (np.isfinite(pos).all() and np.isfinite(cell).all()) or (v is not None and not np.isfinite(v).all()):
+            raise RenderError(f"{str(path)!r}: a frame has NaN or inf positions, velocities or cell")
+        out.append((cell, pos, v, f.radius, f.info))
+    if not out:
+        raise RenderError(f"{str(path)!r}: no frames")
+    return out
 
 
 def _guess_radius(box, pos) -> float:
@@ -306,10 +297,11 @@ def _initial_from_config(rundir: Path):
     import tempfile
 
     from beadpress.engine.config import Config, ConfigError
+    from beadpress.engine.rundir import CONFIG
     from beadpress.engine.simulate import Simulation
 
     try:
-        cfg = Config.from_toml(rundir / "config.toml")
+        cfg = Config.from_toml(rundir / CONFIG)
     except ConfigError as e:
         raise RenderError(f"{str(rundir)!r}: cannot rebuild the initial state ({e})") from None
     text = Simulation.from_config(cfg).frame()
@@ -323,9 +315,11 @@ def _initial_from_config(rundir: Path):
 
 def states(path):
     """(initial frame or None, final frame) of a run directory or a file (see the module docstring)."""
+    from beadpress.engine.rundir import CONFIG, FINAL, TRAJECTORY
+
     p = Path(path)
     if p.is_dir():
-        final_f, traj = p / "final.extxyz", p / "trajectory.extxyz"
+        final_f, traj = p / FINAL, p / TRAJECTORY
         if not final_f.exists() and not traj.exists():
             raise RenderError(f"{str(path)!r} has no final.extxyz or trajectory.extxyz (not a finished run?)")
         final = read_frames(final_f if final_f.exists() else traj, index="-1")[-1]
@@ -335,26 +329,27 @@ def states(path):
         final = frames[-1]
         if len(frames) > 1:
             return frames[0], final
-        rundir = p.parent if (p.parent / "config.toml").exists() else None
+        rundir = p.parent if (p.parent / CONFIG).exists() else None
         if rundir is None:
             return None, final
-        traj = rundir / "trajectory.extxyz"
+        traj = rundir / TRAJECTORY
     if traj.exists():
         first = read_frames(traj, index="0")[0]
         if int(first[4].get("step", -1)) == 0:
             return first, final
-    if (rundir / "config.toml").exists():
+    if (rundir / CONFIG).exists():
         return _initial_from_config(rundir), final
     return None, final
 
 
 def render(path, *, colour="class", view="y", radius=None, title=None, slab=2.0, initial=True):
     """Figure of the initial (left, where known and ``initial``) and final state of ``path``."""
+    from beadpress.engine.rundir import FINAL
     from beadpress.study.plotting import pyplot
 
     plt = pyplot()
     first, last = states(path) if initial else (None, read_frames(path if not Path(path).is_dir() else
-                                                                  Path(path) / "final.extxyz", index="-1")[-1])
+                                                                  Path(path) / FINAL, index="-1")[-1])
     panels = [("initial", first), ("final", last)] if first is not None else [("final", last)]
     radius = radius or last[3] or _guess_radius(last[0], last[1])
     fig, axes = plt.subplots(1, len(panels), figsize=(6.2 * len(panels) + 1.5, 5.6), constrained_layout=True,

@@ -18,7 +18,9 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-FILE = "structure_timeseries.csv"
+from beadpress.engine import rundir as brd
+
+FILE = brd.STRUCTURE_TIMESERIES
 #: a run "passes through" a class when at least this fraction of its beads holds that class in some frame
 PASSAGE_THRESHOLD = 0.25
 
@@ -41,22 +43,17 @@ def row(step, time, box, positions) -> dict:
 
 
 def _frames(path):
-    """Iterate (box 3x3, positions, info) over the frames of an extended XYZ file."""
-    import ase.io
-    import numpy as np
-
-    from beadpress.structure.io import StructureFileError, check_counts
+    """(box 3x3, positions, info) of every frame of an extended XYZ file (:func:`beadpress.frames.read_frames`)."""
+    from beadpress.frames import StructureFileError, read_frames
 
     try:
-        check_counts(str(path), "extxyz")  # the one bounded reader's checks, before ASE walks the file
+        frames = read_frames(path, ":", "extxyz")
     except StructureFileError as e:
         raise StructureSeriesError(f"{str(path)!r}: {e}") from None
-    try:
-        for a in ase.io.iread(str(path), index=":", format="extxyz"):
-            yield np.asarray(a.cell.array, dtype=float), np.asarray(a.positions, dtype=float), dict(a.info)
     except Exception as e:
         msg = " ".join(str(e).split())[:120] or type(e).__name__
         raise StructureSeriesError(f"{str(path)!r}: cannot read as extended XYZ ({msg})") from None
+    return [(f.box, f.positions, f.info) for f in frames]
 
 
 def _paths(run):
@@ -64,10 +61,10 @@ def _paths(run):
     if not rd.exists():
         raise StructureSeriesError(f"run directory {str(run)!r} does not exist")
     if rd.is_dir():
-        traj = rd / "trajectory.extxyz"
+        traj = rd / brd.TRAJECTORY
         if not traj.exists():
-            raise StructureSeriesError(f"{str(run)!r} has no trajectory.extxyz (run it with output.frame_every > 0)")
-        final = rd / "final.extxyz"
+            raise StructureSeriesError(f"{str(run)!r} has no {brd.TRAJECTORY} (run it with output.frame_every > 0)")
+        final = rd / brd.FINAL
         return rd, traj, final if final.exists() else None
     return rd.parent, rd, None
 
@@ -105,7 +102,7 @@ def load(run, *, compute: bool = True):
 
     rd = Path(run)
     f = rd / FILE
-    traj = rd / "trajectory.extxyz"
+    traj = rd / brd.TRAJECTORY
     if f.exists() and (not traj.exists() or f.stat().st_mtime_ns >= traj.stat().st_mtime_ns):
         try:
             df = pd.read_csv(f)
