@@ -162,6 +162,9 @@ class _Timed:
     def phase(self, run, name):
         return self._call("phase", run, name)
 
+    def branch_point(self, run):
+        return self._call("branch_point", run)
+
     def failed(self, run, err, good):
         return self._call("failed", run, err, good)
 
