@@ -52,7 +52,7 @@ def main(argv=None) -> int:
     if not args.probe.is_file():
         print(f"vs_probe: --probe {str(args.probe)!r}: no such file", file=sys.stderr)
         return 2
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = dict(os.environ, PYTHONPATH=str(ROOT / "src") + os.pathsep + os.environ.get("PYTHONPATH", ""))
     if args.threads:
         env["NUMBA_NUM_THREADS"] = str(args.threads)
     beadpress_rate(args.cells, env)  # warm-ups: numba caches

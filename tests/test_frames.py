@@ -108,7 +108,7 @@ def test_the_reader_module_imports_neither_engine_nor_structure():
 
 
 def test_no_other_module_parses_particle_files():
-    """ASE's and gsd's readers are called only in beadpress/frames.py (writers that copy a file through, and
+    """ASE's and gsd's readers are called only in src/beadpress/frames.py (writers that copy a file through, and
     ``write_classes`` keeping a source's columns, use its bounded ``read_atoms``)."""
     bad = []
     for p in PKG.rglob("*.py"):

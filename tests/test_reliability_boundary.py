@@ -16,7 +16,7 @@ from beadpress.engine.config import Config, ConfigError
 from beadpress.engine.simulate import run
 
 ROOT = Path(__file__).resolve().parents[1]
-ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
+ENV = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
 QUICK = ["--set", "loading.max_steps=200", "--set", "output.identify=false", "--set", "output.stability=false"]
 
 

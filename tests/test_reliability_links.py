@@ -201,7 +201,7 @@ def _child_rss(args, cwd, timeout=60):
     code = ("import resource, subprocess, sys; p = subprocess.run(sys.argv[1:], capture_output=True, text=True); "
             "sys.stderr.write(p.stderr); print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss); "
             "sys.exit(p.returncode)")
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}  # this checkout's beadpress, whatever the working directory
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}  # this checkout's beadpress, whatever the working directory
     p = subprocess.run([sys.executable, "-c", code, sys.executable, "-m", "beadpress.cli", *args], cwd=cwd,
                        capture_output=True, text=True, timeout=timeout, env=env)
     return p.returncode, p.stderr, int(p.stdout.strip().splitlines()[-1]) * 1024

@@ -17,7 +17,7 @@ from beadpress.engine import rundir
 from beadpress.study import sweep as bsw
 
 ROOT = Path(__file__).resolve().parents[1]
-ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
+ENV = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
 
 # four runs of about a second each: long enough for two sweeps to overlap
 SHORT = """[base.packing]

@@ -29,7 +29,7 @@ import numpy as np
 
 # fingerprint the checkout this script lives in, not whichever beadpress is installed (a script's own folder,
 # not the working directory, heads sys.path, so a worktree would otherwise hash the editable install's code)
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 CASES = {
     # name: (lattice, cells, overrides)

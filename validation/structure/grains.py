@@ -2,7 +2,7 @@
 
 Run from the repository root (OVITO only here; it is not a beadpress dependency)::
 
-    PYTHONPATH=. nice python validation/structure/grains.py        # writes grains_results.{json,md}
+    PYTHONPATH=src nice python validation/structure/grains.py        # writes grains_results.{json,md}
 
 Sections:
   poly      periodic Voronoi polycrystals (tests/structure/polycrystals.py: 3-8 grains, random orientations,

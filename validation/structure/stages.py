@@ -1,7 +1,7 @@
 """Where beadpress's time goes in `identify` on the 54,000-bead file: each stage timed on its own (median of 5,
 after a warm-up), in the order `identify` runs them.
 
-    PYTHONPATH=. python validation/structure/stages.py [file]
+    PYTHONPATH=src python validation/structure/stages.py [file]
 """
 
 from __future__ import annotations

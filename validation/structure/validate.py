@@ -2,8 +2,8 @@
 
 Run from the repository root (OVITO is needed here only; it is not a beadpress dependency)::
 
-    PYTHONPATH=. python validation/structure/validate.py            # everything, writes results.{md,json}
-    PYTHONPATH=. python validation/structure/validate.py --only timing
+    PYTHONPATH=src python validation/structure/validate.py            # everything, writes results.{md,json}
+    PYTHONPATH=src python validation/structure/validate.py --only timing
 
 Sections:
   bench    crystals built by ASE / stacking sequences (tests/structure/bench_crystals.py), noise 0-6 % of the

@@ -36,8 +36,9 @@ def provenance(threads: int | None = None) -> dict:
 
 
 def _commit() -> str | None:
-    src = Path(__file__).resolve().parent.parent
-    if not (src / ".git").exists():
+    # the checkout holding the package: src/beadpress/ in a clone (the src/ layout), beadpress/ in an older one
+    src = next((d for d in Path(__file__).resolve().parents[1:3] if (d / ".git").exists()), None)
+    if src is None:
         return None
     try:
         # -C SRC with an absolute git path: never a program from the working directory
