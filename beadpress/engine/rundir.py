@@ -438,6 +438,7 @@ class RunDir:
     structure_timeseries_file = property(lambda self: self.path / STRUCTURE_TIMESERIES,
                                          doc="structure_timeseries.csv: class fractions along the trajectory")
     checkpoint_file = property(lambda self: self.path / CHECKPOINT, doc="checkpoint.npz: while running")
+    branch_file = property(lambda self: self.path / BRANCH, doc="branch.npz: the first stop of a seed-free run")
     error_file = property(lambda self: self.path / ERROR, doc="error.txt: a failed run's one-line error")
     last_good_file = property(lambda self: self.path / LAST_GOOD, doc="last_good.extxyz: after a failure")
     lock_file = property(lambda self: self.path / LOCK, doc=".lock: the pid of the process working here")

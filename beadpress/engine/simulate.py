@@ -7,7 +7,6 @@ updates the progress bar.  ``run(config, out=None) -> Result`` is the API behind
 from __future__ import annotations
 
 import dataclasses
-import json
 import sys
 import time
 from dataclasses import dataclass, field
@@ -576,11 +575,12 @@ def branch(trunk, config: Config, out, progress: bool = False) -> Result:
                           "> 0, or a seeded noise model); run it from step 0")
     ck = bck.load(trunk / rundir.BRANCH)
     mine = config.to_dict()
-    theirs = json.loads(json.dumps(ck.config))
-    theirs.get("packing", {}).pop("seed", None)
-    ours = json.loads(json.dumps(mine))
-    ours["packing"].pop("seed", None)
-    if theirs != ours:
+
+    def unseeded(cfg: dict) -> dict:
+        return {sec: {k: v for k, v in kv.items() if (sec, k) != ("packing", "seed")} if isinstance(kv, dict)
+                else kv for sec, kv in cfg.items()}
+
+    if unseeded(ck.config) != unseeded(mine):
         raise ConfigError(f"branch: the run in {str(trunk)!r} has another config than this one (not only "
                           "packing.seed)")
     first_stop = ck.pending_certificate and ck.as_stopped is not None

@@ -499,9 +499,9 @@ def trunks(points: list) -> dict:
 
     groups: dict = {}
     for pt in points:
-        rest = json.loads(json.dumps(pt.config))
-        seed = rest["packing"].pop("seed", 0)
-        groups.setdefault(json.dumps(rest, sort_keys=True), []).append((seed, pt))
+        rest = {sec: {k: v for k, v in kv.items() if (sec, k) != ("packing", "seed")} if isinstance(kv, dict)
+                else kv for sec, kv in pt.config.items()}
+        groups.setdefault(json.dumps(rest, sort_keys=True), []).append((pt.config["packing"].get("seed", 0), pt))
     out = {}
     for members in groups.values():
         if len(members) < 2 or not seed_free(Config.from_dict(members[0][1].config)):
