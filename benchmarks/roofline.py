@@ -128,7 +128,7 @@ def kernel(cells: int) -> dict:
     s2, u2 = sy.s.copy(), sy.u.copy()
 
     def passes(full):
-        return lambda: [kern["force_pass"](sy.s, sy.L, pr.i, pr.j, pr.shift, sy.radius, sy.k, sy.kso, w2.fbuf,
+        return lambda: [kern["force_pass"](sy.s, sy.L, pr.i, pr.j, pr.shift, pr.runs, sy.radius, sy.k, sy.kso, w2.fbuf,
                                            w2.acc, full, pr.minimum_image) for _ in range(10)]
 
     kick = lambda: [kern["kick_drift"](s2, u2, w2.fbuf, sy.L, 1.0 / sy.mass, 0.0, sy.damping, sy.mass, w2.acc)

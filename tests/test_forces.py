@@ -119,3 +119,50 @@ def test_pair_list_has_every_pair_within_range_once():
                 if np.linalg.norm((s[j] + n - s[i]) * box) < rl:
                     want += 1
     assert len(got) == want
+
+
+def _site_major(x, sites):
+    """Beads of a lattice (cell by cell) renumbered site by site, as the engine steps a lattice start."""
+    K = len(x)
+    ids = np.arange(K)
+    return x[np.argsort((ids % sites) * (K // sites) + ids // sites, kind="stable")]
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.05, 0.3])
+def test_runs_and_rest_are_the_pair_list(noise):
+    box, x = _random_packing("bcc", 6, 0.02, noise, seed=7)
+    s = np.mod(_site_major(x, 2) / box, 1.0)
+    pl = PairList.build(s, box, 2.2 * R)
+    assert pl.minimum_image
+    got = [(int(i), int(j)) for i, j in zip(pl.rest_i, pl.rest_j)]
+    for i0, j0, n in pl.runs.astype(np.int64):
+        assert 1 <= n <= _k.BLOCK
+        got += [(i0 + t, j0 + t) for t in range(n)]
+    assert sorted(got) == sorted(zip(pl.i.tolist(), pl.j.tolist()))  # every pair once, in a run or the rest
+    assert (np.diff(pl.rest_i.astype(np.int64)) >= 0).all()  # the rest stays sorted by i
+    if noise == 0.0:
+        assert pl.in_runs > 0.5  # an ideal lattice site by site: mostly runs
+    assert pl.in_runs == pytest.approx(pl.runs[:, 2].sum() / len(pl))
+
+
+@pytest.mark.parametrize("full", [True, False])
+@pytest.mark.parametrize("parallel,T", [(False, 1), (True, 2), (True, 3)])
+def test_run_pass_matches_reference(parallel, T, full):
+    box, x = _random_packing("bcc", 8, 0.02, 0.03, seed=11)
+    s = np.mod(_site_major(x, 2) / box, 1.0)
+    pl = PairList.build(s, box, 2.2 * R)
+    assert 0.3 < pl.in_runs < 1.0  # both paths of the pass are exercised
+    f_ref, e_ref, w_ref, n_ref = forces_energy_virial(box, s * box, R, M.k)
+    r = _k.force_sums(s, box, (pl.rest_i, pl.rest_j, pl.rest_shift), R, M.k, M.kso, threads=T, full=full,
+                      mic=True, parallel=parallel, runs=pl.runs)
+    plain = _k.force_sums(s, box, (pl.i, pl.j, pl.shift), R, M.k, M.kso, threads=T, full=full, mic=True,
+                          parallel=parallel)
+    scale = np.abs(f_ref).max()
+    np.testing.assert_allclose(r["forces"], f_ref, atol=1e-10 * scale)
+    assert r["max_overlap"] == plain["max_overlap"]
+    if full:
+        assert r["contacts"] == n_ref
+        assert r["energy"] == pytest.approx(e_ref, rel=1e-11)
+        np.testing.assert_allclose(r["virial"], [w_ref[0, 0], w_ref[1, 1], w_ref[2, 2], w_ref[1, 2], w_ref[0, 2],
+                                                 w_ref[0, 1]], atol=1e-11 * np.abs(w_ref).max())
+        np.testing.assert_allclose(r["stiffness"], plain["stiffness"], rtol=1e-12)

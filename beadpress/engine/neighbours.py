@@ -7,6 +7,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from beadpress.engine._kernels import neighbors as _nb
+from beadpress.engine._kernels.engine import BLOCK
+
+#: Shortest constant-offset run of pairs the force pass takes as a run (shorter ones go to the rest list):
+#: a run costs a few loop set-ups, so very short runs are cheaper as scalar pairs.
+RUN_MIN = 8
 
 
 @dataclass
@@ -25,6 +30,26 @@ class PairList:
     rlist: float
     drift: np.ndarray = field(default_factory=lambda: np.zeros(1))
     builds: int = 0
+    #: the force pass's view of the list (derived from i, j, shift; see :meth:`_split`): constant-offset runs
+    #: (M, 3) uint32 rows (i0, j0, n) and the pairs in no run (rest_i, rest_j, rest_shift), sorted by i
+    runs: np.ndarray = field(init=False, repr=False)
+    rest_i: np.ndarray = field(init=False, repr=False)
+    rest_j: np.ndarray = field(init=False, repr=False)
+    rest_shift: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self._split()
+
+    def _split(self) -> None:
+        """Runs of pairs (i0 + t, j0 + t) with one offset, for the vectorised part of the force pass, and the
+        rest.  Only under the minimum image (a run's pairs need no image shifts); otherwise all pairs are rest."""
+        if self.minimum_image and len(self) > 0:
+            K = int(self.j.max()) + 1
+            self.runs, rest = _nb.pair_runs(self.i, self.j, K, RUN_MIN, BLOCK)
+            self.rest_i, self.rest_j, self.rest_shift = self.i[rest], self.j[rest], self.shift[rest]
+        else:
+            self.runs = np.zeros((0, 3), np.uint32)
+            self.rest_i, self.rest_j, self.rest_shift = self.i, self.j, self.shift
 
     @classmethod
     def build(cls, scaled: np.ndarray, lengths: np.ndarray, rlist: float) -> PairList:
@@ -37,6 +62,7 @@ class PairList:
     def rebuild(self, scaled: np.ndarray, lengths: np.ndarray) -> None:
         new = PairList.build(scaled, lengths, self.rlist)
         self.i, self.j, self.shift, self.lengths = new.i, new.j, new.shift, new.lengths
+        self.runs, self.rest_i, self.rest_j, self.rest_shift = new.runs, new.rest_i, new.rest_j, new.rest_shift
         self.drift[0] = 0.0
         self.builds += 1
 
@@ -51,6 +77,11 @@ class PairList:
 
     def __len__(self) -> int:
         return int(self.i.shape[0])
+
+    @property
+    def in_runs(self) -> float:
+        """Fraction of the listed pairs that the force pass takes in runs."""
+        return float(self.runs[:, 2].sum()) / len(self) if len(self) else 0.0
 
 
 def spatial_sort(scaled: np.ndarray, rlist_scaled: float) -> np.ndarray:

@@ -118,6 +118,7 @@ class Simulation:
     pending_certificate: bool = False  # the controller's test passed, its certificate is not finished
     timers: dict = field(default_factory=lambda: {"rebuild": 0.0, "steps": 0.0, "sample": 0.0, "certify": 0.0,
                                                   "identify": 0.0})
+    sites: int = 1  # a lattice start stepped site by site (see from_arrays); the period of the bead order
 
     @classmethod
     def from_config(cls, config: Config, start=None) -> Simulation:
@@ -139,18 +140,34 @@ class Simulation:
             limits.check(config)  # a size the machine cannot hold is refused before the lattice is built
             box, pos = blat.build(p.lattice, p.cells, m.radius, perturbation=p.perturbation, seed=p.seed,
                                   x=p.ci16_x)
+            sites = blat.unit_cell(p.lattice, m.radius, x=p.ci16_x)[1].shape[0]
+            return cls.from_arrays(config, box, pos, m, ld.controller(), sites=sites)
         return cls.from_arrays(config, box, pos, m, ld.controller())
 
     @classmethod
-    def from_arrays(cls, config: Config, box, positions, material: Hertz, controller: PeriTriax) -> Simulation:
+    def from_arrays(cls, config: Config, box, positions, material: Hertz, controller: PeriTriax,
+                    sites: int = 1) -> Simulation:
+        """``sites`` > 1: ``positions`` are a lattice of that many sites per cell, numbered cell by cell (as
+        lattice.build gives them); the engine then steps them site by site (bead ``c + n_cells * b`` is site b of
+        cell c; ``state.ids`` keeps the original numbering, in which files are written), the order in which the
+        pair list falls into long constant-offset runs (``PairList.runs``: the vectorised part of the force
+        pass; BCC 30^3: 99 % of the pairs, against 25 % cell by cell)."""
         state = State.from_positions(box, positions)
-        dt = time_step(material.radius, material.young, material.density, config.loading.dt_factor)
         K = state.scaled.shape[0]
+        if sites > 1 and K % sites == 0:
+            ids = np.arange(K, dtype=np.int64)
+            perm = np.argsort((ids % sites) * (K // sites) + ids // sites, kind="stable")
+            state.scaled[:] = state.scaled[perm]
+            state.ids[:] = perm
+        else:
+            sites = 1
+        dt = time_step(material.radius, material.young, material.density, config.loading.dt_factor)
         want = config.engine.threads or numba.config.NUMBA_NUM_THREADS
         want = min(want, numba.config.NUMBA_NUM_THREADS)
         threads = want if K >= PARALLEL_MIN_BEADS else 1
         numba.set_num_threads(max(1, want))
-        sim = cls(config=config, state=state, material=material, controller=controller, dt=dt, threads=threads)
+        sim = cls(config=config, state=state, material=material, controller=controller, dt=dt, threads=threads,
+                  sites=sites)
         sim._alloc()
         return sim
 
@@ -162,8 +179,13 @@ class Simulation:
         self.rlist = 2.0 * R + self.config.engine.skin * R
         t0 = time.perf_counter()
         self.pairs = PairList.build(self.state.scaled, self.state.lengths, self.rlist)
-        self._spread = _index_spread(self.pairs)
+        self._spread = _index_spread(self.pairs, self._period)
         self.timers["rebuild"] += time.perf_counter() - t0
+
+    @property
+    def _period(self) -> int:
+        """The bead order's period (beads per site block) of a lattice stepped site by site, else 0."""
+        return self.beads // self.sites if self.sites > 1 else 0
 
     @property
     def beads(self) -> int:
@@ -199,11 +221,11 @@ class Simulation:
             if status == _k.REBUILD:
                 t0 = time.perf_counter()
                 pl.rebuild(st.scaled, st.lengths)
-                if self.beads >= SORT_MIN_BEADS and _index_spread(pl) > 2.0 * self._spread:
+                if self.beads >= SORT_MIN_BEADS and _index_spread(pl, self._period) > 2.0 * self._spread:
                     # beads have wandered far from a cache-friendly order: re-sort them spatially
                     self._sort_beads()
                     pl.rebuild(st.scaled, st.lengths)
-                    self._spread = _index_spread(pl)
+                    self._spread = _index_spread(pl, self._period)
                 self.rebuilds += 1
                 self.timers["rebuild"] += time.perf_counter() - t0
                 continue
@@ -224,7 +246,8 @@ class Simulation:
                                 self.dt, self.config.loading.damping, MAX_OVERLAP_OVER_R * m.radius,
                                 self.min_cell, st.ids, self.noise_amplitude,
                                 NOISE_MODELS.index(self.config.packing.noise_model), int(self.config.packing.seed))
-        pairs = _layout.Pairs(pl.i, pl.j, pl.shift, pl.drift, pl.lengths, pl.rlist, pl.minimum_image)
+        pairs = _layout.Pairs(pl.rest_i, pl.rest_j, pl.rest_shift, pl.runs, pl.drift, pl.lengths, pl.rlist,
+                              pl.minimum_image)
         ctl = self.controller
         if st.step < self.hold_until:  # after a kick: no convergence test (it would stop every step unmoved)
             ctl = dataclasses.replace(ctl, max_unbalanced=-1.0)
@@ -409,11 +432,19 @@ class Simulation:
                 "stress is too high; fix: lower loading.dt_factor (e.g. 0.25) or loading.max_strain_rate.")
 
 
-def _index_spread(pl: PairList) -> float:
-    """Mean |i - j| over the pair list: how far apart in memory paired beads are."""
+def _index_spread(pl: PairList, period: int = 0) -> float:
+    """Mean |i - j| over the pair list: how far apart in memory paired beads are.  With a ``period`` C > 0
+    (beads in blocks of C, a lattice stepped site by site, Simulation.from_arrays), |i - j| folded into
+    [0, C / 2], the distance of the cell indices: a bead and its neighbour on another site sit about C apart
+    but are read as two streams walking together."""
     if len(pl) == 0:
         return 0.0
-    return float(np.abs(pl.i.astype(np.int64) - pl.j.astype(np.int64)).mean())
+    d = np.abs(pl.i.astype(np.int64) - pl.j.astype(np.int64))
+    if period > 0:
+        C = period
+        d = d % C
+        d = np.minimum(d, C - d)
+    return float(d.mean())
 
 
 def load(run_dir) -> Result:

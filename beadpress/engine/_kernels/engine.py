@@ -83,7 +83,7 @@ def _branch(b0a, b1a, b2a, q, L0, L1, L2, mic):
     return d0, d1, d2
 
 
-def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full, mic):
+def force_pass_py(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic):
     """Forces added into fbuf[t] (zero on entry), energy/virial/stiffness sums into acc[t], T = fbuf.shape[0].
 
     Pair d = (s_j + n - s_i) * L, r = |d|, delta = 2R - r; for delta > 0 the law gives F, U, kn and
@@ -95,20 +95,30 @@ def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full, mic):
     ``mic``: the listed image of every pair is its nearest one (true while every cell edge exceeds twice any
     listed pair's span, see PairList.minimum_image), so d = (b - rint(b)) L with b = s_j - s_i, computed in
     the vectorised law loop, replaces the image-shift loads of the gather; otherwise n = ps[p] is used.
+
+    The pairs are ``runs`` (M, 3) uint32 rows (i0, j0, n), each the n pairs (i0 + t, j0 + t) (nearest images,
+    n <= BLOCK; see neighbors.pair_runs), and the list (pi, pj, ps) of the other pairs, sorted by i.  A run's
+    gather and scatter walk contiguous memory (s and fbuf[t] as flat arrays, C order), so its scatter and
+    its differences are vectorised; the rest is gathered and scattered pair by pair.  ``s`` and ``fbuf`` must
+    be C-contiguous.
     """
     T = fbuf.shape[0]
     P = pi.shape[0]
+    M = runs.shape[0]
     twoR = 2.0 * R
     L0 = L[0]
     L1 = L[1]
     L2 = L[2]
+    sf = s.reshape(s.size)
     for t in prange(T):
         fb = fbuf[t]
+        fbf = fb.reshape(fb.size)
         b0a = np.empty(BLOCK)
         b1a = np.empty(BLOCK)
         b2a = np.empty(BLOCK)
         fra = np.empty(BLOCK)
         dla = np.empty(BLOCK)
+        fa = np.empty(3 * BLOCK)
         energy = 0.0
         ncont = 0.0
         sumfc = 0.0
@@ -122,13 +132,36 @@ def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full, mic):
         k0 = 0.0
         k1 = 0.0
         k2 = 0.0
+        m0 = (M * t) // T
+        m1 = (M * (t + 1)) // T
         p0 = (P * t) // T
         p1 = (P * (t + 1)) // T
-        for start in range(p0, p1, BLOCK):
-            nb = min(BLOCK, p1 - start)
+        nrun = m1 - m0
+        nblk = nrun + (p1 - p0 + BLOCK - 1) // BLOCK
+        for blk in range(nblk):
+            run = blk < nrun
+            if run:
+                # a run: pairs (i0 + q, j0 + q), contiguous in s
+                ia = 3 * np.int64(runs[m0 + blk, 0])
+                ja = 3 * np.int64(runs[m0 + blk, 1])
+                nb = np.int64(runs[m0 + blk, 2])
+                for q in range(nb):
+                    b0a[q] = sf[ja + 3 * q] - sf[ia + 3 * q]
+                    b1a[q] = sf[ja + 3 * q + 1] - sf[ia + 3 * q + 1]
+                    b2a[q] = sf[ja + 3 * q + 2] - sf[ia + 3 * q + 2]
+                start = 0
+                mi = True
+            else:
+                ia = 0
+                ja = 0
+                start = p0 + (blk - nrun) * BLOCK
+                nb = min(BLOCK, p1 - start)
+                mi = mic
             # gather; with the minimum image s_i is loaded for every pair (an L1 hit) rather than only when i
             # changes: no branch in the loop (5 % faster A/B at N = 30), and the same numbers
-            if mic:
+            if run:
+                pass  # gathered above
+            elif mic:
                 for q in range(nb):
                     p = start + q
                     i = pi[p]
@@ -153,7 +186,7 @@ def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full, mic):
                     b2a[q] = s[j, 2] + ps[p, 2] - si2
             if full:
                 for q in range(nb):  # the law, on contiguous arrays, with energy, virial, stiffness sums
-                    d0, d1, d2 = _branch(b0a, b1a, b2a, q, L0, L1, L2, mic)
+                    d0, d1, d2 = _branch(b0a, b1a, b2a, q, L0, L1, L2, mi)
                     r, delta, f, e, kn = _pair_law(d0, d1, d2, twoR, k)  # noqa: F821 (bound by _compile)
                     ks = kso * math.sqrt(delta)
                     ir = 1.0 / r
@@ -176,10 +209,25 @@ def force_pass_py(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full, mic):
                     k2 += ks + abs(d2) * dk
             else:
                 for q in range(nb):  # forces only (steps where the controller predicts the stress)
-                    d0, d1, d2 = _branch(b0a, b1a, b2a, q, L0, L1, L2, mic)
+                    d0, d1, d2 = _branch(b0a, b1a, b2a, q, L0, L1, L2, mi)
                     r, delta, f, e, kn = _pair_law(d0, d1, d2, twoR, k)  # noqa: F821 (bound by _compile)
                     fra[q] = f / r
                     dla[q] = delta
+            if run:
+                # scatter of a run: forces interleaved into fa (x y z per pair), then subtracted from the
+                # contiguous f_i and added to the contiguous f_j (each loop conflict-free: vectorised)
+                for q in range(nb):
+                    fr = fra[q]
+                    fa[3 * q] = fr * b0a[q]
+                    fa[3 * q + 1] = fr * b1a[q]
+                    fa[3 * q + 2] = fr * b2a[q]
+                for q in range(nb):
+                    maxov = max(maxov, dla[q])
+                for m in range(3 * nb):
+                    fbf[ia + m] -= fa[m]
+                for m in range(3 * nb):
+                    fbf[ja + m] += fa[m]
+                continue
             # scatter; pairs are sorted by i, so f_i is accumulated in registers and written when i changes
             ic = pi[start]
             fi0 = 0.0
@@ -594,6 +642,7 @@ def run_chunk_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps):
     pi = pr.i
     pj = pr.j
     ps = pr.shift
+    runs = pr.runs
     drift = pr.drift
     Lb = pr.lengths
     rlist = pr.rlist
@@ -611,7 +660,7 @@ def run_chunk_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps):
     for n in range(nsteps):
         step = step0 + n
         full = needs_sums(step, ctl)
-        force_pass(s, L, pi, pj, ps, R, k, kso, fbuf, acc, full, mic)
+        force_pass(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic)
         reduce_acc(acc, tot)
         if not (tot[A_ENERGY] < 1e300):
             return FAIL_NAN, n
@@ -662,7 +711,7 @@ def run_chunk_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps):
 
 def lean_pass_py(sy: System, pr: Pairs, wk: Work):
     """One forces-only pass (as on the controller's prediction steps) of the variant, into ``wk.fbuf``."""
-    force_pass(sy.s, sy.L, pr.i, pr.j, pr.shift, sy.radius, sy.k, sy.kso, wk.fbuf, wk.acc, False,
+    force_pass(sy.s, sy.L, pr.i, pr.j, pr.shift, pr.runs, sy.radius, sy.k, sy.kso, wk.fbuf, wk.acc, False,
                pr.minimum_image)
 
 
@@ -716,24 +765,33 @@ force_pass = SERIAL["force_pass"]
 sum_forces = SERIAL["sum_forces"]
 
 
+#: An empty run table (force_pass over a plain pair list).
+NO_RUNS = np.zeros((0, 3), np.uint32)
+
+
 def new_work(threads: int, beads: int) -> Work:
     """Zeroed scratch for ``threads`` force buffers and ``beads`` beads."""
     return Work(np.zeros((threads, beads, 3)), np.zeros((threads, NACC)), np.zeros(NACC))
 
 
 def force_sums(s, box, pairs, radius, k, kso, *, law=hertz, threads: int = 1, full: bool = True,
-               mic: bool = False, parallel: bool = False) -> dict:
-    """One force pass at scaled positions ``s`` (K, 3) in the cell ``box`` (3,) over ``pairs`` = (i, j, shift).
+               mic: bool = False, parallel: bool = False, runs=None) -> dict:
+    """One force pass at scaled positions ``s`` (K, 3) in the cell ``box`` (3,) over ``pairs`` = (i, j, shift)
+    and, when given, the constant-offset ``runs`` (M, 3) (then ``pairs`` are the pairs in no run; see
+    force_pass and PairList.runs).
 
     Returns ``forces`` (K, 3) [N], ``energy`` [J, total], ``virial`` (6,) xx yy zz yz xz xy [N m],
     ``contacts``, ``max_overlap`` [m], ``stiffness`` (3,) [N/m], ``sum_contact_force`` and
     ``sum_net_force`` [N] (the sums only when ``full``; forces and max_overlap always).
     """
     pi, pj, ps = pairs
+    if runs is None:
+        runs = NO_RUNS
+    s = np.ascontiguousarray(s, dtype=np.float64)
     kern = variants(law, parallel)
     wk = new_work(threads, s.shape[0])
     f = np.zeros((s.shape[0], 3))
-    kern["force_pass"](s, box, pi, pj, ps, radius, k, kso, wk.fbuf, wk.acc, full, mic)
+    kern["force_pass"](s, box, pi, pj, ps, runs, radius, k, kso, wk.fbuf, wk.acc, full, mic)
     kern["sum_forces"](wk.fbuf, f)
     reduce_acc(wk.acc, wk.tot)
     tot = wk.tot

@@ -78,11 +78,13 @@ class System(NamedTuple):
 
 
 class Pairs(NamedTuple):
-    """The Verlet list (sorted by i) and what decides when it must be rebuilt."""
+    """The Verlet list as the force pass takes it (constant-offset runs and the other pairs, sorted by i) and
+    what decides when it must be rebuilt."""
 
-    i: np.ndarray  # (P,) uint32
+    i: np.ndarray  # (P,) uint32, the pairs in no run
     j: np.ndarray  # (P,) uint32
     shift: np.ndarray  # (P, 3) int8 image shifts n
+    runs: np.ndarray  # (M, 3) uint32 rows (i0, j0, n): the pairs (i0 + t, j0 + t), t < n (nearest images)
     drift: np.ndarray  # (1,) bound on any bead's displacement since the build, m (updated in place)
     lengths: np.ndarray  # (3,) cell edges at the build, m
     rlist: float  # list radius, m

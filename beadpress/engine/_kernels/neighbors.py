@@ -160,3 +160,79 @@ def spatial_order(s, nb):
         b2 = min(int(s[i, 2] * nb), nb - 1)
         key[i] = (b0 * nb + b1) * nb + b2
     return np.argsort(key, kind="mergesort")
+
+
+@njit(cache=True)
+def pair_runs(pi, pj, K, minlen, maxlen):
+    """Split a pair list (i, j) with j > i into constant-offset runs and the rest.
+
+    A run (i0, j0, n) stands for the n pairs (i0 + t, j0 + t), t = 0 .. n-1: beads numbered along a crystal
+    pair with the same index offset j - i over long stretches, so a run's gather and scatter touch contiguous
+    memory (vectorised loads and stores in the force pass, no conflicts within a run).  Maximal runs of at
+    least ``minlen`` pairs are taken, each cut into near-equal pieces of at most ``maxlen``.
+
+    Returns ``(runs uint32 (M, 3) rows (i0, j0, n), rest int64 (P - sum n,))``: the indices into the list of
+    the pairs in no run, in list order (so the rest keeps the list's sort by i).  Runs are ordered by offset,
+    then by i0: a deterministic function of the set of pairs.
+    """
+    P = pi.shape[0]
+    # two stable counting sorts (by i, then by the offset D = j - i): i ascends within each offset
+    cnt = np.zeros(K + 1, np.int64)
+    for p in range(P):
+        cnt[np.int64(pi[p]) + 1] += 1
+    for q in range(K):
+        cnt[q + 1] += cnt[q]
+    by_i = np.empty(P, np.int64)
+    for p in range(P):
+        q = np.int64(pi[p])
+        by_i[cnt[q]] = p
+        cnt[q] += 1
+    cnt[:] = 0
+    for p in range(P):
+        cnt[np.int64(pj[p]) - np.int64(pi[p]) + 1] += 1
+    for q in range(K):
+        cnt[q + 1] += cnt[q]
+    order = np.empty(P, np.int64)
+    for x in range(P):
+        p = by_i[x]
+        q = np.int64(pj[p]) - np.int64(pi[p])
+        order[cnt[q]] = p
+        cnt[q] += 1
+    inrun = np.zeros(P, np.bool_)
+    runs = np.empty((P // max(minlen, 1) + 1, 3), np.uint32)
+    M = 0
+    a = 0
+    while a < P:
+        p = order[a]
+        D = np.int64(pj[p]) - np.int64(pi[p])
+        b = a + 1
+        while b < P:
+            q = order[b]
+            if np.int64(pj[q]) - np.int64(pi[q]) != D or np.int64(pi[q]) != np.int64(pi[order[b - 1]]) + 1:
+                break
+            b += 1
+        n = b - a
+        if n >= minlen:
+            pieces = (n + maxlen - 1) // maxlen
+            off = 0
+            for c in range(pieces):
+                m = (n * (c + 1)) // pieces - (n * c) // pieces
+                runs[M, 0] = pi[order[a + off]]
+                runs[M, 1] = pj[order[a + off]]
+                runs[M, 2] = m
+                M += 1
+                off += m
+            for x in range(a, b):
+                inrun[order[x]] = True
+        a = b
+    nrest = 0
+    for p in range(P):
+        if not inrun[p]:
+            nrest += 1
+    rest = np.empty(nrest, np.int64)
+    c = 0
+    for p in range(P):
+        if not inrun[p]:
+            rest[c] = p
+            c += 1
+    return runs[:M].copy(), rest
