@@ -105,7 +105,7 @@ def test_spatial_sort_keeps_identities_and_physics():
     cfg = Config().with_overrides(["packing.cells=13", "packing.perturbation=1e-2", "output.identify=false"])
     sim = Simulation.from_config(cfg)
     assert sim.beads >= SORT_MIN_BEADS
-    x0 = sim.state.positions.copy()
+    x0 = sim.state.positions[np.argsort(sim.state.ids)]  # by original index (a lattice is stepped site by site)
     e0 = sim.forces().energy
     frame0 = sim.frame()
     sim.state.scaled[:] = sim.state.scaled[::-1]  # scramble, as if beads had wandered
@@ -278,3 +278,22 @@ def test_library_errors_name_no_command_line_flags(tmp_path):
         with pytest.raises(ConfigError) as ei:
             call()
         assert "not a run directory" in str(ei.value) and "--" not in str(ei.value)
+
+
+def test_lattice_start_is_stepped_site_by_site():
+    """A BCC start is renumbered site by site (corners, then centres): the pair list then falls into long
+    constant-offset runs, and the files keep the original numbering."""
+    from beadpress.engine.lattice import build
+
+    cfg = Config().with_overrides(["packing.cells=6", "packing.perturbation=0", "output.identify=false"])
+    sim = Simulation.from_config(cfg)
+    K = sim.beads
+    ids = sim.state.ids
+    np.testing.assert_array_equal(ids[: K // 2] % 2, 0)  # the corner sites first ...
+    np.testing.assert_array_equal(ids[K // 2:] % 2, 1)  # ... then the centres, each block cell by cell
+    assert (np.diff(ids[: K // 2]) > 0).all() and (np.diff(ids[K // 2:]) > 0).all()
+    box, x = build("bcc", 6, sim.material.radius)
+    np.testing.assert_allclose(sim.state.positions, np.mod(x, box)[ids], atol=1e-15)
+    assert sim.pairs.in_runs > 0.7
+    rows = [ln.split() for ln in sim.frame().splitlines()[2:]]
+    np.testing.assert_allclose(np.array([r[1:4] for r in rows], float), np.mod(x, box), atol=1e-12)

@@ -172,8 +172,8 @@ def pair_runs(pi, pj, K, minlen, maxlen):
     least ``minlen`` pairs are taken, each cut into near-equal pieces of at most ``maxlen``.
 
     Returns ``(runs uint32 (M, 3) rows (i0, j0, n), rest int64 (P - sum n,))``: the indices into the list of
-    the pairs in no run, in list order (so the rest keeps the list's sort by i).  Runs are ordered by offset,
-    then by i0: a deterministic function of the set of pairs.
+    the pairs in no run, in list order (so the rest keeps the list's sort by i).  Runs are ordered by i0, then
+    j0: a deterministic function of the set of pairs.
     """
     P = pi.shape[0]
     # two stable counting sorts (by i, then by the offset D = j - i): i ascends within each offset
@@ -225,6 +225,13 @@ def pair_runs(pi, pj, K, minlen, maxlen):
             for x in range(a, b):
                 inrun[order[x]] = True
         a = b
+    runs = runs[:M]
+    # runs in the order of their first bead (not by offset): the pass then works through the beads once, in a
+    # window of a few hundred that stays in cache, instead of sweeping all of s and f once per offset
+    key = np.empty(M, np.int64)
+    for r in range(M):
+        key[r] = np.int64(runs[r, 0]) * K + np.int64(runs[r, 1])
+    runs = runs[np.argsort(key)]
     nrest = 0
     for p in range(P):
         if not inrun[p]:
@@ -235,4 +242,4 @@ def pair_runs(pi, pj, K, minlen, maxlen):
         if not inrun[p]:
             rest[c] = p
             c += 1
-    return runs[:M].copy(), rest
+    return runs, rest
