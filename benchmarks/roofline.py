@@ -23,6 +23,7 @@ Counts per bead-step (p pairs per bead, each listed once; g = global_update, the
   kick-drift, per bead: 13 per component + 1  -> 40 flops.
   Bytes moved beyond L1 (one thread): pair indices 8 p, s 24 (read in the gather), force buffer 48
   (scatter: read + write), kick: force 48 (read, zeroed), u 48 and s 48 (read + write)  -> 8 p + 216 B.
+  (Pairs taken as constant-offset runs, PairList.runs, read no indices: 8 p is an upper bound.)
 """
 
 from __future__ import annotations

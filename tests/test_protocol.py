@@ -53,7 +53,10 @@ def test_two_seeds_go_down_different_branches_of_ideal_bcc():
     d = a.state.positions[np.argsort(a.state.ids)] - b.state.positions[np.argsort(b.state.ids)]
     d -= np.round(d / a.state.lengths) * a.state.lengths
     assert np.abs(d).max() > 0.05 * a.config.material.radius  # not the same end state
-    assert a.summary["energy_per_bead"] == pytest.approx(b.summary["energy_per_bead"], rel=1e-3)  # same phase
+    # same phase: equal enthalpy per bead at the goal pressure, E + sigma0 v / phi, which is stationary in the
+    # volume, so the controller's stress tolerance (|sigma / sigma0 - 1| < 1e-3, which moves the energy alone
+    # by up to ~(5/3) 1e-3 each way: 1.6e-3 apart for these two seeds) enters only at second order
+    assert a.summary["enthalpy_per_bead"] == pytest.approx(b.summary["enthalpy_per_bead"], rel=1e-6)
 
 
 def test_floor_decides_what_is_negative(saddle):
