@@ -1,5 +1,7 @@
 """The compiled force pass equals the NumPy reference (tests/reference.py) on random packings."""
 
+import functools
+
 import numpy as np
 import pytest
 from reference import forces_energy_virial
@@ -145,14 +147,20 @@ def test_runs_and_rest_are_the_pair_list(noise):
     assert pl.in_runs == pytest.approx(pl.runs[:, 2].sum() / len(pl))
 
 
+@functools.lru_cache(maxsize=1)
+def _site_major_case():
+    """A perturbed BCC 6^3 site by site, its pair list and the NumPy reference (computed once: ~1.5 s)."""
+    box, x = _random_packing("bcc", 6, 0.02, 0.03, seed=11)
+    s = np.mod(_site_major(x, 2) / box, 1.0)
+    pl = PairList.build(s, box, 2.2 * R)
+    return box, s, pl, forces_energy_virial(box, s * box, R, M.k)
+
+
 @pytest.mark.parametrize("full", [True, False])
 @pytest.mark.parametrize("parallel,T", [(False, 1), (True, 2), (True, 3)])
 def test_run_pass_matches_reference(parallel, T, full):
-    box, x = _random_packing("bcc", 8, 0.02, 0.03, seed=11)
-    s = np.mod(_site_major(x, 2) / box, 1.0)
-    pl = PairList.build(s, box, 2.2 * R)
+    box, s, pl, (f_ref, e_ref, w_ref, n_ref) = _site_major_case()
     assert 0.3 < pl.in_runs < 1.0  # both paths of the pass are exercised
-    f_ref, e_ref, w_ref, n_ref = forces_energy_virial(box, s * box, R, M.k)
     r = _k.force_sums(s, box, (pl.rest_i, pl.rest_j, pl.rest_shift), R, M.k, M.kso, threads=T, full=full,
                       mic=True, parallel=parallel, runs=pl.runs)
     plain = _k.force_sums(s, box, (pl.i, pl.j, pl.shift), R, M.k, M.kso, threads=T, full=full, mic=True,

@@ -148,13 +148,17 @@ class Simulation:
     def from_arrays(cls, config: Config, box, positions, material: Hertz, controller: PeriTriax,
                     sites: int = 1) -> Simulation:
         """``sites`` > 1: ``positions`` are a lattice of that many sites per cell, numbered cell by cell (as
-        lattice.build gives them); the engine then steps them site by site (bead ``c + n_cells * b`` is site b of
-        cell c; ``state.ids`` keeps the original numbering, in which files are written), the order in which the
-        pair list falls into long constant-offset runs (``PairList.runs``: the vectorised part of the force
-        pass; BCC 30^3: 99 % of the pairs, against 25 % cell by cell)."""
+        lattice.build gives them); in a cell of at least 3 list radii on every edge the engine then steps them
+        site by site (bead ``c + n_cells * b`` is site b of cell c; ``state.ids`` keeps the original numbering,
+        in which files are written), the order in which the pair list falls into long constant-offset runs
+        (``PairList.runs``: the vectorised part of the force pass; BCC 30^3: 99 % of the pairs, against 25 % cell
+        by cell)."""
         state = State.from_positions(box, positions)
         K = state.scaled.shape[0]
-        if sites > 1 and K % sites == 0:
+        rlist = 2.0 * material.radius + config.engine.skin * material.radius  # as _alloc
+        # only where the pair list will have runs (the minimum image, PairList.minimum_image); smaller cells keep
+        # their order
+        if sites > 1 and K % sites == 0 and float(np.min(box)) >= 3.0 * rlist:
             ids = np.arange(K, dtype=np.int64)
             perm = np.argsort((ids % sites) * (K // sites) + ids // sites, kind="stable")
             state.scaled[:] = state.scaled[perm]
