@@ -23,6 +23,7 @@ Counts per bead-step (p pairs per bead, each listed once; g = global_update, the
   kick-drift, per bead: 13 per component + 1  -> 40 flops.
   Bytes moved beyond L1 (one thread): pair indices 8 p, s 24 (read in the gather), force buffer 48
   (scatter: read + write), kick: force 48 (read, zeroed), u 48 and s 48 (read + write)  -> 8 p + 216 B.
+  (Pairs taken as constant-offset runs, PairList.runs, read no indices: 8 p is an upper bound.)
 """
 
 from __future__ import annotations
@@ -128,7 +129,7 @@ def kernel(cells: int) -> dict:
     s2, u2 = sy.s.copy(), sy.u.copy()
 
     def passes(full):
-        return lambda: [kern["force_pass"](sy.s, sy.L, pr.i, pr.j, pr.shift, sy.radius, sy.k, sy.kso, w2.fbuf,
+        return lambda: [kern["force_pass"](sy.s, sy.L, pr.i, pr.j, pr.shift, pr.runs, sy.radius, sy.k, sy.kso, w2.fbuf,
                                            w2.acc, full, pr.minimum_image) for _ in range(10)]
 
     kick = lambda: [kern["kick_drift"](s2, u2, w2.fbuf, sy.L, 1.0 / sy.mass, 0.0, sy.damping, sy.mass, w2.acc)
