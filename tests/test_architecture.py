@@ -175,3 +175,15 @@ def test_engine_modules_do_not_import_structure_at_load():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          cwd=PKG.parent).stdout
     assert out.strip() == "False"
+
+
+def test_the_run_loop_holds_no_kick_certificate_or_identification():
+    """_drive advances, samples and fires writers; the stop (certificate, kick) is the Stability updater's and
+    the structure verdict the identify compute's (engine/updaters.py)."""
+    import inspect
+
+    from beadpress.engine import simulate
+
+    src = inspect.getsource(simulate._drive)
+    for call in (".kick(", ".certify(", "phase_summary", "hold_until", "stopped_record"):
+        assert call not in src, call

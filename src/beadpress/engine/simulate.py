@@ -18,7 +18,7 @@ import numpy as np
 from beadpress import files
 from beadpress.engine import io as bio
 from beadpress.engine import lattice as blat
-from beadpress.engine import limits, rundir
+from beadpress.engine import limits, rundir, updaters
 from beadpress.engine import start as bstart
 from beadpress.engine._kernels import engine as _k
 from beadpress.engine._kernels import layout as _layout
@@ -763,67 +763,31 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
     old_handlers = _install_signal_handlers(stop, armed) if outdir is not None else {}
     # a checkpoint written after the last step (before the final files): only the final files are left to write
     status = _k.CONVERGED if ck is not None and ck.done and ck.converged else _k.CHUNK_DONE
-    certificate = None  # the stability certificate of the final state (output.stability)
-
-    def settle(status):
-        """The controller's test has passed (status CONVERGED): record the as-stopped state the first time,
-        then certify and accept, or kick and go on (CHUNK_DONE).  A signal during the certificate interrupts
-        it at once: the state is untouched (the certificate works on a copy), and the checkpoint written then
-        says the certificate is pending, which a resume takes first."""
-        nonlocal certificate
-        if status != _k.CONVERGED:
-            return status
-        first = sim.as_stopped is None
-        if first:
-            sim.as_stopped = sim.stopped_record()  # what YADE's controller would report (as_stopped)
-        if sim.state.step < sim.hold_until:
-            return _k.CHUNK_DONE  # a kicked mode is still being given time to grow
-        if not o.stability:
-            return status
-        sim.pending_certificate = True
-        if first:  # nothing seeded has acted yet (if the protocol draws nothing before a kick): a branch point
-            for w in writers:
-                w.branch_point(run_)
-        armed.append(True)
-        run_.phase("certifying stability")
-        cert = sim.certify()
-        kick = not cert.stable and ld.on_unstable == "kick" and sim.kicks < ld.max_kicks
-        if kick and o.identify and sim.as_stopped["phase"] is None:
-            sim.as_stopped["phase"] = _phase(sim)[0]  # the as-stopped state is about to change
-        armed.clear()
-        sim.pending_certificate = False
-        if not kick:
-            certificate = cert
-            return status
-        # an instability in progress: push the packing down from the saddle and keep running
-        run_.phase(f"unstable ({cert.negative_modes} negative modes): kick {sim.kicks + 1}/{ld.max_kicks}")
-        sim.kick(cert, ld.kick_size(config.packing.perturbation))
-        sim.hold_until = sim.state.step + ld.kick_steps
-        return _k.CHUNK_DONE
+    stability = updaters.Stability(sim, run_, armed)  # the controller's stop: certificate, kick
 
     try:
         for w in writers:
             w.start(run_)
         fire(status)
         if ck is not None and ck.pending_certificate:
-            status = settle(_k.CONVERGED)  # interrupted while certifying: certify again, then go on
+            status = stability.at_stop(_k.CONVERGED)  # interrupted while certifying: certify again, go on
         while sim.state.step < ld.max_steps and status != _k.CONVERGED:
             if stop:
                 for w in writers:
                     w.interrupted(run_)
                 raise Interrupted(stop[0], sim.state.step, outdir)
             step = sim.state.step
+            hold = stability.next_after(step)
             nxt = min([ld.max_steps, sampling.next_after(step)] + [w.trigger.next_after(step) for w in triggered]
-                      + ([sim.hold_until] if sim.hold_until > step else []))
+                      + ([hold] if hold is not None else []))
             good = sim.snapshot()
             try:
                 status = sim.advance(nxt - step)
             except SimulationError as e:
                 extra = "".join(w.failed(run_, e, good) for w in writers)
                 raise _failed(sim, e, good, extra) from None
-            if sim.hold_until > sim.state.step and sim.state.memory.unbalanced[0] > ld.max_unbalanced:
-                sim.hold_until = sim.state.step  # the kicked mode has grown: a convergence from now on is new
-            status = settle(status)
+            stability.after_chunk()
+            status = stability.at_stop(status)
             run_.done = status == _k.CONVERGED or sim.state.step >= ld.max_steps
             fire(status)
         wall = run_.wall()
@@ -836,9 +800,7 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
         armed.append(True)
         if stop:  # a signal came while the last chunk or its certificate ran: the checkpoint is on disk now
             raise KeyboardInterrupt
-        if o.stability and certificate is None:
-            run_.phase("certifying stability")
-            certificate = sim.certify()
+        certificate = stability.final()
         unstable = status == _k.CONVERGED and certificate is not None and not certificate.stable
         run_.converged = status == _k.CONVERGED and not unstable
         summary = _summary(sim, run_.samples[-1], run_.converged, wall, unstable)
@@ -846,7 +808,7 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
             summary.stability = certificate.to_dict()
         if o.identify:
             run_.phase("identifying the structure")
-            summary.phase, summary.phase_fractions = _phase(sim)
+            summary.phase, summary.phase_fractions = updaters.identify(sim)
         summary.as_stopped = _as_stopped(sim, summary)
         if sim.branched_from is not None:
             summary.branched_from = dict(sim.branched_from)
@@ -864,16 +826,6 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
         for w in writers:
             w.close()
     return Result(summary=run_.summary, samples=run_.samples, state=sim.state, config=config, outdir=outdir)
-
-
-def _phase(sim: Simulation) -> tuple:
-    """(verdict, fractions) of the present packing (:func:`beadpress.structure.phase_summary`)."""
-    from beadpress.structure import phase_summary
-
-    t0 = time.perf_counter()
-    out = phase_summary(sim.state.lengths, sim.state.positions)
-    sim.timers["identify"] = sim.timers.get("identify", 0.0) + time.perf_counter() - t0
-    return out
 
 
 def _as_stopped(sim: Simulation, summary: rundir.Summary) -> dict | None:
