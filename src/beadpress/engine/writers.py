@@ -22,6 +22,7 @@ Hooks of a writer (all optional):
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import sys
 import time
@@ -46,10 +47,50 @@ class Periodic:
         return (step // self.period + 1) * self.period
 
 
+class Snapshot:
+    """What the writers of one step read, computed once on first use (a compute, as HOOMD-blue's): the
+    :class:`~beadpress.engine.io.Frame` of the state (beads in their original order, non-affine velocities, forces),
+    its extended-XYZ text, the sample row and the structure row (class fractions).  ``state``/``pairs``: another
+    state than the present one (the last good state of a failure)."""
+
+    def __init__(self, sim, run=None, state=None, pairs=None, note: str = ""):
+        self.sim, self._run, self._state, self._pairs, self._note = sim, run, state, pairs, note
+        self.step = int((state if state is not None else sim.state).step)
+        self._frame = self._text = self._sample = self._structure = None
+
+    @property
+    def frame(self):
+        if self._frame is None:
+            self._frame = self.sim.frame_data(self._state, self._pairs, self._note)
+        return self._frame
+
+    @property
+    def extxyz(self) -> str:
+        if self._text is None:
+            self._text = bio.extxyz_frame(self.frame)
+        return self._text
+
+    @property
+    def structure(self) -> dict:
+        """The structure row of this step (:func:`structure_row`: class fractions, dominant class)."""
+        if self._structure is None:
+            st = self._state if self._state is not None else self.sim.state
+            self._structure = structure_row(st.step, st.time, st.lengths, st.positions)
+        return self._structure
+
+    @property
+    def sample(self) -> dict:
+        """The sample row of this step: the run's own when it took one here, else computed."""
+        if self._sample is None:
+            last = self._run.samples[-1] if self._run is not None and self._run.samples else None
+            self._sample = last if last is not None and last["step"] == self.step else self.sim.sample()
+        return self._sample
+
+
 @dataclass
 class Run:
     """What writers see: the simulation, the samples so far, the directory, the checkpoint resumed from,
-    and, at the end, whether it converged and the summary."""
+    the :attr:`snapshot` of the present step, and, at the end, whether it converged and the summary."""
 
     sim: object  # beadpress.engine.simulate.Simulation
     outdir: Path | None
@@ -65,6 +106,15 @@ class Run:
     @property
     def step(self) -> int:
         return int(self.sim.state.step)
+
+    @property
+    def snapshot(self) -> Snapshot:
+        """The :class:`Snapshot` of the present step (one per step: every writer reads the same one).  A
+        writer that changed the state (none of the default ones does) must not use an older one."""
+        snap = self.__dict__.get("_snapshot")
+        if snap is None or snap.step != self.step or snap.sim is not self.sim:
+            snap = self.__dict__["_snapshot"] = Snapshot(self.sim, self)
+        return snap
 
     def wall(self) -> float:
         """Wall time of the run so far, s (including the time before a resume)."""
@@ -202,10 +252,9 @@ class TrajectoryWriter(Writer):
     def write(self, run: Run) -> None:
         if self._last == run.step:
             return
-        fr = run.sim.frame_data()
+        fr = run.snapshot.frame
         if self.fmt == "gsd":
-            last = run.samples[-1] if run.samples else None
-            fr.log = last if last is not None and last["step"] == run.step else run.sim.sample()
+            fr = dataclasses.replace(fr, log=run.snapshot.sample)  # the shared frame stays as it was
             try:
                 bio.gsd_append(self.path, fr)
             except OSError as e:
@@ -402,7 +451,7 @@ class FinalFrameWriter(Writer):
         self.path.unlink(missing_ok=True)
 
     def finish(self, run: Run) -> None:
-        files.atomic_write(self.path, run.sim.frame())
+        files.atomic_write(self.path, run.snapshot.extxyz)
 
 
 class SummaryWriter(Writer):
@@ -429,7 +478,8 @@ class FailureWriter(Writer):
         state, pairs = good
         path = self.outdir / rundir.LAST_GOOD
         try:
-            files.atomic_write(path, run.sim.frame(state, pairs, comment=f"last good state before: {err}"))
+            good_frame = Snapshot(run.sim, state=state, pairs=pairs, note=f"last good state before: {err}")
+            files.atomic_write(path, good_frame.extxyz)
             extra = f" Last good state (step {state.step}) saved to {path}."
         except OSError as e:
             extra = f" The last good state could not be saved ({e})."
@@ -689,8 +739,7 @@ class StructureFractionsWriter(Writer):
     def _row(self, run: Run) -> None:
         if self._last == run.step:
             return
-        st = run.sim.state
-        r = structure_row(st.step, st.time, st.lengths, st.positions)
+        r = run.snapshot.structure
         if self._columns is None:
             self._header(r)
         self._fh.write(",".join(_fmt_cell(r.get(c, 0.0)) for c in self._columns) + "\n")
