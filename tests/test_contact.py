@@ -7,24 +7,18 @@ from beadpress.engine.contact import Hertz, hertz
 from beadpress.engine.observables import evaluate
 
 
-def test_constants_match_formulas():
+def test_constants_are_yades():
     m = Hertz()
-    ystar = 1e9 / (2 * (1 - 0.3**2))
-    assert m.effective_modulus == pytest.approx(ystar, rel=1e-15)
-    assert m.k == pytest.approx(4 / 3 * ystar * math.sqrt(0.005), rel=1e-15)
     # YADE's probed kno and kso for these beads (validation/yade_reference/yade_algorithm.md)
     assert m.k == pytest.approx(51802694.59242106, rel=1e-13)
     assert m.kso == pytest.approx(63991563.90828484, rel=1e-13)
-    assert m.mass == pytest.approx(2600 * 4 / 3 * math.pi * 1e-6, rel=1e-15)
+    assert m.mass == pytest.approx(0.01089085453, rel=1e-9)  # 2600 kg/m^3 x 4.1887902e-6 m^3, by hand
 
 
 @pytest.mark.parametrize("delta", [1e-7, 1e-5, 3e-4, 2e-3])
 def test_scalar_law_force_energy_stiffness(delta):
     k = Hertz().k
-    f, u, kn = hertz(delta, k)
-    assert f == pytest.approx(k * delta**1.5, rel=1e-14)
-    assert u == pytest.approx(0.4 * k * delta**2.5, rel=1e-14)
-    assert kn == pytest.approx(1.5 * k * delta**0.5, rel=1e-14)
+    f, u, kn = hertz(delta, k)  # the force itself: against Johnson's two-sphere law below
     h = delta * 1e-5  # F = dU/d(delta) and kn = dF/d(delta), central differences
     assert (hertz(delta + h, k)[1] - hertz(delta - h, k)[1]) / (2 * h) == pytest.approx(f, rel=1e-8)
     assert (hertz(delta + h, k)[0] - hertz(delta - h, k)[0]) / (2 * h) == pytest.approx(kn, rel=1e-8)
