@@ -110,3 +110,30 @@ def test_a_run_that_never_stops_is_shared_whole(tmp_path):
         assert a.tobytes() == b.tobytes()
     for f in ("timeseries.csv", "final.extxyz"):
         assert (tmp_path / "b3" / f).read_bytes() == (tmp_path / "s3" / f).read_bytes(), f
+
+
+def test_a_trunk_resumed_before_its_first_stop_still_keeps_it(tmp_path, runs):
+    """A sweep's trunk interrupted during its ramp and resumed writes its branch point all the same."""
+    import os
+    import signal
+
+    from beadpress.engine.writers import Periodic, Writer, default_writers
+
+    class SigtermAt(Writer):  # SIGTERM to this process at step 1000: the run checkpoints and stops
+        def __init__(self):
+            self.trigger, self.sent = Periodic(500), False
+
+        def write(self, run):
+            if run.step >= 1000 and not self.sent:
+                self.sent = True
+                os.kill(os.getpid(), signal.SIGTERM)
+
+    cfg, rd = _cfg(0), tmp_path / "s0"
+    with pytest.raises(S.Interrupted):
+        S.run(cfg, out=rd, writers=[*default_writers(cfg, rd, 128, False, True), SigtermAt()])
+    assert (rd / "checkpoint.npz").exists() and not (rd / "branch.npz").exists()
+    S.resume(rd, branch_point=True)
+    assert (rd / "branch.npz").exists()
+    branched = S.branch(rd, _cfg(1), tmp_path / "b1")
+    for a, b in zip(_arrays(runs[2]), _arrays(branched)):  # seed 1 from step 0 (the module's fixture)
+        assert a.tobytes() == b.tobytes()

@@ -563,8 +563,9 @@ def run(config: Config | None = None, out=None, progress: bool = False, write: b
         return _drive(sim, outdir, _writers(sim, outdir, progress, write, writers, branch_point), None)
 
 
-def resume(out, progress: bool = False) -> Result:
-    """Continue the run in directory ``out`` from its checkpoint (from step 0 if it has none yet).
+def resume(out, progress: bool = False, branch_point: bool = False) -> Result:
+    """Continue the run in directory ``out`` from its checkpoint (from step 0 if it has none yet);
+    ``branch_point`` as in :func:`run` (written if the run has not yet stopped).
 
     The final state equals, bit for bit, that of the same run never stopped (same ``engine.threads``
     above :data:`PARALLEL_MIN_BEADS` beads).  ConfigError when ``out`` is not a run directory, its
@@ -581,7 +582,7 @@ def resume(out, progress: bool = False) -> Result:
             raise AlreadyComplete(f"run {str(outdir)!r} is already complete (summary.json exists); nothing to "
                                   "resume")
         rundir.remove_stale_temps(outdir)
-        return _resume_locked(outdir, config, progress)
+        return _resume_locked(outdir, config, progress, branch_point)
 
 
 def seed_free(config: Config) -> bool:
@@ -650,7 +651,7 @@ class _ResumeHint:
         return False
 
 
-def _resume_locked(outdir: Path, config: Config, progress: bool) -> Result:
+def _resume_locked(outdir: Path, config: Config, progress: bool, branch_point: bool = False) -> Result:
     from beadpress.engine import checkpoint as bck
 
     ckpath = outdir / rundir.CHECKPOINT
@@ -666,7 +667,7 @@ def _resume_locked(outdir: Path, config: Config, progress: bool) -> Result:
         if ck.threads != sim.threads:
             print(f"beadpress: warning: checkpoint written with {ck.threads} threads, resuming with "
                   f"{sim.threads}: the result will not be bit-identical (set engine.threads)", file=sys.stderr)
-    return _drive(sim, outdir, _writers(sim, outdir, progress, True, None), ck)
+    return _drive(sim, outdir, _writers(sim, outdir, progress, True, None, branch_point), ck)
 
 
 def _writers(sim: Simulation, outdir: Path, progress: bool, write: bool, writers, branch_point=False) -> list:

@@ -260,7 +260,7 @@ def run_point(config: dict, rundir: str, trunk: str | None = None, branch_point:
             if rdir.config_file.exists() and rdir.checkpoint_file.exists():
                 try:  # an interrupted earlier attempt: continue it from its last checkpoint
                     if Config.from_toml(rdir.config_file) == cfg:
-                        resume(rd, progress=False)
+                        resume(rd, progress=False, branch_point=branch_point)
                         resumed = True
                 except CheckpointError:
                     resumed = False
