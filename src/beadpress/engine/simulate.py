@@ -593,6 +593,12 @@ def seed_free(config: Config) -> bool:
     return p.perturbation == 0 and (p.noise == 0 or p.noise_model == "splitting") and not p.start
 
 
+def unseeded(config: dict) -> dict:
+    """A config table (``Config.to_dict()``) without ``packing.seed``: what runs that may branch share."""
+    return {sec: {k: v for k, v in kv.items() if (sec, k) != ("packing", "seed")} if isinstance(kv, dict) else kv
+            for sec, kv in config.items()}
+
+
 def branch(trunk, config: Config, out, progress: bool = False) -> Result:
     """Run ``config`` in ``out`` from the branch point of the run in ``trunk`` (its ``branch.npz``, written by
     ``run(..., branch_point=True)``): the same run with another ``packing.seed``, from the controller's first
@@ -611,11 +617,6 @@ def branch(trunk, config: Config, out, progress: bool = False) -> Result:
                           "> 0, or a seeded noise model); run it from step 0")
     ck = bck.load(trunk / rundir.BRANCH)
     mine = config.to_dict()
-
-    def unseeded(cfg: dict) -> dict:
-        return {sec: {k: v for k, v in kv.items() if (sec, k) != ("packing", "seed")} if isinstance(kv, dict)
-                else kv for sec, kv in cfg.items()}
-
     if unseeded(ck.config) != unseeded(mine):
         raise ConfigError(f"branch: the run in {str(trunk)!r} has another config than this one (not only "
                           "packing.seed)")

@@ -102,6 +102,7 @@ class Run:
     done: bool = False
     converged: bool = False
     summary: dict | None = None
+    _snapshot: Snapshot | None = field(default=None, repr=False)
 
     @property
     def step(self) -> int:
@@ -111,10 +112,9 @@ class Run:
     def snapshot(self) -> Snapshot:
         """The :class:`Snapshot` of the present step (one per step: every writer reads the same one).  A
         writer that changed the state (none of the default ones does) must not use an older one."""
-        snap = self.__dict__.get("_snapshot")
-        if snap is None or snap.step != self.step or snap.sim is not self.sim:
-            snap = self.__dict__["_snapshot"] = Snapshot(self.sim, self)
-        return snap
+        if self._snapshot is None or self._snapshot.step != self.step or self._snapshot.sim is not self.sim:
+            self._snapshot = Snapshot(self.sim, self)
+        return self._snapshot
 
     def wall(self) -> float:
         """Wall time of the run so far, s (including the time before a resume)."""

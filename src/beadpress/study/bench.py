@@ -147,32 +147,12 @@ class _Timed:
         self._seen["sim"] = run.sim
         return self._call("start", run)
 
-    def write(self, run):
-        return self._call("write", run)
-
-    def sync(self, run):
-        return self._call("sync", run)
-
-    def interrupted(self, run):
-        return self._call("interrupted", run)
-
-    def stepped(self, run):
-        return self._call("stepped", run)
-
-    def phase(self, run, name):
-        return self._call("phase", run, name)
-
-    def branch_point(self, run):
-        return self._call("branch_point", run)
-
-    def failed(self, run, err, good):
-        return self._call("failed", run, err, good)
-
-    def finish(self, run):
-        return self._call("finish", run)
-
-    def close(self):
-        return self._call("close")
+    def __getattr__(self, name):
+        # every other hook of the wrapped writer (write, sync, stepped, branch_point, finish, ...), timed: a
+        # hook added to Writer is timed without a line here
+        if name.startswith("_") or not callable(getattr(self._w, name, None)):
+            raise AttributeError(name)
+        return lambda *a: self._call(name, *a)
 
 
 def profile_run(name: str, overrides, outdir) -> dict:

@@ -495,13 +495,12 @@ def trunks(points: list) -> dict:
     among the points whose configs differ only in ``packing.seed`` and whose protocol is seed-free, the
     lowest seed is the trunk of the others (a trunk maps to itself)."""
     from beadpress.engine.config import Config
-    from beadpress.engine.simulate import seed_free
+    from beadpress.engine.simulate import seed_free, unseeded
 
     groups: dict = {}
     for pt in points:
-        rest = {sec: {k: v for k, v in kv.items() if (sec, k) != ("packing", "seed")} if isinstance(kv, dict)
-                else kv for sec, kv in pt.config.items()}
-        groups.setdefault(json.dumps(rest, sort_keys=True), []).append((pt.config["packing"].get("seed", 0), pt))
+        key = json.dumps(unseeded(pt.config), sort_keys=True)
+        groups.setdefault(key, []).append((pt.config["packing"].get("seed", 0), pt))
     out = {}
     for members in groups.values():
         if len(members) < 2 or not seed_free(Config.from_dict(members[0][1].config)):
