@@ -1,45 +1,101 @@
-"""Tables of a size sweep in progress, for docs/reproduction.md: the published points it reaches and its runs.
+"""Tables of a size sweep (in progress or done) for docs/reproduction.md, rendered from stored rows.
 
-    python validation/study_progress.py SWEEP_DIR [--verdict certified|as-stopped]
+    python validation/study_progress.py store SWEEP_DIR ROWS.json       # the sweep's finished runs -> ROWS.json
+    python validation/study_progress.py table ROWS.json [--verdict certified|as-stopped]   # print the tables
+    python validation/study_progress.py docs ROWS.json NAME docs/reproduction.md    # rewrite that doc's block
 
-Reads the finished runs of ``SWEEP_DIR`` (a sweep still running is read run by run) and prints (1) the
-point-by-point comparison with the published outcomes (``report.published_table``: k/n, Wilson interval) and
-(2) one row per finished run: lattice, N, seed, the certified and the as-stopped verdict, phi, steps (and the
-as-stopped step), kicks, run wall time and the commit it was made with.
+``store`` keeps every finished run's row of the results table (``results_table``: verdicts, phi, steps,
+as-stopped state, stability, provenance columns) so the tables can be rendered again without the sweep.
+``table`` prints a summary line (runs, summed run wall time, core-hours, bead-steps, the commits that made
+the runs), the point-by-point comparison with the published outcomes (``report.published_table``: k/n,
+Wilson interval, under the current classifier's labels as stored) and one row per run.  ``docs`` replaces
+the text between ``<!-- study_progress:NAME -->`` and ``<!-- /study_progress:NAME -->`` in the doc.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))  # this checkout's package
 
 
-def main(argv=None) -> int:
-    from beadpress.engine.rundir import RunDir
-    from beadpress.study import outcomes as bo
-    from beadpress.study import report
+def store(sweep: str, rows: Path) -> None:
     from beadpress.study import sweep as bsw
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("sweep")
-    ap.add_argument("--verdict", choices=bo.VERDICTS, default="certified")
-    a = ap.parse_args(argv)
-    df = bsw.read_results(a.sweep)
+    # the runs as they are now (a results table on disk may be that of an earlier, stopped invocation)
+    df = bsw.results_table(sweep, bsw.expand(bsw.load_sweep(Path(sweep) / bsw.SWEEP_FILE)))
     done = df[df.status == "done"].sort_values(["lattice", "N", "packing.seed"])
-    print(f"{len(done)} of {len(df)} runs finished; summed run wall time {done.wall_s.sum():.0f} s\n")
-    table, _ = report.published_table({"size": bo.as_verdict(df, a.verdict)})
-    print(table + "\n")
-    print("| lattice | N | seed | certified verdict | as-stopped verdict | φ | steps (as-stopped) | kicks | wall [s] |"
-          " commit |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    from beadpress.engine.rundir import RunDir
+
+    recs = []
     for r in done.to_dict("records"):
-        s = RunDir(bsw.run_dir(a.sweep, r["name"])).summary()
-        prov = (s.provenance or {}).get("commit") or "–"
-        print(f"| {r['lattice'].upper()} | {r['N']} | {r['packing.seed']} | {r['phase']} | {r['as_stopped_phase']} | "
-              f"{r['phi']:.4f} | {r['steps']} ({r['as_stopped_step']}) | {s.kicks} | {r['wall_s']:.0f} | {prov[:7]} |")
+        rec = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in r.items()}
+        b = RunDir(bsw.run_dir(sweep, r["name"])).summary().branched_from  # a seed that continued another's run
+        rec["stepped"] = int(r["steps"]) - (int(b["step"]) if b else 0)  # the steps this run made itself
+        recs.append(rec)
+    rows.write_text(json.dumps({"sweep": Path(sweep).name, "grid_points": len(df), "runs": recs}, indent=0,
+                               default=str) + "\n")
+
+
+def render(rows: Path, verdict: str = "certified") -> str:
+    import pandas as pd
+
+    from beadpress.study import outcomes as bo
+    from beadpress.study import report
+
+    data = json.loads(rows.read_text())
+    df = pd.DataFrame(data["runs"])
+    commits = sorted({str(c)[:7] for c in df.get("prov_commit", pd.Series(dtype=str)).dropna()})
+    bead_steps = float((df["stepped"] * df["beads"]).sum())  # a branched seed's shared ramp counted once
+    table, _ = report.published_table({"size": bo.as_verdict(df, verdict)})
+    agree = [ln.split("|")[1].strip() for ln in table.splitlines() if ln.rstrip().endswith("| yes |")]
+    points = sum(1 for ln in table.splitlines()[2:] if ln.startswith("| "))
+    out = [f"*Rendered by `python validation/study_progress.py` from `{rows.as_posix()}`: {len(df)} of "
+           f"{data['grid_points']} grid points finished; summed run wall time {df['wall_s'].sum():.0f} s "
+           f"({df['wall_s'].sum() / 3600:.2f} core-hours, one thread per run), {bead_steps:.3g} bead-steps; runs "
+           f"made by commit {', '.join(commits) or '–'} (engine and classifier of that commit).  Verdict: {verdict}; "
+           f"{len(agree)} of the {points} published points reached agree (P ≥ 0.5): {', '.join(agree) or 'none'}.*",
+           "", table, "",
+           "| lattice | N | seed | certified verdict | as-stopped verdict | φ | steps (as-stopped) | wall [s] |",
+           "|---|---|---|---|---|---|---|---|"]
+    for r in df.to_dict("records"):
+        out.append(f"| {r['lattice'].upper()} | {r['N']} | {r['packing.seed']} | {r['phase']} | "
+                   f"{r['as_stopped_phase']} | {r['phi']:.4f} | {r['steps']} ({r['as_stopped_step']}) | "
+                   f"{r['wall_s']:.0f} |")
+    return "\n".join(out)
+
+
+def docs(rows: Path, name: str, doc: Path) -> None:
+    text = doc.read_text()
+    start, end = f"<!-- study_progress:{name} -->", f"<!-- /study_progress:{name} -->"
+    i, j = text.index(start) + len(start), text.index(end)
+    doc.write_text(text[:i] + "\n" + render(rows) + "\n" + text[j:])
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    p = sub.add_parser("store")
+    p.add_argument("sweep")
+    p.add_argument("rows", type=Path)
+    p = sub.add_parser("table")
+    p.add_argument("rows", type=Path)
+    p.add_argument("--verdict", choices=("certified", "as-stopped"), default="certified")
+    p = sub.add_parser("docs")
+    p.add_argument("rows", type=Path)
+    p.add_argument("name")
+    p.add_argument("doc", type=Path)
+    a = ap.parse_args(argv)
+    if a.cmd == "store":
+        store(a.sweep, a.rows)
+    elif a.cmd == "table":
+        print(render(a.rows, a.verdict))
+    else:
+        docs(a.rows, a.name, a.doc)
     return 0
 
 

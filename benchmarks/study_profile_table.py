@@ -1,0 +1,52 @@
+"""The study profile (``beadpress bench --study --json F``) as a markdown table, for docs/performance.md.
+
+    python benchmarks/study_profile_table.py benchmarks/results/study_profile-COMMIT.json
+    python benchmarks/study_profile_table.py F --docs docs/performance.md NAME   # rewrite that doc's block
+
+The block of ``--docs`` is the text between ``<!-- study_profile:NAME -->`` and ``<!-- /study_profile:NAME -->``;
+the commit is the one the file's name gives (``study_profile-<commit>.json``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+PARTS = ("kernel", "certificate", "identification", "io", "rest")
+
+
+def table(path: Path) -> str:
+    out = json.loads(path.read_text())
+    commit = path.stem.split("-", 1)[-1]
+    lines = [f"*Rendered by `python benchmarks/study_profile_table.py {path.as_posix()}` (runs of commit {commit}).*",
+             "", "| run | beads | thr | bead-steps | wall s | " + " | ".join(PARTS) + " | eff |",
+             "|---|---|---|---|---|" + "---|" * len(PARTS) + "---|"]
+    for r in out["runs"] + [dict(out["total"], name="**total**", beads="", threads="")]:
+        core = sum(r["core_s"].values())
+        lines.append(f"| {r['name']} | {r['beads']} | {r['threads']} | {r['bead_steps']:.3g} | {r['wall_s']:.1f} | "
+                     + " | ".join(f"{100 * r['core_s'][p] / core:.1f} %" for p in PARTS)
+                     + f" | {r['efficiency']:.2f} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("json", type=Path)
+    ap.add_argument("--docs", nargs=2, metavar=("DOC", "NAME"))
+    a = ap.parse_args(argv)
+    text = table(a.json)
+    if not a.docs:
+        print(text)
+        return 0
+    doc, name = Path(a.docs[0]), a.docs[1]
+    s = doc.read_text()
+    start, end = f"<!-- study_profile:{name} -->", f"<!-- /study_profile:{name} -->"
+    i, j = s.index(start) + len(start), s.index(end)
+    doc.write_text(s[:i] + "\n" + text + "\n" + s[j:])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
