@@ -232,3 +232,26 @@ def test_outcomes_reads_a_sweep_without_a_table(tmp_path, capsys):
     assert outcomes.main([str(out)]) == 0
     cap = capsys.readouterr()
     assert "1 of 2 runs are not finished" in cap.err and "1 missing" in cap.out
+
+
+def test_a_table_older_than_a_run_is_not_read(tmp_path):
+    """A results table written by an invocation that stopped before a run finished (or by another one) must
+    not hide that run: a sweep directory is read from its runs when one of them is newer than its table."""
+    f = tmp_path / "s.toml"
+    f.write_text(SHORT.replace("max_steps = 80000", "max_steps = 200").replace("[0, 1, 2, 3]", "[0, 1]"))
+    out = tmp_path / "sw"
+    bsw.main([str(f), "--out", str(out), "--workers", "0", "--quiet"])
+    assert (bsw.read_results(out)["status"] == "done").sum() == 2
+    (out / "runs" / "seed=1").rename(tmp_path / "aside")
+    table = bsw.results_table(out)  # the table of an invocation that stopped before seed=1 finished
+    (tmp_path / "aside").rename(out / "runs" / "seed=1")
+    table.to_parquet(out / "results.parquet")
+    table.to_csv(out / "results.csv", index=False)
+    old = min(f.stat().st_mtime for f in out.glob("runs/*/summary.json")) - 10
+    for name in ("results.parquet", "results.csv"):
+        os.utime(out / name, (old, old))
+    df = bsw.read_results(out)
+    assert (df["status"] == "done").sum() == 2 and set(df["name"]) == {"seed=0", "seed=1"}
+    for name in ("results.parquet", "results.csv"):  # the table newer than every run again: it is read
+        os.utime(out / name)
+    assert (bsw.read_results(out)["status"] == "done").sum() == 1

@@ -894,12 +894,13 @@ def read_results(path):
 
     p = Path(path)
     if p.is_dir():
-        if (p / RESULTS_PARQUET).exists():
-            p = p / RESULTS_PARQUET
-        elif (p / RESULTS_CSV).exists():
-            p = p / RESULTS_CSV
-        elif (p / SWEEP_FILE).is_file():  # a sweep still running, or stopped before its table: read its runs
+        table = next((p / f for f in (RESULTS_PARQUET, RESULTS_CSV) if (p / f).exists()), None)
+        if (p / SWEEP_FILE).is_file() and (table is None or _newer_runs(p, table.stat().st_mtime)):
+            # a sweep still running, stopped before its table, or grown since its table was written (another
+            # invocation, or one that was stopped): the runs are the truth
             return results_table(p)
+        if table is not None:
+            p = table
         else:
             raise SweepError(f"{str(path)!r} has no {RESULTS_PARQUET} or {RESULTS_CSV} nor sweep.toml (not a sweep "
                              "directory?)")
@@ -909,6 +910,13 @@ def read_results(path):
         return pd.read_parquet(p) if p.suffix == ".parquet" else pd.read_csv(p)
     except Exception as e:
         raise SweepError(f"{str(p)!r} is not a results table ({' '.join(str(e).split())[:120]})") from None
+
+
+def _newer_runs(out: Path, mtime: float) -> bool:
+    """Whether any run of sweep directory ``out`` wrote its summary after ``mtime`` (seconds since the epoch)."""
+    from beadpress.engine.rundir import SUMMARY
+
+    return any(f.stat().st_mtime > mtime for f in (out / RUNS).glob(f"*/{SUMMARY}"))
 
 
 def unfinished_note(df) -> str:
