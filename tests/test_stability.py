@@ -243,3 +243,65 @@ def test_hessian_takes_force_and_stiffness_from_the_law_it_is_given():
     Kp = hessian(box, pos, M.radius, k, P, cell=False, law=spring)[0].toarray()[3:6, 3:6]
     assert n @ Kp @ n == pytest.approx(k, rel=1e-12)
     assert np.trace(Kp) - n @ Kp @ n == pytest.approx(-2 * k * delta / (2 * M.radius - delta), rel=1e-9)
+
+
+def _interpolation(scaled, G):
+    """The coarse grid's trilinear interpolation P (3K x 3 G^3, dense) written out from its definition."""
+    K = len(scaled)
+    P = np.zeros((3 * K, 3 * G**3))
+    for r, s in enumerate(scaled):
+        x = s * G
+        base, t = np.floor(x).astype(int), x - np.floor(x)
+        for c in np.ndindex(2, 2, 2):
+            n = (base + c) % G
+            wgt = np.prod(np.where(np.array(c) == 1, t, 1 - t))
+            for a in range(3):
+                P[3 * r + a, 3 * ((n[0] * G + n[1]) * G + n[2]) + a] += wgt
+    return P
+
+
+def test_coarse_matrix_is_the_galerkin_product_of_the_interpolation():
+    from beadpress.engine._kernels import hessian as kh
+    from beadpress.engine.stability import HessianOperator
+
+    box, pos = blat.build("bcc", 3, M.radius, perturbation=0.02, seed=5)
+    box, pos = box * 0.985, pos * 0.985
+    op = HessianOperator(box, pos, M.radius, M.k, P, cell=False)
+    H, _ = hessian(box, pos, M.radius, M.k, P, cell=False)
+    G = 2  # 2 nodes per axis: a bead's 8 nodes and its partner's coincide, the merged case
+    idx, w = kh.coarse_weights(op.scaled, G)
+    i, j, Kp = op.pair_blocks
+    A = kh.coarse_matrix(i, j, Kp, idx, w, G**3)
+    Pm = _interpolation(op.scaled, G)
+    ref = Pm.T @ H.toarray() @ Pm
+    np.testing.assert_allclose(A, ref, rtol=0, atol=1e-10 * np.abs(ref).max())
+    G = 3
+    idx, w = kh.coarse_weights(op.scaled, G)
+    Pm = _interpolation(op.scaled, G)
+    ref = Pm.T @ H.toarray() @ Pm
+    np.testing.assert_allclose(kh.coarse_matrix(i, j, Kp, idx, w, G**3), ref, rtol=0, atol=1e-10 * np.abs(ref).max())
+
+
+def test_two_grid_preconditioner_is_symmetric_positive_definite():
+    """The V-cycle (damped Jacobi sweeps around the coarse correction) is a fixed SPD operator on a stable packing:
+    what LOBPCG needs; a damping past 2 / rho (rho the spectral radius of D^-1 H) would make it indefinite."""
+    from beadpress.engine import stability as st
+
+    box, pos = _ideal("fcc", 4)  # 256 beads: a 2^3 coarse grid
+    pos = pos + np.random.default_rng(6).normal(0, 1e-3 * M.radius, pos.shape)
+    op = st.HessianOperator(box, pos, M.radius, M.k, P)
+    scale = float(np.abs(np.diagonal(op.diag_blocks, axis1=1, axis2=2)).mean())
+    Mi = st._two_level(op, scale)(np.eye(op.n))
+    assert np.abs(Mi - Mi.T).max() < 1e-5 * np.abs(Mi).max()  # float32 round-off
+    w = np.linalg.eigvalsh(0.5 * (Mi + Mi.T))
+    assert w.min() > 0
+    # and it preconditions: the spread of M^-1 H (on the complement of the translations) far below that of H
+    H = op.matmat(np.eye(op.n))
+    T = np.zeros((op.n, 3))
+    for c in range(3):
+        T[c:3 * len(pos):3, c] = 1 / np.sqrt(len(pos))
+    Q = np.linalg.qr(np.hstack([T, np.random.default_rng(0).standard_normal((op.n, op.n - 3))]))[0][:, 3:]
+    L = np.linalg.cholesky(Q.T @ (0.5 * (Mi + Mi.T)) @ Q)
+    kappa = np.linalg.eigvalsh(L.T @ Q.T @ H @ Q @ L)
+    h = np.linalg.eigvalsh(Q.T @ H @ Q)
+    assert kappa.max() / kappa.min() < 0.1 * h.max() / h.min()

@@ -211,22 +211,32 @@ class HessianOperator:
         self.coupling = coupling.reshape(3 * K, 3) if cell else None  # H[u, eta] (3K, 3)
         self.cell_block = 0.5 * (E + E.T) if cell else None
         self.n = 3 * K + (3 if cell else 0)
-        self._mm = _kh.block_matmat
+        self._coupling = coupling  # (K, 3, 3), zeros without the cell: the kernel's form
+        self._cast = {np.dtype(np.float64): (self.blocks, coupling, self.cell_block)}
 
     @property
     def diag_blocks(self) -> np.ndarray:
         return self.blocks[self.indptr[:-1]]
 
-    def matmat(self, X: np.ndarray) -> np.ndarray:
+    def matmat(self, X: np.ndarray, dtype=np.float64) -> np.ndarray:
+        """H X for X (n, m), in ``dtype`` (float64, or float32 for the preconditioner: the blocks are rounded to
+        it once and kept)."""
+        from beadpress.engine._kernels import hessian as _kh
+
+        dt = np.dtype(dtype)
+        if dt not in self._cast:
+            self._cast[dt] = tuple(None if a is None else a.astype(dt) for a in self._cast[np.dtype(np.float64)])
+        blocks, coupling, cell_block = self._cast[dt]
         K = self.K
-        X = np.ascontiguousarray(X, dtype=np.float64).reshape(self.n, -1)
+        X = np.ascontiguousarray(X, dtype=dt).reshape(self.n, -1)
         m = X.shape[1]
         Y = np.empty_like(X)
-        Yb = Y[:3 * K].reshape(K, 3, m)
-        self._mm(self.indptr, self.indices, self.blocks, X[:3 * K].reshape(K, 3, m), Yb)
-        if self.coupling is not None:
-            Y[:3 * K] += self.coupling @ X[3 * K:]
-            Y[3 * K:] = self.coupling.T @ X[:3 * K] + self.cell_block @ X[3 * K:]
+        Xc = X[3 * K:] if cell_block is not None else np.zeros((3, m), dt)
+        Yc = np.empty((-(-K // _kh._ROWS_PER_TASK), 3, m), dt)
+        _kh.block_matmat(self.indptr, self.indices, blocks, coupling, X[:3 * K].reshape(K, 3, m), Xc,
+                         Y[:3 * K].reshape(K, 3, m), Yc)
+        if cell_block is not None:
+            Y[3 * K:] = Yc.sum(0) + cell_block @ Xc
         return Y
 
 
@@ -271,6 +281,7 @@ def _combine(basis, edges, coef, k):
     return out
 
 
+
 def _lobpcg(matmat, prec, proj, X, nev: int, maxiter: int = MAX_ITER):
     """Lowest eigenpairs of the symmetric operator ``matmat`` (scaled to ~1) in the complement of the
     constraints removed by ``proj``: locally optimal block preconditioned conjugate gradient (Knyazev, SIAM J. Sci.
@@ -290,7 +301,8 @@ def _lobpcg(matmat, prec, proj, X, nev: int, maxiter: int = MAX_ITER):
     it = 0
     res = np.inf
     for it in range(1, maxiter + 1):  # noqa: B007 -- the count is returned
-        R = AX - X * theta
+        R = X * theta
+        np.subtract(AX, R, out=R)
         rn = np.sqrt(np.einsum("ij,ij->j", R, R))
         res = float(rn[:nev].max())
         hist.append(theta[:nev].copy())
@@ -336,16 +348,17 @@ def _lobpcg(matmat, prec, proj, X, nev: int, maxiter: int = MAX_ITER):
     return theta, X, it, converged, res
 
 
-def _block_jacobi(op: HessianOperator, scale: float):
+def _block_jacobi(op: HessianOperator, scale: float, dtype=np.float64):
     """Preconditioner: the inverse of every bead's 3x3 diagonal block (and of the cell block), made positive
-    definite (|eigenvalues|, floored at 1e-2 x scale: beads without contacts, planar contacts)."""
+    definite (|eigenvalues|, floored at 1e-2 x scale: beads without contacts, planar contacts); applied to
+    arrays of ``dtype`` (n, m)."""
     w, U = np.linalg.eigh(op.diag_blocks)
     w = np.maximum(np.abs(w), 1e-2 * scale)
-    Binv = np.einsum("kab,kb,kcb->kac", U, 1.0 / w, U)
+    Binv = np.einsum("kab,kb,kcb->kac", U, 1.0 / w, U).astype(dtype)
     Cinv = None
     if op.cell_block is not None:
         wc, Uc = np.linalg.eigh(op.cell_block)
-        Cinv = (Uc / np.maximum(np.abs(wc), 1e-2 * scale)) @ Uc.T
+        Cinv = ((Uc / np.maximum(np.abs(wc), 1e-2 * scale)) @ Uc.T).astype(dtype)
     K = op.K
     from beadpress.engine._kernels import hessian as _kh
 
@@ -363,57 +376,94 @@ def _block_jacobi(op: HessianOperator, scale: float):
 
 #: The preconditioner's coarse grid: G^3 nodes, G = (beads / COARSE_BEADS)^(1/3) within [2, COARSE_MAX].
 COARSE_BEADS = 32
-COARSE_MAX = 10
+COARSE_MAX = 8
+#: Damped block-Jacobi sweeps before and after the coarse-grid correction (the V-cycle of :func:`_two_level`).
+SMOOTH = 3
+#: Jacobi damping omega = SMOOTH_WEIGHT / rho, rho the spectral radius of D^-1 H from POWER_ITERS power
+#: iterations (an estimate from below; the sweeps contract while omega rho < 2: rho ~ 2 for a packing).
+SMOOTH_WEIGHT = 1.5
+POWER_ITERS = 12
 
 
 def _two_level(op: HessianOperator, scale: float):
-    """Preconditioner: block Jacobi plus a coarse-grid correction, M^-1 = D^-1 + P A_c^-1 P^T (additive two-level
-    Schwarz; Toselli & Widlund, Domain Decomposition Methods, Springer 2005, ch. 2).  P interpolates bead
-    displacements trilinearly from a periodic G^3 grid of nodes (3 components each; the cell strains are coarse
-    unknowns of their own), A_c = P^T H P, Cholesky-factorised (shifted until positive definite: the grid's
-    translations are exact zero modes).  The soft modes of a packing are long waves, which Jacobi alone
-    resolves in O(N) iterations and the coarse grid in O(1)."""
+    """Preconditioner: a symmetric two-grid V-cycle on H in float32 -- SMOOTH damped block-Jacobi sweeps
+    (:func:`_block_jacobi`, omega D^-1), the coarse-grid correction P A_c^-1 P^T of the residual, SMOOTH sweeps
+    again (the multiplicative two-level Schwarz method; Toselli & Widlund, Domain Decomposition Methods,
+    Springer 2005, ch. 2; smoothing as in Briggs, Henson & McCormick, A Multigrid Tutorial, SIAM 2000).  P
+    interpolates bead displacements trilinearly from a periodic G^3 grid of nodes (3 components each; the cell
+    strains are coarse unknowns of their own), A_c = P^T H P, Cholesky-factorised (shifted until positive
+    definite: the grid's translations are exact zero modes).  The soft modes of a packing are long waves, which
+    Jacobi alone resolves in O(N) iterations and the coarse grid in O(1); the sweeps take the waves between the
+    grid's and the beads' scales.  float32 throughout (a preconditioner need not be exact: half the memory
+    traffic and twice the SIMD width of float64); returns float64."""
     import scipy.linalg as sl
 
     from beadpress.engine._kernels import hessian as _kh
 
-    jac = _block_jacobi(op, scale)
+    f32 = np.float32
     K = op.K
-    G = int(min(COARSE_MAX, round((K / COARSE_BEADS) ** (1.0 / 3.0))))
-    if G < 2:
-        return jac
-    nodes = G**3
-    nc = 3 * nodes
-    idx, w = _kh.coarse_weights(op.scaled, G)
-    i, j, Kp = op.pair_blocks
-    A = _kh.coarse_matrix(i, j, Kp, idx, w, nodes)
+    jac = _block_jacobi(op, scale, f32)
     cell = op.cell_block is not None
-    if cell:
-        PC = _kh.restrict(idx, w, op.coupling.reshape(K, 3, 3), nodes).reshape(nc, 3)
-        A = np.block([[A, PC], [PC.T, op.cell_block]])
-    A = 0.5 * (A + A.T)
-    shift = 1e-6 * float(np.abs(np.diag(A)).mean())
-    while True:
-        try:
-            cf = sl.cho_factor(A + shift * np.eye(len(A)), check_finite=False)
-            break
-        except np.linalg.LinAlgError:
-            shift *= 10.0
-    del A
+    def mm(Z):  # H Z [N/m] in float32
+        return op.matmat(Z, f32)
+
+    G = int(min(COARSE_MAX, round((K / COARSE_BEADS) ** (1.0 / 3.0))))
+    coarse = None
+    if G >= 2:
+        nodes = G**3
+        nc = 3 * nodes
+        idx, w = _kh.coarse_weights(op.scaled, G)
+        i, j, Kp = op.pair_blocks
+        A = _kh.coarse_matrix(i, j, Kp, idx, w, nodes)
+        if cell:
+            PC = _kh.restrict(idx, w, op.coupling.reshape(K, 3, 3), nodes).reshape(nc, 3)
+            A = np.block([[A, PC], [PC.T, op.cell_block]])
+        A = 0.5 * (A + A.T)
+        shift = 1e-6 * float(np.abs(np.diag(A)).mean())
+        while True:
+            try:
+                cf = sl.cho_factor(A + shift * np.eye(len(A)), check_finite=False)
+                break
+            except np.linalg.LinAlgError:
+                shift *= 10.0
+        del A
+        # the explicit inverse (from the factor, LAPACK potri): a product with it is a GEMM, several times faster
+        # than the two triangular solves with a few right-hand sides; float32 like the rest of the cycle
+        Ac_inv, info = sl.lapack.dpotri(cf[0], lower=cf[1])
+        Ac_inv = np.triu(Ac_inv) if not cf[1] else np.tril(Ac_inv)
+        Ac_inv = (Ac_inv + Ac_inv.T - np.diag(np.diag(Ac_inv))).astype(f32)
+        del cf
+
+        def coarse(R):  # P A_c^-1 P^T R
+            m = R.shape[1]
+            rc = _kh.restrict(idx, w, R[:3 * K].reshape(K, 3, m), nodes).reshape(nc, m)
+            if cell:
+                rc = np.vstack([rc, R[3 * K:]])
+            zc = Ac_inv @ rc.astype(f32)
+            Y = np.zeros_like(R)
+            _kh.prolong(idx, w, np.ascontiguousarray(zc[:nc]).reshape(nodes, 3, m), Y[:3 * K].reshape(K, 3, m))
+            if cell:
+                Y[3 * K:] = zc[nc:]
+            return Y
+
+    x = np.random.default_rng(1).standard_normal((op.n, 1)).astype(f32)
+    rho = 1.0
+    for _ in range(POWER_ITERS):  # spectral radius of D^-1 H
+        y = jac(mm(x))
+        rho = float(np.linalg.norm(y))
+        x = y / rho
+    omega = f32(SMOOTH_WEIGHT / rho)
 
     def apply(R):
-        m = R.shape[1]
-        Y = jac(R)
-        rc = _kh.restrict(idx, w, np.ascontiguousarray(R[:3 * K]).reshape(K, 3, m), nodes).reshape(nc, m)
-        if cell:
-            rc = np.vstack([rc, R[3 * K:]])
-        zc = sl.cho_solve(cf, rc, check_finite=False)
-        Yb = np.ascontiguousarray(Y[:3 * K]).reshape(K, 3, m)
-        _kh.prolong(idx, w, np.ascontiguousarray(zc[:nc]).reshape(nodes, 3, m), Yb)
-        Y[:3 * K] = Yb.reshape(3 * K, m)
-        if cell:
-            Y[3 * K:] += zc[nc:]
-        return Y
+        R = np.ascontiguousarray(R, dtype=f32)
+        Z = omega * jac(R)
+        for _ in range(SMOOTH - 1):
+            Z += omega * jac(R - mm(Z))
+        if coarse is not None:
+            Z += coarse(R - mm(Z))
+        for _ in range(SMOOTH):
+            Z += omega * jac(R - mm(Z))
+        return Z.astype(np.float64)
 
     return apply
 

@@ -87,22 +87,52 @@ def assemble(K, i, j, Kp, C):
     return indptr, indices, blocks, coupling
 
 
+#: Rows of :func:`block_matmat` per task (a task accumulates in one scratch row, allocated once).
+_ROWS_PER_TASK = 256
+
+
 @njit(cache=True, parallel=True)
-def block_matmat(indptr, indices, blocks, X, Y):
-    """Y[r] = sum_b blocks[b] @ X[indices[b]] over the blocks b of row r; X, Y (K, 3, m), one row per thread."""
+def block_matmat(indptr, indices, blocks, coupling, X, Xc, Y, Yc):
+    """The operator's product in one pass: Y[r] = sum_b blocks[b] @ X[indices[b]] + coupling[r] @ Xc over the
+    blocks b of row r, and the cell rows Yc[t] = sum_r coupling[r]^T @ X[r] over the rows r of task t (the
+    caller sums the tasks and adds the cell-cell block).  X, Y (K, 3, m) and Xc (3, m), float64 or float32;
+    coupling (K, 3, 3) H[u_r, eta] (zeros without the cell); Yc (tasks, 3, m), tasks = ceil(K /
+    _ROWS_PER_TASK).  A task sums each row in a scratch (3, m) row; the inner loops run over the m columns
+    (contiguous: SIMD)."""
     K = X.shape[0]
     m = X.shape[2]
-    for r in prange(K):
+    tasks = (K + _ROWS_PER_TASK - 1) // _ROWS_PER_TASK
+    for t in prange(tasks):
+        acc = np.empty((3, m), dtype=Y.dtype)
         for a in range(3):
             for q in range(m):
-                Y[r, a, q] = 0.0
-        for b in range(indptr[r], indptr[r + 1]):
-            c = indices[b]
+                Yc[t, a, q] = 0.0
+        for r in range(t * _ROWS_PER_TASK, min(K, (t + 1) * _ROWS_PER_TASK)):
+            c00, c01, c02 = coupling[r, 0, 0], coupling[r, 0, 1], coupling[r, 0, 2]
+            c10, c11, c12 = coupling[r, 1, 0], coupling[r, 1, 1], coupling[r, 1, 2]
+            c20, c21, c22 = coupling[r, 2, 0], coupling[r, 2, 1], coupling[r, 2, 2]
+            for q in range(m):
+                x0, x1, x2 = Xc[0, q], Xc[1, q], Xc[2, q]
+                acc[0, q] = c00 * x0 + c01 * x1 + c02 * x2
+                acc[1, q] = c10 * x0 + c11 * x1 + c12 * x2
+                acc[2, q] = c20 * x0 + c21 * x1 + c22 * x2
+                y0, y1, y2 = X[r, 0, q], X[r, 1, q], X[r, 2, q]
+                Yc[t, 0, q] += c00 * y0 + c10 * y1 + c20 * y2
+                Yc[t, 1, q] += c01 * y0 + c11 * y1 + c21 * y2
+                Yc[t, 2, q] += c02 * y0 + c12 * y1 + c22 * y2
+            for b in range(indptr[r], indptr[r + 1]):
+                c = indices[b]
+                b00, b01, b02 = blocks[b, 0, 0], blocks[b, 0, 1], blocks[b, 0, 2]
+                b10, b11, b12 = blocks[b, 1, 0], blocks[b, 1, 1], blocks[b, 1, 2]
+                b20, b21, b22 = blocks[b, 2, 0], blocks[b, 2, 1], blocks[b, 2, 2]
+                for q in range(m):
+                    x0, x1, x2 = X[c, 0, q], X[c, 1, q], X[c, 2, q]
+                    acc[0, q] += b00 * x0 + b01 * x1 + b02 * x2
+                    acc[1, q] += b10 * x0 + b11 * x1 + b12 * x2
+                    acc[2, q] += b20 * x0 + b21 * x1 + b22 * x2
             for a in range(3):
-                for e in range(3):
-                    v = blocks[b, a, e]
-                    for q in range(m):
-                        Y[r, a, q] += v * X[c, e, q]
+                for q in range(m):
+                    Y[r, a, q] = acc[a, q]
 
 
 @njit(cache=True)
@@ -145,13 +175,20 @@ def coarse_matrix(i, j, Kp, idx, w, nodes):
         a_, b_ = i[p], j[p]
         if a_ == b_:
             continue
-        for q in range(8):
-            nd[q] = idx[b_, q]
-            wt[q] = w[b_, q]
-            nd[8 + q] = idx[a_, q]
-            wt[8 + q] = -w[a_, q]
-        for u in range(16):
-            for v in range(16):
+        u_ = 0  # the 16 node weights of P_j - P_i, a node shared by both beads merged (fewer scattered updates)
+        for q in range(16):
+            g = idx[b_, q] if q < 8 else idx[a_, q - 8]
+            c = w[b_, q] if q < 8 else -w[a_, q - 8]
+            for e in range(u_):
+                if nd[e] == g:
+                    wt[e] += c
+                    break
+            else:
+                nd[u_] = g
+                wt[u_] = c
+                u_ += 1
+        for u in range(u_):
+            for v in range(u_):
                 c = wt[u] * wt[v]
                 ru, rv = 3 * nd[u], 3 * nd[v]
                 for x in range(3):
