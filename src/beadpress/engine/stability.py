@@ -273,36 +273,35 @@ def _svqb(Z, drop=1e-8):
     return Z @ T, T
 
 
-def _combine(basis, edges, coef, k):
-    """sum_u basis[u][k] @ coef[rows of u]: a combination of the blocks of [X, W, P] (k = 0) or [AX, AW, AP]."""
-    out = basis[0][k] @ coef[:edges[1]]
-    for u in range(1, len(basis)):
-        out += basis[u][k] @ coef[edges[u]:edges[u + 1]]
-    return out
-
-
-
 def _lobpcg(matmat, prec, proj, X, nev: int, maxiter: int = MAX_ITER):
     """Lowest eigenpairs of the symmetric operator ``matmat`` (scaled to ~1) in the complement of the
     constraints removed by ``proj``: locally optimal block preconditioned conjugate gradient (Knyazev, SIAM J. Sci.
-    Comput. 23, 517 (2001)) with an orthonormal basis [X, W, P] every iteration, P made orthonormal and
+    Comput. 23, 517 (2001)) with an orthonormal basis [X, P, W] every iteration, P made orthonormal and
     orthogonal to X in the coefficients of the Rayleigh-Ritz step (Hetmaniuk & Lehoucq, J. Comput. Phys. 218, 324
     (2006)).  ``prec``: the (SPD) preconditioner; X (n, m) start block.  Converged: the first ``nev`` residuals
     below RESIDUAL_TOL, or their Ritz values still by STALL_TOL over STALL_ITERS iterations.  Returns
-    (theta (m,) ascending, X (n, m), iterations, converged, max residual of the first nev)."""
+    (theta (m,) ascending, X (n, m), iterations, converged, max residual of the first nev).
+
+    The basis lives in one (n, 3m) array [X | P | W] (and [AX | AP | AW]): its Gram matrix and the next X and P
+    are one matrix product each over all its columns, several times faster than block by block (n >> m)."""
     X, _ = _svqb(proj(X))
     AX = matmat(X)
     theta, C = np.linalg.eigh(0.5 * (X.T @ AX + AX.T @ X))
-    X, AX = X @ C, AX @ C
-    m = X.shape[1]
-    P = AP = None
+    n, m = X.shape
+    bufs = [(np.empty((n, 3 * m)), np.empty((n, 3 * m))) for _ in range(2)]  # the basis and the next one
+    S, AS = bufs[0]
+    np.matmul(X, C, out=S[:, :m])
+    np.matmul(AX, C, out=AS[:, :m])
+    X, AX = S[:, :m], AS[:, :m]
+    mp = 0  # columns of P
+    Rbuf = np.empty((n, m))
     hist = []
     converged = False
     it = 0
     res = np.inf
     for it in range(1, maxiter + 1):  # noqa: B007 -- the count is returned
-        R = X * theta
-        np.subtract(AX, R, out=R)
+        R = np.matmul(X, np.diag(-theta), out=Rbuf)  # AX - X theta, in a buffer kept over the iterations
+        R += AX
         rn = np.sqrt(np.einsum("ij,ij->j", R, R))
         res = float(rn[:nev].max())
         hist.append(theta[:nev].copy())
@@ -312,29 +311,22 @@ def _lobpcg(matmat, prec, proj, X, nev: int, maxiter: int = MAX_ITER):
             break
         active = rn > 0.1 * RESIDUAL_TOL  # converged columns are locked softly: no new directions from them
         W = proj(prec(R[:, active]))  # a new array: projected in place
-        del R
+        Q = S[:, :m + mp]  # [X, P]
         for _ in range(2):  # twice is enough (orthogonality to round-off); once when W was well conditioned
-            W -= X @ (X.T @ W)
-            if P is not None:
-                W -= P @ (P.T @ W)
+            W -= Q @ (Q.T @ W)
             W, _ = _svqb(W)
             if not W.shape[1] or _svqb.conditioning > 1e-3:
                 break
         if not W.shape[1]:
             converged = True
             break
-        AW = matmat(W)
-        basis = [(X, AX), (W, AW)] + ([(P, AP)] if P is not None else [])
-        sizes = [b[0].shape[1] for b in basis]
-        edges = np.concatenate([[0], np.cumsum(sizes)])
-        G = np.zeros((edges[-1], edges[-1]))
-        G[:m, :m] = np.diag(theta)  # X^T A X: X are the Ritz vectors
-        for u, (Bu, _) in enumerate(basis):
-            for v, (_, ABv) in enumerate(basis):
-                if v >= u and v:
-                    G[edges[u]:edges[u + 1], edges[v]:edges[v + 1]] = Bu.T @ ABv
-        G = np.triu(G) + np.triu(G, 1).T
-        w, Cs = np.linalg.eigh(G)
+        k = m + mp + W.shape[1]
+        S[:, m + mp:k] = W
+        AS[:, m + mp:k] = matmat(W)
+        del W
+        B, AB = S[:, :k], AS[:, :k]
+        G = B.T @ AB
+        w, Cs = np.linalg.eigh(0.5 * (G + G.T))
         Cx = Cs[:, :m]
         theta = w[:m]
         Y = Cx.copy()
@@ -342,10 +334,15 @@ def _lobpcg(matmat, prec, proj, X, nev: int, maxiter: int = MAX_ITER):
         for _ in range(2):
             Y -= Cx @ (Cx.T @ Y)
             Y, _ = _svqb(Y)
-        X, AX = _combine(basis, edges, Cx, 0), _combine(basis, edges, Cx, 1)
-        P, AP = (_combine(basis, edges, Y, 0), _combine(basis, edges, Y, 1)) if Y.shape[1] else (None, None)
-        del basis, W, AW
-    return theta, X, it, converged, res
+        mp = Y.shape[1]
+        CY = np.hstack([Cx, Y])
+        S2, AS2 = bufs[1]
+        np.matmul(B, CY, out=S2[:, :m + mp])
+        np.matmul(AB, CY, out=AS2[:, :m + mp])
+        bufs.reverse()
+        S, AS = S2, AS2
+        X, AX = S[:, :m], AS[:, :m]
+    return theta, np.ascontiguousarray(X), it, converged, res
 
 
 def _block_jacobi(op: HessianOperator, scale: float, dtype=np.float64):
