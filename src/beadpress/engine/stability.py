@@ -33,7 +33,7 @@ removed: up to :data:`DENSE_MAX` unknowns the matrix is assembled (scipy.sparse,
 row), the translations moved to the top of the spectrum (H + c T T^T) and the whole spectrum taken
 (``numpy.linalg.eigh``; every negative mode is counted).  Above that H is a compiled block-sparse operator
 (:class:`HessianOperator`) and the lowest eigenpairs, in the complement of the translations, come from LOBPCG
-(:func:`_lobpcg`) with a block-Jacobi + coarse-grid preconditioner (:func:`_two_level`); cost and memory
+(:func:`_lobpcg`) with a two-grid V-cycle preconditioner (:func:`_two_level`); cost and memory
 linear in the beads (docs/performance.md).
 
 The packing is *stable* when no eigenvalue is below -:data:`NEGATIVE_TOL` x the mean diagonal stiffness
@@ -388,11 +388,11 @@ def _two_level(op: HessianOperator, scale: float):
     again (the multiplicative two-level Schwarz method; Toselli & Widlund, Domain Decomposition Methods,
     Springer 2005, ch. 2; smoothing as in Briggs, Henson & McCormick, A Multigrid Tutorial, SIAM 2000).  P
     interpolates bead displacements trilinearly from a periodic G^3 grid of nodes (3 components each; the cell
-    strains are coarse unknowns of their own), A_c = P^T H P, Cholesky-factorised (shifted until positive
-    definite: the grid's translations are exact zero modes).  The soft modes of a packing are long waves, which
-    Jacobi alone resolves in O(N) iterations and the coarse grid in O(1); the sweeps take the waves between the
-    grid's and the beads' scales.  float32 throughout (a preconditioner need not be exact: half the memory
-    traffic and twice the SIMD width of float64); returns float64."""
+    strains are coarse unknowns of their own), A_c = P^T H P, inverted through its Cholesky factor (shifted
+    until positive definite: the grid's translations are exact zero modes).  The soft modes of a packing are
+    long waves, which Jacobi alone resolves in O(N) iterations and the coarse grid in O(1); the sweeps take the
+    waves between the grid's and the beads' scales.  float32 throughout (a preconditioner need not be exact:
+    half the memory traffic and twice the SIMD width of float64); returns float64."""
     import scipy.linalg as sl
 
     from beadpress.engine._kernels import hessian as _kh
@@ -401,6 +401,7 @@ def _two_level(op: HessianOperator, scale: float):
     K = op.K
     jac = _block_jacobi(op, scale, f32)
     cell = op.cell_block is not None
+
     def mm(Z):  # H Z [N/m] in float32
         return op.matmat(Z, f32)
 
@@ -426,7 +427,7 @@ def _two_level(op: HessianOperator, scale: float):
         del A
         # the explicit inverse (from the factor, LAPACK potri): a product with it is a GEMM, several times faster
         # than the two triangular solves with a few right-hand sides; float32 like the rest of the cycle
-        Ac_inv, info = sl.lapack.dpotri(cf[0], lower=cf[1])
+        Ac_inv, _ = sl.lapack.dpotri(cf[0], lower=cf[1])
         Ac_inv = np.triu(Ac_inv) if not cf[1] else np.tril(Ac_inv)
         Ac_inv = (Ac_inv + Ac_inv.T - np.diag(np.diag(Ac_inv))).astype(f32)
         del cf
@@ -448,6 +449,9 @@ def _two_level(op: HessianOperator, scale: float):
     for _ in range(POWER_ITERS):  # spectral radius of D^-1 H
         y = jac(mm(x))
         rho = float(np.linalg.norm(y))
+        if not rho > 0:  # no contacts at all
+            rho = 1.0
+            break
         x = y / rho
     omega = f32(SMOOTH_WEIGHT / rho)
 
@@ -550,7 +554,7 @@ def certify(box, positions, radius: float, k: float, goal, *, cell: bool = True,
             if cell:
                 guess = np.vstack([guess, (np.asarray(warm[1], dtype=np.float64) * ell[None]).T])
         w, v, note = _sparse_lowest(op, scale, nev, guess)
-        method = f"sparse (LOBPCG, block-Jacobi + coarse-grid preconditioner, translations as constraints; {note})"
+        method = f"sparse (LOBPCG, two-grid V-cycle preconditioner, translations as constraints; {note})"
     floor = max(float(floor), NEGATIVE_TOL)
     tol = floor * scale
     neg = int((w < -tol).sum())
