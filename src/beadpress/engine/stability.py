@@ -241,7 +241,7 @@ class HessianOperator:
 
 
 #: Block size of the iterative solver beyond the eigenvalues reported (guard vectors: faster convergence).
-GUARD = 3
+GUARD = 2
 #: Convergence of the iterative solver: residual norm |H x - lambda x| of each reported pair, in units of the
 #: scale (the eigenvalue error is about residual^2 / gap, far below NEGATIVE_TOL for gaps above 1e-5).
 RESIDUAL_TOL = 1e-6
