@@ -33,7 +33,7 @@ removed: up to :data:`DENSE_MAX` unknowns the matrix is assembled (scipy.sparse,
 row), the translations moved to the top of the spectrum (H + c T T^T) and the whole spectrum taken
 (``numpy.linalg.eigh``; every negative mode is counted).  Above that H is a compiled block-sparse operator
 (:class:`HessianOperator`) and the lowest eigenpairs, in the complement of the translations, come from LOBPCG
-(:func:`_lobpcg`) with a block-Jacobi + coarse-grid preconditioner (:func:`_two_level`); cost and memory
+(:func:`_lobpcg`) with a two-grid V-cycle preconditioner (:func:`_two_level`); cost and memory
 linear in the beads (docs/performance.md).
 
 The packing is *stable* when no eigenvalue is below -:data:`NEGATIVE_TOL` x the mean diagonal stiffness
@@ -211,27 +211,37 @@ class HessianOperator:
         self.coupling = coupling.reshape(3 * K, 3) if cell else None  # H[u, eta] (3K, 3)
         self.cell_block = 0.5 * (E + E.T) if cell else None
         self.n = 3 * K + (3 if cell else 0)
-        self._mm = _kh.block_matmat
+        self._coupling = coupling  # (K, 3, 3), zeros without the cell: the kernel's form
+        self._cast = {np.dtype(np.float64): (self.blocks, coupling, self.cell_block)}
 
     @property
     def diag_blocks(self) -> np.ndarray:
         return self.blocks[self.indptr[:-1]]
 
-    def matmat(self, X: np.ndarray) -> np.ndarray:
+    def matmat(self, X: np.ndarray, dtype=np.float64) -> np.ndarray:
+        """H X for X (n, m), in ``dtype`` (float64, or float32 for the preconditioner: the blocks are rounded to
+        it once and kept)."""
+        from beadpress.engine._kernels import hessian as _kh
+
+        dt = np.dtype(dtype)
+        if dt not in self._cast:
+            self._cast[dt] = tuple(None if a is None else a.astype(dt) for a in self._cast[np.dtype(np.float64)])
+        blocks, coupling, cell_block = self._cast[dt]
         K = self.K
-        X = np.ascontiguousarray(X, dtype=np.float64).reshape(self.n, -1)
+        X = np.ascontiguousarray(X, dtype=dt).reshape(self.n, -1)
         m = X.shape[1]
         Y = np.empty_like(X)
-        Yb = Y[:3 * K].reshape(K, 3, m)
-        self._mm(self.indptr, self.indices, self.blocks, X[:3 * K].reshape(K, 3, m), Yb)
-        if self.coupling is not None:
-            Y[:3 * K] += self.coupling @ X[3 * K:]
-            Y[3 * K:] = self.coupling.T @ X[:3 * K] + self.cell_block @ X[3 * K:]
+        Xc = X[3 * K:] if cell_block is not None else np.zeros((3, m), dt)
+        Yc = np.empty((-(-K // _kh._ROWS_PER_TASK), 3, m), dt)
+        _kh.block_matmat(self.indptr, self.indices, blocks, coupling, X[:3 * K].reshape(K, 3, m), Xc,
+                         Y[:3 * K].reshape(K, 3, m), Yc)
+        if cell_block is not None:
+            Y[3 * K:] = Yc.sum(0) + cell_block @ Xc
         return Y
 
 
 #: Block size of the iterative solver beyond the eigenvalues reported (guard vectors: faster convergence).
-GUARD = 3
+GUARD = 2
 #: Convergence of the iterative solver: residual norm |H x - lambda x| of each reported pair, in units of the
 #: scale (the eigenvalue error is about residual^2 / gap, far below NEGATIVE_TOL for gaps above 1e-5).
 RESIDUAL_TOL = 1e-6
@@ -263,34 +273,35 @@ def _svqb(Z, drop=1e-8):
     return Z @ T, T
 
 
-def _combine(basis, edges, coef, k):
-    """sum_u basis[u][k] @ coef[rows of u]: a combination of the blocks of [X, W, P] (k = 0) or [AX, AW, AP]."""
-    out = basis[0][k] @ coef[:edges[1]]
-    for u in range(1, len(basis)):
-        out += basis[u][k] @ coef[edges[u]:edges[u + 1]]
-    return out
-
-
 def _lobpcg(matmat, prec, proj, X, nev: int, maxiter: int = MAX_ITER):
     """Lowest eigenpairs of the symmetric operator ``matmat`` (scaled to ~1) in the complement of the
     constraints removed by ``proj``: locally optimal block preconditioned conjugate gradient (Knyazev, SIAM J. Sci.
-    Comput. 23, 517 (2001)) with an orthonormal basis [X, W, P] every iteration, P made orthonormal and
+    Comput. 23, 517 (2001)) with an orthonormal basis [X, P, W] every iteration, P made orthonormal and
     orthogonal to X in the coefficients of the Rayleigh-Ritz step (Hetmaniuk & Lehoucq, J. Comput. Phys. 218, 324
     (2006)).  ``prec``: the (SPD) preconditioner; X (n, m) start block.  Converged: the first ``nev`` residuals
     below RESIDUAL_TOL, or their Ritz values still by STALL_TOL over STALL_ITERS iterations.  Returns
-    (theta (m,) ascending, X (n, m), iterations, converged, max residual of the first nev)."""
+    (theta (m,) ascending, X (n, m), iterations, converged, max residual of the first nev).
+
+    The basis lives in one (n, 3m) array [X | P | W] (and [AX | AP | AW]): its Gram matrix and the next X and P
+    are one matrix product each over all its columns, several times faster than block by block (n >> m)."""
     X, _ = _svqb(proj(X))
     AX = matmat(X)
     theta, C = np.linalg.eigh(0.5 * (X.T @ AX + AX.T @ X))
-    X, AX = X @ C, AX @ C
-    m = X.shape[1]
-    P = AP = None
+    n, m = X.shape
+    bufs = [(np.empty((n, 3 * m)), np.empty((n, 3 * m))) for _ in range(2)]  # the basis and the next one
+    S, AS = bufs[0]
+    np.matmul(X, C, out=S[:, :m])
+    np.matmul(AX, C, out=AS[:, :m])
+    X, AX = S[:, :m], AS[:, :m]
+    mp = 0  # columns of P
+    Rbuf = np.empty((n, m))
     hist = []
     converged = False
     it = 0
     res = np.inf
     for it in range(1, maxiter + 1):  # noqa: B007 -- the count is returned
-        R = AX - X * theta
+        R = np.matmul(X, np.diag(-theta), out=Rbuf)  # AX - X theta, in a buffer kept over the iterations
+        R += AX
         rn = np.sqrt(np.einsum("ij,ij->j", R, R))
         res = float(rn[:nev].max())
         hist.append(theta[:nev].copy())
@@ -300,29 +311,22 @@ def _lobpcg(matmat, prec, proj, X, nev: int, maxiter: int = MAX_ITER):
             break
         active = rn > 0.1 * RESIDUAL_TOL  # converged columns are locked softly: no new directions from them
         W = proj(prec(R[:, active]))  # a new array: projected in place
-        del R
+        Q = S[:, :m + mp]  # [X, P]
         for _ in range(2):  # twice is enough (orthogonality to round-off); once when W was well conditioned
-            W -= X @ (X.T @ W)
-            if P is not None:
-                W -= P @ (P.T @ W)
+            W -= Q @ (Q.T @ W)
             W, _ = _svqb(W)
             if not W.shape[1] or _svqb.conditioning > 1e-3:
                 break
         if not W.shape[1]:
             converged = True
             break
-        AW = matmat(W)
-        basis = [(X, AX), (W, AW)] + ([(P, AP)] if P is not None else [])
-        sizes = [b[0].shape[1] for b in basis]
-        edges = np.concatenate([[0], np.cumsum(sizes)])
-        G = np.zeros((edges[-1], edges[-1]))
-        G[:m, :m] = np.diag(theta)  # X^T A X: X are the Ritz vectors
-        for u, (Bu, _) in enumerate(basis):
-            for v, (_, ABv) in enumerate(basis):
-                if v >= u and v:
-                    G[edges[u]:edges[u + 1], edges[v]:edges[v + 1]] = Bu.T @ ABv
-        G = np.triu(G) + np.triu(G, 1).T
-        w, Cs = np.linalg.eigh(G)
+        k = m + mp + W.shape[1]
+        S[:, m + mp:k] = W
+        AS[:, m + mp:k] = matmat(W)
+        del W
+        B, AB = S[:, :k], AS[:, :k]
+        G = B.T @ AB
+        w, Cs = np.linalg.eigh(0.5 * (G + G.T))
         Cx = Cs[:, :m]
         theta = w[:m]
         Y = Cx.copy()
@@ -330,22 +334,28 @@ def _lobpcg(matmat, prec, proj, X, nev: int, maxiter: int = MAX_ITER):
         for _ in range(2):
             Y -= Cx @ (Cx.T @ Y)
             Y, _ = _svqb(Y)
-        X, AX = _combine(basis, edges, Cx, 0), _combine(basis, edges, Cx, 1)
-        P, AP = (_combine(basis, edges, Y, 0), _combine(basis, edges, Y, 1)) if Y.shape[1] else (None, None)
-        del basis, W, AW
-    return theta, X, it, converged, res
+        mp = Y.shape[1]
+        CY = np.hstack([Cx, Y])
+        S2, AS2 = bufs[1]
+        np.matmul(B, CY, out=S2[:, :m + mp])
+        np.matmul(AB, CY, out=AS2[:, :m + mp])
+        bufs.reverse()
+        S, AS = S2, AS2
+        X, AX = S[:, :m], AS[:, :m]
+    return theta, np.ascontiguousarray(X), it, converged, res
 
 
-def _block_jacobi(op: HessianOperator, scale: float):
+def _block_jacobi(op: HessianOperator, scale: float, dtype=np.float64):
     """Preconditioner: the inverse of every bead's 3x3 diagonal block (and of the cell block), made positive
-    definite (|eigenvalues|, floored at 1e-2 x scale: beads without contacts, planar contacts)."""
+    definite (|eigenvalues|, floored at 1e-2 x scale: beads without contacts, planar contacts); applied to
+    arrays of ``dtype`` (n, m)."""
     w, U = np.linalg.eigh(op.diag_blocks)
     w = np.maximum(np.abs(w), 1e-2 * scale)
-    Binv = np.einsum("kab,kb,kcb->kac", U, 1.0 / w, U)
+    Binv = np.einsum("kab,kb,kcb->kac", U, 1.0 / w, U).astype(dtype)
     Cinv = None
     if op.cell_block is not None:
         wc, Uc = np.linalg.eigh(op.cell_block)
-        Cinv = (Uc / np.maximum(np.abs(wc), 1e-2 * scale)) @ Uc.T
+        Cinv = ((Uc / np.maximum(np.abs(wc), 1e-2 * scale)) @ Uc.T).astype(dtype)
     K = op.K
     from beadpress.engine._kernels import hessian as _kh
 
@@ -363,57 +373,98 @@ def _block_jacobi(op: HessianOperator, scale: float):
 
 #: The preconditioner's coarse grid: G^3 nodes, G = (beads / COARSE_BEADS)^(1/3) within [2, COARSE_MAX].
 COARSE_BEADS = 32
-COARSE_MAX = 10
+COARSE_MAX = 8
+#: Damped block-Jacobi sweeps before and after the coarse-grid correction (the V-cycle of :func:`_two_level`).
+SMOOTH = 3
+#: Jacobi damping omega = SMOOTH_WEIGHT / rho, rho the spectral radius of D^-1 H from POWER_ITERS power
+#: iterations (an estimate from below; the sweeps contract while omega rho < 2: rho ~ 2 for a packing).
+SMOOTH_WEIGHT = 1.5
+POWER_ITERS = 12
 
 
 def _two_level(op: HessianOperator, scale: float):
-    """Preconditioner: block Jacobi plus a coarse-grid correction, M^-1 = D^-1 + P A_c^-1 P^T (additive two-level
-    Schwarz; Toselli & Widlund, Domain Decomposition Methods, Springer 2005, ch. 2).  P interpolates bead
-    displacements trilinearly from a periodic G^3 grid of nodes (3 components each; the cell strains are coarse
-    unknowns of their own), A_c = P^T H P, Cholesky-factorised (shifted until positive definite: the grid's
-    translations are exact zero modes).  The soft modes of a packing are long waves, which Jacobi alone
-    resolves in O(N) iterations and the coarse grid in O(1)."""
+    """Preconditioner: a symmetric two-grid V-cycle on H in float32 -- SMOOTH damped block-Jacobi sweeps
+    (:func:`_block_jacobi`, omega D^-1), the coarse-grid correction P A_c^-1 P^T of the residual, SMOOTH sweeps
+    again (the multiplicative two-level Schwarz method; Toselli & Widlund, Domain Decomposition Methods,
+    Springer 2005, ch. 2; smoothing as in Briggs, Henson & McCormick, A Multigrid Tutorial, SIAM 2000).  P
+    interpolates bead displacements trilinearly from a periodic G^3 grid of nodes (3 components each; the cell
+    strains are coarse unknowns of their own), A_c = P^T H P, inverted through its Cholesky factor (shifted
+    until positive definite: the grid's translations are exact zero modes).  The soft modes of a packing are
+    long waves, which Jacobi alone resolves in O(N) iterations and the coarse grid in O(1); the sweeps take the
+    waves between the grid's and the beads' scales.  float32 throughout (a preconditioner need not be exact:
+    half the memory traffic and twice the SIMD width of float64); returns float64."""
     import scipy.linalg as sl
 
     from beadpress.engine._kernels import hessian as _kh
 
-    jac = _block_jacobi(op, scale)
+    f32 = np.float32
     K = op.K
-    G = int(min(COARSE_MAX, round((K / COARSE_BEADS) ** (1.0 / 3.0))))
-    if G < 2:
-        return jac
-    nodes = G**3
-    nc = 3 * nodes
-    idx, w = _kh.coarse_weights(op.scaled, G)
-    i, j, Kp = op.pair_blocks
-    A = _kh.coarse_matrix(i, j, Kp, idx, w, nodes)
+    jac = _block_jacobi(op, scale, f32)
     cell = op.cell_block is not None
-    if cell:
-        PC = _kh.restrict(idx, w, op.coupling.reshape(K, 3, 3), nodes).reshape(nc, 3)
-        A = np.block([[A, PC], [PC.T, op.cell_block]])
-    A = 0.5 * (A + A.T)
-    shift = 1e-6 * float(np.abs(np.diag(A)).mean())
-    while True:
-        try:
-            cf = sl.cho_factor(A + shift * np.eye(len(A)), check_finite=False)
+
+    def mm(Z):  # H Z [N/m] in float32
+        return op.matmat(Z, f32)
+
+    G = int(min(COARSE_MAX, round((K / COARSE_BEADS) ** (1.0 / 3.0))))
+    coarse = None
+    if G >= 2:
+        nodes = G**3
+        nc = 3 * nodes
+        idx, w = _kh.coarse_weights(op.scaled, G)
+        i, j, Kp = op.pair_blocks
+        A = _kh.coarse_matrix(i, j, Kp, idx, w, nodes)
+        if cell:
+            PC = _kh.restrict(idx, w, op.coupling.reshape(K, 3, 3), nodes).reshape(nc, 3)
+            A = np.block([[A, PC], [PC.T, op.cell_block]])
+        A = 0.5 * (A + A.T)
+        shift = 1e-6 * float(np.abs(np.diag(A)).mean())
+        while True:
+            try:
+                cf = sl.cho_factor(A + shift * np.eye(len(A)), check_finite=False)
+                break
+            except np.linalg.LinAlgError:
+                shift *= 10.0
+        del A
+        # the explicit inverse (from the factor, LAPACK potri): a product with it is a GEMM, several times faster
+        # than the two triangular solves with a few right-hand sides; float32 like the rest of the cycle
+        Ac_inv, _ = sl.lapack.dpotri(cf[0], lower=cf[1])
+        Ac_inv = np.triu(Ac_inv) if not cf[1] else np.tril(Ac_inv)
+        Ac_inv = (Ac_inv + Ac_inv.T - np.diag(np.diag(Ac_inv))).astype(f32)
+        del cf
+
+        def coarse(R):  # P A_c^-1 P^T R
+            m = R.shape[1]
+            rc = _kh.restrict(idx, w, R[:3 * K].reshape(K, 3, m), nodes).reshape(nc, m)
+            if cell:
+                rc = np.vstack([rc, R[3 * K:]])
+            zc = Ac_inv @ rc.astype(f32)
+            Y = np.zeros_like(R)
+            _kh.prolong(idx, w, np.ascontiguousarray(zc[:nc]).reshape(nodes, 3, m), Y[:3 * K].reshape(K, 3, m))
+            if cell:
+                Y[3 * K:] = zc[nc:]
+            return Y
+
+    x = np.random.default_rng(1).standard_normal((op.n, 1)).astype(f32)
+    rho = 1.0
+    for _ in range(POWER_ITERS):  # spectral radius of D^-1 H
+        y = jac(mm(x))
+        rho = float(np.linalg.norm(y))
+        if not rho > 0:  # no contacts at all
+            rho = 1.0
             break
-        except np.linalg.LinAlgError:
-            shift *= 10.0
-    del A
+        x = y / rho
+    omega = f32(SMOOTH_WEIGHT / rho)
 
     def apply(R):
-        m = R.shape[1]
-        Y = jac(R)
-        rc = _kh.restrict(idx, w, np.ascontiguousarray(R[:3 * K]).reshape(K, 3, m), nodes).reshape(nc, m)
-        if cell:
-            rc = np.vstack([rc, R[3 * K:]])
-        zc = sl.cho_solve(cf, rc, check_finite=False)
-        Yb = np.ascontiguousarray(Y[:3 * K]).reshape(K, 3, m)
-        _kh.prolong(idx, w, np.ascontiguousarray(zc[:nc]).reshape(nodes, 3, m), Yb)
-        Y[:3 * K] = Yb.reshape(3 * K, m)
-        if cell:
-            Y[3 * K:] += zc[nc:]
-        return Y
+        R = np.ascontiguousarray(R, dtype=f32)
+        Z = omega * jac(R)
+        for _ in range(SMOOTH - 1):
+            Z += omega * jac(R - mm(Z))
+        if coarse is not None:
+            Z += coarse(R - mm(Z))
+        for _ in range(SMOOTH):
+            Z += omega * jac(R - mm(Z))
+        return Z.astype(np.float64)
 
     return apply
 
@@ -503,7 +554,7 @@ def certify(box, positions, radius: float, k: float, goal, *, cell: bool = True,
             if cell:
                 guess = np.vstack([guess, (np.asarray(warm[1], dtype=np.float64) * ell[None]).T])
         w, v, note = _sparse_lowest(op, scale, nev, guess)
-        method = f"sparse (LOBPCG, block-Jacobi + coarse-grid preconditioner, translations as constraints; {note})"
+        method = f"sparse (LOBPCG, two-grid V-cycle preconditioner, translations as constraints; {note})"
     floor = max(float(floor), NEGATIVE_TOL)
     tol = floor * scale
     neg = int((w < -tol).sum())
