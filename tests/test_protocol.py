@@ -167,3 +167,45 @@ def test_wall_time_checkpoints(tmp_path, monkeypatch):
         timed = [s for s, done in steps if not done]
         assert (len(timed) > 10) == many and all(s % cfg.output.sample_every == 0 for s in timed)
         assert (r.summary["steps"], True) in steps  # the checkpoint of the end of stepping
+
+
+def test_a_decisive_certificate_is_kept_at_the_first_stage_and_an_undecided_one_relaxed_on(saddle, monkeypatch):
+    from beadpress.engine import simulate
+
+    # stable end state of BCC 2^3: certified at the first stage, and the same verdict and negative count as the
+    # certificate of the fully relaxed copy, with the lowest eigenvalue to within the floor
+    r = run(Config().with_overrides(["packing.cells=2", "output.identify=false"]), write=False)
+    sim = Simulation.from_arrays(r.config, r.state.lengths.copy(), r.state.positions, r.config.material,
+                                 r.config.loading.controller())
+    staged = sim.certify()
+    box, pos, info = sim.relaxed()
+    m = sim.material
+    full = stability.certify(box, pos, m.radius, m.k, sim.goal, floor=stability.resolvable_floor(info["unbalanced"]))
+    assert staged.relaxation["unbalanced"] <= simulate.RELAX_STAGE
+    assert (staged.stable, staged.negative_modes) == (full.stable, full.negative_modes)
+    assert abs(staged.relative[0] - full.relative[0]) <= staged.floor
+    if staged.relaxation["unbalanced"] > simulate.RELAX_TARGET:
+        assert simulate._decisive(staged) and staged.relaxation["steps"] < info["steps"]
+    # with a margin no certificate meets, the relaxation goes on to the target within the same budget
+    monkeypatch.setattr(simulate, "RELAX_MARGIN", 1e300)
+    again = sim.certify()
+    assert again.relaxation["unbalanced"] <= simulate.RELAX_TARGET or again.relaxation["ending"] != "converged"
+    assert again.relaxation["steps"] == info["steps"] and (again.stable, again.negative_modes) == (
+        full.stable, full.negative_modes)
+
+
+def test_decisive_means_no_eigenvalue_near_zero_but_exact_zero_modes():
+    from beadpress.engine.simulate import _decisive
+
+    def cert(rel, floor=1e-5):
+        neg = int((np.asarray(rel) < -floor).sum())
+        return stability.Certificate(stable=neg == 0, lowest=list(rel), relative=list(rel), scale=1.0,
+                                     negative_modes=neg, negative_modes_complete=True, zero_modes=0,
+                                     wave_vector=[0, 0, 0], wave_vector_per_m=[0.0] * 3, strain_fraction=0.0,
+                                     strain_direction=[0.0] * 3, goal=[-1.0] * 3, dof=9, method="", floor=floor)
+
+    assert _decisive(cert([2e-4, 3e-4, 1e-3]))  # clearly stable
+    assert _decisive(cert([-2e-3, 1e-12, 5e-4]))  # clearly one negative mode, an exact zero mode
+    assert not _decisive(cert([5e-5, 3e-4]))  # within 10 x the floor: might change sign on relaxing
+    assert not _decisive(cert([-5e-5, 3e-4]))
+    assert not _decisive(cert([-1e-3, -1e-3]))  # every reported one negative: the rest are not seen

@@ -45,10 +45,34 @@ SORT_MIN_BEADS = 4000
 RELAX_TARGET = 1e-8
 #: ... checking every this many damped steps at fixed cell.
 RELAX_CHUNK = 500
+#: The certificate is first taken where the relaxation has reached this unbalanced force, and kept when it is
+#: decisive there (no computed eigenvalue within RELAX_MARGIN x the resolvable floor of zero but exact zero
+#: modes, see Simulation.certify); otherwise the relaxation goes on to RELAX_TARGET and it is taken again.
+RELAX_STAGE = 1e-5
+RELAX_MARGIN = 10.0
+#: Cundall damping of the relaxation (a minimiser at fixed cell, not the run's dynamics, which keeps
+#: loading.damping): steps to an unbalanced force of 1e-8 from the stored end states of the N = 30 study
+#: (docs/performance.md), 0.9 -> 0.6: BCC 16^3 3 000 -> 1 500, SC 22^3 16 000 -> 7 500, BCC 25^3 and 30^3
+#: 20 000 (the budget, at 9e-7 and 1e-7) -> 12 500 and 7 500, BCC 23^3 20 000 (at 1.6e-4) -> 18 500; 0.3 was
+#: slower again on three of them.
+RELAX_DAMPING = 0.6
 #: stream key of the kick directions' generator (numpy SeedSequence entropy beside the seed and kick number)
 KICK_STREAM = 0x6B1C4
 #: Numerical-failure thresholds: overlap above this fraction of R is a blow-up.
 MAX_OVERLAP_OVER_R = 0.2
+
+
+def _decisive(cert) -> bool:
+    """Whether certificate ``cert``'s verdict and count of negative modes are settled at its floor: every
+    computed eigenvalue (the reported ones; all of them when some are not negative) is an exact zero mode or
+    beyond RELAX_MARGIN x the floor from zero."""
+    from beadpress.engine.stability import NEGATIVE_TOL
+
+    rel = np.asarray(cert.relative, dtype=np.float64)
+    if cert.negative_modes >= len(rel):  # every reported one is negative: the next ones are not seen
+        return False
+    band = (np.abs(rel) > NEGATIVE_TOL) & (np.abs(rel) < RELAX_MARGIN * cert.floor)
+    return not bool(band.any())
 
 
 class SimulationError(BeadpressError, RuntimeError):
@@ -328,22 +352,27 @@ class Simulation:
         """Goal stress (3,) [Pa] of the controller (compression < 0)."""
         return np.asarray(self.controller.goal, dtype=np.float64)
 
-    def relaxed(self, target: float = RELAX_TARGET, max_steps: int | None = None):
-        """A copy of the present packing relaxed by damped steps at fixed cell (no noise), for the certificate.
+    def relaxed(self, target: float = RELAX_TARGET, max_steps: int | None = None, start=None):
+        """A copy of the present packing relaxed by damped steps at fixed cell (no noise, damping
+        :data:`RELAX_DAMPING`), for the certificate.
 
         The controller stops at an unbalanced force of 1e-3, where eigenvalues are resolved only to ~1e-3 x
         the stiffness scale (:func:`beadpress.engine.stability.resolvable_floor`); relaxing the forces first
         makes the counted negative modes real.  Chunks of :data:`RELAX_CHUNK` steps until the unbalanced force
         is below ``target``, or it grows past 10 x the best seen (the state runs away from a saddle: the
         instability is real, and the best state is kept), or ``max_steps`` (``output.stability_relax_steps``).
-        Returns ``(box (3,), positions (K, 3) in this simulation's bead order, info)``, info: steps,
-        unbalanced_before, unbalanced (of the returned state), ending (converged / runaway / budget)."""
+        ``start``: ``(box, positions)`` to relax instead of the present packing (an earlier return value, to
+        relax further).  Returns ``(box (3,), positions (K, 3) in this simulation's bead order, info)``, info:
+        steps, unbalanced_before, unbalanced (of the returned state), ending (converged / runaway / budget)."""
         import dataclasses
 
         st, m = self.state, self.material
+        box0, pos0 = (st.lengths.copy(), st.positions) if start is None else (np.array(start[0]), start[1])
         max_steps = self.config.output.stability_relax_steps if max_steps is None else max_steps
-        quiet = dataclasses.replace(self.config, packing=dataclasses.replace(self.config.packing, noise=0.0))
-        relax = Simulation.from_arrays(quiet, st.lengths.copy(), st.positions, m, PeriTriax.fixed_cell())
+        cfg = self.config
+        quiet = dataclasses.replace(cfg, packing=dataclasses.replace(cfg.packing, noise=0.0),
+                                    loading=dataclasses.replace(cfg.loading, damping=RELAX_DAMPING))
+        relax = Simulation.from_arrays(quiet, box0, pos0, m, PeriTriax.fixed_cell())
         u0 = float(relax.sample()["unbalanced"])
         best = (u0, relax.state.positions)
         ending = "converged" if u0 < target else "budget"
@@ -368,17 +397,34 @@ class Simulation:
         not changed) with the floor that copy's residual force resolves; ``certificate.relaxation`` says how
         the relaxation ended.  No warm start from an earlier certificate: its basis of a degenerate negative
         subspace would depend on the run's history, which a checkpoint does not hold, and the random kick is
-        drawn in that basis (a resumed run must kick as the uninterrupted one)."""
+        drawn in that basis (a resumed run must kick as the uninterrupted one).
+
+        In two stages, because relaxing costs more than the eigensolver at large N (BCC 30^3: 20 000 damped
+        steps against ~15 CPU-s of LOBPCG): relaxed to :data:`RELAX_STAGE` and certified; if that certificate
+        is not decisive (:func:`_decisive`), relaxed on to :data:`RELAX_TARGET` (within the same step budget)
+        and certified again.  A decisive certificate has every computed eigenvalue either an exact zero mode
+        (|lambda| <= NEGATIVE_TOL x scale: beads without contacts) or beyond RELAX_MARGIN x its floor, so its
+        signs and its count of negative modes are those of the fully relaxed state (eigenvalues move by O(u)
+        with the residual u, :func:`beadpress.engine.stability.resolvable_floor`)."""
         from threadpoolctl import threadpool_limits
 
         from beadpress.engine import stability
 
         t0 = time.perf_counter()
-        box, pos, info = self.relaxed()
         m = self.material
-        with threadpool_limits(1, "blas"):  # BLAS threads only contend with the numba ones (and a sweep's runs)
-            cert = stability.certify(box, pos, m.radius, m.k, self.goal, law=m.law,
-                                     floor=stability.resolvable_floor(info["unbalanced"]))
+        budget = self.config.output.stability_relax_steps
+
+        def certify(box, pos, info):
+            with threadpool_limits(1, "blas"):  # BLAS threads only contend with the numba ones (and a sweep's)
+                return stability.certify(box, pos, m.radius, m.k, self.goal, law=m.law,
+                                         floor=stability.resolvable_floor(info["unbalanced"]))
+
+        box, pos, info = self.relaxed(target=RELAX_STAGE, max_steps=budget)
+        cert = certify(box, pos, info)
+        if info["unbalanced"] > RELAX_TARGET and info["ending"] == "converged" and not _decisive(cert):
+            box, pos, more = self.relaxed(max_steps=budget - info["steps"], start=(box, pos))
+            info = dict(more, steps=info["steps"] + more["steps"], unbalanced_before=info["unbalanced_before"])
+            cert = certify(box, pos, info)
         cert.relaxation = info
         self.timers["certify"] = self.timers.get("certify", 0.0) + time.perf_counter() - t0
         return cert
