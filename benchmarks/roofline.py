@@ -126,10 +126,12 @@ def kernel(cells: int) -> dict:
     sy, pr, ctl, wk = sim._kernel_args()
     K = sim.beads
     w2 = _k.new_work(1, K)
-    s2, u2 = sy.s.copy(), sy.u.copy()
+    _k.to_rows(sy.s, w2.s)
+    _k.to_rows(sy.u, w2.u)
+    s2, u2 = w2.s.copy(), w2.u.copy()
 
     def passes(full):
-        return lambda: [kern["force_pass"](sy.s, sy.L, pr.i, pr.j, pr.shift, pr.runs, sy.radius, sy.k, sy.kso, w2.fbuf,
+        return lambda: [kern["force_pass"](w2.s, sy.L, pr.i, pr.j, pr.shift, pr.runs, sy.radius, sy.k, sy.kso, w2.fbuf,
                                            w2.acc, full, pr.minimum_image) for _ in range(10)]
 
     kick = lambda: [kern["kick_drift"](s2, u2, w2.fbuf, sy.L, 1.0 / sy.mass, 0.0, sy.damping, sy.mass, w2.acc)

@@ -58,10 +58,10 @@ def test_noise_follows_the_bead_not_its_row():
     s = np.zeros((K, 3))
     ids = np.arange(K, dtype=np.int64)
     L = np.array([1.0, 2.0, 4.0])
-    _k.add_noise(s, ids, 3, 123, 1e-3, L)
+    _k.add_noise(s.T, ids, 3, 123, 1e-3, L)  # the kernel's component rows (3, K): a transposed view
     perm = np.random.default_rng(0).permutation(K)
     t = np.zeros((K, 3))
-    _k.add_noise(t, ids[perm].copy(), 3, 123, 1e-3, L)
+    _k.add_noise(t.T, ids[perm].copy(), 3, 123, 1e-3, L)
     assert np.array_equal(t, s[perm])
     assert np.abs(s * L).max() <= 1e-3 and np.abs(s * L).max() > 0.9e-3
 
@@ -113,13 +113,13 @@ def test_splitting_residue_is_yades_absolute_velocity_step():
     s_yade, u_yade = x / Ln, v - r * x
     # beadpress: the exact homothetic drift (no force: u unchanged), then YADE's residues
     s_bp, u_bp = s + dt * u / Ln, u.copy()
-    _k.add_splitting_residue(s_bp, u_bp, L, Ln, rp, r, dt, 1.0)
+    _k.add_splitting_residue(s_bp.T, u_bp.T, L, Ln, rp, r, dt, 1.0)  # component rows (3, K): views
     exact_only = np.abs(s + dt * u / Ln - s_yade).max()
     assert exact_only > 1e-8  # the residues are there ...
     assert np.abs(s_bp - s_yade).max() < 1e-6 * exact_only  # ... and are what YADE's splitting leaves
     assert np.abs(u_bp - u_yade).max() < 1e-6 * np.abs(u - u_yade).max()
     s2, u2 = s + dt * u / Ln, u.copy()
-    _k.add_splitting_residue(s2, u2, L, Ln, rp, r, dt, 0.0)
+    _k.add_splitting_residue(s2.T, u2.T, L, Ln, rp, r, dt, 0.0)
     assert np.array_equal(s2, s + dt * u / Ln) and np.array_equal(u2, u)  # factor 0: the exact step
 
 

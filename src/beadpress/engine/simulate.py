@@ -269,6 +269,7 @@ class Simulation:
         kern = _k.variants(self.material.law, self.threads > 1)["lean_pass"]
         system, pairs, _, _ = self._kernel_args()
         work = _k.new_work(self.threads, self.beads)  # forces pile up in scratch buffers: only the time matters
+        _k.to_rows(system.s, work.s)
         return lambda: kern(system, pairs, work)
 
     def _sort_beads(self) -> None:

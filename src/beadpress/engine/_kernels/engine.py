@@ -65,8 +65,7 @@ def _pair_law_py(d0, d1, d2, twoR, k):
 
 @njit(cache=True, inline="always")
 def _branch(b0a, b1a, b2a, q, L0, L1, L2, mic):
-    """Branch vector [m] of block entry q from its scaled difference (nearest image when ``mic``); stored back
-    for the scatter."""
+    """Branch vector [m] of block entry q from its scaled difference (nearest image when ``mic``)."""
     x = b0a[q]
     y = b1a[q]
     z = b2a[q]
@@ -74,17 +73,22 @@ def _branch(b0a, b1a, b2a, q, L0, L1, L2, mic):
         x -= np.rint(x)
         y -= np.rint(y)
         z -= np.rint(z)
-    d0 = x * L0
-    d1 = y * L1
-    d2 = z * L2
-    b0a[q] = d0
-    b1a[q] = d1
-    b2a[q] = d2
-    return d0, d1, d2
+    return x * L0, y * L1, z * L2
+
+
+@njit(cache=True, inline="always")
+def _max_bits(m, a, n):
+    """max(m, bits of a[0:n]) for an int64 view ``a`` of non-negative doubles (their bit patterns order as the
+    numbers do): an integer max reduction, which LLVM vectorises (a float max without ``nnan`` it does not)."""
+    for q in range(n):
+        m = max(m, a[q])
+    return m
 
 
 def force_pass_py(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic):
     """Forces added into fbuf[t] (zero on entry), energy/virial/stiffness sums into acc[t], T = fbuf.shape[0].
+
+    Structure of arrays: ``s`` (3, K) scaled positions, one contiguous row per component; ``fbuf`` (T, 3, K).
 
     Pair d = (s_j + n - s_i) * L, r = |d|, delta = 2R - r; for delta > 0 the law gives F, U, kn and
     j receives +F d/r, i receives -F d/r.  Virial W = -sum F/r d (x) d, so that the Love-Weber stress
@@ -98,9 +102,8 @@ def force_pass_py(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic):
 
     The pairs are ``runs`` (M, 3) uint32 rows (i0, j0, n), each the n pairs (i0 + t, j0 + t) (nearest images,
     n <= BLOCK; see neighbors.pair_runs), and the list (pi, pj, ps) of the other pairs, sorted by i.  A run's
-    gather and scatter walk contiguous memory (s and fbuf[t] as flat arrays, C order), so its scatter and
-    its differences are vectorised; the rest is gathered and scattered pair by pair.  ``s`` and ``fbuf`` must
-    be C-contiguous.
+    gather and scatter are unit-stride loops over the component rows (one row per loop, so LLVM's alias checks
+    stay few and every loop is packed); the rest is gathered and scattered pair by pair.
     """
     T = fbuf.shape[0]
     P = pi.shape[0]
@@ -109,20 +112,23 @@ def force_pass_py(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic):
     L0 = L[0]
     L1 = L[1]
     L2 = L[2]
-    sf = s.reshape(s.size)
+    s0 = s[0]
+    s1 = s[1]
+    s2 = s[2]
     for t in prange(T):
-        fb = fbuf[t]
-        fbf = fb.reshape(fb.size)
+        g0 = fbuf[t, 0]
+        g1 = fbuf[t, 1]
+        g2 = fbuf[t, 2]
         b0a = np.empty(BLOCK)
         b1a = np.empty(BLOCK)
         b2a = np.empty(BLOCK)
-        fra = np.empty(BLOCK)
         dla = np.empty(BLOCK)
-        fa = np.empty(3 * BLOCK)
+        dlb = dla.view(np.int64)
+        mb = np.zeros(1, np.int64)
+        maxbits = np.int64(0)
         energy = 0.0
         ncont = 0.0
         sumfc = 0.0
-        maxov = 0.0
         wxx = 0.0
         wyy = 0.0
         wzz = 0.0
@@ -141,14 +147,16 @@ def force_pass_py(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic):
         for blk in range(nblk):
             run = blk < nrun
             if run:
-                # a run: pairs (i0 + q, j0 + q), contiguous in s
-                ia = 3 * np.int64(runs[m0 + blk, 0])
-                ja = 3 * np.int64(runs[m0 + blk, 1])
+                # a run: pairs (i0 + q, j0 + q), unit stride in every component row
+                ia = np.int64(runs[m0 + blk, 0])
+                ja = np.int64(runs[m0 + blk, 1])
                 nb = np.int64(runs[m0 + blk, 2])
                 for q in range(nb):
-                    b0a[q] = sf[ja + 3 * q] - sf[ia + 3 * q]
-                    b1a[q] = sf[ja + 3 * q + 1] - sf[ia + 3 * q + 1]
-                    b2a[q] = sf[ja + 3 * q + 2] - sf[ia + 3 * q + 2]
+                    b0a[q] = s0[ja + q] - s0[ia + q]
+                for q in range(nb):
+                    b1a[q] = s1[ja + q] - s1[ia + q]
+                for q in range(nb):
+                    b2a[q] = s2[ja + q] - s2[ia + q]
                 start = 0
                 mi = True
             else:
@@ -166,32 +174,35 @@ def force_pass_py(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic):
                     p = start + q
                     i = pi[p]
                     j = pj[p]
-                    b0a[q] = s[j, 0] - s[i, 0]
-                    b1a[q] = s[j, 1] - s[i, 1]
-                    b2a[q] = s[j, 2] - s[i, 2]
+                    b0a[q] = s0[j] - s0[i]
+                    b1a[q] = s1[j] - s1[i]
+                    b2a[q] = s2[j] - s2[i]
             else:
                 # the same with the listed image shift n, s_i reloaded only when i changes: a loop of its own,
                 # since one loop with the test inside was slower, and s_i kept in registers, since under
                 # fastmath (s_j + n) - s_i rounds differently with s_i loaded per pair
                 i = pi[start]
-                si0, si1, si2 = s[i, 0], s[i, 1], s[i, 2]
+                si0, si1, si2 = s0[i], s1[i], s2[i]
                 for q in range(nb):
                     p = start + q
                     if pi[p] != i:
                         i = pi[p]
-                        si0, si1, si2 = s[i, 0], s[i, 1], s[i, 2]
+                        si0, si1, si2 = s0[i], s1[i], s2[i]
                     j = pj[p]
-                    b0a[q] = s[j, 0] + ps[p, 0] - si0
-                    b1a[q] = s[j, 1] + ps[p, 1] - si1
-                    b2a[q] = s[j, 2] + ps[p, 2] - si2
+                    b0a[q] = s0[j] + ps[p, 0] - si0
+                    b1a[q] = s1[j] + ps[p, 1] - si1
+                    b2a[q] = s2[j] + ps[p, 2] - si2
+            # the law, on contiguous arrays; the force F d / r on j replaces the scaled difference in b*a
             if full:
-                for q in range(nb):  # the law, on contiguous arrays, with energy, virial, stiffness sums
+                for q in range(nb):  # with the energy, virial and stiffness sums
                     d0, d1, d2 = _branch(b0a, b1a, b2a, q, L0, L1, L2, mi)
                     r, delta, f, e, kn = _pair_law(d0, d1, d2, twoR, k)  # noqa: F821 (bound by _compile)
                     ks = kso * math.sqrt(delta)
                     ir = 1.0 / r
                     fr = f * ir
-                    fra[q] = fr
+                    b0a[q] = fr * d0
+                    b1a[q] = fr * d1
+                    b2a[q] = fr * d2
                     dla[q] = delta
                     energy += e
                     ncont += 1.0 if delta > 0.0 else 0.0
@@ -211,22 +222,29 @@ def force_pass_py(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic):
                 for q in range(nb):  # forces only (steps where the controller predicts the stress)
                     d0, d1, d2 = _branch(b0a, b1a, b2a, q, L0, L1, L2, mi)
                     r, delta, f, e, kn = _pair_law(d0, d1, d2, twoR, k)  # noqa: F821 (bound by _compile)
-                    fra[q] = f / r
+                    fr = f / r
+                    b0a[q] = fr * d0
+                    b1a[q] = fr * d1
+                    b2a[q] = fr * d2
                     dla[q] = delta
+            # delta >= 0: the largest overlap as an integer max of its bits (vectorised)
+            maxbits = _max_bits(maxbits, dlb, nb)
             if run:
-                # scatter of a run: forces interleaved into fa (x y z per pair), then subtracted from the
-                # contiguous f_i and added to the contiguous f_j (each loop conflict-free: vectorised)
+                # scatter of a run: subtracted from the contiguous f_i, added to the contiguous f_j, one
+                # component row per loop (conflict-free for |j0 - i0| >= the vector width; LLVM checks that at
+                # run time and otherwise takes its scalar loop)
                 for q in range(nb):
-                    fr = fra[q]
-                    fa[3 * q] = fr * b0a[q]
-                    fa[3 * q + 1] = fr * b1a[q]
-                    fa[3 * q + 2] = fr * b2a[q]
+                    g0[ia + q] -= b0a[q]
                 for q in range(nb):
-                    maxov = max(maxov, dla[q])
-                for m in range(3 * nb):
-                    fbf[ia + m] -= fa[m]
-                for m in range(3 * nb):
-                    fbf[ja + m] += fa[m]
+                    g0[ja + q] += b0a[q]
+                for q in range(nb):
+                    g1[ia + q] -= b1a[q]
+                for q in range(nb):
+                    g1[ja + q] += b1a[q]
+                for q in range(nb):
+                    g2[ia + q] -= b2a[q]
+                for q in range(nb):
+                    g2[ja + q] += b2a[q]
                 continue
             # scatter; pairs are sorted by i, so f_i is accumulated in registers and written when i changes
             ic = pi[start]
@@ -237,35 +255,34 @@ def force_pass_py(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic):
                 p = start + q
                 i = pi[p]
                 if i != ic:
-                    fb[ic, 0] -= fi0
-                    fb[ic, 1] -= fi1
-                    fb[ic, 2] -= fi2
+                    g0[ic] -= fi0
+                    g1[ic] -= fi1
+                    g2[ic] -= fi2
                     ic = i
                     fi0 = 0.0
                     fi1 = 0.0
                     fi2 = 0.0
                 j = pj[p]
-                fr = fra[q]
-                f0 = fr * b0a[q]
-                f1 = fr * b1a[q]
-                f2 = fr * b2a[q]
-                fb[j, 0] += f0
-                fb[j, 1] += f1
-                fb[j, 2] += f2
+                f0 = b0a[q]
+                f1 = b1a[q]
+                f2 = b2a[q]
+                g0[j] += f0
+                g1[j] += f1
+                g2[j] += f2
                 fi0 += f0
                 fi1 += f1
                 fi2 += f2
-                maxov = max(maxov, dla[q])
-            fb[ic, 0] -= fi0
-            fb[ic, 1] -= fi1
-            fb[ic, 2] -= fi2
+            g0[ic] -= fi0
+            g1[ic] -= fi1
+            g2[ic] -= fi2
+        mb[0] = maxbits
         a = acc[t]
         for q in range(NACC):
             a[q] = 0.0
         a[A_ENERGY] = energy
         a[A_NCONT] = ncont
         a[A_SUMFC] = sumfc
-        a[A_MAXOV] = maxov
+        a[A_MAXOV] = mb.view(np.float64)[0]
         a[A_VIR + 0] = wxx
         a[A_VIR + 1] = wyy
         a[A_VIR + 2] = wzz
@@ -292,19 +309,19 @@ def reduce_acc(acc, out):
 
 @njit(cache=True, inline="always")
 def _bead_force(fbuf, i):
-    """(fx, fy, fz) of bead i: the sum over the per-thread force buffers fbuf (T, K, 3)."""
+    """(fx, fy, fz) of bead i: the sum over the per-thread force buffers fbuf (T, 3, K)."""
     x = 0.0
     y = 0.0
     z = 0.0
     for t in range(fbuf.shape[0]):
-        x += fbuf[t, i, 0]
-        y += fbuf[t, i, 1]
-        z += fbuf[t, i, 2]
+        x += fbuf[t, 0, i]
+        y += fbuf[t, 1, i]
+        z += fbuf[t, 2, i]
     return x, y, z
 
 
 def sum_forces_py(fbuf, f):
-    """f = sum_t fbuf[t] (the per-thread force buffers of the pair pass), f (K, 3)."""
+    """f = sum_t fbuf[t] (the per-thread force buffers (T, 3, K) of the pair pass), f (K, 3)."""
     T = fbuf.shape[0]
     K = f.shape[0]
     for t in prange(T):
@@ -316,81 +333,97 @@ def sum_forces_py(fbuf, f):
 
 @njit(cache=True, fastmath={"reassoc"})
 def net_force_sum(fbuf):
-    """sum_i |f_i| [N] over the beads, with f_i = sum_t fbuf[t, i] (fbuf (T, K, 3))."""
+    """sum_i |f_i| [N] over the beads, with f_i = sum_t fbuf[t, :, i] (fbuf (T, 3, K))."""
     total = 0.0
-    for i in range(fbuf.shape[1]):
+    for i in range(fbuf.shape[2]):
         x, y, z = _bead_force(fbuf, i)
         total += math.sqrt(x * x + y * y + z * z)
     return total
 
 
 @njit(cache=True, inline="always")
-def _kick_component(s, u, i, c, f, inv_m, dt, hdt, damping, sc):
-    """Component c of bead i: Cundall-damped kick under force f [N], then drift (sc = dt / L_new[c]);
-    returns u_ic^2 after the kick (see kick_drift)."""
+def _kick(uc, sc_, i, f, inv_m, dt, hdt, damping, sc):
+    """Bead i's component row entry: Cundall-damped kick under force f [N], then drift (sc = dt / L_new[c]);
+    returns its u^2 after the kick (see kick_drift)."""
     a = f * inv_m
-    x = a * (u[i, c] + hdt * a)
+    x = a * (uc[i] + hdt * a)
     # sign(x) in {-1, 0, 1} as float selects (bool arithmetic would stop vectorisation)
     a *= 1.0 - damping * (1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0))
-    v = u[i, c] + dt * a
-    u[i, c] = v
-    s[i, c] += sc * v
+    v = uc[i] + dt * a
+    uc[i] = v
+    sc_[i] += sc * v
     return v * v
 
 
+#: Beads per block of the kick: |u|^2 of a block's beads is staged in a buffer this long (L1).
+KICK_BLOCK = 1024
+
+
 def kick_drift_py(s, u, fbuf, Ln, inv_m, dt, damping, mass, acc):
-    """Damped leapfrog for one step, consuming (and zeroing) the force buffers fbuf (T, K, 3).
+    """Damped leapfrog for one step, consuming (and zeroing) the force buffers fbuf (T, 3, K); s, u (3, K).
 
     Cundall local damping exactly as YADE's ``NewtonIntegrator::cundallDamp2nd``, per component:
         a_i <- a_i * (1 - lambda * sign(a_i * (u_i + dt/2 * a_i))),  sign(0) = 0,
     with u the fluctuating velocity and a = sum_t fbuf[t] / M; then u <- u + dt a and s <- s + dt u / L_new,
     so the beads move with the cell homothetically (affine part) plus their own displacement.
     Per thread chunk: kinetic energy 1/2 M |u|^2, max |u| (for the pair-list displacement bound) and a
-    NaN flag.
+    NaN flag.  Blocks of KICK_BLOCK beads, one component row per loop (unit stride: packed).
     """
     T = acc.shape[0]
     TB = fbuf.shape[0]
-    K = s.shape[0]
+    K = s.shape[1]
     hdt = 0.5 * dt
-    sc0 = dt / Ln[0]
-    sc1 = dt / Ln[1]
-    sc2 = dt / Ln[2]
-    fa = fbuf[0]
-    fz = fbuf[TB - 1]
     for t in prange(T):
         b0 = (K * t) // T
         b1 = (K * (t + 1)) // T
+        w = np.empty(KICK_BLOCK)
+        wb = w.view(np.int64)
+        mb = np.zeros(1, np.int64)
         kin = 0.0
-        umax2 = 0.0
-        if TB <= 2:
-            # one or two force buffers (1 or 2 threads) as plain 2-d views: LLVM then keeps the bead's three
-            # components in registers (1.75x faster than the general loop below, same numbers)
-            for i in range(b0, b1):
-                v2 = 0.0
-                for c in range(3):
-                    f = fa[i, c]
-                    fa[i, c] = 0.0  # consumed: the next force pass adds into zeroed buffers
-                    if TB == 2:
-                        f += fz[i, c]
-                        fz[i, c] = 0.0
-                    sc = sc0 if c == 0 else (sc1 if c == 1 else sc2)
-                    v2 += _kick_component(s, u, i, c, f, inv_m, dt, hdt, damping, sc)
-                kin += v2
-                umax2 = max(umax2, v2)
-        else:
-            for i in range(b0, b1):
-                v2 = 0.0
-                for c in range(3):
-                    f = 0.0
-                    for q in range(TB):
-                        f += fbuf[q, i, c]
-                        fbuf[q, i, c] = 0.0
-                    sc = sc0 if c == 0 else (sc1 if c == 1 else sc2)
-                    v2 += _kick_component(s, u, i, c, f, inv_m, dt, hdt, damping, sc)
-                kin += v2
-                umax2 = max(umax2, v2)
+        maxbits = np.int64(0)
+        for lo in range(b0, b1, KICK_BLOCK):
+            hi = min(lo + KICK_BLOCK, b1)
+            nb = hi - lo
+            for c in range(3):
+                sc = dt / Ln[c]
+                # one component row per loop, as views of the block indexed from 0 (indices LLVM can prove
+                # non-negative: affine accesses, so it vectorises with a few run-time alias checks)
+                fa = fbuf[0, c, lo:hi]
+                fz = fbuf[TB - 1, c, lo:hi]
+                uc = u[c, lo:hi]
+                sr = s[c, lo:hi]
+                # one and two buffers in loops of their own: with one, fa and fz are the same array, and a
+                # loop that names both fails LLVM's run-time alias check and runs its scalar fallback
+                if TB == 1:
+                    for q in range(nb):
+                        f = fa[q]
+                        fa[q] = 0.0  # consumed: the next force pass adds into zeroed buffers
+                        _kick(uc, sr, q, f, inv_m, dt, hdt, damping, sc)
+                elif TB == 2:
+                    for q in range(nb):
+                        f = fa[q] + fz[q]
+                        fa[q] = 0.0
+                        fz[q] = 0.0
+                        _kick(uc, sr, q, f, inv_m, dt, hdt, damping, sc)
+                else:
+                    for q in range(nb):
+                        f = 0.0
+                        for tb in range(TB):
+                            f += fbuf[tb, c, lo + q]
+                            fbuf[tb, c, lo + q] = 0.0
+                        _kick(uc, sr, q, f, inv_m, dt, hdt, damping, sc)
+            u0 = u[0, lo:hi]
+            u1 = u[1, lo:hi]
+            u2 = u[2, lo:hi]
+            for q in range(nb):  # |u|^2 of the block's beads (in L1 now)
+                w[q] = u0[q] * u0[q] + u1[q] * u1[q] + u2[q] * u2[q]
+            for q in range(nb):
+                kin += w[q]
+            # |u|^2 >= 0: the largest as an integer max of its bits (vectorised; NaN is caught by kin)
+            maxbits = _max_bits(maxbits, wb, nb)
+        mb[0] = maxbits
         acc[t, A_KIN] = 0.5 * mass * kin
-        acc[t, A_DISP] = math.sqrt(umax2)
+        acc[t, A_DISP] = math.sqrt(mb.view(np.float64)[0])
         # NaN/inf anywhere in u makes the kinetic sum NaN/inf
         acc[t, A_BAD] = 0.0 if kin < 1e300 else 1.0
 
@@ -462,7 +495,7 @@ def controller_update(step, ctl, L, Lref, tot, dt, fbuf):
     if allok:
         if do_update or mem.unbalanced[0] < 0.0:
             tot[A_SUMFI] = net_force_sum(fbuf)
-            mem.unbalanced[0] = unbalanced(tot, fbuf.shape[1])
+            mem.unbalanced[0] = unbalanced(tot, fbuf.shape[2])
         if mem.unbalanced[0] < ctl.max_unbalanced:
             converged = True
     # As in YADE, currUnbalanced starts as NaN and is recomputed only on refresh steps with allOk (the
@@ -503,14 +536,14 @@ def noise_uniform(seed, step, bead, comp):
 
 @njit(cache=True)
 def add_noise(s, ids, seed, step, amplitude, L):
-    """s[i, c] += amplitude * noise_uniform(seed, step, ids[i], c) / L[c]: the persistent random displacement
+    """s[c, i] += amplitude * noise_uniform(seed, step, ids[i], c) / L[c]: the persistent random displacement
     [m] of one step (a round-off-like kick of the positions, as YADE's absolute coordinates get from every
-    update), in scaled coordinates of the new cell L (3,).  Returns the largest displacement, sqrt(3) amplitude,
-    for the pair-list drift bound."""
-    for i in range(s.shape[0]):
+    update), in scaled coordinates of the new cell L (3,); s (3, K).  Returns the largest displacement,
+    sqrt(3) amplitude, for the pair-list drift bound."""
+    for i in range(s.shape[1]):
         b = ids[i]
         for c in range(3):
-            s[i, c] += amplitude * noise_uniform(seed, step, b, c) / L[c]
+            s[c, i] += amplitude * noise_uniform(seed, step, b, c) / L[c]
     return math.sqrt(3.0) * amplitude
 
 
@@ -524,27 +557,27 @@ def _bits(x, buf, bits):
 
 @njit(cache=True, inline="always")
 def _net_force(fbuf, i, c):
-    """Bead i's net force component c, sum_t fbuf[t, i, c] (the thread buffers in their fixed order)."""
+    """Bead i's net force component c, sum_t fbuf[t, c, i] (the thread buffers in their fixed order)."""
     f = 0.0
     for t in range(fbuf.shape[0]):
-        f += fbuf[t, i, c]
+        f += fbuf[t, c, i]
     return f
 
 
 @njit(cache=True)
 def add_roundoff_noise(s, fbuf, seed, step, amplitude, L):
-    """The round-off-like model: s[i, c] += amplitude * noise_uniform(seed, step, key, c) / L[c] with key the
-    bit pattern of bead i's net force component f_ic = sum_t fbuf[t, i, c] (-0 taken as +0).  Beads whose
-    forces are bitwise equal -- identical environments, as in an exact lattice's symmetric planes -- get the
-    same displacement, as floating-point round-off gives the same result for the same operations on the same
-    numbers; so exact symmetries of the packing are kept and any broken one is fed.  Returns the largest
-    displacement, sqrt(3) amplitude."""
+    """The round-off-like model: s[c, i] += amplitude * noise_uniform(seed, step, key, c) / L[c] with key the
+    bit pattern of bead i's net force component f_ic = sum_t fbuf[t, c, i] (-0 taken as +0); s (3, K), fbuf
+    (T, 3, K).  Beads whose forces are bitwise equal -- identical environments, as in an exact lattice's
+    symmetric planes -- get the same displacement, as floating-point round-off gives the same result for the
+    same operations on the same numbers; so exact symmetries of the packing are kept and any broken one is
+    fed.  Returns the largest displacement, sqrt(3) amplitude."""
     buf = np.empty(1)
     bits = buf.view(np.uint64)
-    for i in range(s.shape[0]):
+    for i in range(s.shape[1]):
         for c in range(3):
             key = _bits(_net_force(fbuf, i, c), buf, bits)
-            s[i, c] += amplitude * noise_uniform(seed, step, key, c) / L[c]
+            s[c, i] += amplitude * noise_uniform(seed, step, key, c) / L[c]
     return math.sqrt(3.0) * amplitude
 
 
@@ -560,8 +593,8 @@ def ulp(x):
 
 @njit(cache=True)
 def add_ulp_noise(s, fbuf, seed, step, ulps, L):
-    """YADE-strength round-off: s[i, c] += ulps * ulp(x_ic) * noise_uniform(seed, step, key, c) / L[c], with
-    x_ic = s[i, c] L[c] the bead's absolute coordinate in the cell (origin at its corner, as YADE's positions)
+    """YADE-strength round-off: s[c, i] += ulps * ulp(x_ic) * noise_uniform(seed, step, key, c) / L[c], with
+    x_ic = s[c, i] L[c] the bead's absolute coordinate in the cell (origin at its corner, as YADE's positions)
     and key a mix of the bit patterns of x_ic and of the bead's net force component f_ic (-0 taken as +0).
     YADE stores absolute coordinates and rounds every update of them to the nearest double, an error of up
     to half an ulp of |x| per operation and step, the same for the same operands: beads that share a
@@ -569,14 +602,14 @@ def add_ulp_noise(s, fbuf, seed, step, ulps, L):
     alike along that axis, others independently.  So the symmetries YADE keeps are kept (a straight chain of
     simple cubic stays straight) and the ones its arithmetic breaks are broken, by an amount that grows with
     the cell; relative to the tiny overlaps of the first steps it is what seeds a collapse.  ``ulps`` is the
-    number of ulps.  Returns the largest displacement, sqrt(3) ulps ulp(max L)."""
+    number of ulps; s (3, K), fbuf (T, 3, K).  Returns the largest displacement, sqrt(3) ulps ulp(max L)."""
     buf = np.empty(1)
     bits = buf.view(np.uint64)
-    for i in range(s.shape[0]):
+    for i in range(s.shape[1]):
         for c in range(3):
-            x = s[i, c] * L[c]
+            x = s[c, i] * L[c]
             key = _bits(_net_force(fbuf, i, c), buf, bits) ^ _mix64(_bits(x, buf, bits))
-            s[i, c] += ulps * ulp(x) * noise_uniform(seed, step, key, c) / L[c]
+            s[c, i] += ulps * ulp(x) * noise_uniform(seed, step, key, c) / L[c]
     return math.sqrt(3.0) * ulps * ulp(max(L[0], max(L[1], L[2])))
 
 
@@ -598,22 +631,53 @@ def add_splitting_residue(s, u, L, Ln, rp, r, dt, factor):
     the cell's faces, YADE's own symmetry breaking (by far larger than its round-off; see docs/validation.md).
     x is measured as YADE's unwrapped positions are, from the cell's corner, with s >= 1 - w taken as s - 1
     (w = 1e-3: a bead that left through the bottom face stays near it, as in YADE, which never wraps).
-    ``factor`` scales the residues (1: YADE's).  ``u`` is the velocity after the kick (u + dt a)."""
+    ``factor`` scales the residues (1: YADE's); s, u (3, K).  ``u`` is the velocity after the kick (u + dt a)."""
     w = 1e-3
-    for i in range(s.shape[0]):
+    for i in range(s.shape[1]):
         for c in range(3):
-            ui = u[i, c]
-            sc = s[i, c] - dt * ui / Ln[c]  # before this step's drift (the residue's x is the step's start)
+            ui = u[c, i]
+            sc = s[c, i] - dt * ui / Ln[c]  # before this step's drift (the residue's x is the step's start)
             if sc >= 1.0 - w:
                 sc -= 1.0
             x = sc * L[c]
             q = rp[c] * ui + rp[c] * rp[c] * x
-            s[i, c] += factor * dt * dt * q / Ln[c]
-            u[i, c] += factor * (dt * (rp[c] - r[c]) * ui + dt * (rp[c] * rp[c] - r[c] * r[c]) * x - dt * dt * r[c] * q)
+            s[c, i] += factor * dt * dt * q / Ln[c]
+            u[c, i] += factor * (dt * (rp[c] - r[c]) * ui + dt * (rp[c] * rp[c] - r[c] * r[c]) * x - dt * dt * r[c] * q)
+
+
+@njit(cache=True)
+def to_rows(a, out):
+    """out (3, K) = a (K, 3) transposed: the beads' (K, 3) state in the kernel's component rows."""
+    for i in range(a.shape[0]):
+        for c in range(3):
+            out[c, i] = a[i, c]
+
+
+@njit(cache=True)
+def from_rows(a, out):
+    """out (K, 3) = a (3, K) transposed (the inverse of to_rows)."""
+    for c in range(3):
+        for i in range(a.shape[1]):
+            out[i, c] = a[c, i]
 
 
 def run_chunk_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps):
-    """Advance up to ``nsteps`` steps from step number ``step0``.
+    """Advance up to ``nsteps`` steps from step number ``step0`` (see chunk_steps).
+
+    The kernel steps the beads as structure of arrays: ``sy.s`` and ``sy.u`` (K, 3) are copied into the
+    component rows ``wk.s``, ``wk.u`` (3, K) on entry and back on return (exact copies, so a resumed run goes
+    on bit for bit); a chunk is many steps, so the two transpositions cost about one step's memory traffic.
+    """
+    to_rows(sy.s, wk.s)
+    to_rows(sy.u, wk.u)
+    status, done = chunk_steps(sy, pr, ctl, wk, step0, nsteps)  # noqa: F821 (bound by _compile)
+    from_rows(wk.s, sy.s)
+    from_rows(wk.u, sy.u)
+    return status, done
+
+
+def chunk_steps_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps):
+    """Advance up to ``nsteps`` steps from step number ``step0``, on the component rows ``wk.s``, ``wk.u``.
 
     Returns ``(status, steps_done)``.  A step is: forces at (s, L); controller sets strain rates; damped
     leapfrog, with the persistent random displacement ``sy.noise`` [m] (``sy.noise_model`` 0: add_noise,
@@ -629,8 +693,8 @@ def run_chunk_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps):
     displacement relative to the cell since the list was built; the list (built with radius rlist at cell
     Lb) still holds every contact while lambda rlist - 2 drift (max L/Lb) / lambda > 2R, lambda = min(L/Lb).
     """
-    s = sy.s
-    u = sy.u
+    s = wk.s
+    u = wk.u
     L = sy.L
     Lref = sy.Lref
     R = sy.radius
@@ -710,8 +774,9 @@ def run_chunk_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps):
 
 
 def lean_pass_py(sy: System, pr: Pairs, wk: Work):
-    """One forces-only pass (as on the controller's prediction steps) of the variant, into ``wk.fbuf``."""
-    force_pass(sy.s, sy.L, pr.i, pr.j, pr.shift, pr.runs, sy.radius, sy.k, sy.kso, wk.fbuf, wk.acc, False,
+    """One forces-only pass (as on the controller's prediction steps) of the variant at the component rows
+    ``wk.s`` (to be filled by the caller, ``to_rows``), into ``wk.fbuf``."""
+    force_pass(wk.s, sy.L, pr.i, pr.j, pr.shift, pr.runs, sy.radius, sy.k, sy.kso, wk.fbuf, wk.acc, False,
                pr.minimum_image)
 
 
@@ -731,11 +796,13 @@ def _compile(parallel: bool, law) -> dict:
     suffix = ("_parallel" if parallel else "_serial") + law_suffix(law)
     out = {}
     ns["_pair_law"] = njit(cache=True, inline="always")(clone(_pair_law_py, ns, "_pair_law" + suffix))
-    for name in ("force_pass", "sum_forces", "kick_drift", "run_chunk", "lean_pass"):  # sum_forces: evaluate()
+    # sum_forces: evaluate(); chunk_steps before run_chunk, which calls it
+    for name in ("force_pass", "sum_forces", "kick_drift", "chunk_steps", "run_chunk", "lean_pass"):
         fm = FASTMATH if name in ("force_pass", "kick_drift") else set()
         # error_model="numpy": x / 0 gives inf (caught as a failure) instead of a Python exception check,
         # which would stop LLVM from vectorising the law
-        out[name] = ns[name] = njit(cache=True, parallel=parallel and name != "run_chunk", fastmath=fm,
+        par = parallel and name not in ("run_chunk", "chunk_steps")
+        out[name] = ns[name] = njit(cache=True, parallel=par, fastmath=fm,
                                     error_model="numpy")(clone(globals()[name + "_py"], ns, name + suffix))
     return out
 
@@ -764,7 +831,8 @@ NO_RUNS = np.zeros((0, 3), np.uint32)
 
 def new_work(threads: int, beads: int) -> Work:
     """Zeroed scratch for ``threads`` force buffers and ``beads`` beads."""
-    return Work(np.zeros((threads, beads, 3)), np.zeros((threads, NACC)), np.zeros(NACC))
+    return Work(np.zeros((threads, 3, beads)), np.zeros((threads, NACC)), np.zeros(NACC), np.zeros((3, beads)),
+                np.zeros((3, beads)))
 
 
 def force_sums(s, box, pairs, radius, k, kso, *, law=HERTZ, threads: int = 1, full: bool = True,
@@ -780,10 +848,10 @@ def force_sums(s, box, pairs, radius, k, kso, *, law=HERTZ, threads: int = 1, fu
     pi, pj, ps = pairs
     if runs is None:
         runs = NO_RUNS
-    s = np.ascontiguousarray(s, dtype=np.float64)
+    s = np.ascontiguousarray(np.asarray(s, dtype=np.float64).T)  # the kernel's component rows (3, K)
     kern = variants(law, parallel)
-    wk = new_work(threads, s.shape[0])
-    f = np.zeros((s.shape[0], 3))
+    wk = new_work(threads, s.shape[1])
+    f = np.zeros((s.shape[1], 3))
     kern["force_pass"](s, box, pi, pj, ps, runs, radius, k, kso, wk.fbuf, wk.acc, full, mic)
     kern["sum_forces"](wk.fbuf, f)
     reduce_acc(wk.acc, wk.tot)

@@ -108,9 +108,11 @@ class Control(NamedTuple):
 class Work(NamedTuple):
     """Scratch of the step kernel: per-thread force buffers and accumulators and their sums."""
 
-    fbuf: np.ndarray  # (T, K, 3) N
+    fbuf: np.ndarray  # (T, 3, K) N, one row per component
     acc: np.ndarray  # (T, NACC) per-thread sums (engine.py names the entries)
     tot: np.ndarray  # (NACC,) the sums of the last force pass
+    s: np.ndarray  # (3, K) the scaled positions as the kernel steps them (component rows; System.s on return)
+    u: np.ndarray  # (3, K) the fluctuating velocities, likewise
 
 
 def control(goal, mask, max_rate, rel_tol, abs_tol, max_unbalanced, grow_damping, global_update,
