@@ -124,6 +124,7 @@ def force_pass_py(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic):
         b2a = np.empty(BLOCK)
         dla = np.empty(BLOCK)
         dlb = dla.view(np.int64)
+        fra = np.empty(BLOCK)
         mb = np.zeros(1, np.int64)
         maxbits = np.int64(0)
         energy = 0.0
@@ -196,13 +197,16 @@ def force_pass_py(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic):
             if full:
                 for q in range(nb):  # with the energy, virial and stiffness sums
                     d0, d1, d2 = _branch(b0a, b1a, b2a, q, L0, L1, L2, mi)
+                    # d stored back and F / r staged: the products in a loop of their own (in this one, under
+                    # reassociation, they would round differently from the lean pass's)
+                    b0a[q] = d0
+                    b1a[q] = d1
+                    b2a[q] = d2
                     r, delta, f, e, kn = _pair_law(d0, d1, d2, twoR, k)  # noqa: F821 (bound by _compile)
                     ks = kso * math.sqrt(delta)
                     ir = 1.0 / r
                     fr = f * ir
-                    b0a[q] = fr * d0
-                    b1a[q] = fr * d1
-                    b2a[q] = fr * d2
+                    fra[q] = fr
                     dla[q] = delta
                     energy += e
                     ncont += 1.0 if delta > 0.0 else 0.0
@@ -218,6 +222,11 @@ def force_pass_py(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic):
                     k0 += ks + abs(d0) * dk
                     k1 += ks + abs(d1) * dk
                     k2 += ks + abs(d2) * dk
+                for q in range(nb):
+                    fr = fra[q]
+                    b0a[q] = fr * b0a[q]
+                    b1a[q] = fr * b1a[q]
+                    b2a[q] = fr * b2a[q]
             else:
                 for q in range(nb):  # forces only (steps where the controller predicts the stress)
                     d0, d1, d2 = _branch(b0a, b1a, b2a, q, L0, L1, L2, mi)
