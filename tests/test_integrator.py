@@ -66,3 +66,39 @@ def test_homothetic_cell_motion_keeps_unstressed_lattice_exact():
     assert eps[0] < -1e-3 and eps[1] > 1e-3  # the cell did deform
     pos = sim.state.positions
     np.testing.assert_allclose(pos, np.mod(s0, 1.0) * sim.state.lengths, rtol=0, atol=1e-15)
+
+
+def _kick_reference(s, u, f, Ln, inv_m, dt, damping, mass):
+    """The damped leapfrog of one step written out in NumPy (rows (3, K)): Cundall's damping per component,
+    a <- a (1 - lambda sign(a (u + dt/2 a))), then u <- u + dt a, s <- s + dt u / L_new."""
+    a = f * inv_m
+    a = a * (1.0 - damping * np.sign(a * (u + 0.5 * dt * a)))
+    v = u + dt * a
+    return s + dt * v / Ln[:, None], v, 0.5 * mass * (v**2).sum(), np.sqrt((v**2).sum(axis=0).max())
+
+
+@pytest.mark.parametrize("parallel,T", [(False, 1), (True, 2), (True, 3)])
+def test_kick_drift_matches_reference(parallel, T):
+    """The compiled kick (component rows, blocks of KICK_BLOCK beads, one/two/more force buffers) equals the
+    NumPy reference, consumes the buffers, and reports the kinetic energy, the largest |u| and a NaN."""
+    from beadpress.engine._kernels import engine as _k
+
+    rng = np.random.default_rng(4)
+    K = 2 * _k.KICK_BLOCK + 37  # several blocks per thread chunk, a ragged last one
+    s, u = rng.random((3, K)), rng.normal(0.0, 1e-3, (3, K))
+    fbuf = rng.normal(0.0, 1e-2, (T, 3, K))
+    fbuf[:, :, :5] = 0.0  # sign(0) = 0: no damping
+    Ln = np.array([0.09, 0.1, 0.11])
+    inv_m, dt, damping, mass = 1.0 / 0.0109, 8e-6, 0.9, 0.0109
+    want = _kick_reference(s, u, fbuf.sum(axis=0), Ln, inv_m, dt, damping, mass)
+    acc = np.zeros((T, _k.NACC))
+    _k.variants(parallel=parallel)["kick_drift"](s, u, fbuf, Ln, inv_m, dt, damping, mass, acc)
+    np.testing.assert_allclose(s, want[0], rtol=1e-15, atol=0)
+    np.testing.assert_allclose(u, want[1], rtol=1e-13, atol=1e-13 * np.abs(want[1]).max())
+    assert not fbuf.any()
+    assert acc[:, _k.A_KIN].sum() == pytest.approx(want[2], rel=1e-12)
+    assert acc[:, _k.A_DISP].max() == pytest.approx(want[3], rel=1e-14)
+    assert not acc[:, _k.A_BAD].any()
+    u[1, K - 1] = np.nan  # a NaN in the last thread's chunk is flagged
+    _k.variants(parallel=parallel)["kick_drift"](s, u, fbuf, Ln, inv_m, dt, damping, mass, acc)
+    assert acc[T - 1, _k.A_BAD] == 1.0
