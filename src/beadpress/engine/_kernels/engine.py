@@ -4,7 +4,10 @@ Everything runs many steps per call; the Python run loop (``beadpress.engine.sim
 lists, samples and writes files between calls.  Work is split over ``T`` thread chunks (``prange``): the pair
 pass accumulates forces into per-thread buffers ``fbuf[t]`` (no races), which the bead pass then sums.
 
-Units: SI.  Arrays: s (K, 3) scaled positions; u (K, 3) fluctuating velocities [m/s]; L (3,) cell [m].
+Units: SI.  Arrays: s (K, 3) scaled positions; u (K, 3) fluctuating velocities [m/s]; L (3,) cell [m].  Inside
+a chunk the kernel steps them as structure of arrays, component rows (3, K) (``Work.s``, ``Work.u``; force
+buffers (T, 3, K)), so that constant-offset pair runs and the kick are unit-stride packed loops
+(docs/performance.md, "Structure of arrays").
 """
 
 import math
@@ -352,8 +355,8 @@ def net_force_sum(fbuf):
 
 @njit(cache=True, inline="always")
 def _kick(uc, sc_, i, f, inv_m, dt, hdt, damping, sc):
-    """Bead i's component row entry: Cundall-damped kick under force f [N], then drift (sc = dt / L_new[c]);
-    returns its u^2 after the kick (see kick_drift)."""
+    """Entry i of a velocity row uc and position row sc_: Cundall-damped kick under force f [N], then drift
+    (sc = dt / L_new[c]) (see kick_drift)."""
     a = f * inv_m
     x = a * (uc[i] + hdt * a)
     # sign(x) in {-1, 0, 1} as float selects (bool arithmetic would stop vectorisation)
@@ -361,7 +364,6 @@ def _kick(uc, sc_, i, f, inv_m, dt, hdt, damping, sc):
     v = uc[i] + dt * a
     uc[i] = v
     sc_[i] += sc * v
-    return v * v
 
 
 #: Beads per block of the kick: |u|^2 of a block's beads is staged in a buffer this long (L1).
