@@ -92,7 +92,7 @@ def test_kick_drift_matches_reference(parallel, T):
     inv_m, dt, damping, mass = 1.0 / 0.0109, 8e-6, 0.9, 0.0109
     want = _kick_reference(s, u, fbuf.sum(axis=0), Ln, inv_m, dt, damping, mass)
     acc = np.zeros((T, _k.NACC))
-    _k.variants(parallel=parallel)["kick_drift"](s, u, fbuf, Ln, inv_m, dt, damping, mass, acc)
+    _k.variants(parallel=parallel)["kick_drift"](s, u, fbuf, Ln, inv_m, dt, damping, mass, acc, *_k.even_spans(T, K))
     np.testing.assert_allclose(s, want[0], rtol=1e-15, atol=0)
     np.testing.assert_allclose(u, want[1], rtol=1e-13, atol=1e-13 * np.abs(want[1]).max())
     assert not fbuf.any()
@@ -100,5 +100,25 @@ def test_kick_drift_matches_reference(parallel, T):
     assert acc[:, _k.A_DISP].max() == pytest.approx(want[3], rel=1e-14)
     assert not acc[:, _k.A_BAD].any()
     u[1, K - 1] = np.nan  # a NaN in the last thread's chunk is flagged
-    _k.variants(parallel=parallel)["kick_drift"](s, u, fbuf, Ln, inv_m, dt, damping, mass, acc)
+    _k.variants(parallel=parallel)["kick_drift"](s, u, fbuf, Ln, inv_m, dt, damping, mass, acc, *_k.even_spans(T, K))
     assert acc[T - 1, _k.A_BAD] == 1.0
+
+
+@pytest.mark.parametrize("T", [1, 2, 3])
+def test_kick_spans_cover_every_bead_once(T):
+    """The beads each thread kicks (spans where its share of the force pass writes) cover every bead once;
+    a lattice stepped site by site splits into a few long spans, about evenly."""
+    from beadpress.engine._kernels import engine as _k
+
+    sim = Simulation.from_config(Config().with_overrides(["packing.cells=8", "engine.threads=1"]))
+    pl, K = sim.pairs, sim.beads
+    assert pl.in_runs > 0.5  # (runs break at the periodic seam: short rows in a small cell)
+    spans, sp0 = _k.kick_spans(pl.runs, pl.rest_i, pl.rest_j, K, T)
+    assert sp0[0] == 0 and sp0[-1] == len(spans) and (np.diff(sp0) >= 1).all()
+    covered = np.zeros(K, int)
+    for lo, hi in spans:
+        covered[lo:hi] += 1
+    assert (covered == 1).all()
+    counts = [sum(hi - lo for lo, hi in spans[sp0[t]:sp0[t + 1]]) for t in range(T)]
+    assert max(counts) <= 1.25 * K / T
+    assert len(spans) <= 4 * T

@@ -370,7 +370,97 @@ def _kick(uc, sc_, i, f, inv_m, dt, hdt, damping, sc):
 KICK_BLOCK = 1024
 
 
-def kick_drift_py(s, u, fbuf, Ln, inv_m, dt, damping, mass, acc):
+@njit(cache=True, inline="always")
+def _mark(own, b, t):
+    """Bead b is touched by thread t's pairs: own[b] = t if it was untouched (-1), -2 if another thread's."""
+    if own[b] == -1:
+        own[b] = t
+    elif own[b] != t:
+        own[b] = -2
+
+
+@njit(cache=True)
+def even_spans(T, K):
+    """The beads split into T equal contiguous chunks, as kick spans (see kick_spans)."""
+    spans = np.empty((T, 2), np.int64)
+    for t in range(T):
+        spans[t, 0] = (K * t) // T
+        spans[t, 1] = (K * (t + 1)) // T
+    sp0 = np.arange(T + 1).astype(np.int64)
+    return spans, sp0
+
+
+@njit(cache=True)
+def kick_spans(runs, pi, pj, K, T):
+    """Which beads each of T threads kicks: ``(spans (S, 2) rows [lo, hi), sp0 (T + 1,))``, thread t's spans
+    being rows sp0[t] to sp0[t + 1].
+
+    A bead goes to the thread whose share of the force pass (force_pass's split of the runs and of the other
+    pairs) touches it; beads touched by two threads or none go with the bead before; spans shorter than
+    KICK_MIN are merged into the one before.  So a thread mostly kicks beads whose positions and forces its own
+    core has just written and reads them back, instead of pulling them from the other core's cache.  Falls
+    back to even chunks when a thread would get more than 1.25 K / T beads."""
+    if T == 1:
+        return even_spans(T, K)
+    own = np.full(K, -1, np.int64)
+    M = runs.shape[0]
+    P = pi.shape[0]
+    for t in range(T):
+        for m in range((M * t) // T, (M * (t + 1)) // T):
+            i0 = np.int64(runs[m, 0])
+            j0 = np.int64(runs[m, 1])
+            for q in range(np.int64(runs[m, 2])):
+                _mark(own, i0 + q, t)
+                _mark(own, j0 + q, t)
+        for p in range((P * t) // T, (P * (t + 1)) // T):
+            _mark(own, np.int64(pi[p]), t)
+            _mark(own, np.int64(pj[p]), t)
+    prev = 0
+    for b in range(K):
+        if own[b] < 0:
+            own[b] = prev
+        prev = own[b]
+    # spans of equal owner, short ones merged into the one before
+    lo = np.empty(K + 1, np.int64)
+    th = np.empty(K + 1, np.int64)
+    S = 0
+    b = 0
+    while b < K:
+        e = b
+        while e < K and own[e] == own[b]:
+            e += 1
+        if S > 0 and (e - b < KICK_MIN or th[S - 1] == own[b]):
+            pass  # joins the span before
+        else:
+            lo[S] = b
+            th[S] = own[b]
+            S += 1
+        b = e
+    lo[S] = K
+    count = np.zeros(T, np.int64)
+    for q in range(S):
+        count[th[q]] += lo[q + 1] - lo[q]
+    if count.max() * T > 1.25 * K:
+        return even_spans(T, K)
+    sp0 = np.zeros(T + 1, np.int64)
+    for q in range(S):
+        sp0[th[q] + 1] += 1
+    for q in range(T):
+        sp0[q + 1] += sp0[q]
+    spans = np.empty((S, 2), np.int64)
+    fill = sp0[:T].copy()
+    for q in range(S):
+        spans[fill[th[q]], 0] = lo[q]
+        spans[fill[th[q]], 1] = lo[q + 1]
+        fill[th[q]] += 1
+    return spans, sp0
+
+
+#: Shortest span of beads kicked by one thread (kick_spans).
+KICK_MIN = 256
+
+
+def kick_drift_py(s, u, fbuf, Ln, inv_m, dt, damping, mass, acc, spans, sp0):
     """Damped leapfrog for one step, consuming (and zeroing) the force buffers fbuf (T, 3, K); s, u (3, K).
 
     Cundall local damping exactly as YADE's ``NewtonIntegrator::cundallDamp2nd``, per component:
@@ -382,56 +472,56 @@ def kick_drift_py(s, u, fbuf, Ln, inv_m, dt, damping, mass, acc):
     """
     T = acc.shape[0]
     TB = fbuf.shape[0]
-    K = s.shape[1]
     hdt = 0.5 * dt
     for t in prange(T):
-        b0 = (K * t) // T
-        b1 = (K * (t + 1)) // T
         w = np.empty(KICK_BLOCK)
         wb = w.view(np.int64)
         mb = np.zeros(1, np.int64)
         kin = 0.0
         maxbits = np.int64(0)
-        for lo in range(b0, b1, KICK_BLOCK):
-            hi = min(lo + KICK_BLOCK, b1)
-            nb = hi - lo
-            for c in range(3):
-                sc = dt / Ln[c]
-                # one component row per loop, as views of the block indexed from 0 (indices LLVM can prove
-                # non-negative: affine accesses, so it vectorises with a few run-time alias checks)
-                fa = fbuf[0, c, lo:hi]
-                fz = fbuf[TB - 1, c, lo:hi]
-                uc = u[c, lo:hi]
-                sr = s[c, lo:hi]
-                # one and two buffers in loops of their own: with one, fa and fz are the same array, and a
-                # loop that names both fails LLVM's run-time alias check and runs its scalar fallback
-                if TB == 1:
-                    for q in range(nb):
-                        f = fa[q]
-                        fa[q] = 0.0  # consumed: the next force pass adds into zeroed buffers
-                        _kick(uc, sr, q, f, inv_m, dt, hdt, damping, sc)
-                elif TB == 2:
-                    for q in range(nb):
-                        f = fa[q] + fz[q]
-                        fa[q] = 0.0
-                        fz[q] = 0.0
-                        _kick(uc, sr, q, f, inv_m, dt, hdt, damping, sc)
-                else:
-                    for q in range(nb):
-                        f = 0.0
-                        for tb in range(TB):
-                            f += fbuf[tb, c, lo + q]
-                            fbuf[tb, c, lo + q] = 0.0
-                        _kick(uc, sr, q, f, inv_m, dt, hdt, damping, sc)
-            u0 = u[0, lo:hi]
-            u1 = u[1, lo:hi]
-            u2 = u[2, lo:hi]
-            for q in range(nb):  # |u|^2 of the block's beads (in L1 now)
-                w[q] = u0[q] * u0[q] + u1[q] * u1[q] + u2[q] * u2[q]
-            for q in range(nb):
-                kin += w[q]
-            # |u|^2 >= 0: the largest as an integer max of its bits (vectorised; NaN is caught by kin)
-            maxbits = _max_bits(maxbits, wb, nb)
+        for sp in range(sp0[t], sp0[t + 1]):
+            b0 = spans[sp, 0]
+            b1 = spans[sp, 1]
+            for lo in range(b0, b1, KICK_BLOCK):
+                hi = min(lo + KICK_BLOCK, b1)
+                nb = hi - lo
+                for c in range(3):
+                    sc = dt / Ln[c]
+                    # one component row per loop, as views of the block indexed from 0 (indices LLVM can prove
+                    # non-negative: affine accesses, so it vectorises with a few run-time alias checks)
+                    fa = fbuf[0, c, lo:hi]
+                    fz = fbuf[TB - 1, c, lo:hi]
+                    uc = u[c, lo:hi]
+                    sr = s[c, lo:hi]
+                    # one and two buffers in loops of their own: with one, fa and fz are the same array, and a
+                    # loop that names both fails LLVM's run-time alias check and runs its scalar fallback
+                    if TB == 1:
+                        for q in range(nb):
+                            f = fa[q]
+                            fa[q] = 0.0  # consumed: the next force pass adds into zeroed buffers
+                            _kick(uc, sr, q, f, inv_m, dt, hdt, damping, sc)
+                    elif TB == 2:
+                        for q in range(nb):
+                            f = fa[q] + fz[q]
+                            fa[q] = 0.0
+                            fz[q] = 0.0
+                            _kick(uc, sr, q, f, inv_m, dt, hdt, damping, sc)
+                    else:
+                        for q in range(nb):
+                            f = 0.0
+                            for tb in range(TB):
+                                f += fbuf[tb, c, lo + q]
+                                fbuf[tb, c, lo + q] = 0.0
+                            _kick(uc, sr, q, f, inv_m, dt, hdt, damping, sc)
+                u0 = u[0, lo:hi]
+                u1 = u[1, lo:hi]
+                u2 = u[2, lo:hi]
+                for q in range(nb):  # |u|^2 of the block's beads (in L1 now)
+                    w[q] = u0[q] * u0[q] + u1[q] * u1[q] + u2[q] * u2[q]
+                for q in range(nb):
+                    kin += w[q]
+                # |u|^2 >= 0: the largest as an integer max of its bits (vectorised; NaN is caught by kin)
+                maxbits = _max_bits(maxbits, wb, nb)
         mb[0] = maxbits
         acc[t, A_KIN] = 0.5 * mass * kin
         acc[t, A_DISP] = math.sqrt(mb.view(np.float64)[0])
@@ -732,6 +822,7 @@ def chunk_steps_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps)
     inv_m = 1.0 / mass
     for q in range(fbuf.shape[0]):  # the force pass adds into zeroed buffers
         fbuf[q, :, :] = 0.0
+    spans, sp0 = kick_spans(runs, pi, pj, s.shape[1], acc.shape[0])
     for n in range(nsteps):
         step = step0 + n
         full = needs_sums(step, ctl)
@@ -754,7 +845,7 @@ def chunk_steps_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps)
             drift[0] += add_roundoff_noise(s, fbuf, sy.seed, step, sy.noise, Ln)
         elif sy.noise != 0.0 and sy.noise_model == 2:
             drift[0] += add_ulp_noise(s, fbuf, sy.seed, step, sy.noise, Ln)
-        kick_drift(s, u, fbuf, Ln, inv_m, dt, damping, mass, acc)  # noqa: F821 (bound by _compile)
+        kick_drift(s, u, fbuf, Ln, inv_m, dt, damping, mass, acc, spans, sp0)  # noqa: F821 (bound by _compile)
         bad = 0.0
         umax = 0.0
         tot[A_KIN] = 0.0
