@@ -110,15 +110,52 @@ def test_kick_spans_cover_every_bead_once(T):
     a lattice stepped site by site splits into a few long spans, about evenly."""
     from beadpress.engine._kernels import engine as _k
 
-    sim = Simulation.from_config(Config().with_overrides(["packing.cells=8", "engine.threads=1"]))
+    sim = Simulation.from_config(Config().with_overrides(["packing.cells=16", "engine.threads=1"]))
     pl, K = sim.pairs, sim.beads
     assert pl.in_runs > 0.5  # (runs break at the periodic seam: short rows in a small cell)
     spans, sp0 = _k.kick_spans(pl.runs, pl.rest_i, pl.rest_j, K, T)
     assert sp0[0] == 0 and sp0[-1] == len(spans) and (np.diff(sp0) >= 1).all()
     covered = np.zeros(K, int)
-    for lo, hi in spans:
+    for lo, hi, _ in spans:
         covered[lo:hi] += 1
     assert (covered == 1).all()
-    counts = [sum(hi - lo for lo, hi in spans[sp0[t]:sp0[t + 1]]) for t in range(T)]
+    counts = [sum(hi - lo for lo, hi, _ in spans[sp0[t]:sp0[t + 1]]) for t in range(T)]
     assert max(counts) <= 1.25 * K / T
-    assert len(spans) <= 4 * T
+    # a span marked unshared holds only beads that no other thread's share of the force pass touches
+    M, P = len(pl.runs), len(pl.rest_i)
+    touched = np.zeros((T, K), bool)
+    for t in range(T):
+        for i0, j0, n in pl.runs[M * t // T:M * (t + 1) // T].astype(np.int64):
+            touched[t, i0:i0 + n] = touched[t, j0:j0 + n] = True
+        touched[t, pl.rest_i[P * t // T:P * (t + 1) // T]] = True
+        touched[t, pl.rest_j[P * t // T:P * (t + 1) // T]] = True
+    for t in range(T):
+        for lo, hi, shared in spans[sp0[t]:sp0[t + 1]]:
+            if not shared:
+                assert not np.delete(touched, t, axis=0)[:, lo:hi].any()
+    if T > 1:
+        assert sum(hi - lo for lo, hi, shared in spans if not shared) > 0.5 * K
+
+
+def test_kick_of_unshared_spans_reads_the_own_buffer():
+    """Two threads, spans marked unshared: each thread's beads take their forces from its own buffer alone
+    (the other holds zeros there), as the reference with both buffers summed."""
+    from beadpress.engine._kernels import engine as _k
+
+    rng = np.random.default_rng(5)
+    K = 3000
+    s, u = rng.random((3, K)), rng.normal(0.0, 1e-3, (3, K))
+    fbuf = np.zeros((2, 3, K))
+    fbuf[0, :, 1000:2000] = rng.normal(0.0, 1e-2, (3, 1000))  # thread 0 kicks [1000, 2000) alone
+    fbuf[1, :, :1000] = rng.normal(0.0, 1e-2, (3, 1000))  # thread 1 kicks [0, 1000) and [2000, 3000), shared
+    fbuf[:, :, 2000:] = rng.normal(0.0, 1e-2, (2, 3, 1000))
+    spans = np.array([[1000, 2000, 0], [0, 1000, 0], [2000, 3000, 1]], np.int64)
+    sp0 = np.array([0, 1, 3], np.int64)
+    Ln = np.array([0.09, 0.1, 0.11])
+    args = (1.0 / 0.0109, 8e-6, 0.9, 0.0109)
+    want = _kick_reference(s, u, fbuf.sum(axis=0), Ln, *args)
+    acc = np.zeros((2, _k.NACC))
+    _k.variants(parallel=True)["kick_drift"](s, u, fbuf, Ln, *args, acc, spans, sp0)
+    np.testing.assert_allclose(s, want[0], rtol=1e-15, atol=0)
+    np.testing.assert_allclose(u, want[1], rtol=1e-13, atol=1e-13 * np.abs(want[1]).max())
+    assert not fbuf.any()

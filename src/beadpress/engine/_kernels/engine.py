@@ -381,25 +381,28 @@ def _mark(own, b, t):
 
 @njit(cache=True)
 def even_spans(T, K):
-    """The beads split into T equal contiguous chunks, as kick spans (see kick_spans)."""
-    spans = np.empty((T, 2), np.int64)
+    """The beads split into T equal contiguous chunks, as kick spans (see kick_spans), all marked shared."""
+    spans = np.empty((T, 3), np.int64)
     for t in range(T):
         spans[t, 0] = (K * t) // T
         spans[t, 1] = (K * (t + 1)) // T
+        spans[t, 2] = 1
     sp0 = np.arange(T + 1).astype(np.int64)
     return spans, sp0
 
 
 @njit(cache=True)
 def kick_spans(runs, pi, pj, K, T):
-    """Which beads each of T threads kicks: ``(spans (S, 2) rows [lo, hi), sp0 (T + 1,))``, thread t's spans
-    being rows sp0[t] to sp0[t + 1].
+    """Which beads each of T threads kicks: ``(spans (S, 3) rows [lo, hi, shared], sp0 (T + 1,))``, thread t's
+    spans being rows sp0[t] to sp0[t + 1].
 
     A bead goes to the thread whose share of the force pass (force_pass's split of the runs and of the other
-    pairs) touches it; beads touched by two threads or none go with the bead before; spans shorter than
-    KICK_MIN are merged into the one before.  So a thread mostly kicks beads whose positions and forces its own
-    core has just written and reads them back, instead of pulling them from the other core's cache.  Falls
-    back to even chunks when a thread would get more than 1.25 K / T beads."""
+    pairs over T threads) touches it; beads touched by two threads or none go with the bead before; spans
+    shorter than KICK_MIN are merged into the one before.  So a thread mostly kicks beads whose positions and
+    forces its own core has just written.  Each thread's spans are cut into blocks of KICK_BLOCK beads, and
+    ``shared`` = 0 marks a span (of such blocks) whose beads only its thread's pairs touch, or none: their
+    forces are all in that thread's buffer, the others hold zeros there, so the kick reads one buffer.  Falls
+    back to even chunks, all shared, when a thread would get more than 1.25 K / T beads."""
     if T == 1:
         return even_spans(T, K)
     own = np.full(K, -1, np.int64)
@@ -415,6 +418,7 @@ def kick_spans(runs, pi, pj, K, T):
         for p in range((P * t) // T, (P * (t + 1)) // T):
             _mark(own, np.int64(pi[p]), t)
             _mark(own, np.int64(pj[p]), t)
+    orig = own.copy()
     prev = 0
     for b in range(K):
         if own[b] < 0:
@@ -429,14 +433,36 @@ def kick_spans(runs, pi, pj, K, T):
         e = b
         while e < K and own[e] == own[b]:
             e += 1
-        if S > 0 and (e - b < KICK_MIN or th[S - 1] == own[b]):
-            pass  # joins the span before
-        else:
+        if S == 0 or not (e - b < KICK_MIN or th[S - 1] == own[b]):
             lo[S] = b
             th[S] = own[b]
             S += 1
         b = e
     lo[S] = K
+    # each owner span cut into blocks of KICK_BLOCK beads, shared where a bead of the block is touched by
+    # another thread's pairs; neighbouring blocks of the same kind joined
+    lo2 = np.empty(K + 1, np.int64)
+    th2 = np.empty(K + 1, np.int64)
+    xs2 = np.empty(K + 1, np.int64)
+    S2 = 0
+    for q in range(S):
+        for b0 in range(lo[q], lo[q + 1], KICK_BLOCK):
+            b1 = min(b0 + KICK_BLOCK, lo[q + 1])
+            x = 0
+            for b in range(b0, b1):
+                if orig[b] != -1 and orig[b] != th[q]:
+                    x = 1
+            if S2 > 0 and b0 != lo[q] and xs2[S2 - 1] == x:
+                continue  # joins the block before
+            lo2[S2] = b0
+            th2[S2] = th[q]
+            xs2[S2] = x
+            S2 += 1
+    lo2[S2] = K
+    lo = lo2
+    th = th2
+    xs = xs2
+    S = S2
     count = np.zeros(T, np.int64)
     for q in range(S):
         count[th[q]] += lo[q + 1] - lo[q]
@@ -447,11 +473,12 @@ def kick_spans(runs, pi, pj, K, T):
         sp0[th[q] + 1] += 1
     for q in range(T):
         sp0[q + 1] += sp0[q]
-    spans = np.empty((S, 2), np.int64)
+    spans = np.empty((S, 3), np.int64)
     fill = sp0[:T].copy()
     for q in range(S):
         spans[fill[th[q]], 0] = lo[q]
         spans[fill[th[q]], 1] = lo[q + 1]
+        spans[fill[th[q]], 2] = xs[q]
         fill[th[q]] += 1
     return spans, sp0
 
@@ -482,6 +509,8 @@ def kick_drift_py(s, u, fbuf, Ln, inv_m, dt, damping, mass, acc, spans, sp0):
         for sp in range(sp0[t], sp0[t + 1]):
             b0 = spans[sp, 0]
             b1 = spans[sp, 1]
+            # a span only this thread's pairs touch: its forces are all in this thread's buffer
+            own_only = TB == T and spans[sp, 2] == 0
             for lo in range(b0, b1, KICK_BLOCK):
                 hi = min(lo + KICK_BLOCK, b1)
                 nb = hi - lo
@@ -495,7 +524,9 @@ def kick_drift_py(s, u, fbuf, Ln, inv_m, dt, damping, mass, acc, spans, sp0):
                     sr = s[c, lo:hi]
                     # one and two buffers in loops of their own: with one, fa and fz are the same array, and a
                     # loop that names both fails LLVM's run-time alias check and runs its scalar fallback
-                    if TB == 1:
+                    if TB == 1 or own_only:
+                        if own_only:
+                            fa = fbuf[t, c, lo:hi]
                         for q in range(nb):
                             f = fa[q]
                             fa[q] = 0.0  # consumed: the next force pass adds into zeroed buffers
@@ -822,7 +853,7 @@ def chunk_steps_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps)
     inv_m = 1.0 / mass
     for q in range(fbuf.shape[0]):  # the force pass adds into zeroed buffers
         fbuf[q, :, :] = 0.0
-    spans, sp0 = kick_spans(runs, pi, pj, s.shape[1], acc.shape[0])
+    spans, sp0 = kick_spans(runs, pi, pj, s.shape[1], fbuf.shape[0])
     for n in range(nsteps):
         step = step0 + n
         full = needs_sums(step, ctl)
