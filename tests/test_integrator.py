@@ -66,3 +66,96 @@ def test_homothetic_cell_motion_keeps_unstressed_lattice_exact():
     assert eps[0] < -1e-3 and eps[1] > 1e-3  # the cell did deform
     pos = sim.state.positions
     np.testing.assert_allclose(pos, np.mod(s0, 1.0) * sim.state.lengths, rtol=0, atol=1e-15)
+
+
+def _kick_reference(s, u, f, Ln, inv_m, dt, damping, mass):
+    """The damped leapfrog of one step written out in NumPy (rows (3, K)): Cundall's damping per component,
+    a <- a (1 - lambda sign(a (u + dt/2 a))), then u <- u + dt a, s <- s + dt u / L_new."""
+    a = f * inv_m
+    a = a * (1.0 - damping * np.sign(a * (u + 0.5 * dt * a)))
+    v = u + dt * a
+    return s + dt * v / Ln[:, None], v, 0.5 * mass * (v**2).sum(), np.sqrt((v**2).sum(axis=0).max())
+
+
+@pytest.mark.parametrize("parallel,T", [(False, 1), (True, 2), (True, 3)])
+def test_kick_drift_matches_reference(parallel, T):
+    """The compiled kick (component rows, blocks of KICK_BLOCK beads, one/two/more force buffers) equals the
+    NumPy reference, consumes the buffers, and reports the kinetic energy, the largest |u| and a NaN."""
+    from beadpress.engine._kernels import engine as _k
+
+    rng = np.random.default_rng(4)
+    K = 2 * _k.KICK_BLOCK + 37  # several blocks per thread chunk, a ragged last one
+    s, u = rng.random((3, K)), rng.normal(0.0, 1e-3, (3, K))
+    fbuf = rng.normal(0.0, 1e-2, (T, 3, K))
+    fbuf[:, :, :5] = 0.0  # sign(0) = 0: no damping
+    Ln = np.array([0.09, 0.1, 0.11])
+    inv_m, dt, damping, mass = 1.0 / 0.0109, 8e-6, 0.9, 0.0109
+    want = _kick_reference(s, u, fbuf.sum(axis=0), Ln, inv_m, dt, damping, mass)
+    acc = np.zeros((T, _k.NACC))
+    _k.variants(parallel=parallel)["kick_drift"](s, u, fbuf, Ln, inv_m, dt, damping, mass, acc, *_k.even_spans(T, K))
+    np.testing.assert_allclose(s, want[0], rtol=1e-15, atol=0)
+    np.testing.assert_allclose(u, want[1], rtol=1e-13, atol=1e-13 * np.abs(want[1]).max())
+    assert not fbuf.any()
+    assert acc[:, _k.A_KIN].sum() == pytest.approx(want[2], rel=1e-12)
+    assert acc[:, _k.A_DISP].max() == pytest.approx(want[3], rel=1e-14)
+    assert not acc[:, _k.A_BAD].any()
+    u[1, K - 1] = np.nan  # a NaN in the last thread's chunk is flagged
+    _k.variants(parallel=parallel)["kick_drift"](s, u, fbuf, Ln, inv_m, dt, damping, mass, acc, *_k.even_spans(T, K))
+    assert acc[T - 1, _k.A_BAD] == 1.0
+
+
+@pytest.mark.parametrize("T", [1, 2, 3])
+def test_kick_spans_cover_every_bead_once(T):
+    """The beads each thread kicks (spans where its share of the force pass writes) cover every bead once;
+    a lattice stepped site by site splits into a few long spans, about evenly."""
+    from beadpress.engine._kernels import engine as _k
+
+    sim = Simulation.from_config(Config().with_overrides(["packing.cells=16", "engine.threads=1"]))
+    pl, K = sim.pairs, sim.beads
+    assert pl.in_runs > 0.5  # (runs break at the periodic seam: short rows in a small cell)
+    spans, sp0 = _k.kick_spans(pl.runs, pl.rest_i, pl.rest_j, K, T)
+    assert sp0[0] == 0 and sp0[-1] == len(spans) and (np.diff(sp0) >= 1).all()
+    covered = np.zeros(K, int)
+    for lo, hi, _ in spans:
+        covered[lo:hi] += 1
+    assert (covered == 1).all()
+    counts = [sum(hi - lo for lo, hi, _ in spans[sp0[t]:sp0[t + 1]]) for t in range(T)]
+    assert max(counts) <= 1.25 * K / T
+    # a span marked unshared holds only beads that no other thread's share of the force pass touches
+    M, P = len(pl.runs), len(pl.rest_i)
+    touched = np.zeros((T, K), bool)
+    for t in range(T):
+        for i0, j0, n in pl.runs[M * t // T:M * (t + 1) // T].astype(np.int64):
+            touched[t, i0:i0 + n] = touched[t, j0:j0 + n] = True
+        touched[t, pl.rest_i[P * t // T:P * (t + 1) // T]] = True
+        touched[t, pl.rest_j[P * t // T:P * (t + 1) // T]] = True
+    for t in range(T):
+        for lo, hi, shared in spans[sp0[t]:sp0[t + 1]]:
+            if not shared:
+                assert not np.delete(touched, t, axis=0)[:, lo:hi].any()
+    if T > 1:
+        assert sum(hi - lo for lo, hi, shared in spans if not shared) > 0.5 * K
+
+
+def test_kick_of_unshared_spans_reads_the_own_buffer():
+    """Two threads, spans marked unshared: each thread's beads take their forces from its own buffer alone
+    (the other holds zeros there), as the reference with both buffers summed."""
+    from beadpress.engine._kernels import engine as _k
+
+    rng = np.random.default_rng(5)
+    K = 3000
+    s, u = rng.random((3, K)), rng.normal(0.0, 1e-3, (3, K))
+    fbuf = np.zeros((2, 3, K))
+    fbuf[0, :, 1000:2000] = rng.normal(0.0, 1e-2, (3, 1000))  # thread 0 kicks [1000, 2000) alone
+    fbuf[1, :, :1000] = rng.normal(0.0, 1e-2, (3, 1000))  # thread 1 kicks [0, 1000) and [2000, 3000), shared
+    fbuf[:, :, 2000:] = rng.normal(0.0, 1e-2, (2, 3, 1000))
+    spans = np.array([[1000, 2000, 0], [0, 1000, 0], [2000, 3000, 1]], np.int64)
+    sp0 = np.array([0, 1, 3], np.int64)
+    Ln = np.array([0.09, 0.1, 0.11])
+    args = (1.0 / 0.0109, 8e-6, 0.9, 0.0109)
+    want = _kick_reference(s, u, fbuf.sum(axis=0), Ln, *args)
+    acc = np.zeros((2, _k.NACC))
+    _k.variants(parallel=True)["kick_drift"](s, u, fbuf, Ln, *args, acc, spans, sp0)
+    np.testing.assert_allclose(s, want[0], rtol=1e-15, atol=0)
+    np.testing.assert_allclose(u, want[1], rtol=1e-13, atol=1e-13 * np.abs(want[1]).max())
+    assert not fbuf.any()
