@@ -48,3 +48,24 @@ def test_enthalpy_is_energy_plus_pressure_times_volume_per_bead():
     box0, pos = build("fcc", 2, M.radius)  # the reference's cell (phases._CELLS)
     V = float(np.prod(box0 * np.asarray(ref.scale)))
     assert ref.enthalpy_per_bead == pytest.approx(ref.energy_per_bead + sigma0 * V / len(pos), rel=1e-12)
+
+
+def test_a_large_simulation_samples_with_the_parallel_pass_equal_to_the_serial_one():
+    """Simulation.forces on two threads (the step kernel's runs and rest, in parallel) against the serial pass
+    over the whole pair list: the same forces and sums to round-off, on a perturbed, collapsing BCC 14^3."""
+    from beadpress.engine.config import Config
+    from beadpress.engine.simulate import Simulation
+
+    sim = Simulation.from_config(Config().with_overrides(["packing.cells=14", "packing.perturbation=1e-2",
+                                                          "engine.threads=2"]))
+    assert sim.threads == 2 and sim.beads >= 4000 and len(sim.pairs.runs)
+    sim.advance(300)
+    pl = sim.pairs
+    fast = sim.forces()
+    slow = evaluate(sim.state.lengths, sim.state.scaled, R, M.k, M.kso, pairs=(pl.i, pl.j, pl.shift))
+    scale = np.abs(slow.forces).max()
+    assert np.abs(fast.forces - slow.forces).max() < 1e-12 * scale
+    assert fast.contacts == slow.contacts and fast.max_overlap == slow.max_overlap
+    np.testing.assert_allclose(fast.virial, slow.virial, rtol=1e-12)
+    for a in ("energy", "sum_contact_force", "sum_net_force"):
+        assert getattr(fast, a) == pytest.approx(getattr(slow, a), rel=1e-9), a

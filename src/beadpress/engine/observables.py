@@ -54,20 +54,24 @@ def _tensor(v) -> np.ndarray:
     return np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
 
 
-def evaluate(box, scaled, radius, k, kso=0.0, pairs=None, threads: int = 1, law=HERTZ) -> ForcePass:
+def evaluate(box, scaled, radius, k, kso=0.0, pairs=None, threads: int = 1, law=HERTZ, runs=None,
+             mic: bool = False, parallel: bool = False) -> ForcePass:
     """Forces, energy and virial of beads at scaled positions ``scaled`` (K, 3) in the cell ``box`` (3,).
 
     ``pairs`` = (i, j, shift) may be given; otherwise all pairs within 2R are listed afresh.  ``law``: the
-    contact law (a :class:`beadpress.engine.contact.ScalarLaw`) the force pass is compiled with.
+    contact law (a :class:`beadpress.engine.contact.ScalarLaw`) the force pass is compiled with.  ``runs``,
+    ``mic``, ``parallel``, ``threads``: the step kernel's pair runs (then ``pairs`` are the pairs in no run),
+    minimum image and ``threads`` chunks run in parallel (see ``_kernels.engine.force_sums``); the sums are then
+    those of that split, equal to the serial pass's to round-off.
     """
     box = np.asarray(box, dtype=np.float64)
-    s = np.ascontiguousarray(np.mod(scaled, 1.0), dtype=np.float64)
     if pairs is None:
-        pairs = _nb.build_pairs(s, box, 2.0 * radius * (1.0 + 1e-9))
-        s_use = s
-    else:
+        s_use = np.ascontiguousarray(np.mod(scaled, 1.0), dtype=np.float64)
+        pairs = _nb.build_pairs(s_use, box, 2.0 * radius * (1.0 + 1e-9))
+    else:  # the pairs' image shifts refer to the positions as they are (not wrapped)
         s_use = np.ascontiguousarray(scaled, dtype=np.float64)
-    r = _k.force_sums(s_use, box, pairs, radius, k, kso, law=law, threads=threads)
+    r = _k.force_sums(s_use, box, pairs, radius, k, kso, law=law, threads=threads, runs=runs, mic=mic,
+                      parallel=parallel)
     return ForcePass(forces=r["forces"], energy=r["energy"], virial=_tensor(r["virial"]), contacts=r["contacts"],
                      max_overlap=r["max_overlap"], stiffness=r["stiffness"], sum_contact_force=r["sum_contact_force"],
                      sum_net_force=r["sum_net_force"])

@@ -221,11 +221,18 @@ class Simulation:
         return int(self.state.scaled.shape[0])
 
     def forces(self):
-        """Force pass at the current state (ForcePass: forces, energy, virial, ...)."""
+        """Force pass at the current state (ForcePass: forces, energy, virial, ...).  On one thread the serial
+        pass over the whole pair list; on more (large cells) the step kernel's parallel pass over its runs and
+        the rest (a sample every 100 steps was ~7 % of a two-thread BCC 30^3 run serially), whose sums differ
+        from the serial ones in round-off only (as the run's own trajectory on two threads does)."""
         pl = self.pairs
         m = self.material
-        return evaluate(self.state.lengths, self.state.scaled, m.radius, m.k, m.kso, pairs=(pl.i, pl.j, pl.shift),
-                        law=m.law)
+        st = self.state
+        if self.threads > 1:
+            return evaluate(st.lengths, st.scaled, m.radius, m.k, m.kso,
+                            pairs=(pl.rest_i, pl.rest_j, pl.rest_shift), law=m.law, runs=pl.runs,
+                            mic=pl.minimum_image, threads=self.threads, parallel=True)
+        return evaluate(st.lengths, st.scaled, m.radius, m.k, m.kso, pairs=(pl.i, pl.j, pl.shift), law=m.law)
 
     def sample(self) -> dict:
         t0 = time.perf_counter()
