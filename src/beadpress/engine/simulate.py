@@ -50,11 +50,9 @@ RELAX_CHUNK = 500
 #: modes, see Simulation.certify); otherwise the relaxation goes on to RELAX_TARGET and it is taken again.
 RELAX_STAGE = 1e-5
 RELAX_MARGIN = 10.0
-#: Cundall damping of the relaxation (a minimiser at fixed cell, not the run's dynamics, which keeps
-#: loading.damping): steps to an unbalanced force of 1e-8 from the stored end states of the N = 30 study
-#: (docs/performance.md), 0.9 -> 0.6: BCC 16^3 3 000 -> 1 500, SC 22^3 16 000 -> 7 500, BCC 25^3 and 30^3
-#: 20 000 (the budget, at 9e-7 and 1e-7) -> 12 500 and 7 500, BCC 23^3 20 000 (at 1.6e-4) -> 18 500; 0.3 was
-#: slower again on three of them.
+#: Cundall damping of the relaxation: it is a minimiser at fixed cell, not the run's dynamics (which keep
+#: loading.damping); 0.6 reached 1e-8 in fewer steps than 0.9 on each of five stored end states of the N = 30
+#: study, and 0.3 was no better overall (docs/performance.md, "The relaxation before the certificate").
 RELAX_DAMPING = 0.6
 #: stream key of the kick directions' generator (numpy SeedSequence entropy beside the seed and kick number)
 KICK_STREAM = 0x6B1C4
@@ -225,14 +223,13 @@ class Simulation:
         pass over the whole pair list; on more (large cells) the step kernel's parallel pass over its runs and
         the rest (a sample every 100 steps was ~7 % of a two-thread BCC 30^3 run serially), whose sums differ
         from the serial ones in round-off only (as the run's own trajectory on two threads does)."""
-        pl = self.pairs
-        m = self.material
-        st = self.state
+        pl, m, st = self.pairs, self.material, self.state
         if self.threads > 1:
-            return evaluate(st.lengths, st.scaled, m.radius, m.k, m.kso,
-                            pairs=(pl.rest_i, pl.rest_j, pl.rest_shift), law=m.law, runs=pl.runs,
-                            mic=pl.minimum_image, threads=self.threads, parallel=True)
-        return evaluate(st.lengths, st.scaled, m.radius, m.k, m.kso, pairs=(pl.i, pl.j, pl.shift), law=m.law)
+            kw = dict(pairs=(pl.rest_i, pl.rest_j, pl.rest_shift), runs=pl.runs, mic=pl.minimum_image,
+                      threads=self.threads, parallel=True)
+        else:
+            kw = dict(pairs=(pl.i, pl.j, pl.shift))
+        return evaluate(st.lengths, st.scaled, m.radius, m.k, m.kso, law=m.law, **kw)
 
     def sample(self) -> dict:
         t0 = time.perf_counter()
