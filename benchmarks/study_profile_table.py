@@ -40,11 +40,9 @@ def main(argv=None) -> int:
     if not a.docs:
         print(text)
         return 0
-    doc, name = Path(a.docs[0]), a.docs[1]
-    s = doc.read_text()
-    start, end = f"<!-- study_profile:{name} -->", f"<!-- /study_profile:{name} -->"
-    i, j = s.index(start) + len(start), s.index(end)
-    doc.write_text(s[:i] + "\n" + text + "\n" + s[j:])
+    from beadpress.study.report import replace_block
+
+    replace_block(a.docs[0], "study_profile", a.docs[1], text)
     return 0
 
 

@@ -69,10 +69,9 @@ def main(argv=None) -> int:
     if a.cmd == "store":
         a.rows.write_text(json.dumps({"new": _rows(a.new), "old": _rows(a.old)}, indent=0) + "\n")
         return 0
-    s = a.doc.read_text()
-    start, end = f"<!-- branch_saving:{a.name} -->", f"<!-- /branch_saving:{a.name} -->"
-    i, j = s.index(start) + len(start), s.index(end)
-    a.doc.write_text(s[:i] + "\n" + render(a.rows) + "\n" + s[j:])
+    from beadpress.study.report import replace_block
+
+    replace_block(a.doc, "branch_saving", a.name, render(a.rows))
     return 0
 
 

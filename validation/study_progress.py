@@ -70,10 +70,9 @@ def render(rows: Path, verdict: str = "certified") -> str:
 
 
 def docs(rows: Path, name: str, doc: Path) -> None:
-    text = doc.read_text()
-    start, end = f"<!-- study_progress:{name} -->", f"<!-- /study_progress:{name} -->"
-    i, j = text.index(start) + len(start), text.index(end)
-    doc.write_text(text[:i] + "\n" + render(rows) + "\n" + text[j:])
+    from beadpress.study.report import replace_block
+
+    replace_block(doc, "study_progress", name, render(rows))
 
 
 def main(argv=None) -> int:

@@ -27,6 +27,16 @@ AGREES = 0.5
 
 
 # ------------------------------------------------------------------------------- the tables
+def replace_block(doc, tag: str, name: str, text: str) -> None:
+    """Rewrite, in the markdown file ``doc``, the text between ``<!-- tag:name -->`` and ``<!-- /tag:name -->``
+    with ``text``: how the scripts of ``benchmarks/`` and ``validation/`` render their stored results into docs/."""
+    doc = Path(doc)
+    s = doc.read_text()
+    start, end = f"<!-- {tag}:{name} -->", f"<!-- /{tag}:{name} -->"
+    i, j = s.index(start) + len(start), s.index(end)
+    doc.write_text(s[:i] + "\n" + text + "\n" + s[j:])
+
+
 def _fmt(v, spec=".4f"):
     try:
         if isinstance(v, float) and math.isnan(v):
