@@ -43,6 +43,8 @@ def test_agreement_per_protocol_and_verdict():
     assert sc[("YADE splitting, cap 0.1/s", "as-stopped")] == (1, 3)  # only 8 (cI16)
     assert sc[("YADE splitting, cap 1/s", "certified")] == (1, 3)
     assert set(stop.point) == {"BCC 3³", "BCC 4³", "BCC 8³"}
+    # where a protocol does not give the published outcome, the map says what it gives instead
+    assert row(stop, "YADE splitting, cap 0.1/s", "BCC 3³", "stays BCC")["most"] == "defect-free cI16 (5/5)"
 
 
 def test_heatmap_and_markdown(tmp_path):

@@ -81,7 +81,9 @@ def _label(name: str, key: dict) -> str:
 
 def agreement(tables: dict, verdict: str = "certified"):
     """pandas DataFrame, one row per (protocol, published point) with data: protocol, sweep, point,
-    published, k, n, p, lo, hi (Wilson 95 %), missing (runs not finished in that cell), verdict."""
+    published, k, n, p, lo, hi (Wilson 95 %), missing (runs not finished in that cell), verdict, and most:
+    the most frequent outcome there with its count ("defect-free cI16 (3/5)"; "" without runs), what the
+    protocol gives where it does not give the published one."""
     import pandas as pd
 
     from beadpress.study import outcomes as bo
@@ -115,11 +117,13 @@ def agreement(tables: dict, verdict: str = "certified"):
                 else:
                     ns = "/".join(str(int(n)) for n in sorted(df["N"].dropna().unique()))
                     pname = f"{lat.upper()} {ns}³ Δσ0/σ0 {v:g}"
+                top = g.outcomes[0] if g.outcomes else None  # outcomes come most frequent first
+                most = f"{top.outcome} ({top.count}/{n})" if top is not None else ""
                 rows.append(dict(protocol=_label(name, pkey), sweep=name, point=pname, published=pub, k=k, n=n,
                                  p=k / n if n else math.nan, lo=lo, hi=hi, missing=g.missing + g.failed,
-                                 verdict=verdict))
+                                 verdict=verdict, most=most))
     return pd.DataFrame(rows, columns=["protocol", "sweep", "point", "published", "k", "n", "p", "lo", "hi",
-                                       "missing", "verdict"])
+                                       "missing", "verdict", "most"])
 
 
 def _in(values, v: float) -> bool:
@@ -187,12 +191,12 @@ def markdown(agree) -> str:
     lines = ["| protocol | verdict | published points reproduced (P ≥ 0.5) |", "|---|---|---|"]
     for prot, verdict, k, n in scores(agree):
         lines.append(f"| {prot} | {verdict} | {k}/{n} |")
-    lines += ["", "| point | published | protocol | verdict | k/n | P [95 %] | runs missing |",
-              "|---|---|---|---|---|---|---|"]
+    lines += ["", "| point | published | protocol | verdict | k/n | P [95 %] | most frequent here | runs missing |",
+              "|---|---|---|---|---|---|---|---|"]
     for _, r in agree.sort_values(["point", "protocol", "verdict"]).iterrows():
         p = "–" if not r["n"] else f"{r['p']:.2f} [{r['lo']:.2f}, {r['hi']:.2f}]"
         lines.append(f"| {r['point']} | {r['published']} | {r['protocol']} | {r['verdict']} | {r['k']}/{r['n']} | "
-                     f"{p} | {r['missing']} |")
+                     f"{p} | {r['most']} | {r['missing']} |")
     return "\n".join(lines)
 
 
