@@ -19,6 +19,7 @@ import sys
 import numpy as np
 
 from beadpress.engine import start as bstart
+from beadpress.engine._kernels import layout
 from beadpress.engine.config import Config
 from beadpress.engine.simulate import Simulation
 
@@ -40,7 +41,7 @@ def main(argv=None) -> int:
             row = sim.sample()
             step = sim.state.step
             sim.advance(1)
-            rates = np.round(sim.state.controller[13:16], 3).tolist()
+            rates = np.round(layout.memory(sim.state.controller).rate, 3).tolist()
             print(step, [round(row[c]) for c in ("sxx", "syy", "szz")], rates, np.round(sim.state.lengths, 7).tolist())
         else:
             sim.advance(1)
