@@ -143,6 +143,10 @@ def test_cli_text_json_same_numbers(tmp_path):
     assert f"{o['phi']['mean']:.4f} ± {o['phi']['sd']:.4f}" in p.stdout
     j2 = _bp("outcomes", str(tmp_path), "--by", "lattice", "--json")
     assert [g["runs"] for g in json.loads(j2.stdout)] == [10, 5]
+    # repeated options add up ("--by lattice --by N" is "--by lattice N"), they do not replace each other
+    j3 = _bp("outcomes", str(tmp_path), "--by", "lattice", "--by", "N", "--json")
+    assert j3.stdout == _bp("outcomes", str(tmp_path), "--by", "lattice", "N", "--json").stdout
+    assert [g["group"] for g in json.loads(j3.stdout)][0] == {"lattice": "bcc", "N": 4}
 
 
 @pytest.mark.parametrize("args,word", [

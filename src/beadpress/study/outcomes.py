@@ -326,10 +326,11 @@ def main(argv=None) -> int:
                       description="Outcome probabilities (Wilson 95 % intervals) and mean ± sd of phi, E/E0, H/H0 "
                                   "per outcome, per group of a seed sweep.")
     p.add_argument("results", nargs="+", help="sweep directory or results.parquet / results.csv (several: pooled)")
-    p.add_argument("--by", nargs="+", metavar="KEY", help="group columns (default: lattice N dsigma sigma0 and the "
-                                                         "protocol grid keys present)")
-    p.add_argument("--outcome", nargs="+", metavar="COL", help="columns that make the outcome (default: phase and a "
-                                                              "stability column if present)")
+    # action="extend": "--by A --by B" groups by both (with the default "store" the last one alone silently won)
+    p.add_argument("--by", nargs="+", action="extend", metavar="KEY",
+                   help="group columns (default: lattice N dsigma sigma0 and the protocol grid keys present)")
+    p.add_argument("--outcome", nargs="+", action="extend", metavar="COL",
+                   help="columns that make the outcome (default: phase and a stability column if present)")
     p.add_argument("--verdict", choices=VERDICTS, default="certified",
                    help="certified: the end state after an instability was followed down (default); as-stopped: "
                         "where the controller's test first passed (what YADE reports)")
