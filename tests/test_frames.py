@@ -119,3 +119,50 @@ def test_no_other_module_parses_particle_files():
             if call in text:
                 bad.append((p.name, call))
     assert not bad
+
+
+def _reference_text(fr, fmt):
+    """The text writers value by value (the readable reference of the one-call row formatting)."""
+    K = len(fr.positions)
+    g = lambda v: f"{v:.17g}"
+    rows = []
+    for k in range(K):
+        vals = list(fr.positions[k])
+        if fmt == "extxyz":
+            if fr.velocities is not None:
+                vals += list(fr.velocities[k])
+                if fr.mass is not None:
+                    vals += list(fr.mass * fr.velocities[k]) + [fr.mass]
+            vals += list(fr.forces[k]) if fr.forces is not None else []
+            vals += [fr.radius] if fr.radius is not None else []
+            rows.append("X " + " ".join(map(g, vals)))
+        else:
+            vals += list(fr.velocities[k]) if fr.velocities is not None else []
+            vals += list(fr.forces[k]) if fr.forces is not None else []
+            vals += [fr.radius] if fr.radius is not None else []
+            rows.append(f"{k + 1} 1 " + " ".join(map(g, vals)))
+    text = bio.extxyz_frame(fr) if fmt == "extxyz" else bio.lammps_dump_frame(fr)
+    head = text.split("\n", 2 if fmt == "extxyz" else 9)
+    return "\n".join(head[:-1]) + "\n" + "\n".join(rows) + "\n", text
+
+
+@pytest.mark.parametrize("fmt", ["extxyz", "lammps-dump"])
+@pytest.mark.parametrize("parts", ["all", "positions", "no-mass"])
+def test_text_frames_write_every_value_as_17_digits(state, fmt, parts):
+    """The row formatting writes each value as f"{v:.17g}" would, in place, awkward values included."""
+    import dataclasses
+
+    fr = dataclasses.replace(state, positions=state.positions.copy())
+    fr.positions[0] = (-0.0, 5e-324, 1.7976931348623157e308)
+    if fr.velocities is not None:
+        fr.velocities = fr.velocities.copy()
+        fr.velocities[1] = (np.nan, np.inf, -np.inf)
+    if parts == "positions":
+        fr = dataclasses.replace(fr, velocities=None, forces=None, radius=None, mass=None)
+    elif parts == "no-mass":
+        fr = dataclasses.replace(fr, mass=None, radius=0.1 + 0.2)
+    want, got = _reference_text(fr, fmt)
+    assert got == want
+    empty = dataclasses.replace(fr, positions=np.zeros((0, 3)), velocities=None, forces=None)
+    want, got = _reference_text(empty, fmt)
+    assert got == want

@@ -27,24 +27,28 @@ def extxyz_frame(fr: Frame) -> str:
 
     Columns: species X, pos, velo (non-affine velocity: OVITO's Velocity), momenta and masses (ASE's
     ``get_velocities()`` = momenta / masses gives the same velocity), forces, radius.  The comment line holds
-    step, time and strain_rate (3 values, 1/s): absolute velocity = velo + strain_rate * pos."""
+    step, time and strain_rate (3 values, 1/s): absolute velocity = velo + strain_rate * pos.  Every number
+    is written as ``%.17g`` (it reads back to the same double)."""
     K = len(fr.positions)
     props = "species:S:1:pos:R:3"
     cols = [np.asarray(fr.positions)]
+    row = ["%.17g"] * 3  # one row's format; the constant columns (masses, radius) are written into it once
     if fr.velocities is not None:
         v = np.asarray(fr.velocities)
         props += ":velo:R:3"
         cols.append(v)
+        row += ["%.17g"] * 3
         if fr.mass is not None:
             props += ":momenta:R:3:masses:R:1"
-            cols += [fr.mass * v, np.full((K, 1), fr.mass)]
+            cols.append(fr.mass * v)
+            row += ["%.17g"] * 3 + [_g17(fr.mass)]
     if fr.forces is not None:
         props += ":forces:R:3"
         cols.append(np.asarray(fr.forces))
+        row += ["%.17g"] * 3
     if fr.radius is not None:
         props += ":radius:R:1"
-        cols.append(np.full((K, 1), fr.radius))
-    data = np.hstack(cols)
+        row.append(_g17(fr.radius))
     lx, ly, lz = fr.lengths
     info = f"step={fr.step} time={fr.time:.17g}"
     if fr.strain_rate is not None:
@@ -52,8 +56,20 @@ def extxyz_frame(fr: Frame) -> str:
     if fr.note:
         info += f" note={fr.note!r}"
     head = f'{K}\nLattice="{lx:.17g} 0 0 0 {ly:.17g} 0 0 0 {lz:.17g}" Properties={props} pbc="T T T" {info}\n'
-    body = "\n".join("X " + " ".join(f"{v:.17g}" for v in row) for row in data)
-    return head + body + "\n"
+    return head + _rows("X " + " ".join(row) + "\n", np.hstack(cols), K)
+
+
+def _g17(v) -> str:
+    """``v`` as ``%.17g``, with any ``%`` escaped (a literal inside a row format)."""
+    return f"{float(v):.17g}".replace("%", "%%")
+
+
+def _rows(row: str, data: np.ndarray, K: int) -> str:
+    """``K`` rows of ``data`` (K, C) formatted by the row format ``row`` (C ``%`` fields, ending in a newline),
+    in one formatting call: the per-value cost is the float formatting alone.  No rows: a single newline."""
+    if not K:
+        return "\n"
+    return (row * K) % tuple(np.asarray(data, dtype=np.float64).ravel().tolist())
 
 
 def lammps_dump_frame(fr: Frame) -> str:
@@ -61,22 +77,25 @@ def lammps_dump_frame(fr: Frame) -> str:
     periodic box [0, L); velocities non-affine as in :func:`extxyz_frame`."""
     K = len(fr.positions)
     cols = ["id", "type", "x", "y", "z"]
-    data = [np.arange(1, K + 1)[:, None], np.ones((K, 1)), np.asarray(fr.positions)]
+    data = [np.asarray(fr.positions)]
+    fmt = ["%.17g"] * 3
     if fr.velocities is not None:
         cols += ["vx", "vy", "vz"]
         data.append(np.asarray(fr.velocities))
+        fmt += ["%.17g"] * 3
     if fr.forces is not None:
         cols += ["fx", "fy", "fz"]
         data.append(np.asarray(fr.forces))
+        fmt += ["%.17g"] * 3
     if fr.radius is not None:
         cols.append("radius")
-        data.append(np.full((K, 1), fr.radius))
-    arr = np.hstack(data)
+        fmt.append(_g17(fr.radius))
     head = [f"ITEM: TIMESTEP\n{fr.step}", f"ITEM: NUMBER OF ATOMS\n{K}", "ITEM: BOX BOUNDS pp pp pp"]
     head += [f"0 {L:.17g}" for L in fr.lengths]
     head.append("ITEM: ATOMS " + " ".join(cols))
-    body = "\n".join(f"{int(r[0])} {int(r[1])} " + " ".join(f"{v:.17g}" for v in r[2:]) for r in arr)
-    return "\n".join(head) + "\n" + body + "\n"
+    ids = np.arange(1, K + 1, dtype=np.float64)[:, None]  # written as %d: exact for any bead count
+    body = _rows("%d 1 " + " ".join(fmt) + "\n", np.hstack([ids] + data), K)
+    return "\n".join(head) + "\n" + body
 
 
 def gsd_log(fr: Frame) -> dict:
