@@ -166,3 +166,36 @@ def test_text_frames_write_every_value_as_17_digits(state, fmt, parts):
     empty = dataclasses.replace(fr, positions=np.zeros((0, 3)), velocities=None, forces=None)
     want, got = _reference_text(empty, fmt)
     assert got == want
+
+
+def _awkward_doubles():
+    """Doubles whose 17-digit rounding is easy to get wrong: random magnitudes over the compiled formatter's
+    range, the neighbours of powers of ten (the decimal exponent guessed from log10 misses by one; 17 nines
+    round up to the next power), exact ties at the 17th digit (o / 2^(k+1)), integers, signed zeros."""
+    rng = np.random.default_rng(7)
+    e = rng.uniform(-38.5, 16.9, 40000)
+    x = [rng.choice([-1.0, 1.0], e.size) * 10.0**e]
+    p = 10.0 ** np.arange(-38, 17)
+    x += [p, np.nextafter(p, 0), np.nextafter(p, np.inf), -p, p * (1 - 1e-17), 9.9999999999999999e-5 + 0 * p]
+    for k in range(1, 12):  # exact ties: m 5^k / 2 with m odd
+        o = rng.integers(2**50, 2**53, 200) | 1
+        x.append(o / 2.0 ** (k + 1))
+    x += [np.arange(1, 5000, dtype=float), np.array([0.0, -0.0, 0.1 + 0.2, 1 / 3, 2.0**-60, 1e16, 9.999e16])]
+    return np.concatenate(x)
+
+
+def test_compiled_rows_equal_python_formatting():
+    """The compiled row formatter writes every value exactly as "%.17g" % v; values outside its range make it
+    decline (-1), and the rows are then formatted by Python, with the same bytes."""
+    from beadpress.engine._kernels import text
+
+    x = _awkward_doubles()
+    x = x[: x.size // 7 * 7].reshape(-1, 7)
+    want = "".join("X " + " ".join(f"{v:.17g}" for v in row) + "\n" for row in x.tolist())
+    assert bio._rows("X ", x) == want
+    out = np.empty(x.size * text.MAX_CHARS + 3 * len(x), dtype=np.uint8)
+    assert text.rows17(x, x.view(np.uint64), np.frombuffer(b"X ", np.uint8), text.POW5, out) == len(want)
+    for odd in (np.nan, np.inf, -np.inf, 5e-324, 1e-300, 1e17, -3e20):
+        y = np.array([[1.5, odd, -2.0]])
+        assert text.rows17(y, y.view(np.uint64), np.frombuffer(b"", np.uint8), text.POW5, out) == -1
+        assert bio._rows("", y) == " ".join(f"{v:.17g}" for v in y[0]) + "\n"

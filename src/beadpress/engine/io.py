@@ -32,23 +32,19 @@ def extxyz_frame(fr: Frame) -> str:
     K = len(fr.positions)
     props = "species:S:1:pos:R:3"
     cols = [np.asarray(fr.positions)]
-    row = ["%.17g"] * 3  # one row's format; the constant columns (masses, radius) are written into it once
     if fr.velocities is not None:
         v = np.asarray(fr.velocities)
         props += ":velo:R:3"
         cols.append(v)
-        row += ["%.17g"] * 3
         if fr.mass is not None:
             props += ":momenta:R:3:masses:R:1"
-            cols.append(fr.mass * v)
-            row += ["%.17g"] * 3 + [_g17(fr.mass)]
+            cols += [fr.mass * v, np.full((K, 1), fr.mass)]
     if fr.forces is not None:
         props += ":forces:R:3"
         cols.append(np.asarray(fr.forces))
-        row += ["%.17g"] * 3
     if fr.radius is not None:
         props += ":radius:R:1"
-        row.append(_g17(fr.radius))
+        cols.append(np.full((K, 1), fr.radius))
     lx, ly, lz = fr.lengths
     info = f"step={fr.step} time={fr.time:.17g}"
     if fr.strain_rate is not None:
@@ -56,20 +52,26 @@ def extxyz_frame(fr: Frame) -> str:
     if fr.note:
         info += f" note={fr.note!r}"
     head = f'{K}\nLattice="{lx:.17g} 0 0 0 {ly:.17g} 0 0 0 {lz:.17g}" Properties={props} pbc="T T T" {info}\n'
-    return head + _rows("X " + " ".join(row) + "\n", np.hstack(cols), K)
+    return head + _rows("X ", np.hstack(cols))
 
 
-def _g17(v) -> str:
-    """``v`` as ``%.17g``, with any ``%`` escaped (a literal inside a row format)."""
-    return f"{float(v):.17g}".replace("%", "%%")
+def _rows(prefix: str, data: np.ndarray) -> str:
+    """The rows ``prefix`` + the values of each row of ``data`` (K, C) as ``%.17g`` separated by spaces, each
+    ending in a newline; no rows: a single newline.  The compiled formatter (:mod:`._kernels.text`, the same
+    bytes) where it handles every value, else Python's formatting in one call."""
+    from beadpress.engine._kernels import text
 
-
-def _rows(row: str, data: np.ndarray, K: int) -> str:
-    """``K`` rows of ``data`` (K, C) formatted by the row format ``row`` (C ``%`` fields, ending in a newline),
-    in one formatting call: the per-value cost is the float formatting alone.  No rows: a single newline."""
+    vals = np.ascontiguousarray(data, dtype=np.float64)
+    K, C = vals.shape
     if not K:
         return "\n"
-    return (row * K) % tuple(np.asarray(data, dtype=np.float64).ravel().tolist())
+    pre = np.frombuffer(prefix.encode("ascii"), dtype=np.uint8)
+    out = np.empty(K * (len(pre) + C * text.MAX_CHARS + 1), dtype=np.uint8)
+    n = text.rows17(vals, vals.view(np.uint64), pre, text.POW5, out)
+    if n >= 0:
+        return out[:n].tobytes().decode("ascii")
+    row = prefix.replace("%", "%%") + " ".join(["%.17g"] * C) + "\n"
+    return (row * K) % tuple(vals.ravel().tolist())
 
 
 def lammps_dump_frame(fr: Frame) -> str:
@@ -77,25 +79,21 @@ def lammps_dump_frame(fr: Frame) -> str:
     periodic box [0, L); velocities non-affine as in :func:`extxyz_frame`."""
     K = len(fr.positions)
     cols = ["id", "type", "x", "y", "z"]
-    data = [np.asarray(fr.positions)]
-    fmt = ["%.17g"] * 3
+    # id and type as doubles: %.17g writes an integer below 1e17 as its digits
+    data = [np.arange(1, K + 1, dtype=np.float64)[:, None], np.ones((K, 1)), np.asarray(fr.positions)]
     if fr.velocities is not None:
         cols += ["vx", "vy", "vz"]
         data.append(np.asarray(fr.velocities))
-        fmt += ["%.17g"] * 3
     if fr.forces is not None:
         cols += ["fx", "fy", "fz"]
         data.append(np.asarray(fr.forces))
-        fmt += ["%.17g"] * 3
     if fr.radius is not None:
         cols.append("radius")
-        fmt.append(_g17(fr.radius))
+        data.append(np.full((K, 1), fr.radius))
     head = [f"ITEM: TIMESTEP\n{fr.step}", f"ITEM: NUMBER OF ATOMS\n{K}", "ITEM: BOX BOUNDS pp pp pp"]
     head += [f"0 {L:.17g}" for L in fr.lengths]
     head.append("ITEM: ATOMS " + " ".join(cols))
-    ids = np.arange(1, K + 1, dtype=np.float64)[:, None]  # written as %d: exact for any bead count
-    body = _rows("%d 1 " + " ".join(fmt) + "\n", np.hstack([ids] + data), K)
-    return "\n".join(head) + "\n" + body
+    return "\n".join(head) + "\n" + _rows("", np.hstack(data))
 
 
 def gsd_log(fr: Frame) -> dict:
