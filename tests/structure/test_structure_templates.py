@@ -102,3 +102,49 @@ def test_quenched_product_gets_ptm_cutoff_and_noisy_crystal_its_noise_floor(tmp_
         c = Classifier().compute(box, B.noisy(box, pos, noise, 1))
         assert (c.rmsd_cutoff > 0.1) == raised
         assert np.mean(c.labels == truth) >= 0.95
+
+
+def _wide_reference(v, hint, s_f, s_h, out, out_ptm):
+    """The wide seed search over all SEED_A x SEED_B seeds (the kernel skips the 2 the first search used)."""
+    from beadpress.structure import _templates as T
+
+    lens = np.sqrt((v * v).sum(1))
+    mean = 0.0
+    for x in lens[:12]:  # summed in order, as the kernel does (numpy's mean adds in pairs)
+        mean += x
+    vs, u = v / (mean / 12), v / lens[:, None]
+    seeds = T._seed_frames(vs, u, T.SEED_A, T.SEED_B)
+    s_f2, rot_f2, s_h2, rot_h2 = T._search_both(vs, seeds, T.FCC, T.FCC_FRAMES, T.HCP, T.HCP_FRAMES, hint, s_f, s_h)
+    out, out_ptm = out.copy(), out_ptm.copy()
+    new_f, new_h, s_f, s_h = s_f2 < s_f, s_h2 < s_h, min(s_f, s_f2), min(s_h, s_h2)
+    cases = [(T.FCC, new_f, rot_f2, s_f, s_h), (T.HCP, new_h, rot_h2, s_h, s_f)]
+    for c, (t, new, rot, mine, other) in enumerate(cases):
+        if mine <= T.AMBIGUOUS * other + T.AMBIGUOUS_SLACK:
+            if new:
+                out[c], out_ptm[c] = T._refine(v, vs, t, rot)
+        else:
+            out[c] = out_ptm[c] = np.inf
+    return out, out_ptm
+
+
+def test_the_wide_search_from_the_first_fits_equals_the_whole_search():
+    """close_packed_refit (the wide search from the first fits, without its first 2 seeds) gives the numbers
+    of the whole wide search from scratch, and of the reference over all seeds, on distorted shells where the
+    wide search changes fits."""
+    from beadpress.structure._templates import close_packed_refit
+
+    vec = []
+    for k in range(120):
+        shell, _ = _shell(FCC if k % 2 else HCP, 0.08 + 0.001 * k, k)
+        vec.append(_vec(shell)[0])
+    vec = np.array(vec)
+    rows = np.arange(len(vec))
+    hint = rows % 2 == 0
+    first = close_packed_fit(vec, rows, hint, retry=(np.inf, np.inf), screens=True)
+    whole = close_packed_fit(vec, rows, hint, retry=(-np.inf, np.inf))
+    again = close_packed_refit(vec, rows, hint, first)
+    assert np.array_equal(again[0], whole[0]) and np.array_equal(again[1], whole[1])
+    assert not np.array_equal(first[1], whole[1])  # the wide search matters on these shells
+    for q in rows:
+        ref = _wide_reference(vec[q], hint[q], first[2][q, 0], first[2][q, 1], first[0][q], first[1][q])
+        assert np.array_equal(ref[0], whole[0][q]) and np.array_equal(ref[1], whole[1][q])

@@ -356,20 +356,22 @@ def _search_both(vs, seeds, t_fcc, f_fcc, t_hcp, f_hcp, hcp_first, b_f, b_h):
 
 
 @numba.njit(cache=True)
-def _match_one(v, t_fcc, f_fcc, t_hcp, f_hcp, hcp_first, retry_from, retry_to, out, out_ptm):
+def _match_one(v, t_fcc, f_fcc, t_hcp, f_hcp, hcp_first, retry_from, retry_to, out, out_ptm, screens):
     """Own and PTM RMSD (out[0], out_ptm[0]: FCC; [1]: HCP) of the neighbour vectors v (N_CANDIDATES, 3).
     A template whose best candidate screens far worse than the other's (AMBIGUOUS) is not refined: inf.
+    screens[0], screens[1]: the first seeds' best FCC and HCP screen residuals (where :func:`_match_wide`
+    goes on from).
 
     Seeds: the nearest neighbour with its 2 partners nearest to 60 degrees; where the better PTM RMSD lies in
-    [retry_from, retry_to), also every SEED_A x SEED_B seed, keeping only candidates that screen strictly better
-    than the first ones (so the result is that of the whole wide search, at the cost of early-stopped
-    screens where nothing better exists)."""
+    [retry_from, retry_to), also every SEED_A x SEED_B seed (:func:`_match_wide`)."""
     m = t_fcc.shape[0]
     lens = np.sqrt((v * v).sum(1))
     vs = v / lens[:m].mean()
     u = v / lens.reshape(-1, 1)
     s_f, rot_f, s_h, rot_h = _search_both(vs, _seed_frames(vs, u, 1, 2), t_fcc, f_fcc, t_hcp, f_hcp, hcp_first,
                                           np.inf, np.inf)
+    screens[0] = s_f
+    screens[1] = s_h
     out[0] = out[1] = out_ptm[0] = out_ptm[1] = np.inf
     if s_f <= AMBIGUOUS * s_h + AMBIGUOUS_SLACK:
         out[0], out_ptm[0] = _refine(v, vs, t_fcc, rot_f)
@@ -378,8 +380,18 @@ def _match_one(v, t_fcc, f_fcc, t_hcp, f_hcp, hcp_first, retry_from, retry_to, o
     best = min(out_ptm[0], out_ptm[1])
     if best < retry_from or best >= retry_to:
         return
-    s_f2, rot_f2, s_h2, rot_h2 = _search_both(vs, _seed_frames(vs, u, SEED_A, SEED_B), t_fcc, f_fcc, t_hcp, f_hcp,
-                                              hcp_first, s_f, s_h)
+    _match_wide(v, vs, u, t_fcc, f_fcc, t_hcp, f_hcp, hcp_first, s_f, s_h, out, out_ptm)
+
+
+@numba.njit(cache=True)
+def _match_wide(v, vs, u, t_fcc, f_fcc, t_hcp, f_hcp, hcp_first, s_f, s_h, out, out_ptm):
+    """The wide search after the first seeds (screens s_f, s_h; fits out, out_ptm): every SEED_A x SEED_B seed,
+    keeping only candidates that screen strictly better than the first ones (so the result is that of the
+    whole wide search, at the cost of early-stopped screens where nothing better exists).  Its first 2 seeds
+    are the first search's (the same nearest neighbour, the same 2 partners): none of their candidates
+    screens below the bounds they set, so they are skipped."""
+    seeds = _seed_frames(vs, u, SEED_A, SEED_B)[2:]
+    s_f2, rot_f2, s_h2, rot_h2 = _search_both(vs, seeds, t_fcc, f_fcc, t_hcp, f_hcp, hcp_first, s_f, s_h)
     new_f = s_f2 < s_f
     new_h = s_h2 < s_h
     s_f = min(s_f, s_f2)
@@ -457,13 +469,27 @@ def _ptm_rmsd(v, t, perm):
 
 
 @numba.njit(cache=True, nogil=True)
-def _match_all(lo, hi, vec, rows, hcp_first, retry_from, retry_to, t_fcc, f_fcc, t_hcp, f_hcp, out, out_ptm):
+def _match_all(lo, hi, vec, rows, hcp_first, retry_from, retry_to, t_fcc, f_fcc, t_hcp, f_hcp, out, out_ptm,
+               screens):
     for q in range(lo, hi):
-        _match_one(vec[rows[q]], t_fcc, f_fcc, t_hcp, f_hcp, hcp_first[q], retry_from, retry_to, out[q], out_ptm[q])
+        _match_one(vec[rows[q]], t_fcc, f_fcc, t_hcp, f_hcp, hcp_first[q], retry_from, retry_to, out[q], out_ptm[q],
+                   screens[q])
+
+
+@numba.njit(cache=True, nogil=True)
+def _wide_all(lo, hi, vec, hcp_first, t_fcc, f_fcc, t_hcp, f_hcp, out, out_ptm, screens):
+    m = t_fcc.shape[0]
+    for q in range(lo, hi):
+        v = vec[q]
+        lens = np.sqrt((v * v).sum(1))
+        vs = v / lens[:m].mean()
+        u = v / lens.reshape(-1, 1)
+        _match_wide(v, vs, u, t_fcc, f_fcc, t_hcp, f_hcp, hcp_first[q], screens[q, 0], screens[q, 1], out[q],
+                    out_ptm[q])
 
 
 def close_packed_fit(vec: np.ndarray, rows: np.ndarray, hcp_first: np.ndarray | None = None,
-                     retry: tuple = (None, np.inf)):
+                     retry: tuple = (None, np.inf), screens: bool = False):
     """(own, ptm): two (len(rows), 2) arrays, columns FCC and HCP.  ``own`` is the own-shell RMSD above;
     ``ptm`` is PTM's RMSD of the same correspondence (centre included, both point sets normalised, optimal
     scale; :func:`_ptm_rmsd`), the number OVITO's PolyhedralTemplateMatchingModifier reports and cuts at
@@ -473,15 +499,32 @@ def close_packed_fit(vec: np.ndarray, rows: np.ndarray, hcp_first: np.ndarray | 
     hcp_first: (len(rows),) bool, optional: where HCP is the likelier template (a hint for speed only);
     retry: (from, to): the PTM RMSDs of the first fit for which the wide seed search is tried (from: None =
     SEED_RETRY; a noisy cell raises it to its noise floor, where a poor fit is noise, not a missed
-    correspondence).
+    correspondence); screens: also return the first seeds' screen residuals (len(rows), 2), for
+    :func:`close_packed_refit`.
     """
     rows = np.asarray(rows, dtype=np.int64)
     first = np.zeros(len(rows), np.bool_) if hcp_first is None else np.ascontiguousarray(hcp_first, np.bool_)
     v = np.ascontiguousarray(vec[rows, :N_CANDIDATES], dtype=np.float64)  # only the beads fitted
     out = np.empty((len(rows), 2))
     out_ptm = np.empty((len(rows), 2))
+    scr = np.empty((len(rows), 2))
     if len(rows):
         lo = SEED_RETRY if retry[0] is None else float(retry[0])
         _parallel.run(_match_all, len(rows), v, np.arange(len(rows)), first, lo, float(retry[1]), FCC, FCC_FRAMES,
-                      HCP, HCP_FRAMES, out, out_ptm, min_n=512)
+                      HCP, HCP_FRAMES, out, out_ptm, scr, min_n=512)
+    return (out, out_ptm, scr) if screens else (out, out_ptm)
+
+
+def close_packed_refit(vec: np.ndarray, rows: np.ndarray, hcp_first: np.ndarray | None, fits: tuple):
+    """(own, ptm) of ``rows`` with the wide seed search, from their first fits ``fits`` = (own, ptm, screens)
+    of :func:`close_packed_fit` (with ``screens=True``, the same rows and hint): the same numbers as
+    ``close_packed_fit(vec, rows, hcp_first, retry=(-inf, inf))``, without fitting the first seeds again."""
+    rows = np.asarray(rows, dtype=np.int64)
+    first = np.zeros(len(rows), np.bool_) if hcp_first is None else np.ascontiguousarray(hcp_first, np.bool_)
+    v = np.ascontiguousarray(vec[rows, :N_CANDIDATES], dtype=np.float64)
+    out = np.array(fits[0], dtype=np.float64, copy=True)
+    out_ptm = np.array(fits[1], dtype=np.float64, copy=True)
+    if len(rows):
+        _parallel.run(_wide_all, len(rows), v, first, FCC, FCC_FRAMES, HCP, HCP_FRAMES, out, out_ptm,
+                      np.ascontiguousarray(fits[2], dtype=np.float64), min_n=512)
     return out, out_ptm

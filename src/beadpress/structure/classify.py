@@ -38,7 +38,7 @@ from ._features import NAMES, all_features
 from ._order import has_long_range_order, structure_factor_peak
 from ._orient import orientations
 from ._references import CLASSES, CRYSTAL_CLASSES, NOISY_REFERENCE_LEVELS, tables
-from ._templates import CP_RMSD_MAX, RETRY_REACH, SEED_RETRY, close_packed_fit
+from ._templates import CP_RMSD_MAX, RETRY_REACH, SEED_RETRY, close_packed_fit, close_packed_refit
 from .grains import segment
 
 #: grains holding at least this fraction of the beads count as order where the cell has no Bragg peak (a
@@ -213,7 +213,7 @@ class Classifier:
         cls_before = cls.copy()
         if len(cp):
             hint = cls[cp] == _CLASS_INDEX["hcp"]
-            r, r_ptm = close_packed_fit(vec, cp, hint, retry=(np.inf, np.inf))  # first fits
+            r, r_ptm, scr = close_packed_fit(vec, cp, hint, retry=(np.inf, np.inf), screens=True)  # first fits
             # the wide correspondence search only where a first fit may have missed the right correspondence
             # and the better one could matter: from SEED_RETRY (a noisy cell: its noise floor, where a poor fit
             # is noise) to RETRY_REACH beyond the cutoff
@@ -223,7 +223,7 @@ class Classifier:
             first = r_ptm.min(axis=1)
             redo = (first >= (window[0] or SEED_RETRY)) & (first < window[1])
             if redo.any():
-                r[redo], r_ptm[redo] = close_packed_fit(vec, cp[redo], hint[redo], retry=window)
+                r[redo], r_ptm[redo] = close_packed_refit(vec, cp[redo], hint[redo], (r[redo], r_ptm[redo], scr[redo]))
             self._rmsd_cp[cp] = r
             self._rmsd_ptm2[cp] = r_ptm
             cls = cls.copy()
