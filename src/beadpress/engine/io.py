@@ -27,7 +27,8 @@ def extxyz_frame(fr: Frame) -> str:
 
     Columns: species X, pos, velo (non-affine velocity: OVITO's Velocity), momenta and masses (ASE's
     ``get_velocities()`` = momenta / masses gives the same velocity), forces, radius.  The comment line holds
-    step, time and strain_rate (3 values, 1/s): absolute velocity = velo + strain_rate * pos."""
+    step, time and strain_rate (3 values, 1/s): absolute velocity = velo + strain_rate * pos.  Every number
+    is written as ``%.17g`` (it reads back to the same double)."""
     K = len(fr.positions)
     props = "species:S:1:pos:R:3"
     cols = [np.asarray(fr.positions)]
@@ -44,7 +45,6 @@ def extxyz_frame(fr: Frame) -> str:
     if fr.radius is not None:
         props += ":radius:R:1"
         cols.append(np.full((K, 1), fr.radius))
-    data = np.hstack(cols)
     lx, ly, lz = fr.lengths
     info = f"step={fr.step} time={fr.time:.17g}"
     if fr.strain_rate is not None:
@@ -52,8 +52,26 @@ def extxyz_frame(fr: Frame) -> str:
     if fr.note:
         info += f" note={fr.note!r}"
     head = f'{K}\nLattice="{lx:.17g} 0 0 0 {ly:.17g} 0 0 0 {lz:.17g}" Properties={props} pbc="T T T" {info}\n'
-    body = "\n".join("X " + " ".join(f"{v:.17g}" for v in row) for row in data)
-    return head + body + "\n"
+    return head + _rows("X ", np.hstack(cols))
+
+
+def _rows(prefix: str, data: np.ndarray) -> str:
+    """The rows ``prefix`` + the values of each row of ``data`` (K, C) as ``%.17g`` separated by spaces, each
+    ending in a newline; no rows: a single newline.  The compiled formatter (:mod:`._kernels.text`, the same
+    bytes) where it handles every value, else Python's formatting in one call."""
+    from beadpress.engine._kernels import text
+
+    vals = np.ascontiguousarray(data, dtype=np.float64)
+    K, C = vals.shape
+    if not K:
+        return "\n"
+    pre = np.frombuffer(prefix.encode("ascii"), dtype=np.uint8)
+    out = np.empty(K * (len(pre) + C * text.MAX_CHARS + 1), dtype=np.uint8)
+    n = text.rows17(vals, vals.view(np.uint64), pre, text.POW5, out)
+    if n >= 0:
+        return out[:n].tobytes().decode("ascii")
+    row = prefix.replace("%", "%%") + " ".join(["%.17g"] * C) + "\n"
+    return (row * K) % tuple(vals.ravel().tolist())
 
 
 def lammps_dump_frame(fr: Frame) -> str:
@@ -61,7 +79,8 @@ def lammps_dump_frame(fr: Frame) -> str:
     periodic box [0, L); velocities non-affine as in :func:`extxyz_frame`."""
     K = len(fr.positions)
     cols = ["id", "type", "x", "y", "z"]
-    data = [np.arange(1, K + 1)[:, None], np.ones((K, 1)), np.asarray(fr.positions)]
+    # id and type as doubles: %.17g writes an integer below 1e17 as its digits
+    data = [np.arange(1, K + 1, dtype=np.float64)[:, None], np.ones((K, 1)), np.asarray(fr.positions)]
     if fr.velocities is not None:
         cols += ["vx", "vy", "vz"]
         data.append(np.asarray(fr.velocities))
@@ -71,12 +90,10 @@ def lammps_dump_frame(fr: Frame) -> str:
     if fr.radius is not None:
         cols.append("radius")
         data.append(np.full((K, 1), fr.radius))
-    arr = np.hstack(data)
     head = [f"ITEM: TIMESTEP\n{fr.step}", f"ITEM: NUMBER OF ATOMS\n{K}", "ITEM: BOX BOUNDS pp pp pp"]
     head += [f"0 {L:.17g}" for L in fr.lengths]
     head.append("ITEM: ATOMS " + " ".join(cols))
-    body = "\n".join(f"{int(r[0])} {int(r[1])} " + " ".join(f"{v:.17g}" for v in r[2:]) for r in arr)
-    return "\n".join(head) + "\n" + body + "\n"
+    return "\n".join(head) + "\n" + _rows("", np.hstack(data))
 
 
 def gsd_log(fr: Frame) -> dict:
