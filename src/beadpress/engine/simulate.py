@@ -7,6 +7,7 @@ updates the progress bar.  ``run(config, out=None) -> Result`` is the API behind
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 import time
 from dataclasses import dataclass, field
@@ -44,7 +45,7 @@ SORT_MIN_BEADS = 4000
 #: resolvable floor's NEGATIVE_TOL, so the floor is NEGATIVE_TOL there) ...
 RELAX_TARGET = 1e-8
 #: ... checking every this many damped steps at fixed cell.
-RELAX_CHUNK = 500
+RELAX_CHUNK = 250
 #: The certificate is first taken where the relaxation has reached this unbalanced force, and kept when it is
 #: decisive there (no computed eigenvalue within RELAX_MARGIN x the resolvable floor of zero but exact zero
 #: modes, see Simulation.certify); otherwise the relaxation goes on to RELAX_TARGET and it is taken again.
@@ -54,10 +55,51 @@ RELAX_MARGIN = 10.0
 #: loading.damping); 0.6 reached 1e-8 in fewer steps than 0.9 on each of five stored end states of the N = 30
 #: study, and 0.3 was no better overall (docs/performance.md, "The relaxation before the certificate").
 RELAX_DAMPING = 0.6
+#: Time step of the relaxation: RELAX_OMEGA_DT / omega_bound (:func:`_relaxation_step`, omega_bound >= the fastest
+#: mode's angular frequency), at most RELAX_DT_MAX x the run's.  Leapfrog with Cundall's local damping lambda is
+#: stable while omega dt < 2 / sqrt(1 + lambda) (1.58 at 0.6: a force against the velocity is amplified by
+#: 1 + lambda); the steps to a given unbalanced force go as 1 / dt.  Measured on a BCC 30^3 end state (run dt:
+#: omega_max dt = 0.24): 4x the run's step relaxed to 1e-5 in 2 000 steps instead of 7 500, 6x (omega dt 1.43)
+#: still converged, 8x (1.9) ran away (docs/performance.md, "The relaxation's time step").
+RELAX_OMEGA_DT = 1.2
+RELAX_DT_MAX = 8.0
 #: stream key of the kick directions' generator (numpy SeedSequence entropy beside the seed and kick number)
 KICK_STREAM = 0x6B1C4
 #: Numerical-failure thresholds: overlap above this fraction of R is a blow-up.
 MAX_OVERLAP_OVER_R = 0.2
+
+
+def _relaxation_step(sim) -> float:
+    """The relaxation's time step [s] for the packing of ``sim`` (its fresh pair list): RELAX_OMEGA_DT / omega_bound,
+    at most RELAX_DT_MAX x ``sim.dt``, omega_bound^2 = lambda_bound / M (M the bead mass), lambda_bound >= the
+    largest eigenvalue of the bead Hessian by the block Gershgorin theorem (Feingold & Varga, Pacific J. Math. 12,
+    1241 (1962)): max_i [lambda_max(D_i) + sum_{contacts p of i} ||K_p||_2], D_i = sum_p K_p the diagonal block of
+    bead i, K_p the pair Hessian of :mod:`beadpress.engine.stability` (its off-diagonal blocks are -K_p, and
+    ||K_p||_2 = max(kn, F / r)).  So every mode has omega dt <= RELAX_OMEGA_DT (BCC 30^3 end state: the bound is
+    2.0x the largest eigenvalue)."""
+    from beadpress.engine._kernels import hessian as _kh
+
+    pl, st, m = sim.pairs, sim.state, sim.material
+    K = sim.beads
+    i, j = pl.i.astype(np.int64), pl.j.astype(np.int64)
+    d = (st.scaled[j] + pl.shift - st.scaled[i]) * st.lengths
+    r = np.sqrt((d * d).sum(1))
+    touch = (r < 2.0 * m.radius) & (i != j)  # a bead's contact with its own image adds nothing to the Hessian
+    i, j, d, r = i[touch], j[touch], d[touch], r[touch]
+    top = RELAX_DT_MAX * sim.dt
+    if not len(r):
+        return top
+    delta = 2.0 * m.radius - r
+    F, kn = np.empty_like(delta), np.empty_like(delta)
+    _kh.pair_law(m.law)(delta, m.k, F, kn)
+    n = d / r[:, None]
+    nn = n[:, :, None] * n[:, None, :]
+    Kp = (kn[:, None, None] * nn - (F / r)[:, None, None] * (np.eye(3) - nn)).reshape(-1, 9)
+    D = np.stack([np.bincount(i, Kp[:, c], minlength=K) + np.bincount(j, Kp[:, c], minlength=K)
+                  for c in range(9)], 1).reshape(K, 3, 3)
+    w = np.maximum(kn, F / r)
+    lam = float((np.linalg.eigvalsh(D)[:, -1] + np.bincount(i, w, minlength=K) + np.bincount(j, w, minlength=K)).max())
+    return min(top, RELAX_OMEGA_DT * math.sqrt(m.mass / lam)) if lam > 0 else top
 
 
 def _decisive(cert) -> bool:
@@ -359,7 +401,7 @@ class Simulation:
 
     def relaxed(self, target: float = RELAX_TARGET, max_steps: int | None = None, start=None):
         """A copy of the present packing relaxed by damped steps at fixed cell (no noise, damping
-        :data:`RELAX_DAMPING`), for the certificate.
+        :data:`RELAX_DAMPING`, time step :func:`_relaxation_step`), for the certificate.
 
         The controller stops at an unbalanced force of 1e-3, where eigenvalues are resolved only to ~1e-3 x
         the stiffness scale (:func:`beadpress.engine.stability.resolvable_floor`); relaxing the forces first
@@ -378,6 +420,7 @@ class Simulation:
         quiet = dataclasses.replace(cfg, packing=dataclasses.replace(cfg.packing, noise=0.0),
                                     loading=dataclasses.replace(cfg.loading, damping=RELAX_DAMPING))
         relax = Simulation.from_arrays(quiet, box0, pos0, m, PeriTriax.fixed_cell())
+        relax.dt = _relaxation_step(relax)  # a minimiser: the largest step that is safely stable
         u0 = float(relax.sample()["unbalanced"])
         best = (u0, relax.state.positions)
         ending = "converged" if u0 < target else "budget"
