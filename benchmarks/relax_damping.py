@@ -99,7 +99,7 @@ def main(argv=None) -> int:
     p = sub.add_parser("run")
     p.add_argument("runs", nargs="+")
     p.add_argument("--damping", default="0.9,0.6,0.3")
-    p.add_argument("--dt", default=None, help="comma list of 'run' or RELAX_OMEGA_DT values (default: the default step)")
+    p.add_argument("--dt", default=None, help="comma list of 'run' or RELAX_OMEGA_DT values (default: the default)")
     p.add_argument("--staged", action="store_true", help="relax in Simulation.certify's two stages")
     p.add_argument("--json", type=Path, required=True)
     p = sub.add_parser("docs")
