@@ -305,3 +305,18 @@ def test_two_grid_preconditioner_is_symmetric_positive_definite():
     kappa = np.linalg.eigvalsh(L.T @ Q.T @ H @ Q @ L)
     h = np.linalg.eigvalsh(Q.T @ H @ Q)
     assert kappa.max() / kappa.min() < 0.1 * h.max() / h.min()
+
+
+def test_relaxation_step_keeps_the_fastest_mode_stable_and_beats_the_runs():
+    from beadpress.engine.controller import PeriTriax
+    from beadpress.engine.simulate import RELAX_OMEGA_DT, Simulation, _relaxation_step
+
+    # a perturbed FCC 3^3 at the goal scale: the step's bound against the dense bead Hessian's largest eigenvalue
+    box, pos = _ideal("fcc", 3)
+    pos = pos + 1e-2 * M.radius * np.random.default_rng(3).standard_normal(pos.shape)
+    cfg = Config()
+    sim = Simulation.from_arrays(cfg, box, pos, cfg.material, PeriTriax.fixed_cell())
+    H, _ = hessian(box, pos, M.radius, M.k, P, cell=False)
+    omega_dt = np.sqrt(np.linalg.eigvalsh(H.toarray()).max() / cfg.material.mass) * _relaxation_step(sim)
+    assert 0.4 * RELAX_OMEGA_DT < omega_dt <= RELAX_OMEGA_DT  # a bound, not loose by more than 2.5x
+    assert _relaxation_step(sim) > 2 * sim.dt  # the run's own step is far from leapfrog's limit

@@ -60,9 +60,16 @@ RELAX_DAMPING = 0.6
 #: stable while omega dt < 2 / sqrt(1 + lambda) (1.58 at 0.6: a force against the velocity is amplified by
 #: 1 + lambda); the steps to a given unbalanced force go as 1 / dt.  Measured on a BCC 30^3 end state (run dt:
 #: omega_max dt = 0.24): 4x the run's step relaxed to 1e-5 in 2 000 steps instead of 7 500, 6x (omega dt 1.43)
-#: still converged, 8x (1.9) ran away (docs/performance.md, "The relaxation's time step").
+#: still converged, 8x (1.9) ran away (docs/performance.md, "The certificate at 10 % of a run").
 RELAX_OMEGA_DT = 1.2
 RELAX_DT_MAX = 8.0
+#: Eigenvalues a run's certificate converges (and reports): the lowest, which decides the verdict, the stage and
+#: every table; the negative ones are all converged whatever this is (the solver's block grows while every
+#: converged one is negative, so the kick's subspace is whole).  The next five cost the iterative solver twice
+#: as much at 54 000 beads (LOBPCG to 6: 75 iterations of a block of 8; to 1: 44 of a block of 3;
+#: docs/performance.md, "The certificate at 10 % of a run"); ``beadpress stability`` still reports
+#: :data:`beadpress.engine.stability.REPORTED`.
+RUN_EIGENVALUES = 1
 #: stream key of the kick directions' generator (numpy SeedSequence entropy beside the seed and kick number)
 KICK_STREAM = 0x6B1C4
 #: Numerical-failure thresholds: overlap above this fraction of R is a blow-up.
@@ -447,13 +454,14 @@ class Simulation:
         subspace would depend on the run's history, which a checkpoint does not hold, and the random kick is
         drawn in that basis (a resumed run must kick as the uninterrupted one).
 
-        In two stages, because relaxing costs more than the eigensolver at large N (BCC 30^3: 20 000 damped
-        steps against ~15 CPU-s of LOBPCG): relaxed to :data:`RELAX_STAGE` and certified; if that certificate
-        is not decisive (:func:`_decisive`), relaxed on to :data:`RELAX_TARGET` (within the same step budget)
-        and certified again.  A decisive certificate has every computed eigenvalue either an exact zero mode
-        (|lambda| <= NEGATIVE_TOL x scale: beads without contacts) or beyond RELAX_MARGIN x its floor, so its
-        signs and its count of negative modes are those of the fully relaxed state (eigenvalues move by O(u)
-        with the residual u, :func:`beadpress.engine.stability.resolvable_floor`)."""
+        Only the lowest eigenvalue is converged (and every negative one: :data:`RUN_EIGENVALUES`).  In two
+        stages, because relaxing cost more than the eigensolver at large N (BCC 30^3: 20 000 damped steps at
+        the run's time step against ~15 CPU-s of LOBPCG): relaxed to :data:`RELAX_STAGE` and certified; if
+        that certificate is not decisive (:func:`_decisive`), relaxed on to :data:`RELAX_TARGET` (within the
+        same step budget) and certified again.  A decisive certificate has every computed eigenvalue either an
+        exact zero mode (|lambda| <= NEGATIVE_TOL x scale: beads without contacts) or beyond RELAX_MARGIN x its
+        floor, so its signs and its count of negative modes are those of the fully relaxed state (eigenvalues
+        move by O(u) with the residual u, :func:`beadpress.engine.stability.resolvable_floor`)."""
         from threadpoolctl import threadpool_limits
 
         from beadpress.engine import stability
@@ -464,7 +472,7 @@ class Simulation:
 
         def certify(box, pos, info):
             with threadpool_limits(1, "blas"):  # BLAS threads only contend with the numba ones (and a sweep's)
-                return stability.certify(box, pos, m.radius, m.k, self.goal, law=m.law,
+                return stability.certify(box, pos, m.radius, m.k, self.goal, law=m.law, eigenvalues=RUN_EIGENVALUES,
                                          floor=stability.resolvable_floor(info["unbalanced"]))
 
         box, pos, info = self.relaxed(target=RELAX_STAGE, max_steps=budget)
