@@ -77,35 +77,15 @@ MAX_OVERLAP_OVER_R = 0.2
 
 
 def _relaxation_step(sim) -> float:
-    """The relaxation's time step [s] for the packing of ``sim`` (its fresh pair list): RELAX_OMEGA_DT / omega_bound,
-    at most RELAX_DT_MAX x ``sim.dt``, omega_bound^2 = lambda_bound / M (M the bead mass), lambda_bound >= the
-    largest eigenvalue of the bead Hessian by the block Gershgorin theorem (Feingold & Varga, Pacific J. Math. 12,
-    1241 (1962)): max_i [lambda_max(D_i) + sum_{contacts p of i} ||K_p||_2], D_i = sum_p K_p the diagonal block of
-    bead i, K_p the pair Hessian of :mod:`beadpress.engine.stability` (its off-diagonal blocks are -K_p, and
-    ||K_p||_2 = max(kn, F / r)).  So every mode has omega dt <= RELAX_OMEGA_DT (BCC 30^3 end state: the bound is
-    2.0x the largest eigenvalue)."""
-    from beadpress.engine._kernels import hessian as _kh
+    """The relaxation's time step [s] for the packing of ``sim``: RELAX_OMEGA_DT / omega_bound, at most
+    RELAX_DT_MAX x ``sim.dt``, omega_bound^2 = lambda_bound / M (M the bead mass, lambda_bound >= the largest
+    eigenvalue of the bead Hessian: :func:`beadpress.engine.stability.largest_eigenvalue_bound`).  So every mode
+    has omega dt <= RELAX_OMEGA_DT."""
+    from beadpress.engine import stability
 
-    pl, st, m = sim.pairs, sim.state, sim.material
-    K = sim.beads
-    i, j = pl.i.astype(np.int64), pl.j.astype(np.int64)
-    d = (st.scaled[j] + pl.shift - st.scaled[i]) * st.lengths
-    r = np.sqrt((d * d).sum(1))
-    touch = (r < 2.0 * m.radius) & (i != j)  # a bead's contact with its own image adds nothing to the Hessian
-    i, j, d, r = i[touch], j[touch], d[touch], r[touch]
+    st, m = sim.state, sim.material
+    lam = stability.largest_eigenvalue_bound(st.lengths, st.positions, m.radius, m.k, law=m.law)
     top = RELAX_DT_MAX * sim.dt
-    if not len(r):
-        return top
-    delta = 2.0 * m.radius - r
-    F, kn = np.empty_like(delta), np.empty_like(delta)
-    _kh.pair_law(m.law)(delta, m.k, F, kn)
-    n = d / r[:, None]
-    nn = n[:, :, None] * n[:, None, :]
-    Kp = (kn[:, None, None] * nn - (F / r)[:, None, None] * (np.eye(3) - nn)).reshape(-1, 9)
-    D = np.stack([np.bincount(i, Kp[:, c], minlength=K) + np.bincount(j, Kp[:, c], minlength=K)
-                  for c in range(9)], 1).reshape(K, 3, 3)
-    w = np.maximum(kn, F / r)
-    lam = float((np.linalg.eigvalsh(D)[:, -1] + np.bincount(i, w, minlength=K) + np.bincount(j, w, minlength=K)).max())
     return min(top, RELAX_OMEGA_DT * math.sqrt(m.mass / lam)) if lam > 0 else top
 
 

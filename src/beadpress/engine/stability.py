@@ -150,6 +150,25 @@ def _pair_terms(box, pos, radius: float, k: float, goal, cell: bool, law=HERTZ):
     return i, j, Kp, C, E, ell
 
 
+def largest_eigenvalue_bound(box, positions, radius: float, k: float, law=HERTZ) -> float:
+    """An upper bound [N/m] on the largest eigenvalue of the bead Hessian (cell fixed) by the block Gershgorin
+    theorem (Feingold & Varga, Pacific J. Math. 12, 1241 (1962)): max_i [lambda_max(D_i) + sum_{contacts p of i}
+    ||K_p||_2], with D_i = sum_p K_p the diagonal block of bead i and -K_p its off-diagonal blocks (the pair
+    Hessian of :func:`_pair_terms`).  A contact of a bead with its own image adds nothing (its K_p cancel).
+    0 without contacts.  Used for the relaxation's time step (BCC 30^3 end state: 2.0x the true largest)."""
+    K = positions.shape[0]
+    i, j, Kp, _, _, _ = _pair_terms(box, positions, radius, k, None, cell=False, law=law)
+    other = i != j
+    i, j, Kp = i[other], j[other], Kp[other]
+    if not len(i):
+        return 0.0
+    flat = Kp.reshape(-1, 9)
+    D = np.stack([np.bincount(i, flat[:, c], minlength=K) + np.bincount(j, flat[:, c], minlength=K)
+                  for c in range(9)], 1).reshape(K, 3, 3)
+    w = np.abs(np.linalg.eigvalsh(Kp)).max(1)  # ||K_p||_2 of the symmetric pair block
+    return float((np.linalg.eigvalsh(D)[:, -1] + np.bincount(i, w, minlength=K) + np.bincount(j, w, minlength=K)).max())
+
+
 def hessian(box, positions, radius: float, k: float, goal, cell: bool = True, law=HERTZ):
     """Sparse enthalpy Hessian (csr, (3K [+3]) square, N/m) of beads at ``positions`` (K, 3) [m] in the
     orthorhombic cell ``box`` (3,) [m], law constant ``k`` [N m^-1.5], goal stress ``goal`` (3,) [Pa,
