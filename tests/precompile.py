@@ -1,0 +1,59 @@
+"""Compile the suite's numba kernels once, into numba's on-disk cache, before the pytest-xdist workers start.
+
+Every kernel is ``cache=True``, but on a cold cache each worker (and each ``beadpress`` subprocess a test
+starts before the cache is written) compiles the same kernels itself: on two cores the suite paid the
+compilation (~1.5 min) twice.  ``conftest.py`` runs ``python tests/precompile.py structure`` and
+``... engine`` side by side from the xdist controller (the two sets share no kernel, so they are compiled
+once, on both cores); the workers then load them from the cache.  It only calls the package's own entry
+points on small cells, so it compiles the signatures real runs use (and nothing is asserted here: a
+kernel that compiles differently in a test is compiled there, as before).
+
+    python tests/precompile.py structure engine   # either set or both, in this process
+"""
+
+import os
+import sys
+import tempfile
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+SETS = ("structure", "engine")
+
+
+def structure() -> None:
+    """Identification (Classifier, grains, templates, symmetry) of beadpress's own cI16 and hcp end frames
+    and of a dense random packing (amorphous: the grains' and PTM's paths on disorder)."""
+    sys.path.insert(0, os.path.join(HERE, "structure"))
+    from structure_helpers import random_dense_packing
+
+    from beadpress.structure import identify
+    from beadpress.structure.io import read_structure
+
+    for name in ("bcc4_sigma1e6_final.extxyz", "sc4_sigma1e7_final.extxyz"):
+        identify(*read_structure(os.path.join(HERE, "structure", "data", name)))
+    identify(*random_dense_packing(500, seed=7))
+
+
+def engine() -> None:
+    """A small run through the CLI's path (written, no identification: that is the other set), the stability
+    certificate on the sparse path, and the parallel twin of every serial step kernel (same signatures; a
+    real parallel run needs >= PARALLEL_MIN_BEADS beads)."""
+    from beadpress.engine import simulate
+    from beadpress.engine._kernels import engine as _k
+    from beadpress.engine.config import Config
+    from beadpress.engine.contact import HERTZ
+
+    with tempfile.TemporaryDirectory() as out:
+        simulate.run(Config().with_overrides(["packing.cells=2", "output.identify=false"]), out=out)
+    sim = simulate.Simulation.from_config(Config().with_overrides(['packing.lattice="fcc"', "packing.cells=4"]))
+    sim.certify()
+    serial, parallel = _k.variants(HERTZ, False), _k.variants(HERTZ, True)
+    for name, kern in serial.items():
+        for sig in kern.signatures:
+            parallel[name].compile(sig)
+
+
+if __name__ == "__main__":
+    for arg in sys.argv[1:]:
+        if arg not in SETS:
+            sys.exit(f"precompile: unknown set {arg!r} (allowed: {', '.join(SETS)})")
+        globals()[arg]()
