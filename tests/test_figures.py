@@ -51,7 +51,9 @@ def test_reproduce_writes_figures_renders_movie_report(study):
     for png in sorted(figs.glob("*.png")):  # each picture has content: not one flat colour, several colours
         img = plt.imread(png)[..., :3]
         assert img.shape[0] > 200 and img.shape[1] > 200 and img.std() > 0.05, png.name
-        assert len(np.unique((img * 255).astype(np.uint8).reshape(-1, 3), axis=0)) > 20, png.name
+        rgb = (img * 255).astype(np.uint8).reshape(-1, 3).astype(np.uint32)
+        # distinct colours, counted as one 24-bit code per pixel (np.unique(axis=0) sorts rows: ~5 s a picture)
+        assert len(np.unique(rgb[:, 0] << 16 | rgb[:, 1] << 8 | rgb[:, 2])) > 20, png.name
     rep = (out / "report.md").read_text()
     assert "defect-free cI16" in rep and "defect-free fcc" in rep  # BCC 2^3: cI16 at 0, FCC at dsigma 0.3
     assert "![size sweep](figures/size-sweep.png)" in rep and "Total wall time" in rep
