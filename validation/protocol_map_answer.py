@@ -104,7 +104,7 @@ def render(data, doc, name: str) -> None:
     wall = sum(r["run_wall_s"] for r in runs.values())
     src = data.get("json", "the stored map")
     head = (f"*Rendered by `python validation/protocol_map_answer.py docs` from `{src}`: "
-            f"{done} of {total} runs finished ({failed} failed), summed run wall time {wall / 3600:.2f} h "
+            f"{done} of {total} runs finished and {failed} failed, summed run wall time {wall / 3600:.2f} h "
             f"(one thread per run); runs made by commit {', '.join(data['commits'])}.  Per sweep: "
             + ", ".join(f"{k} {v['done']}/{v['points']}" for k, v in runs.items()) + ".*\n\n")
     replace_block(doc, "protocol_map", f"{name}-scores", head + scores_md(data))
