@@ -12,7 +12,8 @@ time is measured once in a subprocess with an empty numba cache.
 (small, medium and large N, hydrostatic and deviatoric, trajectory frames with their identification, the
 stability certificate and its kicks, every writer of a sweep's run), each with its bead-steps, wall time and
 core-seconds split into kernel, certificate, identification, I/O and the rest, and the study's efficiency
-against the kernel alone.  Sweep scheduling (Dask) is not in it.
+against the kernel alone: on the ideal lattice of the same size (``efficiency``) and on the run's own end
+state (``efficiency_end``, :func:`bench_state`).  Sweep scheduling (Dask) is not in it.
 """
 
 from __future__ import annotations
@@ -55,17 +56,48 @@ def _array_bytes(sim) -> int:
 
 
 def bench_size(n: int, steps: int = 0, threads: int = 0, overrides=()) -> dict:
+    """The run loop's rate on the default hydrostatic run of N x N x N cells (``overrides``: more config
+    settings, e.g. the lattice) from its start: see the module docstring."""
     from beadpress.engine.config import Config
     from beadpress.engine.simulate import Simulation
 
     cfg = Config().with_overrides([f"packing.cells={n}", f"engine.threads={threads}", *overrides])
-    sim = Simulation.from_config(cfg)
+    return dict(_time_steps(Simulation.from_config(cfg), steps), cells=n)
+
+
+def bench_state(run_dir, steps: int = 0, threads: int = 0) -> dict:
+    """The run loop's rate on the end state of the finished run ``run_dir`` (as :func:`bench_size`, same
+    keys): its packing (final.extxyz; a lattice start's beads put back in the order the run stepped them, site
+    by site, see ``Simulation.from_arrays``), its config, ``threads`` threads, and no convergence stop (the
+    state is converged).  The kernel's own rate on the structure a run ends in: a collapsed packing has more
+    listed pairs per bead and fewer of them in constant-offset runs than the ideal lattice of ``bench_size``."""
+    import numpy as np
+
+    from beadpress.engine import lattice as blat
+    from beadpress.engine.simulate import Simulation, load
+
+    res = load(run_dir)
+    cfg = res.config.with_overrides([f"engine.threads={threads}"])
+    p, m = cfg.packing, cfg.material
+    sites = 1 if p.start else blat.unit_cell(p.lattice, m.radius, x=p.ci16_x)[1].shape[0]
+    st = res.state
+    sim = Simulation.from_arrays(cfg, st.lengths.copy(), st.positions, m, cfg.loading.controller(), sites=sites)
+    sim.state.velocity[:] = st.velocity[sim.state.ids]
+    sim.hold_until = np.iinfo(np.int64).max  # stepping on, never stopping on the converged state
+    out = _time_steps(sim, steps)
+    out["cells"] = int(res.summary["cells"][0])
+    return out
+
+
+def _time_steps(sim, steps: int) -> dict:
+    """Time ``steps`` steps of ``sim`` (0: a size-dependent default), with a sample every
+    ``output.sample_every`` steps, after a warm-up; the force pass alone timed to split the step loop."""
     K = sim.beads
     if not steps:
         steps = int(min(20000, max(200, 1.5e8 / K)))
     sim.advance(3)  # warm-up: compiles (or loads) the kernels
     sim.sample()
-    every = cfg.output.sample_every
+    every = sim.config.output.sample_every
     for key in sim.timers:
         sim.timers[key] = 0.0
     r0 = sim.rebuilds
@@ -87,12 +119,12 @@ def bench_size(n: int, steps: int = 0, threads: int = 0, overrides=()) -> dict:
         lean()
     force_s = (time.perf_counter() - tf) / reps * steps
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    return {"cells": n, "beads": K, "steps": steps, "wall_s": wall, "bead_steps_per_s": K * steps / wall,
-                "peak_memory_mb": rss_mb, "array_bytes_per_bead": _array_bytes(sim) / K, "threads": sim.threads,
-                "rebuilds": sim.rebuilds - r0, "rebuild_s": sim.timers["rebuild"], "step_loop_s": sim.timers["steps"],
-                "force_pass_s_est": min(force_s, sim.timers["steps"]), "sample_s": sim.timers["sample"],
-                "other_s": wall - sim.timers["rebuild"] - sim.timers["steps"] - sim.timers["sample"],
-                "pairs_per_bead": len(pl) / K}
+    return {"beads": K, "steps": steps, "wall_s": wall, "bead_steps_per_s": K * steps / wall,
+            "peak_memory_mb": rss_mb, "array_bytes_per_bead": _array_bytes(sim) / K, "threads": sim.threads,
+            "rebuilds": sim.rebuilds - r0, "rebuild_s": sim.timers["rebuild"], "step_loop_s": sim.timers["steps"],
+            "force_pass_s_est": min(force_s, sim.timers["steps"]), "sample_s": sim.timers["sample"],
+            "other_s": wall - sim.timers["rebuild"] - sim.timers["steps"] - sim.timers["sample"],
+            "pairs_per_bead": len(pl) / K, "in_runs": pl.in_runs}
 
 
 # ------------------------------------------------------------------------------------------ the study profile
@@ -206,7 +238,11 @@ def study_profile(large: bool = False, slice_=None, reference_steps: int = 0, lo
         efficiency = (sum bead-steps / sum core-seconds) / (kernel bead-steps per core-second at the same size),
 
     the kernel's rate from :func:`bench_size` (same lattice, size and threads; per core-second: / threads),
-    summed over runs as the core-seconds the kernel would need for the same bead-steps."""
+    summed over runs as the core-seconds the kernel would need for the same bead-steps.  That rate is the
+    ideal lattice's; ``efficiency_end`` takes instead the kernel's rate on the run's own end state
+    (:func:`bench_state`), the structure most of a collapsing run's steps are spent in (at BCC 30^3: 5.6 listed
+    pairs per bead instead of 4.0, 80 % of them in runs instead of 99 %), so that it measures the work around
+    the kernel and not the kernel's speed on another structure."""
     import tempfile
 
     runs = []
@@ -219,27 +255,33 @@ def study_profile(large: bool = False, slice_=None, reference_steps: int = 0, lo
             r["kernel_bead_steps_per_core_s"] = ref["bead_steps_per_s"] / ref["threads"]
             r["ideal_core_s"] = r["bead_steps"] / r["kernel_bead_steps_per_core_s"]
             r["efficiency"] = r["ideal_core_s"] / sum(r["core_s"].values())
+            end = bench_state(Path(tmp) / f"run{i}", reference_steps, r["threads"])
+            r["kernel_end"] = {k: end[k] for k in ("bead_steps_per_s", "pairs_per_bead", "in_runs", "rebuilds")}
+            r["kernel_end_bead_steps_per_core_s"] = end["bead_steps_per_s"] / end["threads"]
+            r["ideal_end_core_s"] = r["bead_steps"] / r["kernel_end_bead_steps_per_core_s"]
+            r["efficiency_end"] = r["ideal_end_core_s"] / sum(r["core_s"].values())
             runs.append(r)
             log(_profile_line(r))
     tot_core = {k: sum(r["core_s"][k] for r in runs) for k in PARTS}
     total = {"runs": len(runs), "bead_steps": sum(r["bead_steps"] for r in runs),
              "wall_s": sum(r["wall_s"] for r in runs), "cpu_s": sum(r["cpu_s"] for r in runs),
              "parts_s": {k: sum(r["parts_s"][k] for r in runs) for k in PARTS}, "core_s": tot_core,
-             "efficiency": sum(r["ideal_core_s"] for r in runs) / sum(tot_core.values())}
+             "efficiency": sum(r["ideal_core_s"] for r in runs) / sum(tot_core.values()),
+             "efficiency_end": sum(r["ideal_end_core_s"] for r in runs) / sum(tot_core.values())}
     log(_profile_line(dict(total, name="total", beads=0, threads=0)))
     return {"runs": runs, "total": total}
 
 
 def _profile_header() -> str:
     return (f"{'run':<20} {'beads':>6} {'thr':>3} {'bead-steps':>10} {'wall s':>7} {'core-s':>7} "
-            + " ".join(f"{p[:8]:>8}" for p in PARTS) + f" {'eff':>5}")
+            + " ".join(f"{p[:8]:>8}" for p in PARTS) + f" {'eff':>5} {'eff@end':>7}")
 
 
 def _profile_line(r: dict) -> str:
     core = sum(r["core_s"].values())
     return (f"{r['name']:<20} {r['beads']:>6} {r['threads']:>3} {r['bead_steps']:>10.3e} {r['wall_s']:>7.1f} "
             f"{core:>7.1f} " + " ".join(f"{r['core_s'][p] / core:>8.1%}" for p in PARTS)
-            + f" {r['efficiency']:>5.2f}")
+            + f" {r['efficiency']:>5.2f} {r['efficiency_end']:>7.2f}")
 
 
 def main(args) -> int:
