@@ -35,10 +35,11 @@ def structure() -> None:
 
 def engine() -> None:
     """A small run through the CLI's path (written, no identification: that is the other set), the stability
-    certificate on the sparse path, and the parallel twin of every serial step kernel (same signatures; a
-    real parallel run needs >= PARALLEL_MIN_BEADS beads)."""
+    certificate on the sparse path, the parallel pair-list build and the parallel twin of every serial step
+    kernel (same signatures; a real parallel run needs >= PARALLEL_MIN_BEADS beads)."""
     from beadpress.engine import simulate
     from beadpress.engine._kernels import engine as _k
+    from beadpress.engine._kernels import neighbors as _nb
     from beadpress.engine.config import Config
     from beadpress.engine.contact import HERTZ
 
@@ -46,6 +47,7 @@ def engine() -> None:
         simulate.run(Config().with_overrides(["packing.cells=2", "output.identify=false"]), out=out)
     sim = simulate.Simulation.from_config(Config().with_overrides(['packing.lattice="fcc"', "packing.cells=4"]))
     sim.certify()
+    _nb.build_pairs(sim.state.scaled % 1.0, sim.state.lengths, sim.rlist, parallel=True)
     serial, parallel = _k.variants(HERTZ, False), _k.variants(HERTZ, True)
     for name, kern in serial.items():
         for sig in kern.signatures:

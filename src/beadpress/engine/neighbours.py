@@ -52,15 +52,16 @@ class PairList:
             self.rest_i, self.rest_j, self.rest_shift = self.i, self.j, self.shift
 
     @classmethod
-    def build(cls, scaled: np.ndarray, lengths: np.ndarray, rlist: float) -> PairList:
-        """Wraps ``scaled`` into [0, 1) in place and lists every pair within ``rlist`` (m)."""
+    def build(cls, scaled: np.ndarray, lengths: np.ndarray, rlist: float, parallel: bool = False) -> PairList:
+        """Wraps ``scaled`` into [0, 1) in place and lists every pair within ``rlist`` (m).  ``parallel``: the
+        cell-list scan on numba's threads (the same list, bit for bit: ``_kernels.neighbors.build_pairs``)."""
         np.subtract(scaled, np.floor(scaled), out=scaled)
         scaled[scaled >= 1.0] = 0.0  # floor rounding at 1 - ulp
-        pi, pj, ps = _nb.build_pairs(scaled, lengths, rlist)
+        pi, pj, ps = _nb.build_pairs(scaled, lengths, rlist, parallel)
         return cls(pi, pj, ps, lengths.copy(), float(rlist))
 
-    def rebuild(self, scaled: np.ndarray, lengths: np.ndarray) -> None:
-        new = PairList.build(scaled, lengths, self.rlist)
+    def rebuild(self, scaled: np.ndarray, lengths: np.ndarray, parallel: bool = False) -> None:
+        new = PairList.build(scaled, lengths, self.rlist, parallel)
         self.i, self.j, self.shift, self.lengths = new.i, new.j, new.shift, new.lengths
         self.runs, self.rest_i, self.rest_j, self.rest_shift = new.runs, new.rest_i, new.rest_j, new.rest_shift
         self.drift[0] = 0.0

@@ -23,6 +23,7 @@ from beadpress.engine import limits, rundir, updaters
 from beadpress.engine import start as bstart
 from beadpress.engine._kernels import engine as _k
 from beadpress.engine._kernels import layout as _layout
+from beadpress.engine._kernels import neighbors as _nb
 from beadpress.engine.config import COUNTED_NOISE, MIN_PERTURBATION_OVER_CELL, NOISE_MODELS, Config, ConfigError
 from beadpress.engine.contact import Hertz
 from beadpress.engine.controller import PeriTriax
@@ -234,7 +235,7 @@ class Simulation:
         R = self.material.radius
         self.rlist = 2.0 * R + self.config.engine.skin * R
         t0 = time.perf_counter()
-        self.pairs = PairList.build(self.state.scaled, self.state.lengths, self.rlist)
+        self.pairs = PairList.build(self.state.scaled, self.state.lengths, self.rlist, self.threads > 1)
         self._spread = _index_spread(self.pairs, self._period)
         self.timers["rebuild"] += time.perf_counter() - t0
 
@@ -282,11 +283,11 @@ class Simulation:
             left -= int(done)
             if status == _k.REBUILD:
                 t0 = time.perf_counter()
-                pl.rebuild(st.scaled, st.lengths)
+                pl.rebuild(st.scaled, st.lengths, self.threads > 1)
                 if self.beads >= SORT_MIN_BEADS and _index_spread(pl, self._period) > 2.0 * self._spread:
                     # beads have wandered far from a cache-friendly order: re-sort them spatially
                     self._sort_beads()
-                    pl.rebuild(st.scaled, st.lengths)
+                    pl.rebuild(st.scaled, st.lengths, self.threads > 1)
                     self._spread = _index_spread(pl, self._period)
                 self.rebuilds += 1
                 self.timers["rebuild"] += time.perf_counter() - t0
@@ -524,15 +525,9 @@ def _index_spread(pl: PairList, period: int = 0) -> float:
     """Mean |i - j| over the pair list: how far apart in memory paired beads are.  With a ``period`` C > 0
     (beads in blocks of C, a lattice stepped site by site, Simulation.from_arrays), |i - j| folded into
     [0, C / 2], the distance of the cell indices: a bead and its neighbour on another site sit about C apart
-    but are read as two streams walking together."""
-    if len(pl) == 0:
-        return 0.0
-    d = np.abs(pl.i.astype(np.int64) - pl.j.astype(np.int64))
-    if period > 0:
-        C = period
-        d = d % C
-        d = np.minimum(d, C - d)
-    return float(d.mean())
+    but are read as two streams walking together.  Compiled (``_kernels.neighbors.index_spread``: an exact
+    integer sum over the count, the same float as NumPy's mean of d)."""
+    return float(_nb.index_spread(pl.i, pl.j, int(period)))
 
 
 def load(run_dir) -> Result:

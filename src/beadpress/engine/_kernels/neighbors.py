@@ -9,8 +9,11 @@ used for cells of a few hundred beads).
 
 import math
 
+import numba
 import numpy as np
-from numba import njit
+from numba import njit, prange
+
+from beadpress.engine._kernels.specialise import clone
 
 
 @njit(cache=True)
@@ -77,14 +80,23 @@ def _wrap_bin(c, n):
 
 
 @njit(cache=True)
-def _binned(s, L, rlist, nb, fill, pi, pj, ps, start, order):
-    K = s.shape[0]
+def _scan(s, ss, order, L, rlist, nb, start, lo, hi, pi, pj, ps, base, cap):
+    """The pairs (i, j > i, n) of beads i = lo .. hi-1 in the list's order (i, then neighbouring bin
+    (o0, o1, o2), then bead in bin), stored from pi[base], pj[base], ps[base] on while there is room (the
+    first ``cap``).  Returns how many there are: more than ``cap`` when they did not fit (the caller then
+    scans again with room for all).
+
+    ``ss`` (K, 3) are the positions in bin order (ss[q] = s[order[q]]), so that a bin's candidates are read
+    from contiguous memory; the branch vector is the same expression of the same numbers as from s."""
     r2 = rlist * rlist
     c = 0
-    for i in range(K):
-        bi0 = min(int(s[i, 0] * nb[0]), nb[0] - 1)
-        bi1 = min(int(s[i, 1] * nb[1]), nb[1] - 1)
-        bi2 = min(int(s[i, 2] * nb[2]), nb[2] - 1)
+    for i in range(lo, hi):
+        si0 = s[i, 0]
+        si1 = s[i, 1]
+        si2 = s[i, 2]
+        bi0 = min(int(si0 * nb[0]), nb[0] - 1)
+        bi1 = min(int(si1 * nb[1]), nb[1] - 1)
+        bi2 = min(int(si2 * nb[2]), nb[2] - 1)
         for o0 in range(-1, 2):
             c0, n0 = _wrap_bin(bi0 + o0, nb[0])
             for o1 in range(-1, 2):
@@ -92,38 +104,32 @@ def _binned(s, L, rlist, nb, fill, pi, pj, ps, start, order):
                 for o2 in range(-1, 2):
                     c2, n2 = _wrap_bin(bi2 + o2, nb[2])
                     b = (c0 * nb[1] + c1) * nb[2] + c2
-                    for q in range(start[b], start[b + 1]):
-                        j = order[q]
-                        if j <= i:
-                            continue
-                        d0 = (s[j, 0] + n0 - s[i, 0]) * L[0]
-                        d1 = (s[j, 1] + n1 - s[i, 1]) * L[1]
-                        d2 = (s[j, 2] + n2 - s[i, 2]) * L[2]
+                    q0 = start[b]
+                    e = start[b + 1]
+                    while q0 < e and order[q0] <= i:  # a bin's beads ascend: skip those not after i
+                        q0 += 1
+                    for q in range(q0, e):
+                        d0 = (ss[q, 0] + n0 - si0) * L[0]
+                        d1 = (ss[q, 1] + n1 - si1) * L[1]
+                        d2 = (ss[q, 2] + n2 - si2) * L[2]
                         if d0 * d0 + d1 * d1 + d2 * d2 < r2:
-                            c = _record(fill, pi, pj, ps, c, i, j, n0, n1, n2)
+                            if c < cap:
+                                pi[base + c] = i
+                                pj[base + c] = order[q]
+                                ps[base + c, 0] = n0
+                                ps[base + c, 1] = n1
+                                ps[base + c, 2] = n2
+                            c += 1
     return c
 
 
-@njit(cache=True)
-def build_pairs(s, L, rlist):
-    """All (i, j, n) with |(s_j + n - s_i) * L| < rlist.  ``s`` (K, 3) must lie in [0, 1).
-
-    Returns ``(pi uint32 (P,), pj uint32 (P,), shift int8 (P, 3))``, sorted by i (unsigned: no negative-index
-    wraparound code in the hot loops).
-    """
+def _binned_py(s, L, rlist, nb, nchunks, room):
+    """Cell-list build over ``nchunks`` contiguous ranges of beads: each range is scanned once into its own
+    slot of a scratch list sized from the mean density (``room`` x (the expected pairs per bead + 2)), then
+    copied to its offset in the result; a range whose pairs did not fit its slot is scanned again, straight
+    into the result (its count is known by then).  The ranges' loops are ``prange`` in the parallel variant;
+    the list is the same, order included, for any ``nchunks`` and either variant."""
     K = s.shape[0]
-    nb = np.empty(3, np.int64)
-    for a in range(3):
-        nb[a] = int(L[a] / rlist)
-    pi0 = np.empty(0, np.uint32)
-    ps0 = np.empty((0, 3), np.int8)
-    if nb.min() < 3:
-        n = _brute(s, L, rlist, False, pi0, pi0, ps0)
-        pi = np.empty(n, np.uint32)
-        pj = np.empty(n, np.uint32)
-        ps = np.empty((n, 3), np.int8)
-        _brute(s, L, rlist, True, pi, pj, ps)
-        return pi, pj, ps
     nbin = nb[0] * nb[1] * nb[2]
     binof = np.empty(K, np.int64)
     count = np.zeros(nbin + 1, np.int64)
@@ -137,16 +143,95 @@ def build_pairs(s, L, rlist):
     start = np.cumsum(count)
     fillp = start[:-1].copy()
     order = np.empty(K, np.int64)
+    ss = np.empty((K, 3))
     for i in range(K):
         b = binof[i]
-        order[fillp[b]] = i
+        q = fillp[b]
+        order[q] = i
+        ss[q, 0] = s[i, 0]
+        ss[q, 1] = s[i, 1]
+        ss[q, 2] = s[i, 2]
         fillp[b] += 1
-    n = _binned(s, L, rlist, nb, False, pi0, pi0, ps0, start, order)
+    # expected pairs j > i per bead: half the beads within rlist at the mean density
+    per = 0.5 * K * (4.0 / 3.0) * math.pi * rlist ** 3 / (L[0] * L[1] * L[2])
+    lo = np.empty(nchunks + 1, np.int64)
+    cap = np.empty(nchunks, np.int64)
+    slot = np.zeros(nchunks + 1, np.int64)
+    for c in range(nchunks + 1):
+        lo[c] = (K * c) // nchunks
+    for c in range(nchunks):
+        cap[c] = int(room * (per + 2.0) * (lo[c + 1] - lo[c]))
+        slot[c + 1] = slot[c] + cap[c]
+    ti = np.empty(slot[nchunks], np.uint32)
+    tj = np.empty(slot[nchunks], np.uint32)
+    ts = np.empty((slot[nchunks], 3), np.int8)
+    got = np.empty(nchunks, np.int64)
+    for c in prange(nchunks):
+        got[c] = _scan(s, ss, order, L, rlist, nb, start, lo[c], lo[c + 1], ti, tj, ts, slot[c], cap[c])
+    at = np.zeros(nchunks + 1, np.int64)
+    for c in range(nchunks):
+        at[c + 1] = at[c] + got[c]
+    n = at[nchunks]
     pi = np.empty(n, np.uint32)
     pj = np.empty(n, np.uint32)
     ps = np.empty((n, 3), np.int8)
-    _binned(s, L, rlist, nb, True, pi, pj, ps, start, order)
+    for c in prange(nchunks):
+        m = got[c]
+        if m > cap[c]:
+            _scan(s, ss, order, L, rlist, nb, start, lo[c], lo[c + 1], pi, pj, ps, at[c], m)
+        else:
+            a = slot[c]
+            o = at[c]
+            for t in range(m):
+                pi[o + t] = ti[a + t]
+                pj[o + t] = tj[a + t]
+                ps[o + t, 0] = ts[a + t, 0]
+                ps[o + t, 1] = ts[a + t, 1]
+                ps[o + t, 2] = ts[a + t, 2]
     return pi, pj, ps
+
+
+_binned_serial = njit(cache=True)(clone(_binned_py, globals(), "_binned_serial"))
+_binned_parallel = njit(cache=True, parallel=True)(clone(_binned_py, globals(), "_binned_parallel"))
+
+
+#: Scratch room per range of beads in the cell-list build, in units of (expected pairs per bead + 2): a range
+#: denser than twice the mean is scanned a second time (same list, more time).
+ROOM = 2.0
+
+
+def _build_py(s, L, rlist, nchunks, room):
+    nb = np.empty(3, np.int64)
+    for a in range(3):
+        nb[a] = int(L[a] / rlist)
+    if nb.min() < 3:
+        pi0 = np.empty(0, np.uint32)
+        ps0 = np.empty((0, 3), np.int8)
+        n = _brute(s, L, rlist, False, pi0, pi0, ps0)
+        pi = np.empty(n, np.uint32)
+        pj = np.empty(n, np.uint32)
+        ps = np.empty((n, 3), np.int8)
+        _brute(s, L, rlist, True, pi, pj, ps)
+        return pi, pj, ps
+    # ranges of at least ~1000 beads (a range costs a slot and a prange share)
+    return _binned(s, L, rlist, nb, max(1, min(nchunks, s.shape[0] // 1000)), room)  # noqa: F821 (bound below)
+
+
+_build_serial = njit(cache=True)(clone(_build_py, dict(globals(), _binned=_binned_serial), "_build_serial"))
+_build_parallel = njit(cache=True)(clone(_build_py, dict(globals(), _binned=_binned_parallel), "_build_parallel"))
+
+
+def build_pairs(s, L, rlist, parallel: bool = False):
+    """All (i, j, n) with |(s_j + n - s_i) * L| < rlist.  ``s`` (K, 3) must lie in [0, 1).
+
+    Returns ``(pi uint32 (P,), pj uint32 (P,), shift int8 (P, 3))``, sorted by i (unsigned: no negative-index
+    wraparound code in the hot loops).  ``parallel``: the cell-list scan split over numba's thread count of
+    the moment (``numba.set_num_threads``), 4 ranges of beads per thread; the same arrays, bit for bit and in
+    the same order, as the serial build.
+    """
+    if parallel:
+        return _build_parallel(s, L, rlist, 4 * numba.get_num_threads(), ROOM)
+    return _build_serial(s, L, rlist, 1, ROOM)
 
 
 @njit(cache=True)
@@ -176,25 +261,33 @@ def pair_runs(pi, pj, K, minlen, maxlen):
     j0: a deterministic function of the set of pairs.
     """
     P = pi.shape[0]
-    # two stable counting sorts (by i, then by the offset D = j - i): i ascends within each offset
+    # two stable counting sorts (by i, then by the offset D = j - i): i ascends within each offset.  A list
+    # already sorted by i (build_pairs's) is its own sort by i, so the first is skipped for it.
     cnt = np.zeros(K + 1, np.int64)
-    for p in range(P):
-        cnt[np.int64(pi[p]) + 1] += 1
-    for q in range(K):
-        cnt[q + 1] += cnt[q]
-    by_i = np.empty(P, np.int64)
-    for p in range(P):
-        q = np.int64(pi[p])
-        by_i[cnt[q]] = p
-        cnt[q] += 1
-    cnt[:] = 0
+    by_i = np.empty(0, np.int64)
+    ordered = True
+    for p in range(1, P):
+        if pi[p] < pi[p - 1]:
+            ordered = False
+            break
+    if not ordered:
+        for p in range(P):
+            cnt[np.int64(pi[p]) + 1] += 1
+        for q in range(K):
+            cnt[q + 1] += cnt[q]
+        by_i = np.empty(P, np.int64)
+        for p in range(P):
+            q = np.int64(pi[p])
+            by_i[cnt[q]] = p
+            cnt[q] += 1
+        cnt[:] = 0
     for p in range(P):
         cnt[np.int64(pj[p]) - np.int64(pi[p]) + 1] += 1
     for q in range(K):
         cnt[q + 1] += cnt[q]
     order = np.empty(P, np.int64)
     for x in range(P):
-        p = by_i[x]
+        p = x if ordered else by_i[x]
         q = np.int64(pj[p]) - np.int64(pi[p])
         order[cnt[q]] = p
         cnt[q] += 1
@@ -243,3 +336,24 @@ def pair_runs(pi, pj, K, minlen, maxlen):
             rest[c] = p
             c += 1
     return runs, rest
+
+
+@njit(cache=True)
+def index_spread(pi, pj, period):
+    """Mean over the list of |i - j|, folded into [0, C / 2] (min(d mod C, C - d mod C)) when ``period``
+    C > 0 (the formula: ``beadpress.engine.simulate._index_spread``); 0.0 for an empty list.
+
+    The sum is an exact integer, so the result is the same float as NumPy's mean of the same integers
+    (float64 pairwise sums of integers, exact while they stay below 2^53: P * K < 2^53 here, e.g.
+    3e5 * 5.4e4 ~ 1.6e10) divided by the count."""
+    P = pi.shape[0]
+    if P == 0:
+        return 0.0
+    tot = np.int64(0)
+    for p in range(P):
+        d = abs(np.int64(pi[p]) - np.int64(pj[p]))
+        if period > 0:
+            d = d % period
+            d = min(d, period - d)
+        tot += d
+    return np.float64(tot) / np.float64(P)
