@@ -108,7 +108,7 @@ def test_binned_list_is_every_pair_once_in_its_order(case):
     np.testing.assert_array_equal(np.lexsort((j, key, i)), np.arange(len(i)))
 
 
-def test_pair_runs_of_an_unsorted_list_are_those_of_the_sorted_list():
+def test_pair_runs_of_an_unsorted_list_are_those_of_the_sorted_list_and_the_rest_is_taken():
     box, s = _lattice(8)
     pi, pj, _ = _nb.build_pairs(s, box, RL)
     K = len(s)
@@ -118,6 +118,8 @@ def test_pair_runs_of_an_unsorted_list_are_those_of_the_sorted_list():
     runs2, rest2 = _nb.pair_runs(pi[perm], pj[perm], K, RUN_MIN, BLOCK)
     np.testing.assert_array_equal(runs2, runs)
     assert sorted(perm[rest2].tolist()) == rest.tolist()  # the same pairs left over
+    ps = np.random.default_rng(4).integers(-1, 2, size=(len(pi), 3)).astype(np.int8)
+    _same(_nb.take_pairs(pi, pj, ps, rest), (pi[rest], pj[rest], ps[rest]))
 
 
 @pytest.mark.parametrize("period", [0, 1, 7, 256])

@@ -46,7 +46,7 @@ class PairList:
         if self.minimum_image and len(self) > 0:
             K = int(self.j.max()) + 1
             self.runs, rest = _nb.pair_runs(self.i, self.j, K, RUN_MIN, BLOCK)
-            self.rest_i, self.rest_j, self.rest_shift = self.i[rest], self.j[rest], self.shift[rest]
+            self.rest_i, self.rest_j, self.rest_shift = _nb.take_pairs(self.i, self.j, self.shift, rest)
         else:
             self.runs = np.zeros((0, 3), np.uint32)
             self.rest_i, self.rest_j, self.rest_shift = self.i, self.j, self.shift

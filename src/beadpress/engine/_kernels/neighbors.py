@@ -79,6 +79,27 @@ def _wrap_bin(c, n):
     return c, 0
 
 
+@njit(cache=True, inline="always")
+def _scan_range(ss, order, L, r2, q0, q1, i, si0, si1, si2, n0, n1, n2, pi, pj, ps, base, cap, c):
+    """The candidates q0 .. q1-1 (bin order) of bead i seen through image shift n: see _scan."""
+    for q in range(q0, q1):
+        j = order[q]
+        if j <= i:
+            continue
+        d0 = (ss[q, 0] + n0 - si0) * L[0]
+        d1 = (ss[q, 1] + n1 - si1) * L[1]
+        d2 = (ss[q, 2] + n2 - si2) * L[2]
+        if d0 * d0 + d1 * d1 + d2 * d2 < r2:
+            if c < cap:
+                pi[base + c] = i
+                pj[base + c] = j
+                ps[base + c, 0] = n0
+                ps[base + c, 1] = n1
+                ps[base + c, 2] = n2
+            c += 1
+    return c
+
+
 @njit(cache=True)
 def _scan(s, ss, order, L, rlist, nb, start, lo, hi, pi, pj, ps, base, cap):
     """The pairs (i, j > i, n) of beads i = lo .. hi-1 in the list's order (i, then neighbouring bin
@@ -87,7 +108,9 @@ def _scan(s, ss, order, L, rlist, nb, start, lo, hi, pi, pj, ps, base, cap):
     scans again with room for all).
 
     ``ss`` (K, 3) are the positions in bin order (ss[q] = s[order[q]]), so that a bin's candidates are read
-    from contiguous memory; the branch vector is the same expression of the same numbers as from s."""
+    from contiguous memory; the branch vector is the same expression of the same numbers as from s.  Away
+    from the cell's faces on axis 2 the bins o2 = -1, 0, 1 are consecutive: one range of candidates (the
+    same ones in the same order; a third of the short loops)."""
     r2 = rlist * rlist
     c = 0
     for i in range(lo, hi):
@@ -97,29 +120,20 @@ def _scan(s, ss, order, L, rlist, nb, start, lo, hi, pi, pj, ps, base, cap):
         bi0 = min(int(si0 * nb[0]), nb[0] - 1)
         bi1 = min(int(si1 * nb[1]), nb[1] - 1)
         bi2 = min(int(si2 * nb[2]), nb[2] - 1)
+        inner = bi2 >= 1 and bi2 <= nb[2] - 2
         for o0 in range(-1, 2):
             c0, n0 = _wrap_bin(bi0 + o0, nb[0])
             for o1 in range(-1, 2):
                 c1, n1 = _wrap_bin(bi1 + o1, nb[1])
-                for o2 in range(-1, 2):
-                    c2, n2 = _wrap_bin(bi2 + o2, nb[2])
-                    b = (c0 * nb[1] + c1) * nb[2] + c2
-                    q0 = start[b]
-                    e = start[b + 1]
-                    while q0 < e and order[q0] <= i:  # a bin's beads ascend: skip those not after i
-                        q0 += 1
-                    for q in range(q0, e):
-                        d0 = (ss[q, 0] + n0 - si0) * L[0]
-                        d1 = (ss[q, 1] + n1 - si1) * L[1]
-                        d2 = (ss[q, 2] + n2 - si2) * L[2]
-                        if d0 * d0 + d1 * d1 + d2 * d2 < r2:
-                            if c < cap:
-                                pi[base + c] = i
-                                pj[base + c] = order[q]
-                                ps[base + c, 0] = n0
-                                ps[base + c, 1] = n1
-                                ps[base + c, 2] = n2
-                            c += 1
+                row = (c0 * nb[1] + c1) * nb[2]
+                if inner:
+                    c = _scan_range(ss, order, L, r2, start[row + bi2 - 1], start[row + bi2 + 2], i, si0, si1,
+                                    si2, n0, n1, 0, pi, pj, ps, base, cap, c)
+                else:
+                    for o2 in range(-1, 2):
+                        c2, n2 = _wrap_bin(bi2 + o2, nb[2])
+                        c = _scan_range(ss, order, L, r2, start[row + c2], start[row + c2 + 1], i, si0, si1,
+                                        si2, n0, n1, n2, pi, pj, ps, base, cap, c)
     return c
 
 
@@ -357,3 +371,20 @@ def index_spread(pi, pj, period):
             d = min(d, period - d)
         tot += d
     return np.float64(tot) / np.float64(P)
+
+
+@njit(cache=True)
+def take_pairs(pi, pj, ps, rest):
+    """(pi[rest], pj[rest], ps[rest]): the pairs at the indices ``rest`` (pair_runs's), as new arrays."""
+    n = rest.shape[0]
+    ri = np.empty(n, pi.dtype)
+    rj = np.empty(n, pj.dtype)
+    rs = np.empty((n, 3), ps.dtype)
+    for c in range(n):
+        p = rest[c]
+        ri[c] = pi[p]
+        rj[c] = pj[p]
+        rs[c, 0] = ps[p, 0]
+        rs[c, 1] = ps[p, 1]
+        rs[c, 2] = ps[p, 2]
+    return ri, rj, rs
