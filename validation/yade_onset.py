@@ -47,7 +47,7 @@ def main():
     if a.table:
         print(table(json.loads(Path(a.out).read_text())))
         return
-    cases = [(n, 0.1) for n in (4, 6, 8, 10, 12)] + [(n, r) for r in (0.3, 0.5, 1.0) for n in (4, 6, 8)]
+    cases = [(n, 0.1) for n in range(4, 13)] + [(n, r) for r in (0.3, 0.5, 1.0) for n in (4, 6, 8)]
     out = []
     for n, rate in cases:
         cfg = Config().with_overrides([f"packing.cells={n}", "packing.perturbation=0.0",
