@@ -44,7 +44,7 @@ def test_a_branch_is_the_run_from_step_zero_bit_for_bit(runs):
     assert any(a.tobytes() != b.tobytes() for a, b in zip(_arrays(trunk), _arrays(alone)))  # another kick
     for f in ("timeseries.csv", "trajectory.extxyz", "final.extxyz"):
         assert (t / "b1" / f).read_bytes() == (t / "s1" / f).read_bytes(), f
-    skip = {"wall_s", "provenance", "bead_steps_per_s", "branched_from"}
+    skip = {"wall_s", "cpu_s", "provenance", "bead_steps_per_s", "branched_from"}
     assert {k: v for k, v in branched.summary.items() if k not in skip} == \
         {k: v for k, v in alone.summary.items() if k not in skip}
     step = trunk.summary["as_stopped"]["step"]

@@ -20,7 +20,7 @@ from beadpress.engine.simulate import Interrupted, Simulation, SimulationError, 
 
 # ~1.5 s of stepping, ~32000 steps: long enough to be killed mid-run
 KILL_SETS = ["packing.cells=6", "output.frame_every=5000", "output.identify=false", "output.checkpoint_every=2000"]
-VOLATILE = {"wall_s", "bead_steps_per_s", "provenance"}
+VOLATILE = {"wall_s", "cpu_s", "bead_steps_per_s", "provenance"}
 
 
 def _bp(*args):

@@ -113,6 +113,9 @@ CRAFTED = [
     ("sample-missing-column", lambda a, m: m["samples"][0].pop("phi"), "sample 0"),
     ("sample-step-after-checkpoint", _sample("step", 10**9), "sample 0 has step"),
     ("config-not-a-table", _meta("config", [1, 2]), "config"),
+    ("cpu-negative", _meta("cpu_s", -1.0), "cpu_s = -1"),
+    ("cpu-nan", _meta("cpu_s", float("nan")), "cpu_s = nan"),
+    ("cpu-string", _meta("cpu_s", "1"), "cpu_s = '1'"),
 ]
 
 
@@ -182,3 +185,19 @@ def test_resume_of_the_real_checkpoint_completes(tmp_path, good):
     path = _write(tmp_path / "run", *good)
     res = resume(path.parent)
     assert res.summary["steps"] > 200 and not path.exists()
+
+
+def test_cpu_time_is_kept_by_a_checkpoint_and_resumed_on(tmp_path, good):
+    """cpu_s (the run's core-seconds so far) goes through a checkpoint; a checkpoint written before it was
+    kept reads as 0; a resumed run reports the time before the resume plus its own."""
+    arrays, meta = {k: v.copy() for k, v in good[0].items()}, json.loads(json.dumps(good[1]))
+    assert meta["cpu_s"] == 0.0
+    meta["cpu_s"] = 1234.5
+    assert bck.load(_write(tmp_path / "a", arrays, meta)).cpu_s == 1234.5
+    del meta["cpu_s"]  # a checkpoint of an earlier version
+    path = _write(tmp_path / "b", arrays, meta)
+    assert bck.load(path).cpu_s == 0.0
+    meta["cpu_s"] = 1e6
+    path = _write(tmp_path / "c", arrays, meta)
+    res = resume(path.parent, progress=False)
+    assert res.summary["cpu_s"] > 1e6 and res.summary["wall_s"] > 0.5

@@ -19,7 +19,7 @@ from beadpress.engine.config import Config
 from beadpress.engine.simulate import resume, run
 
 SMALL = ["packing.cells=2", "output.identify=false", "loading.max_steps=3000"]
-VOLATILE = {"wall_s", "bead_steps_per_s", "provenance"}  # provenance holds the date
+VOLATILE = {"wall_s", "cpu_s", "bead_steps_per_s", "provenance"}  # provenance holds the date
 
 
 def _bp(*args, **kw):

@@ -94,7 +94,10 @@ def test_a_run_writes_the_keys_of_the_old_files_in_their_order(tmp_path):
     cfg = Config().with_overrides(["packing.cells=2", "loading.max_steps=3000"])
     res = run(cfg, out=tmp_path / "r")
     f = tmp_path / "r" / rundir.SUMMARY
-    assert list(json.loads(f.read_text())) == list(json.loads(OLD.read_text()))  # same options: same keys
+    keys, old = list(json.loads(f.read_text())), list(json.loads(OLD.read_text()))
+    # same options: the same keys in the same order, and cpu_s (new since that file) right after wall_s
+    assert [k for k in keys if k != "cpu_s"] == old and "cpu_s" not in old
+    assert keys.index("cpu_s") == keys.index("wall_s") + 1
     s = RunDir(tmp_path / "r").summary()
     assert s.to_json() == f.read_text() and s.to_dict() == res.summary
     back = load(tmp_path / "r")

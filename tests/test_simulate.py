@@ -12,7 +12,7 @@ from beadpress.engine.simulate import Simulation, SimulationError, run
 from beadpress.engine.writers import Periodic, Writer
 
 SUMMARY_KEYS = {"lattice", "cells", "beads", "steps", "converged", "phi", "energy_per_bead", "enthalpy_per_bead",
-                "stress", "strain", "unbalanced", "wall_s", "bead_steps_per_s"}
+                "stress", "strain", "unbalanced", "wall_s", "cpu_s", "bead_steps_per_s"}
 
 
 def test_default_run_writes_a_complete_directory(tmp_path):
@@ -49,7 +49,7 @@ def test_same_seed_same_result_other_seed_differs():
     a = run(cfg, write=False).summary
     b = run(cfg, write=False).summary
     c = run(cfg.with_overrides(["packing.seed=5"]), write=False).summary
-    drop = {"wall_s", "bead_steps_per_s", "provenance"}  # provenance holds the date
+    drop = {"wall_s", "cpu_s", "bead_steps_per_s", "provenance"}  # provenance holds the date
     assert {k: v for k, v in a.items() if k not in drop} == {k: v for k, v in b.items() if k not in drop}
     assert a["energy_per_bead"] != c["energy_per_bead"]
 

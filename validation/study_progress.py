@@ -54,9 +54,14 @@ def render(rows: Path, verdict: str = "certified") -> str:
     table, _ = report.published_table({"size": bo.as_verdict(df, verdict)})
     agree = [ln.split("|")[1].strip() for ln in table.splitlines() if ln.rstrip().endswith("| yes |")]
     points = sum(1 for ln in table.splitlines()[2:] if ln.startswith("| "))
+    cpu = ""
+    if "cpu_s" in df and df["cpu_s"].notna().any():  # the runs' own CPU time, where they record it
+        c = df["cpu_s"].dropna()
+        cpu = (f"; summed run CPU time {c.sum():.0f} s ({c.sum() / 3600:.2f} core-hours) of the {len(c)} runs "
+               "that record it")
     out = [f"*Rendered by `python validation/study_progress.py` from `{rows.as_posix()}`: {len(df)} of "
            f"{data['grid_points']} grid points finished; summed run wall time {df['wall_s'].sum():.0f} s "
-           f"({df['wall_s'].sum() / 3600:.2f} core-hours, one thread per run), {bead_steps:.3g} bead-steps; runs "
+           f"({df['wall_s'].sum() / 3600:.2f} core-hours, one thread per run){cpu}, {bead_steps:.3g} bead-steps; runs "
            f"made by commit {', '.join(commits) or '–'} (engine and classifier of that commit).  Verdict: {verdict}; "
            f"{len(agree)} of the {points} published points reached agree (P ≥ 0.5): {', '.join(agree) or 'none'}.*",
            "", table, "",

@@ -66,6 +66,7 @@ class Checkpoint:
     as_stopped: dict | None = None  # where the controller's test first passed (Simulation.stopped_record)
     pending_certificate: bool = False  # interrupted while certifying a converged state: certify it first
     branched_from: dict | None = None  # {"run": name, "step": k}: continued from another seed's branch point
+    cpu_s: float = 0.0  # CPU time of the run so far (0 in a checkpoint of a version before it was kept)
 
     @property
     def step(self) -> int:
@@ -80,7 +81,7 @@ def encode(ck: Checkpoint) -> bytes:
                 version=ck.version, index_spread=float(ck.index_spread), done=bool(ck.done),
                 converged=bool(ck.converged), kicks=int(ck.kicks), hold_until=int(ck.hold_until),
                 as_stopped=ck.as_stopped, pending_certificate=bool(ck.pending_certificate),
-                branched_from=ck.branched_from)
+                branched_from=ck.branched_from, cpu_s=float(ck.cpu_s))
     buf = _io.BytesIO()
     np.savez(buf, meta=np.array(json.dumps(meta, default=files.jsonable)), scaled=st.scaled,
              velocity=st.velocity, ids=st.ids, lengths=st.lengths, reference=st.reference, controller=st.controller,
@@ -148,7 +149,7 @@ def load(path) -> Checkpoint:
                       converged=bool(meta.get("converged", False)), kicks=int(meta.get("kicks", 0)),
                       hold_until=int(meta.get("hold_until", 0)), as_stopped=meta.get("as_stopped"),
                       pending_certificate=bool(meta.get("pending_certificate", False)),
-                      branched_from=meta.get("branched_from"))
+                      branched_from=meta.get("branched_from"), cpu_s=float(meta.get("cpu_s", 0.0)))
 
 
 def _check_sizes(path) -> None:
@@ -210,6 +211,8 @@ def validate(meta: dict, a: dict) -> str:
             return f"metadata {key} = {short(meta[key])} is below {lo}"
     if meta["rlist"] <= 0:
         return f"metadata rlist = {short(meta['rlist'])} is not > 0"
+    if "cpu_s" in meta and not (_fin(meta["cpu_s"]) and meta["cpu_s"] >= 0):  # optional: older checkpoints lack it
+        return f"metadata cpu_s = {short(meta['cpu_s'])} is not a finite number >= 0"
     K = a["scaled"].shape[0] if a["scaled"].ndim == 2 else -1
     P = a["pair_i"].shape[0] if a["pair_i"].ndim == 1 else -1
     for key, (dtype, shape) in _SPEC.items():

@@ -54,7 +54,8 @@ class Summary:
     lattice, cells, beads, dsigma [Pa], seed: the run; steps, converged, status (a phrase, see
     ``simulate.STATUS``), unstable, kicks: how it ended; phi, energy_per_bead, enthalpy_per_bead [J], stress (3,)
     [Pa] (xx, yy, zz), stress_offdiag (3,) [Pa] (yz, xz, xy), strain (3,) ln(L/L0), unbalanced, coordination,
-    max_overlap_over_R, kinetic_per_bead [J]: the last sample; dt, time [s], wall_s, bead_steps_per_s,
+    max_overlap_over_R, kinetic_per_bead [J]: the last sample; dt, time [s], wall_s, cpu_s (the run process's
+    CPU time, all threads: its core-seconds), bead_steps_per_s,
     threads, pair_list_builds, version, provenance: how it ran.  Optional: start (a run from a start
     structure), stability (``output.stability``: the certificate), phase and phase_fractions
     (``output.identify``), as_stopped (the state where the controller's test first passed; null if never),
@@ -88,6 +89,7 @@ class Summary:
     dt: float | None = None
     time: float | None = None
     wall_s: float | None = None
+    cpu_s: float | None = None
     bead_steps_per_s: float | None = None
     threads: int | None = None
     pair_list_builds: int | None = None

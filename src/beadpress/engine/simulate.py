@@ -710,7 +710,7 @@ def branch(trunk, config: Config, out, progress: bool = False) -> Result:
             if (trunk / name).is_file():  # (the resume cuts the copy back to the branch point)
                 shutil.copyfile(trunk / name, outdir / name)
         bck.save(outdir / rundir.CHECKPOINT, dataclasses.replace(
-            ck, config=mine, wall_s=0.0, branched_from={"run": trunk.name, "step": ck.step}))
+            ck, config=mine, wall_s=0.0, cpu_s=0.0, branched_from={"run": trunk.name, "step": ck.step}))
         return _resume_locked(outdir, config, progress)
 
 
@@ -826,7 +826,7 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
     ld, o = config.loading, config.output
     sampling = Periodic(o.sample_every)
     run_ = Run(sim=sim, outdir=outdir, samples=list(ck.samples) if ck else [], resumed=ck, writers=writers,
-               wall_before=ck.wall_s if ck else 0.0)
+               wall_before=ck.wall_s if ck else 0.0, cpu_before=ck.cpu_s if ck else 0.0)
     triggered = [w for w in writers if w.trigger is not None]
 
     def fire(status) -> None:
@@ -882,7 +882,7 @@ def _drive(sim: Simulation, outdir: Path | None, writers: list, ck) -> Result:
         certificate = stability.final()
         unstable = status == _k.CONVERGED and certificate is not None and not certificate.stable
         run_.converged = status == _k.CONVERGED and not unstable
-        summary = _summary(sim, run_.samples[-1], run_.converged, wall, unstable)
+        summary = _summary(sim, run_.samples[-1], run_.converged, wall, unstable, cpu=run_.cpu())
         if certificate is not None:
             summary.stability = certificate.to_dict()
         if o.identify:
@@ -934,7 +934,8 @@ STATUS = {"converged": "converged", "max_steps": "not converged (max_steps reach
                       "modes; see summary.stability)"}
 
 
-def _summary(sim: Simulation, final: dict, converged: bool, wall: float, unstable: bool = False) -> rundir.Summary:
+def _summary(sim: Simulation, final: dict, converged: bool, wall: float, unstable: bool = False,
+             cpu: float | None = None) -> rundir.Summary:
     """The :class:`~beadpress.engine.rundir.Summary` of the run as it ends (``final``: its last sample);
     stability, phase and as_stopped are filled in by the run loop."""
     c = sim.config
@@ -951,7 +952,7 @@ def _summary(sim: Simulation, final: dict, converged: bool, wall: float, unstabl
         stress_offdiag=[final["syz"], final["sxz"], final["sxy"]],
         strain=[final["ex"], final["ey"], final["ez"]], unbalanced=final["unbalanced"],
         coordination=final["coordination"], max_overlap_over_R=final["max_overlap_over_R"],
-        kinetic_per_bead=final["kinetic_per_bead"], dt=sim.dt, time=st.time, wall_s=wall,
+        kinetic_per_bead=final["kinetic_per_bead"], dt=sim.dt, time=st.time, wall_s=wall, cpu_s=cpu,
         bead_steps_per_s=sim.beads * steps / wall if wall > 0 else 0.0, threads=sim.threads,
         pair_list_builds=sim.rebuilds + 1, version=_version(), provenance=provenance(sim.threads),
         start=(sim.start_source or {"source": c.packing.start, "frame": c.packing.start_frame})

@@ -98,7 +98,9 @@ class Run:
     resumed: object = None  # beadpress.engine.checkpoint.Checkpoint or None
     writers: list = field(default_factory=list)
     wall_before: float = 0.0
+    cpu_before: float = 0.0
     t0: float = field(default_factory=time.perf_counter)
+    c0: float = field(default_factory=time.process_time)
     done: bool = False
     converged: bool = False
     summary: dict | None = None
@@ -119,6 +121,12 @@ class Run:
     def wall(self) -> float:
         """Wall time of the run so far, s (including the time before a resume)."""
         return self.wall_before + time.perf_counter() - self.t0
+
+    def cpu(self) -> float:
+        """CPU time of the run so far, s: this process's, all its threads (numba's included), since the run
+        (or its resume) began, plus the time before a resume -- its core-seconds, which on a shared machine
+        are what it cost, where its wall time also counts the other processes' turns."""
+        return self.cpu_before + time.process_time() - self.c0
 
     def phase(self, name: str) -> None:
         """Tell every writer that the run loop now does ``name`` (one line in the loop per phase)."""
@@ -371,7 +379,7 @@ class CheckpointWriter(Writer):
                     meta.update(w.sync(run))
             data = bck.Checkpoint(state=sim.state, pairs=sim.pairs, rebuilds=sim.rebuilds, samples=run.samples,
                                   index_spread=sim.index_spread, config=sim.config.to_dict(), wall_s=run.wall(),
-                                  threads=sim.threads, trajectory_bytes=meta["trajectory_bytes"],
+                                  cpu_s=run.cpu(), threads=sim.threads, trajectory_bytes=meta["trajectory_bytes"],
                                   version=_version(), done=done, converged=done and run.converged,
                                   kicks=sim.kicks, hold_until=sim.hold_until, as_stopped=sim.as_stopped,
                                   pending_certificate=sim.pending_certificate, branched_from=sim.branched_from)

@@ -480,17 +480,24 @@ def write(out, quick, src, results, timing, info, phases_txt, wall, ev_run, seri
     lines += ["## Timing and provenance", ""]
     total_runs = sum(i["points"] for n, i in info.items() if n in SWEEPS)
     core_s = sum(i["run_wall_s"] for n, i in info.items() if n in SWEEPS)
+    cpu_s = sum(i.get("run_cpu_s", 0.0) for n, i in info.items() if n in SWEEPS)
+    cpu_runs = sum(i.get("cpu_runs", 0) for n, i in info.items() if n in SWEEPS)
     lines += [(f"Total wall time: **{wall:.0f} s** ({wall / 60:.1f} min); {total_runs} runs, summed run wall time "
-               f"{core_s:.0f} s ({core_s / 3600:.2f} core-hours, one thread per run)."), "",
-              "| step | wall time [s] | runs (run now / total, failed) | summed run wall time [s] |",
-              "|---|---|---|---|"]
+               f"{core_s:.0f} s ({core_s / 3600:.2f} core-hours, one thread per run); summed run CPU time "
+               f"{cpu_s:.0f} s ({cpu_s / 3600:.2f} core-hours, of the {cpu_runs} runs that record it: the runs' "
+               "own core-seconds, which on a shared machine are what they cost, where wall time also counts "
+               "other processes' turns)."), "",
+              "| step | wall time [s] | runs (run now / total, failed) | summed run wall time [s] | "
+              "summed run CPU time [s] |",
+              "|---|---|---|---|---|"]
     for k, v in timing.items():
         n = k.split(" ", 1)[-1]
         if k.startswith("sweep ") and n in info:
             i = info[n]
-            extra = f"{i['ran']} / {i['points']}, {len(i['failed'])} | {i['run_wall_s']:.0f}"
+            extra = (f"{i['ran']} / {i['points']}, {len(i['failed'])} | {i['run_wall_s']:.0f} | "
+                     f"{i.get('run_cpu_s', 0.0):.0f}")
         else:
-            extra = " | "
+            extra = " | | "
         lines.append(f"| {k} | {v:.1f} | {extra} |")
     lines.append("")
     lines += ["#" + ln if ln.startswith("## ") else ln for ln in provenance_lines(results)]

@@ -802,7 +802,8 @@ def results_table(out, points: list | None = None):
     ``phase`` and ``frac_<class>`` (structure identification), the as-stopped state (where the controller's
     test first passed: ``as_stopped_step`` (-1: never), ``as_stopped_phase``, ``as_stopped_phi``,
     ``as_stopped_E``, ``as_stopped_H``, ``as_stopped_E/E0``, ``as_stopped_H/H0``, ``as_stopped_ex/ey/ez``),
-    ``wall_s``, ``bead_steps_per_s``, and the :data:`EXTRA_SUMMARY_KEYS` (stability certificate, noise model)
+    ``wall_s``, ``cpu_s`` (the run's core-seconds; empty for a run of a version that did not keep it),
+    ``bead_steps_per_s``, and the :data:`EXTRA_SUMMARY_KEYS` (stability certificate, noise model)
     where a run's summary has them.
     """
     import numpy as np
@@ -860,7 +861,7 @@ def results_table(out, points: list | None = None):
                    as_stopped_ey=a_strain[1], as_stopped_ez=a_strain[2])
         row["as_stopped_E/E0"] = row["as_stopped_E"] / row["E0"]
         row["as_stopped_H/H0"] = row["as_stopped_H"] / row["H0"]
-        row.update(wall_s=g("wall_s"), bead_steps_per_s=g("bead_steps_per_s"))
+        row.update(wall_s=g("wall_s"), cpu_s=g("cpu_s"), bead_steps_per_s=g("bead_steps_per_s"))
         prov = g("provenance", {}) or {}
         for k in ("beadpress", "commit", "python", "numpy", "numba", "cpu", "date"):  # what made this run
             row[f"prov_{k}"] = prov.get(k) or ""  # commit is None outside a git checkout
