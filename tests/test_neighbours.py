@@ -73,8 +73,7 @@ def test_parallel_build_is_the_serial_list_bit_for_bit(case):
     # any number of bead ranges, with the scratch room generous, tight (some ranges scanned twice) or none
     for nchunks in (1, 3, 8, 17):
         for room in (0.0, 0.3, 2.0, 10.0):
-            _same(_nb._build_parallel(s, box, RL, nchunks, room), ref)
-            _same(_nb._build_serial(s, box, RL, nchunks, room), ref)
+            _same(_nb._build(s, box, RL, nchunks, room), ref)
 
 
 def test_parallel_build_of_a_small_cell_is_the_brute_list():

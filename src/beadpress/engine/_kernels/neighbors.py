@@ -13,8 +13,6 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from beadpress.engine._kernels.specialise import clone
-
 
 @njit(cache=True)
 def _half_space(n0, n1, n2):
@@ -137,12 +135,14 @@ def _scan(s, ss, order, L, rlist, nb, start, lo, hi, pi, pj, ps, base, cap):
     return c
 
 
-def _binned_py(s, L, rlist, nb, nchunks, room):
+@njit(cache=True, parallel=True)
+def _binned(s, L, rlist, nb, nchunks, room):
     """Cell-list build over ``nchunks`` contiguous ranges of beads: each range is scanned once into its own
     slot of a scratch list sized from the mean density (``room`` x (the expected pairs per bead + 2)), then
     copied to its offset in the result; a range whose pairs did not fit its slot is scanned again, straight
-    into the result (its count is known by then).  The ranges' loops are ``prange`` in the parallel variant;
-    the list is the same, order included, for any ``nchunks`` and either variant."""
+    into the result (its count is known by then).  The ranges' loops are ``prange``; the list is the same,
+    order included, for any ``nchunks`` and any number of threads (one compiled variant serves the serial
+    build too, with ``nchunks`` = 1: a second, serial copy cost ~9 s of compilation on a cold cache)."""
     K = s.shape[0]
     nbin = nb[0] * nb[1] * nb[2]
     binof = np.empty(K, np.int64)
@@ -205,16 +205,13 @@ def _binned_py(s, L, rlist, nb, nchunks, room):
     return pi, pj, ps
 
 
-_binned_serial = njit(cache=True)(clone(_binned_py, globals(), "_binned_serial"))
-_binned_parallel = njit(cache=True, parallel=True)(clone(_binned_py, globals(), "_binned_parallel"))
-
-
 #: Scratch room per range of beads in the cell-list build, in units of (expected pairs per bead + 2): a range
 #: denser than twice the mean is scanned a second time (same list, more time).
 ROOM = 2.0
 
 
-def _build_py(s, L, rlist, nchunks, room):
+@njit(cache=True)
+def _build(s, L, rlist, nchunks, room):
     nb = np.empty(3, np.int64)
     for a in range(3):
         nb[a] = int(L[a] / rlist)
@@ -228,11 +225,7 @@ def _build_py(s, L, rlist, nchunks, room):
         _brute(s, L, rlist, True, pi, pj, ps)
         return pi, pj, ps
     # ranges of at least ~1000 beads (a range costs a slot and a prange share)
-    return _binned(s, L, rlist, nb, max(1, min(nchunks, s.shape[0] // 1000)), room)  # noqa: F821 (bound below)
-
-
-_build_serial = njit(cache=True)(clone(_build_py, dict(globals(), _binned=_binned_serial), "_build_serial"))
-_build_parallel = njit(cache=True)(clone(_build_py, dict(globals(), _binned=_binned_parallel), "_build_parallel"))
+    return _binned(s, L, rlist, nb, max(1, min(nchunks, s.shape[0] // 1000)), room)
 
 
 def build_pairs(s, L, rlist, parallel: bool = False):
@@ -241,11 +234,9 @@ def build_pairs(s, L, rlist, parallel: bool = False):
     Returns ``(pi uint32 (P,), pj uint32 (P,), shift int8 (P, 3))``, sorted by i (unsigned: no negative-index
     wraparound code in the hot loops).  ``parallel``: the cell-list scan split over numba's thread count of
     the moment (``numba.set_num_threads``), 4 ranges of beads per thread; the same arrays, bit for bit and in
-    the same order, as the serial build.
+    the same order, as the serial build (one range of beads: one thread scans it).
     """
-    if parallel:
-        return _build_parallel(s, L, rlist, 4 * numba.get_num_threads(), ROOM)
-    return _build_serial(s, L, rlist, 1, ROOM)
+    return _build(s, L, rlist, 4 * numba.get_num_threads() if parallel else 1, ROOM)
 
 
 @njit(cache=True)
