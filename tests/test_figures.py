@@ -11,7 +11,8 @@ import pytest
 
 from beadpress.study import figures, movie, outcomes, render
 
-pytestmark = pytest.mark.slow  # the module's study fixture runs a whole small reproduce (~40 s)
+# the module's study fixture runs a whole small reproduce (~40 s): its tests in one xdist worker, so it runs once
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("figures")]
 
 SIZE = '[grid]\n"packing.lattice" = ["sc", "bcc"]\n"packing.cells" = [2, 3]\n"packing.seed" = [0, 1]\n'
 STRESS = ('[base.packing]\nlattice = "bcc"\ncells = 2\n[base.output]\nframe_every = 20000\n'

@@ -63,6 +63,7 @@ def reference(tmp_path_factory):
     return d
 
 
+@pytest.mark.xdist_group("reliability-reference")  # one worker makes the reference run
 def test_kill9_then_resume_is_bit_identical(tmp_path, reference):
     d = tmp_path / "run"
     proc = subprocess.Popen(_bp("run", *_sets(KILL_SETS), "--out", str(d), "--quiet"), stdout=subprocess.DEVNULL,
@@ -86,6 +87,7 @@ def test_kill9_then_resume_is_bit_identical(tmp_path, reference):
     _assert_same_run(d, reference)  # no duplicate timeseries rows or trajectory frames either
 
 
+@pytest.mark.xdist_group("reliability-reference")  # one worker makes the reference run
 def test_sigterm_writes_a_checkpoint_and_resume_is_bit_identical(tmp_path, reference):
     # checkpoint_every = 0: only the signal writes a checkpoint, at whatever step the run has reached
     d = tmp_path / "run"
