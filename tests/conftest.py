@@ -5,6 +5,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 
+# One OpenBLAS thread in the test processes (the xdist workers inherit it, and every process a test starts):
+# the two workers already keep the two cores busy, and a second BLAS thread in each only spins against the other
+# worker (tests/test_stability.py alone, -n 0, on a busy two-core machine: 29 CPU-s with two threads, 5 with one).
+# Set before NumPy is imported here; a value already set is kept.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 #: The suite's longest tests (node id prefixes), longest first, as measured on two cores: they are started
 #: first (``pytest_collection_modifyitems``) so that no core is left alone with one of them at the end of the
 #: run (with ``--dist loadgroup`` a worker takes the next test when it runs short).  Order only: a stale or
@@ -22,7 +28,6 @@ LONG = (
     "tests/structure/test_structure_classify.py::test_displaced_bead_is_other",
     "tests/structure/test_structure_benchmark.py::test_noisy_crystals_per_bead_accuracy_and_verdict",
     "tests/test_reliability_rundir.py::test_not_converged_has_its_own_exit_status_and_one_line",
-    "tests/test_stability.py::test_two_grid_preconditioner_is_symmetric_positive_definite",
     "tests/test_outcomes.py::test_cli_text_json_same_numbers",
     "tests/test_reliability_rundir.py::test_final_write_under_ulimit_f_in_a_real_process",
     "tests/test_reliability_rundir.py::test_two_concurrent_runs_on_one_directory",
