@@ -51,7 +51,7 @@ def test_structure_package_does_not_import_the_engine():
 
     allowed = {"numpy", "scipy", "moyopy", "ase", "gsd", "freud", "__future__", "argparse", "contextlib", "dataclasses",
                "functools", "itertools", "json", "math", "numba", "os", "re", "sys", "tempfile", "concurrent",
-               "threading", "llvmlite", "errno", "stat", "warnings"}
+               "threading", "llvmlite", "errno", "stat", "warnings", "importlib"}
     for path in pathlib.Path(pkg.__file__).parent.glob("*.py"):
         tree = ast.parse(path.read_text())
         for node in ast.walk(tree):

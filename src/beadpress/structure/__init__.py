@@ -11,21 +11,23 @@ Takes a periodic box and bead positions (it never imports the simulation engine)
 See ``docs/structure.md`` for how each class is decided.
 """
 
-from ._references import BAIN_SWITCH, CI16_X_MIN, CLASSES, CRYSTAL_CLASSES
-from .classify import Classifier
-from .symmetry import EXPECTED_GROUPS, space_group
-from .verdict import Verdict, ci16_structure_factor, identify, phase_summary
+#: the public names and their modules, imported on first use: ``beadpress identify`` reads (and checks) its
+#: files before it loads the classifier (numba kernels, scipy: ~1 s), so bad input is answered at once
+_LAZY = {"BAIN_SWITCH": "._references", "CI16_X_MIN": "._references", "CLASSES": "._references",
+         "CRYSTAL_CLASSES": "._references", "Classifier": ".classify", "EXPECTED_GROUPS": ".symmetry",
+         "space_group": ".symmetry", "Verdict": ".verdict", "ci16_structure_factor": ".verdict",
+         "identify": ".verdict", "phase_summary": ".verdict"}
 
-__all__ = [
-    "BAIN_SWITCH",
-    "CI16_X_MIN",
-    "CLASSES",
-    "CRYSTAL_CLASSES",
-    "EXPECTED_GROUPS",
-    "Classifier",
-    "Verdict",
-    "ci16_structure_factor",
-    "identify",
-    "phase_summary",
-    "space_group",
-]
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name], __name__), name)
+    raise AttributeError(f"module 'beadpress.structure' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))

@@ -17,7 +17,6 @@ import json
 import sys
 
 from .io import StructureFileError, read_structure_and_radius, write_classes
-from .verdict import identify
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -49,6 +48,8 @@ def main(argv: list[str] | None = None) -> int:
     for path in args.files:
         try:
             box, pos, radius = read_structure_and_radius(path)
+            from .verdict import identify  # after the read: a file that cannot be read is answered at once
+
             v = identify(box, pos, symmetry=not args.no_symmetry, radius=radius)
         except StructureFileError as e:
             print(f"{path}: error: {e}", file=sys.stderr)
