@@ -58,6 +58,11 @@ def test_reproduce_writes_figures_renders_movie_report(study):
     rep = (out / "report.md").read_text()
     assert "defect-free cI16" in rep and "defect-free fcc" in rep  # BCC 2^3: cI16 at 0, FCC at dsigma 0.3
     assert "![size sweep](figures/size-sweep.png)" in rep and "Total wall time" in rep
+    # the runs' own core-seconds, summed: every run of this study records them (13 runs)
+    import re
+
+    cpu = re.search(r"summed run CPU time (\d+) s \(([0-9.]+) core-hours, of the (\d+) runs", rep)
+    assert cpu and int(cpu.group(3)) == 13 and int(cpu.group(1)) >= 1
     assert "![outcome map, size](figures/outcome-map-size.png)" in rep
     assert "| 2 | " in rep and "| 3 | " in rep  # the per-N rows
     assert "defect-free cI16 2/2" in rep  # BCC 2^3, both seeds
