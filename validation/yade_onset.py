@@ -3,6 +3,7 @@ against YADE 2023.02a (validation/yade_reference: rates 0.1/s in the top folder,
 
     python validation/yade_onset.py [--model splitting] [--noise 1] [--out validation/yade_onset_MODEL.json]
     python validation/yade_onset.py --table [--out ...]    # the markdown table of docs/validation.md
+    python validation/yade_onset.py --docs docs/validation.md [--out ...]   # rewrite that doc's block
 
 Onset: the first sample from step 1000 on with unbalanced force > 1e-2.  YADE's runs
 are deterministic (no perturbation), so one run per case; so is beadpress's splitting model (the ulp and
@@ -42,10 +43,17 @@ def main():
     ap.add_argument("--noise", type=float, default=1.0)
     ap.add_argument("--out")
     ap.add_argument("--table", action="store_true", help="print the stored rows as a markdown table")
+    ap.add_argument("--docs", metavar="DOC", help="write that table into DOC's yade_onset block")
     a = ap.parse_args()
     a.out = a.out or str(Path(__file__).parent / f"yade_onset_{a.model}.json")
-    if a.table:
-        print(table(json.loads(Path(a.out).read_text())))
+    if a.table or a.docs:
+        text = table(json.loads(Path(a.out).read_text()))
+        if a.docs:
+            from beadpress.study.report import replace_block
+
+            replace_block(a.docs, "yade_onset", a.model, text)
+        else:
+            print(text)
         return
     cases = [(n, 0.1) for n in range(4, 13)] + [(n, r) for r in (0.3, 0.5, 1.0) for n in (4, 6, 8)]
     out = []

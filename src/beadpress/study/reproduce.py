@@ -120,8 +120,8 @@ def reproduce(out, quick=False, sweeps=None, workers=None, scheduler=None, progr
             info[n] = {"points": r["points"], "ran": r["ran"], "failed": r["failed"],
                        "run_wall_s": float(r["table"]["wall_s"].fillna(0).sum()),
                        # core-seconds: the runs' own CPU time (runs of a version before it was kept have none)
-                       "run_cpu_s": float(r["table"]["cpu_s"].fillna(0).sum()) if "cpu_s" in r["table"] else 0.0,
-                       "cpu_runs": int(r["table"]["cpu_s"].notna().sum()) if "cpu_s" in r["table"] else 0}
+                       "run_cpu_s": float(r["table"]["cpu_s"].fillna(0).sum()),
+                       "cpu_runs": int(r["table"]["cpu_s"].notna().sum())}
             results[n] = r["table"]
     finally:
         stack.close()
