@@ -43,6 +43,18 @@ def test_version_and_fast_help():
     assert p.stdout.strip().endswith("False"), p.stdout  # --help never loads numba (the slow import)
 
 
+@pytest.mark.parametrize("args", [["--set", "packing.cells=0"], ["--set", "packing.cellz=2"],
+                                  ["--set", "loading.sigma0=2e7"]])
+def test_bad_config_answers_before_the_engine_loads(tmp_path, args):
+    code = ("import sys, beadpress.cli as c\nrc = c.main(['run', *sys.argv[1:]])\n"
+            "print(rc, 'numba' in sys.modules, 'beadpress.engine.simulate' in sys.modules)")
+    p = subprocess.run([sys.executable, "-c", code, *args, "--out", str(tmp_path / "o")], capture_output=True,
+                       text=True)
+    assert p.stdout.split() == ["2", "False", "False"], (p.stdout, p.stderr)
+    assert len(p.stderr.strip().splitlines()) == 1 and args[1].split("=")[0] in p.stderr
+    assert not (tmp_path / "o").exists()
+
+
 BAD = [
     (["--set", "packing.lattise='sc'"], "packing.lattise", "did you mean 'lattice'"),
     (["--set", "pakking.lattice='sc'"], "pakking", "did you mean 'packing'"),

@@ -23,24 +23,27 @@ UNSTABLE = 6
 
 def _cmd_run(args) -> int:
     from beadpress.engine.config import Config
+
+    if args.resume is not None and (args.config or args.set or args.out or args.force or args.start):
+        print("beadpress: error: --resume DIR takes no CONFIG, --set, --out, --force or --from (the run "
+              "directory's config.toml is used)", file=sys.stderr)
+        return 2
+    cfg = None
+    if args.resume is None:  # the config is checked before the engine (numba) is loaded: bad input answers fast
+        cfg = Config.from_toml(args.config) if args.config else Config()
+        cfg = cfg.with_overrides(args.set or [])
     from beadpress.engine.simulate import AlreadyComplete, Interrupted, resume, run
     from beadpress.files import OutputError
 
     # a terminal gets a progress line; a file or pipe (a batch job) log lines every few samples
     progress = False if args.quiet else (True if sys.stderr.isatty() else "log")
     try:
-        if args.resume is not None:
-            if args.config or args.set or args.out or args.force or args.start:
-                print("beadpress: error: --resume DIR takes no CONFIG, --set, --out, --force or --from (the run "
-                      "directory's config.toml is used)", file=sys.stderr)
-                return 2
+        if cfg is None:
             try:
                 res = resume(args.resume, progress=progress)
             except AlreadyComplete as e:
                 return _already_complete(e, args.resume, args.json)
         else:
-            cfg = Config.from_toml(args.config) if args.config else Config()
-            cfg = cfg.with_overrides(args.set or [])
             res = run(cfg, out=args.out, progress=progress, force=args.force, start=args.start, frame=args.frame)
             if res.reused:  # a finished run is never redone without --force (run() said so on stderr)
                 if args.json:
@@ -307,9 +310,8 @@ def _main(argv=None) -> int:
     args, rc = parse(p, argv)
     if args is None:
         return rc
-    # imported only now: --help and usage errors answer without loading numba
-    from beadpress.engine.config import ConfigError
-    from beadpress.engine.simulate import SimulationError
+    # imported only now: --help and usage errors answer without loading numba (nor do bad configs: _cmd_run)
+    from beadpress.errors import ConfigError, SimulationError
 
     command = _cmd_run if args.cmd == "run" else _cmd_bench
     return guarded("beadpress", lambda: command(args), {ConfigError: (2, "error: "), SimulationError: (3, "")})

@@ -15,6 +15,11 @@ class ConfigError(BeadpressError, ValueError):
     re-exported by :mod:`beadpress.engine.config`, which raises it)."""
 
 
+class SimulationError(BeadpressError, RuntimeError):
+    """The run blew up (NaN, overlap > 0.2 R, collapsed cell); the message says how to fix it (re-exported by
+    :mod:`beadpress.engine.simulate`, which raises it)."""
+
+
 #: The most characters of a user's value that an error message echoes.
 SHORT = 60
 

@@ -29,34 +29,27 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from numba import njit
 
-
-@njit(cache=True, inline="always")
 def hertz_force(delta, k):
     """Hertz normal force F = k delta^(3/2) [N] for overlap ``delta`` >= 0 [m] and constant ``k`` [N m^-1.5]."""
     return k * delta * math.sqrt(delta)
 
 
-@njit(cache=True, inline="always")
 def hertz_stiffness(delta, k):
     """Tangent normal stiffness kn = dF/d(delta) = 3/2 k delta^(1/2) [N/m]."""
     return 1.5 * k * math.sqrt(delta)
 
 
-@njit(cache=True, inline="always")
 def hertz_energy(delta, k):
     """Elastic energy U = 2/5 k delta^(5/2) = 2/5 F delta [J], so that F = dU/d(delta)."""
     return 0.4 * hertz_force(delta, k) * delta
 
 
-@njit(cache=True, inline="always")
 def hertz_overlap(force, k):
     """Inverse of :func:`hertz_force`: delta = (F / k)^(2/3) [m] for a force F >= 0 [N]."""
     return (force / k) ** (2.0 / 3.0)
 
 
-@njit(cache=True, inline="always")
 def hertz(delta, k):
     """``(F [N], U [J], kn [N/m])`` of overlap ``delta`` [m] >= 0 (zeros at 0): the fused law the pair loop
     inlines (after inlining, the square root is computed once)."""
@@ -81,8 +74,33 @@ class ScalarLaw:
     pair: object
 
 
-#: Frictionless Hertz (the module docstring): YADE's Hertz-Mindlin with zero friction.
-HERTZ = ScalarLaw("hertz", hertz_force, hertz_stiffness, hertz_energy, hertz_overlap, hertz)
+#: The law's functions, compiled (numba, ``inline="always"``) by :func:`hertz_law` on first use.
+_LAW_FUNCTIONS = ("hertz_force", "hertz_stiffness", "hertz_energy", "hertz_overlap", "hertz")
+_HERTZ: list = []
+
+
+def hertz_law() -> ScalarLaw:
+    """:data:`HERTZ`, frictionless Hertz (the module docstring): YADE's Hertz-Mindlin with zero friction.
+
+    numba is imported here, when a kernel first needs the law, not with this module: the configuration
+    (:mod:`beadpress.engine.config`) subclasses :class:`Hertz`, and a command that rejects its input should
+    not wait for numba (0.8 s).  The module's functions are replaced by their compiled dispatchers, so that
+    ``hertz`` calls the compiled ``hertz_force``, ... and the kernels inline them."""
+    if not _HERTZ:
+        from numba import njit
+
+        g = globals()
+        for name in _LAW_FUNCTIONS:
+            g[name] = njit(cache=True, inline="always")(g[name])
+        _HERTZ.append(ScalarLaw("hertz", hertz_force, hertz_stiffness, hertz_energy, hertz_overlap, hertz))
+    return _HERTZ[0]
+
+
+def __getattr__(name: str):
+    """``HERTZ``: :func:`hertz_law` (compiled on first access, PEP 562)."""
+    if name == "HERTZ":
+        return hertz_law()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass(frozen=True)
@@ -97,7 +115,7 @@ class Hertz:
     @property
     def law(self):
         """The scalar contact law the step kernel and the Hessian are compiled with: :data:`HERTZ`."""
-        return HERTZ
+        return hertz_law()
 
     @property
     def effective_modulus(self) -> float:

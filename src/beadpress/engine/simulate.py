@@ -32,7 +32,7 @@ from beadpress.engine.neighbours import PairList, spatial_sort
 from beadpress.engine.observables import evaluate, sample
 from beadpress.engine.state import State
 from beadpress.engine.writers import Periodic, Run, default_writers, progress_writers
-from beadpress.errors import BeadpressError
+from beadpress.errors import BeadpressError, SimulationError  # noqa: F401 (SimulationError: the API)
 from beadpress.provenance import provenance
 
 #: Below this many beads one thread chunk is used (the parallel split costs more than it gains).
@@ -101,10 +101,6 @@ def _decisive(cert) -> bool:
         return False
     band = (np.abs(rel) > NEGATIVE_TOL) & (np.abs(rel) < RELAX_MARGIN * cert.floor)
     return not bool(band.any())
-
-
-class SimulationError(BeadpressError, RuntimeError):
-    """The run blew up (NaN, overlap > 0.2 R, collapsed cell); the message says how to fix it."""
 
 
 @dataclass
