@@ -3,6 +3,7 @@
     python validation/study_progress.py store SWEEP_DIR ROWS.json       # the sweep's finished runs -> ROWS.json
     python validation/study_progress.py table ROWS.json [--verdict certified|as-stopped]   # print the tables
     python validation/study_progress.py docs ROWS.json NAME docs/reproduction.md    # rewrite that doc's block
+    python validation/study_progress.py totals ROWS.json ... [--docs NAME docs/reproduction.md]   # cost per part
 
 ``store`` keeps every finished run's row of the results table (``results_table``: verdicts, phi, steps,
 as-stopped state, stability, provenance columns) so the tables can be rendered again without the sweep.
@@ -10,6 +11,10 @@ as-stopped state, stability, provenance columns) so the tables can be rendered a
 the runs), the point-by-point comparison with the published outcomes (``report.published_table``: k/n,
 Wilson interval, under the current classifier's labels as stored) and one row per run.  ``docs`` replaces
 the text between ``<!-- study_progress:NAME -->`` and ``<!-- /study_progress:NAME -->`` in the doc.
+``totals`` takes the stored rows of several sweeps (the parts of one study, any sweep ``store`` can read) and
+prints, or writes into the doc's block, one row per part and their sum: finished runs of the grid, summed run
+CPU time (core-seconds and core-hours: the runs' own ``cpu_s``), summed run wall time, bead-steps (a seed that
+continued another's run counted from its branch point) and bead-steps per core-second.
 """
 
 from __future__ import annotations
@@ -74,6 +79,38 @@ def render(rows: Path, verdict: str = "certified") -> str:
     return "\n".join(out)
 
 
+def totals(rows_list: list) -> str:
+    """Cost per part of a study (one stored rows file per sweep) and the sum, as a Markdown block."""
+    out = ["| part | runs finished / grid | run CPU time [s] | core-hours | run wall time [s] | bead-steps | "
+           "bead-steps per core-s | commits |", "|---|---|---|---|---|---|---|---|"]
+    tot = {"n": 0, "grid": 0, "cpu": 0.0, "wall": 0.0, "bs": 0.0, "missing": 0}
+    commits_all: set = set()
+    for rows in rows_list:
+        data = json.loads(Path(rows).read_text())
+        runs = data["runs"]
+        cpu = sum(r.get("cpu_s") or 0.0 for r in runs)
+        missing = sum(1 for r in runs if r.get("cpu_s") is None)
+        wall = sum(r.get("wall_s") or 0.0 for r in runs)
+        bs = float(sum(int(r["stepped"]) * int(r["beads"]) for r in runs))
+        commits = sorted({str(r["prov_commit"])[:7] for r in runs if r.get("prov_commit")})
+        commits_all.update(commits)
+        note = f" ({missing} without CPU time)" if missing else ""
+        out.append(f"| `{data['sweep']}` | {len(runs)} / {data['grid_points']}{note} | {cpu:.0f} | {cpu / 3600:.2f} | "
+                   f"{wall:.0f} | {bs:.3g} | {bs / cpu if cpu else float('nan'):.3g} | {', '.join(commits) or '–'} |")
+        for k, v in (("n", len(runs)), ("grid", data["grid_points"]), ("cpu", cpu), ("wall", wall), ("bs", bs),
+                     ("missing", missing)):
+            tot[k] += v
+    c = tot["cpu"]
+    note = f" ({tot['missing']} without CPU time)" if tot["missing"] else ""
+    rate = tot["bs"] / c if c else float("nan")
+    out.append(f"| **all** | {tot['n']} / {tot['grid']}{note} | {c:.0f} | **{c / 3600:.2f}** | {tot['wall']:.0f} | "
+               f"{tot['bs']:.3g} | {rate:.3g} | {', '.join(sorted(commits_all)) or '–'} |")
+    head = (f"*Rendered by `python validation/study_progress.py totals` from "
+            f"{', '.join(f'`{Path(r).as_posix()}`' for r in rows_list)}: the runs finished so far, each run's own "
+            "CPU time (one thread per run).*")
+    return "\n".join([head, "", *out])
+
+
 def docs(rows: Path, name: str, doc: Path) -> None:
     from beadpress.study.report import replace_block
 
@@ -93,11 +130,22 @@ def main(argv=None) -> int:
     p.add_argument("rows", type=Path)
     p.add_argument("name")
     p.add_argument("doc", type=Path)
+    p = sub.add_parser("totals")
+    p.add_argument("rows", type=Path, nargs="+")
+    p.add_argument("--docs", nargs=2, metavar=("NAME", "DOC"))
     a = ap.parse_args(argv)
     if a.cmd == "store":
         store(a.sweep, a.rows)
     elif a.cmd == "table":
         print(render(a.rows, a.verdict))
+    elif a.cmd == "totals":
+        text = totals(a.rows)
+        if a.docs:
+            from beadpress.study.report import replace_block
+
+            replace_block(Path(a.docs[1]), "study_progress", a.docs[0], text)
+        else:
+            print(text)
     else:
         docs(a.rows, a.name, a.doc)
     return 0
