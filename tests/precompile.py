@@ -21,23 +21,34 @@ SETS = ("structure", "engine")
 
 def structure() -> None:
     """Identification (Classifier, grains, templates, symmetry) of beadpress's own cI16 and hcp end frames
-    and of a dense random packing (amorphous: the grains' and PTM's paths on disorder)."""
+    and of a dense random packing (amorphous: the grains' and PTM's paths on disorder), the descriptors' numpy
+    reference and the close-packed fits' wide seed search."""
     sys.path.insert(0, os.path.join(HERE, "structure"))
+    import numpy as np
     from structure_helpers import random_dense_packing
 
-    from beadpress.structure import identify
+    from beadpress.structure import _features, _templates, identify
     from beadpress.structure.io import read_structure
 
     for name in ("bcc4_sigma1e6_final.extxyz", "sc4_sigma1e7_final.extxyz"):
         identify(*read_structure(os.path.join(HERE, "structure", "data", name)))
-    identify(*random_dense_packing(500, seed=7))
+    box, pos = random_dense_packing(500, seed=7)
+    identify(box, pos)
+    # kernels the suite reaches by other paths: the numpy reference of the descriptors (Steinhardt q_l and
+    # w_l, the centro-symmetry term) and the close-packed fits' wide seed search (any neighbour vectors do)
+    dist, _, vec, d_loc, wts = _features.neighbour_data(box, pos)
+    _features.features_from(dist, vec, d_loc, wts)
+    vec = np.random.default_rng(0).normal(size=(4, _templates.N_CANDIDATES, 3))
+    rows = np.arange(4)
+    _templates.close_packed_refit(vec, rows, None, _templates.close_packed_fit(vec, rows, screens=True))
 
 
 def engine() -> None:
     """A small run through the CLI's path (written, no identification: that is the other set), the stability
-    certificate on the sparse path, the parallel pair-list build and the parallel twin of every serial step
-    kernel (same signatures; a real parallel run needs >= PARALLEL_MIN_BEADS beads)."""
-    from beadpress.engine import simulate
+    certificate on the sparse path, the forces-only pass alone, the bead re-sort, the law's functions called
+    from Python, the parallel pair-list build and the parallel twin of every serial step kernel (same
+    signatures; a real parallel run needs >= PARALLEL_MIN_BEADS beads)."""
+    from beadpress.engine import neighbours, simulate
     from beadpress.engine._kernels import engine as _k
     from beadpress.engine._kernels import neighbors as _nb
     from beadpress.engine.config import Config
@@ -52,6 +63,12 @@ def engine() -> None:
     for name, kern in serial.items():
         for sig in kern.signatures:
             parallel[name].compile(sig)
+    # after the twins: the suite runs these serial only
+    sim.lean_force_pass()()  # the benchmark's pass alone
+    neighbours.spatial_sort(sim.state.scaled, 0.25)  # the bead re-sort
+    for f in (sim.material.force, sim.material.stiffness, sim.material.energy, sim.material.overlap):
+        f(1e-6)  # the law called from Python (the material's methods)
+    sim.material.law.pair(1e-6, sim.material.k)
 
 
 if __name__ == "__main__":
