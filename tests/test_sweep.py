@@ -64,6 +64,18 @@ def test_missing_sweep_file(tmp_path):
     assert p.returncode == 2 and "does not exist" in p.stderr
 
 
+def test_local_cluster_keeps_a_silent_worker():
+    """A paused machine (no heartbeats for minutes) must not make the local scheduler drop its workers: Dask's
+    default worker-ttl of 5 minutes restarted every run in flight from its last checkpoint."""
+    import dask
+
+    from beadpress.study.sweep import dask_client
+
+    with dask_client(0) as client:  # a scheduler and no worker process: the setting is the scheduler's
+        assert client.cluster.scheduler.worker_ttl is None
+    assert dask.config.get("distributed.scheduler.worker-ttl") not in (None, False)  # not changed for others
+
+
 def test_tiny_sweep_local_cluster_two_workers(tmp_path):
     f = tmp_path / "tiny.toml"
     f.write_text(TINY)

@@ -636,9 +636,16 @@ def _probe(scheduler: str, timeout: float = 20.0) -> None:
 def dask_client(workers: int, scheduler: str | None = None, timeout: float | None = None):
     """A ``distributed.Client``: connected to ``scheduler`` (an address) if given, else to a new
     ``LocalCluster`` of ``workers`` single-threaded worker processes on this machine; both closed on exit.
-    SweepError (one line) when the scheduler cannot be reached or does not answer within ``timeout`` seconds."""
+    SweepError (one line) when the scheduler cannot be reached or does not answer within ``timeout`` seconds.
+
+    The local cluster's scheduler keeps a worker that has sent no heartbeat for a while (``worker-ttl`` off;
+    Dask's default drops it after 5 minutes): on one machine a silent worker is a paused machine (a laptop's
+    sleep, a stopped job, a busy host), not a lost one, and dropping it restarted every run in flight from
+    its last checkpoint (up to ``output.checkpoint_wall_s`` of each run's work lost).  A worker that dies is
+    still noticed at once (its connection closes) and its run rescheduled."""
     import logging
 
+    import dask
     from distributed import Client, LocalCluster
 
     cluster = None
@@ -651,8 +658,9 @@ def dask_client(workers: int, scheduler: str | None = None, timeout: float | Non
             raise SweepError(f"--scheduler {scheduler!r}: cannot connect ({type(e).__name__}: "
                              f"{' '.join(str(e).split())[:200]})") from None
     else:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
-                               silence_logs=logging.ERROR)
+        with dask.config.set({"distributed.scheduler.worker-ttl": None}):
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+                                   silence_logs=logging.ERROR)
         client = Client(cluster)
     try:
         yield client
