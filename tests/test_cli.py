@@ -55,6 +55,15 @@ def test_bad_config_answers_before_the_engine_loads(tmp_path, args):
     assert not (tmp_path / "o").exists()
 
 
+def test_resume_of_no_run_directory_answers_before_the_engine_loads(tmp_path):
+    code = ("import sys, beadpress.cli as c\nrc = c.main(['run', '--resume', sys.argv[1]])\n"
+            "print(rc, 'numba' in sys.modules)")
+    p = subprocess.run([sys.executable, "-c", code, str(tmp_path / "nothere")], capture_output=True, text=True)
+    assert p.stdout.split() == ["2", "False"], (p.stdout, p.stderr)
+    assert p.stderr.strip().splitlines() == [f"beadpress: error: {str(tmp_path / 'nothere')!r} is not a run "
+                                             "directory (no config.toml there)"]
+
+
 BAD = [
     (["--set", "packing.lattise='sc'"], "packing.lattise", "did you mean 'lattice'"),
     (["--set", "pakking.lattice='sc'"], "pakking", "did you mean 'packing'"),

@@ -28,10 +28,16 @@ def _cmd_run(args) -> int:
         print("beadpress: error: --resume DIR takes no CONFIG, --set, --out, --force or --from (the run "
               "directory's config.toml is used)", file=sys.stderr)
         return 2
+    # the config (or the run directory to resume and its config) is checked before the engine (numba) is
+    # loaded: bad input answers fast
     cfg = None
-    if args.resume is None:  # the config is checked before the engine (numba) is loaded: bad input answers fast
+    if args.resume is None:
         cfg = Config.from_toml(args.config) if args.config else Config()
         cfg = cfg.with_overrides(args.set or [])
+    else:
+        from beadpress.engine.rundir import RunDir
+
+        RunDir(args.resume).config()
     from beadpress.engine.simulate import AlreadyComplete, Interrupted, resume, run
     from beadpress.files import OutputError
 
