@@ -165,6 +165,14 @@ def test_bad_input_one_line_exit_2(tmp_path, args, word):
     assert len(p.stderr.strip().splitlines()) == 1 and word in p.stderr and "Traceback" not in p.stderr, p.stderr
 
 
+def test_missing_results_answer_before_pandas_loads(tmp_path):
+    code = ("import sys\nfrom beadpress.study import outcomes\nrc = outcomes.main(sys.argv[1:])\n"
+            "print(rc, 'pandas' in sys.modules)")
+    p = subprocess.run([sys.executable, "-c", code, str(tmp_path / "nope.csv")], capture_output=True, text=True)
+    assert p.stdout.split() == ["2", "False"], (p.stdout, p.stderr)
+    assert "do not exist" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+
+
 def test_verdict_as_stopped_selects_the_controllers_state(tmp_path):
     df = _table()
     df["stability"] = "stable"

@@ -105,8 +105,6 @@ def _num(v):
 
 def read(sources):
     """One DataFrame of the rows of every results source (sweep directory or results file)."""
-    import pandas as pd
-
     from beadpress.study.sweep import SweepError, read_results
 
     if isinstance(sources, (str, Path)):
@@ -119,6 +117,8 @@ def read(sources):
             raise OutcomesError(str(e)) from None
     if not frames:
         raise OutcomesError("no results given")
+    import pandas as pd
+
     df = pd.concat(frames, ignore_index=True, sort=False)
     need = {"status", "phase", "lattice"}
     if not need <= set(df.columns):

@@ -899,8 +899,6 @@ def write_table(out, df) -> None:
 
 def read_results(path):
     """DataFrame of a sweep directory or of its results.parquet / results.csv file."""
-    import pandas as pd
-
     p = Path(path)
     if p.is_dir():
         table = next((p / f for f in (RESULTS_PARQUET, RESULTS_CSV) if (p / f).exists()), None)
@@ -915,6 +913,8 @@ def read_results(path):
                              "directory?)")
     if not p.exists():
         raise SweepError(f"results {str(path)!r} do not exist")
+    import pandas as pd  # after the checks: a missing file answers without loading pandas
+
     try:
         return pd.read_parquet(p) if p.suffix == ".parquet" else pd.read_csv(p)
     except Exception as e:
