@@ -19,6 +19,7 @@ import pickle
 import time
 
 import numpy as np
+from roofline import _best  # this folder's script (python benchmarks/collapsed_step.py)
 
 from beadpress.engine._kernels import engine as _k
 from beadpress.engine.config import Config
@@ -30,13 +31,8 @@ STEP = 33_000
 
 
 def _best_ms(f, reps: int = 15, inner: int = 5) -> float:
-    best = float("inf")
-    for _ in range(reps):
-        t = time.thread_time()
-        for _ in range(inner):
-            f()
-        best = min(best, (time.thread_time() - t) / inner)
-    return best * 1e3
+    """Best CPU time of ``inner`` calls of f() over ``reps`` repetitions, per call, ms (roofline's timer)."""
+    return _best(lambda: [f() for _ in range(inner)], reps) / inner * 1e3
 
 
 def main(argv=None) -> int:

@@ -26,6 +26,7 @@ new :class:`ScalarLaw` of functions of the same signatures, and a material whose
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -76,9 +77,9 @@ class ScalarLaw:
 
 #: The law's functions, compiled (numba, ``inline="always"``) by :func:`hertz_law` on first use.
 _LAW_FUNCTIONS = ("hertz_force", "hertz_stiffness", "hertz_energy", "hertz_overlap", "hertz")
-_HERTZ: list = []
 
 
+@functools.cache
 def hertz_law() -> ScalarLaw:
     """:data:`HERTZ`, frictionless Hertz (the module docstring): YADE's Hertz-Mindlin with zero friction.
 
@@ -86,14 +87,12 @@ def hertz_law() -> ScalarLaw:
     (:mod:`beadpress.engine.config`) subclasses :class:`Hertz`, and a command that rejects its input should
     not wait for numba (0.8 s).  The module's functions are replaced by their compiled dispatchers, so that
     ``hertz`` calls the compiled ``hertz_force``, ... and the kernels inline them."""
-    if not _HERTZ:
-        from numba import njit
+    from numba import njit
 
-        g = globals()
-        for name in _LAW_FUNCTIONS:
-            g[name] = njit(cache=True, inline="always")(g[name])
-        _HERTZ.append(ScalarLaw("hertz", hertz_force, hertz_stiffness, hertz_energy, hertz_overlap, hertz))
-    return _HERTZ[0]
+    g = globals()
+    for name in _LAW_FUNCTIONS:
+        g[name] = njit(cache=True, inline="always")(g[name])
+    return ScalarLaw("hertz", hertz_force, hertz_stiffness, hertz_energy, hertz_overlap, hertz)
 
 
 def __getattr__(name: str):
