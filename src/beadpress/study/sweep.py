@@ -421,6 +421,9 @@ class SweepInterrupted(KeyboardInterrupt):
         return str(self.args[0])
 
 
+#: How often (s) the sweep looks for finished runs and signals while runs are in flight.
+POLL_S = 0.5
+
 #: How long (s) a stopping sweep waits for its in-flight runs to write their checkpoints.
 STOP_WAIT = 120.0
 
@@ -543,7 +546,7 @@ def _execute(todo: list, out: Path, workers: int, scheduler: str | None, bar: _B
                 signals.signum = signals.signum or r.get("signum") or 2
                 break
         return results
-    from distributed import wait
+    from distributed import as_completed
 
     with dask_client(workers, scheduler, timeout) as client:
         signals.install()
@@ -558,19 +561,22 @@ def _execute(todo: list, out: Path, workers: int, scheduler: str | None, bar: _B
                                 priority=len(todo) - i, pure=False)
             futs.append(fut)
             by_name[pt.name] = fut
-        pending, deadline = set(futs), None
-        while pending:
+        # as_completed hooks each future once; polling it costs nothing.  (distributed.wait over the pending
+        # futures every 0.5 s built a waiter per future each time: ~5 % of a core in the client's event loop
+        # with ~300 runs queued, for the hours of a study.)
+        finished, left, deadline = as_completed(futs), len(futs), None
+        while left:
             if signals.signum is not None and deadline is None:
                 log(f"stopping: every run in flight writes its checkpoint (up to {STOP_WAIT:g} s) ...")
                 client.run(_stop_worker_runs, int(signals.signum))
                 deadline = time.monotonic() + STOP_WAIT
             if deadline is not None and time.monotonic() > deadline:
                 break
-            try:
-                done, pending = wait(list(pending), timeout=0.5, return_when="FIRST_COMPLETED")
-                pending = set(pending)
-            except TimeoutError:
+            done = finished.next_batch(block=False)
+            if not done:
+                time.sleep(POLL_S)
                 continue
+            left -= len(done)
             for fut in done:
                 try:
                     r = fut.result()
