@@ -76,6 +76,26 @@ def test_local_cluster_keeps_a_silent_worker():
     assert dask.config.get("distributed.scheduler.worker-ttl") not in (None, False)  # not changed for others
 
 
+def _housekeeping():
+    import dask
+
+    return {k: dask.config.get(k) for k in ("distributed.worker.profile.enabled", "distributed.admin.tick.interval",
+                                            "distributed.worker.memory.monitor-interval")}
+
+
+def test_local_cluster_workers_run_without_the_profiler_and_with_slow_ticks():
+    """The worker processes (where a run's CPU time is counted) get the local cluster's settings, not Dask's
+    defaults (a profiler sampling every 10 ms, a tick every 20 ms: ~5 % of a core per worker)."""
+    import dask
+
+    from beadpress.study.sweep import LOCAL_CLUSTER_CONFIG, dask_client
+
+    with dask_client(1) as client:
+        (seen,) = client.run(_housekeeping).values()
+    assert seen == {k: LOCAL_CLUSTER_CONFIG[k] for k in seen}
+    assert dask.config.get("distributed.worker.profile.enabled") is True  # not changed for others
+
+
 def test_tiny_sweep_local_cluster_two_workers(tmp_path):
     f = tmp_path / "tiny.toml"
     f.write_text(TINY)

@@ -638,6 +638,22 @@ def _probe(scheduler: str, timeout: float = 20.0) -> None:
         sock.close()
 
 
+#: Dask settings of the local cluster (its nannies hand them to the worker processes).  worker-ttl off: see
+#: :func:`dask_client`.  The rest is housekeeping that served nobody here and cost ~5 % of a core in every
+#: worker process (counted in its runs' ``cpu_s``) and ~5 % in the driver, for the hours of a study
+#: (docs/performance.md, "The sweep's own cost"): the statistical profiler sampling the running task every
+#: 10 ms (the dashboard's profile page), the event-loop tick every 20 ms (it only warns of a blocked loop),
+#: the system monitor every 0.5 s and the nanny's memory check every 0.1 s (it still stops a worker over
+#: its memory limit, within 1 s).
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.scheduler.worker-ttl": None,
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.worker.memory.monitor-interval": "1s",
+}
+
+
 @contextlib.contextmanager
 def dask_client(workers: int, scheduler: str | None = None, timeout: float | None = None):
     """A ``distributed.Client``: connected to ``scheduler`` (an address) if given, else to a new
@@ -648,7 +664,8 @@ def dask_client(workers: int, scheduler: str | None = None, timeout: float | Non
     Dask's default drops it after 5 minutes): on one machine a silent worker is a paused machine (a laptop's
     sleep, a stopped job, a busy host), not a lost one, and dropping it restarted every run in flight from
     its last checkpoint (up to ``output.checkpoint_wall_s`` of each run's work lost).  A worker that dies is
-    still noticed at once (its connection closes) and its run rescheduled."""
+    still noticed at once (its connection closes) and its run rescheduled.  The local cluster also runs with
+    :data:`LOCAL_CLUSTER_CONFIG`'s slower housekeeping (a run's ``cpu_s`` counts its worker's)."""
     import logging
 
     import dask
@@ -664,7 +681,7 @@ def dask_client(workers: int, scheduler: str | None = None, timeout: float | Non
             raise SweepError(f"--scheduler {scheduler!r}: cannot connect ({type(e).__name__}: "
                              f"{' '.join(str(e).split())[:200]})") from None
     else:
-        with dask.config.set({"distributed.scheduler.worker-ttl": None}):
+        with dask.config.set(LOCAL_CLUSTER_CONFIG):
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
                                    silence_logs=logging.ERROR)
         client = Client(cluster)
