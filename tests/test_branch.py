@@ -50,7 +50,53 @@ def test_a_branch_is_the_run_from_step_zero_bit_for_bit(runs):
     step = trunk.summary["as_stopped"]["step"]
     assert branched.summary["branched_from"] == {"run": "s0", "step": step} and 0 < step < alone.summary["steps"]
     assert not (t / "b1" / "branch.npz").exists() and not (t / "b1" / "checkpoint.npz").exists()
+    assert (t / "s0" / "branch-certificate.npz").exists() and not (t / "b1" / "branch-certificate.npz").exists()
     assert json.loads((t / "b1" / "summary.json").read_text())["branched_from"]["step"] == step
+
+
+def test_a_branch_takes_its_trunks_certificate_of_the_branch_point(runs, monkeypatch):
+    """The first stop's certificate is the trunk's (stored beside branch.npz), not computed again by every
+    seed; without that file the branch computes it, and both branches end bit for bit alike."""
+    import shutil
+
+    from beadpress.engine import stability
+
+    t, trunk, alone, _ = runs
+    made = []
+    real = stability.certify
+    monkeypatch.setattr(stability, "certify", lambda *a, **k: made.append(1) or real(*a, **k))
+    shared = S.branch(t / "s0", _cfg(3), t / "c3")
+    with_file = len(made)
+    bare = t / "s0-bare"
+    shutil.copytree(t / "s0", bare)
+    (bare / "branch-certificate.npz").unlink()
+    made.clear()
+    computed = S.branch(bare, _cfg(3), t / "d3")
+    assert shared.summary["kicks"] >= 1 and with_file < len(made)  # the branch point's certificate not made
+    for a, b in zip(_arrays(shared), _arrays(computed)):
+        assert a.tobytes() == b.tobytes()
+    for f in ("timeseries.csv", "final.extxyz"):
+        assert (t / "c3" / f).read_bytes() == (t / "d3" / f).read_bytes(), f
+
+
+def test_a_stored_certificate_is_taken_only_for_its_own_state(tmp_path):
+    """A certificate file of another state (another step, or moved beads) is not used."""
+    import numpy as np
+
+    from beadpress.engine import stability
+
+    sim = S.Simulation.from_config(_cfg(0))
+    sim.advance(50)
+    cert = sim.certify()
+    path = tmp_path / "c.npz"
+    stability.save_certificate(path, cert, sim.state_key())
+    back = stability.load_certificate(path, sim.state_key())
+    assert back.to_dict() == cert.to_dict()
+    assert np.array_equal(back.modes, cert.modes) and np.array_equal(back.mode, cert.mode)
+    key = sim.state_key()
+    sim.state.scaled[0, 0] = np.nextafter(sim.state.scaled[0, 0], 1.0)
+    assert sim.state_key() != key and stability.load_certificate(path, sim.state_key()) is None
+    assert stability.load_certificate(tmp_path / "absent.npz", key) is None
 
 
 def test_branch_refuses_what_it_cannot_continue(runs):

@@ -37,6 +37,7 @@ TRAJECTORY = TRAJECTORY_FILES["extxyz"]
 STRUCTURE_TIMESERIES = "structure_timeseries.csv"
 CHECKPOINT = "checkpoint.npz"
 BRANCH = "branch.npz"  # the state at the controller's first stop, before any seed acted (simulate.branch)
+BRANCH_CERTIFICATE = "branch-certificate.npz"  # that state's certificate, shared with the branches (stability)
 ERROR = "error.txt"
 LAST_GOOD = "last_good.extxyz"
 LOCK = ".lock"
@@ -44,7 +45,7 @@ WRITE_PROBE = ".write-test"
 
 #: Files a fresh run removes from its directory (a resume rewrites or removes them itself).
 RUN_FILES = (SUMMARY, TIMESERIES, FINAL, *TRAJECTORY_FILES.values(), STRUCTURE_TIMESERIES, CHECKPOINT, BRANCH,
-             ERROR, LAST_GOOD)
+             BRANCH_CERTIFICATE, ERROR, LAST_GOOD)
 
 
 @dataclass

@@ -165,6 +165,7 @@ class Simulation:
     as_stopped: dict | None = None  # the state where the controller's test first passed (stopped_record)
     pending_certificate: bool = False  # the controller's test passed, its certificate is not finished
     branched_from: dict | None = None  # {"run", "step"}: continued from another seed's branch point (branch)
+    shared_certificate: Path | None = None  # a branch point's stored certificate (certify uses it for that state)
     timers: dict = field(default_factory=lambda: {"rebuild": 0.0, "steps": 0.0, "sample": 0.0, "certify": 0.0,
                                                   "identify": 0.0})
     sites: int = 1  # a lattice start stepped site by site (see from_arrays); the period of the bead order
@@ -423,6 +424,18 @@ class Simulation:
         return relax.state.lengths.copy(), pos, dict(steps=int(relax.state.step), unbalanced_before=u0,
                                                      unbalanced=best[0], ending=ending)
 
+    def state_key(self) -> str:
+        """A fingerprint of the present state as the certificate sees it (SHA-256 of step, cell, scaled
+        positions, bead order and goal stress): the certificate of a state with this key is that of this one
+        (:meth:`certify` depends on nothing else but the config, which a branch shares with its trunk)."""
+        import hashlib
+
+        st = self.state
+        h = hashlib.sha256(np.int64(st.step).tobytes())
+        for a in (st.lengths, st.scaled, st.ids, self.goal):
+            h.update(np.ascontiguousarray(a).tobytes())
+        return h.hexdigest()
+
     def certify(self):
         """Stability certificate of the present state at the goal stress
         (:func:`beadpress.engine.stability.certify`), taken on the :meth:`relaxed` copy (the run's own state is
@@ -438,12 +451,23 @@ class Simulation:
         same step budget) and certified again.  A decisive certificate has every computed eigenvalue either an
         exact zero mode (|lambda| <= NEGATIVE_TOL x scale: beads without contacts) or beyond RELAX_MARGIN x its
         floor, so its signs and its count of negative modes are those of the fully relaxed state (eigenvalues
-        move by O(u) with the residual u, :func:`beadpress.engine.stability.resolvable_floor`)."""
+        move by O(u) with the residual u, :func:`beadpress.engine.stability.resolvable_floor`).
+
+        A branch (:func:`branch`) takes its first stop's certificate from the trunk's file
+        (``shared_certificate``, :data:`beadpress.engine.rundir.BRANCH_CERTIFICATE`) when its
+        :meth:`state_key` is this state's: the same state and config give the same certificate, bit for bit,
+        and at an unstable ideal lattice it costs far more than the run (SC 12^3: ~100 CPU-s, 429 negative
+        modes, against ~8 s of steps)."""
         from threadpoolctl import threadpool_limits
 
         from beadpress.engine import stability
 
         t0 = time.perf_counter()
+        if self.shared_certificate is not None:  # this state's certificate, made by the trunk (branch)
+            cert = stability.load_certificate(self.shared_certificate, self.state_key())
+            if cert is not None:
+                self.timers["certify"] = self.timers.get("certify", 0.0) + time.perf_counter() - t0
+                return cert
         m = self.material
         budget = self.config.output.stability_relax_steps
 
@@ -707,6 +731,8 @@ def branch(trunk, config: Config, out, progress: bool = False) -> Result:
                 shutil.copyfile(trunk / name, outdir / name)
         bck.save(outdir / rundir.CHECKPOINT, dataclasses.replace(
             ck, config=mine, wall_s=0.0, cpu_s=0.0, branched_from={"run": trunk.name, "step": ck.step}))
+        if (trunk / rundir.BRANCH_CERTIFICATE).is_file():  # the branch point's certificate: not made again
+            shutil.copyfile(trunk / rundir.BRANCH_CERTIFICATE, outdir / rundir.BRANCH_CERTIFICATE)
         return _resume_locked(outdir, config, progress)
 
 
@@ -741,7 +767,13 @@ def _resume_locked(outdir: Path, config: Config, progress: bool, branch_point: b
         if ck.threads != sim.threads:
             print(f"beadpress: warning: checkpoint written with {ck.threads} threads, resuming with "
                   f"{sim.threads}: the result will not be bit-identical (set engine.threads)", file=sys.stderr)
-    return _drive(sim, outdir, _writers(sim, outdir, progress, True, None, branch_point), ck)
+    shared = outdir / rundir.BRANCH_CERTIFICATE
+    if sim.branched_from is not None and shared.is_file():
+        sim.shared_certificate = shared
+    res = _drive(sim, outdir, _writers(sim, outdir, progress, True, None, branch_point), ck)
+    if sim.branched_from is not None:
+        shared.unlink(missing_ok=True)  # the branch's copy of its trunk's file (the trunk keeps its own)
+    return res
 
 
 def _writers(sim: Simulation, outdir: Path, progress: bool, write: bool, writers, branch_point=False) -> list:

@@ -72,7 +72,12 @@ class Stability:
                 w.branch_point(run)
         self.armed.append(True)
         run.phase("certifying stability")
+        at_branch_point = sim.kicks == 0 and sim.as_stopped["step"] == sim.state.step  # nothing seeded acted yet
+        key = sim.state_key() if at_branch_point else None
         cert = sim.certify()
+        if at_branch_point:
+            for w in run.writers:
+                w.branch_certified(run, cert, key)
         kick = not cert.stable and ld.on_unstable == "kick" and sim.kicks < ld.max_kicks
         if kick and o.identify and sim.as_stopped["phase"] is None:
             sim.as_stopped["phase"] = identify(sim)[0]  # the as-stopped state is about to change

@@ -14,6 +14,8 @@ Hooks of a writer (all optional):
   to append to the error message, or "";
 * ``branch_point(run)`` the controller's test has passed for the first time, before the certificate: the
   state that no seed has acted on yet where the protocol draws nothing before a kick (:class:`BranchPointWriter`);
+* ``branch_certified(run, cert, key)`` that state's certificate is made (``key``: the state's
+  ``Simulation.state_key``), before any kick: the branches continued from the state can take it;
 * ``phase(run, name)`` the run loop enters a phase between steps that takes time of its own ("certifying
   stability", "kick 1 of 3", "identifying the structure"): a display says so;
 * ``finish(run)``     after the last step, in list order (``run.summary`` is complete);
@@ -158,6 +160,9 @@ class Writer:
         return ""
 
     def branch_point(self, run: Run) -> None:
+        pass
+
+    def branch_certified(self, run: Run, cert, key: str) -> None:
         pass
 
     def phase(self, run: Run, name: str) -> None:
@@ -401,13 +406,20 @@ class BranchPointWriter(Writer):
     """branch.npz: a checkpoint of the state where the controller's test first passed, before its certificate
     (and any kick) -- or of the end of stepping when the test never passed -- kept after the run, so that runs
     of the same config with other ``packing.seed`` values continue from it
-    (:func:`beadpress.engine.simulate.branch`) instead of repeating the ramp."""
+    (:func:`beadpress.engine.simulate.branch`) instead of repeating the ramp; and beside it
+    branch-certificate.npz, that state's certificate, which they take instead of computing it again."""
 
     def __init__(self, path: Path):
         self._ck = CheckpointWriter(path, None)
+        self._cert = Path(path).parent / rundir.BRANCH_CERTIFICATE
 
     def branch_point(self, run: Run) -> None:
         self._ck.save(run)
+
+    def branch_certified(self, run: Run, cert, key: str) -> None:
+        from beadpress.engine import stability
+
+        stability.save_certificate(self._cert, cert, key)  # the branches take it instead of computing it
 
     def stepped(self, run: Run) -> None:
         if run.sim.as_stopped is None:  # stepping ended without a stop: no seed acted, the whole run is shared
