@@ -183,3 +183,20 @@ def test_a_trunk_resumed_before_its_first_stop_still_keeps_it(tmp_path, runs):
     branched = S.branch(rd, _cfg(1), tmp_path / "b1")
     for a, b in zip(_arrays(runs[2]), _arrays(branched)):  # seed 1 from step 0 (the module's fixture)
         assert a.tobytes() == b.tobytes()
+
+
+def test_a_trunk_that_cannot_store_its_certificate_still_runs(tmp_path, monkeypatch, capsys):
+    """The shared certificate is an economy, not an output: failing to write it warns and the run goes on."""
+    import errno
+
+    from beadpress import files
+    from beadpress.engine import stability
+
+    def full(*a, **k):
+        raise files.OutputError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(stability, "save_certificate", full)
+    res = S.run(_cfg(0), out=tmp_path / "s0", branch_point=True)
+    assert res.summary["kicks"] >= 1 and (tmp_path / "s0" / "branch.npz").exists()
+    assert not (tmp_path / "s0" / "branch-certificate.npz").exists()
+    assert "certify its first stop themselves" in capsys.readouterr().err

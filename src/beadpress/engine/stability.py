@@ -122,7 +122,7 @@ def save_certificate(path, cert: Certificate, key: str) -> None:
 
     arrays = {f: np.asarray(getattr(cert, f), dtype=np.float64) for f in _VECTORS if getattr(cert, f) is not None}
     buf = io.BytesIO()
-    np.savez(buf, key=np.array(key), fields=np.array(json.dumps(cert.to_dict())), **arrays)
+    np.savez(buf, key=np.array(key), fields=np.array(json.dumps(cert.to_dict(), default=files.jsonable)), **arrays)
     files.atomic_write(path, buf.getvalue())
 
 

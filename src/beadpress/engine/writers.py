@@ -419,7 +419,11 @@ class BranchPointWriter(Writer):
     def branch_certified(self, run: Run, cert, key: str) -> None:
         from beadpress.engine import stability
 
-        stability.save_certificate(self._cert, cert, key)  # the branches take it instead of computing it
+        try:
+            stability.save_certificate(self._cert, cert, key)  # the branches take it instead of computing it
+        except files.OutputError as e:  # not the run's own output: its branches compute the certificate
+            print(f"beadpress: warning: {e}; the seeds branched from this run certify its first stop themselves",
+                  file=sys.stderr)
 
     def stepped(self, run: Run) -> None:
         if run.sim.as_stopped is None:  # stepping ended without a stop: no seed acted, the whole run is shared
