@@ -83,20 +83,20 @@ def test_a_stored_certificate_is_taken_only_for_its_own_state(tmp_path):
     """A certificate file of another state (another step, or moved beads) is not used."""
     import numpy as np
 
-    from beadpress.engine import stability
+    from beadpress.engine import checkpoint as bck
 
     sim = S.Simulation.from_config(_cfg(0))
     sim.advance(50)
     cert = sim.certify()
     path = tmp_path / "c.npz"
-    stability.save_certificate(path, cert, sim.state_key())
-    back = stability.load_certificate(path, sim.state_key())
+    bck.save_certificate(path, cert, sim.state_key())
+    back = bck.load_certificate(path, sim.state_key())
     assert back.to_dict() == cert.to_dict()
     assert np.array_equal(back.modes, cert.modes) and np.array_equal(back.mode, cert.mode)
     key = sim.state_key()
     sim.state.scaled[0, 0] = np.nextafter(sim.state.scaled[0, 0], 1.0)
-    assert sim.state_key() != key and stability.load_certificate(path, sim.state_key()) is None
-    assert stability.load_certificate(tmp_path / "absent.npz", key) is None
+    assert sim.state_key() != key and bck.load_certificate(path, sim.state_key()) is None
+    assert bck.load_certificate(tmp_path / "absent.npz", key) is None
 
 
 def test_branch_refuses_what_it_cannot_continue(runs):
@@ -190,12 +190,12 @@ def test_a_trunk_that_cannot_store_its_certificate_still_runs(tmp_path, monkeypa
     import errno
 
     from beadpress import files
-    from beadpress.engine import stability
+    from beadpress.engine import checkpoint as bck
 
     def full(*a, **k):
         raise files.OutputError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(stability, "save_certificate", full)
+    monkeypatch.setattr(bck, "save_certificate", full)
     res = S.run(_cfg(0), out=tmp_path / "s0", branch_point=True)
     assert res.summary["kicks"] >= 1 and (tmp_path / "s0" / "branch.npz").exists()
     assert not (tmp_path / "s0" / "branch-certificate.npz").exists()

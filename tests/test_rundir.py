@@ -20,7 +20,7 @@ DATA = pathlib.Path(__file__).parent / "data"
 OLD = DATA / "summary-bcc30.json"
 RUN_NAMES = [rundir.CONFIG, rundir.SUMMARY, rundir.TIMESERIES, rundir.FINAL, rundir.START,
              *rundir.TRAJECTORY_FILES.values(), rundir.STRUCTURE_TIMESERIES, rundir.CHECKPOINT, rundir.BRANCH,
-             rundir.ERROR,
+             rundir.BRANCH_CERTIFICATE, rundir.ERROR,
              rundir.LAST_GOOD, rundir.LOCK, rundir.WRITE_PROBE]
 SWEEP_NAMES = [bsw.SWEEP_FILE, bsw.RESULTS_PARQUET, bsw.RESULTS_CSV]
 

@@ -15,6 +15,8 @@ A checkpoint holds everything the run loop needs to continue *bit for bit* as if
 No generator state needs saving: the seeded perturbation of ``lattice.build`` is drawn once, and the
 persistent noise (``packing.noise``) is a counter-based hash of (seed, step, bead id, component).
 Arrays are stored raw (``numpy.savez``, no pickles); metadata is one JSON string.  See docs/reliability.md.
+The branch point's stability certificate, ``branch-certificate.npz`` (:func:`save_certificate`), is stored the
+same way.
 """
 
 from __future__ import annotations
@@ -258,3 +260,33 @@ def validate(meta: dict, a: dict) -> str:
         if not _int(row["step"]) or not 0 <= row["step"] <= meta["step"]:
             return f"sample {n} has step {short(row['step'])}, outside 0..{meta['step']}"
     return ""
+
+
+def save_certificate(path, cert, key: str) -> None:
+    """Write ``cert`` (a :class:`beadpress.engine.stability.Certificate`: its fields and vectors, exactly)
+    atomically to ``path`` (npz: the fields as one JSON string, the vectors raw) as the certificate of the
+    state whose :meth:`beadpress.engine.simulate.Simulation.state_key` is ``key``: the branch point's
+    certificate, which every seed continued from that state would otherwise compute again
+    (:data:`beadpress.engine.rundir.BRANCH_CERTIFICATE`)."""
+    from beadpress.engine.stability import _VECTORS
+
+    arrays = {f: np.asarray(getattr(cert, f), dtype=np.float64) for f in _VECTORS if getattr(cert, f) is not None}
+    buf = _io.BytesIO()
+    np.savez(buf, key=np.array(key), fields=np.array(json.dumps(cert.to_dict(), default=files.jsonable)), **arrays)
+    files.atomic_write(path, buf.getvalue())
+
+
+def load_certificate(path, key: str):
+    """The certificate :func:`save_certificate` wrote to ``path``, if it is the certificate of the state with
+    ``key``; None when the file is absent, unreadable or of another state (then it is computed afresh)."""
+    from beadpress.engine.stability import _VECTORS, Certificate
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if str(z["key"][()]) != key:
+                return None
+            d = json.loads(str(z["fields"][()]))
+            vec = {f: np.array(z[f]) for f in _VECTORS if f in z.files}
+        return Certificate(**d, **vec)
+    except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile, EOFError):
+        return None

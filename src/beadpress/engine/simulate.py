@@ -464,7 +464,9 @@ class Simulation:
 
         t0 = time.perf_counter()
         if self.shared_certificate is not None:  # this state's certificate, made by the trunk (branch)
-            cert = stability.load_certificate(self.shared_certificate, self.state_key())
+            from beadpress.engine import checkpoint as bck
+
+            cert = bck.load_certificate(self.shared_certificate, self.state_key())
             if cert is not None:
                 self.timers["certify"] = self.timers.get("certify", 0.0) + time.perf_counter() - t0
                 return cert

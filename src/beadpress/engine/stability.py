@@ -49,7 +49,6 @@ Phys. Rev. E 72, 051306 (2005)): the -F/r transverse term is what makes compress
 from __future__ import annotations
 
 import copy
-import json
 import math
 from dataclasses import dataclass, fields
 
@@ -109,37 +108,6 @@ class Certificate:
 
 #: The Certificate's vector fields (not serialised).
 _VECTORS = ("mode", "mode_strain", "modes", "modes_strain")
-
-
-def save_certificate(path, cert: Certificate, key: str) -> None:
-    """Write ``cert`` (its fields and vectors, exactly) atomically to ``path`` (npz) as the certificate of the
-    state whose :meth:`beadpress.engine.simulate.Simulation.state_key` is ``key``: the branch point's
-    certificate, which every seed continued from that state would otherwise compute again
-    (:data:`beadpress.engine.rundir.BRANCH_CERTIFICATE`)."""
-    import io
-
-    from beadpress import files
-
-    arrays = {f: np.asarray(getattr(cert, f), dtype=np.float64) for f in _VECTORS if getattr(cert, f) is not None}
-    buf = io.BytesIO()
-    np.savez(buf, key=np.array(key), fields=np.array(json.dumps(cert.to_dict(), default=files.jsonable)), **arrays)
-    files.atomic_write(path, buf.getvalue())
-
-
-def load_certificate(path, key: str) -> Certificate | None:
-    """The certificate :func:`save_certificate` wrote to ``path``, if it is the certificate of the state with
-    ``key``; None when the file is absent, unreadable or of another state (then it is computed afresh)."""
-    import zipfile
-
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            if str(z["key"][()]) != key:
-                return None
-            d = json.loads(str(z["fields"][()]))
-            vec = {f: np.array(z[f]) for f in _VECTORS if f in z.files}
-        return Certificate(**d, **vec)
-    except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile, EOFError):
-        return None
 
 
 def _pairs(box, s, radius):

@@ -417,10 +417,10 @@ class BranchPointWriter(Writer):
         self._ck.save(run)
 
     def branch_certified(self, run: Run, cert, key: str) -> None:
-        from beadpress.engine import stability
+        from beadpress.engine import checkpoint as bck
 
         try:
-            stability.save_certificate(self._cert, cert, key)  # the branches take it instead of computing it
+            bck.save_certificate(self._cert, cert, key)  # the branches take it instead of computing it
         except files.OutputError as e:  # not the run's own output: its branches compute the certificate
             print(f"beadpress: warning: {e}; the seeds branched from this run certify its first stop themselves",
                   file=sys.stderr)
