@@ -33,7 +33,8 @@ def store(sweep: str, rows: Path) -> None:
 
     # the runs as they are now (a results table on disk may be that of an earlier, stopped invocation)
     df = bsw.results_table(sweep, bsw.expand(bsw.load_sweep(Path(sweep) / bsw.SWEEP_FILE)))
-    done = df[df.status == "done"].sort_values(["lattice", "N", "packing.seed"])
+    done = df[df.status == "done"]
+    done = done.sort_values([c for c in ("lattice", "N", "packing.seed", "loading.dsigma") if c in done])
     from beadpress.engine.rundir import RunDir
 
     recs = []
