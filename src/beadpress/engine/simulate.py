@@ -466,7 +466,9 @@ class Simulation:
         if self.shared_certificate is not None:  # this state's certificate, made by the trunk (branch)
             from beadpress.engine import checkpoint as bck
 
+            # the branch point's state comes once: later certificates do not look at the file again
             cert = bck.load_certificate(self.shared_certificate, self.state_key())
+            self.shared_certificate = None
             if cert is not None:
                 self.timers["certify"] = self.timers.get("certify", 0.0) + time.perf_counter() - t0
                 return cert
