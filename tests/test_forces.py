@@ -174,3 +174,59 @@ def test_run_pass_matches_reference(parallel, T, full):
         np.testing.assert_allclose(r["virial"], [w_ref[0, 0], w_ref[1, 1], w_ref[2, 2], w_ref[1, 2], w_ref[0, 2],
                                                  w_ref[0, 1]], atol=1e-11 * np.abs(w_ref).max())
         np.testing.assert_allclose(r["stiffness"], plain["stiffness"], rtol=1e-12)
+
+
+@pytest.mark.parametrize("nb,off", [(30, 27000), (254, 26999), (29, 30), (256, 30), (255, 8), (200, 57), (9, 8),
+                                    (100, 1000)])
+@pytest.mark.parametrize("sign", [1, -1])
+def test_fused_run_chunks_keep_every_beads_order(nb, off, sign):
+    """The chunks the fused loops cut a run into cover it once, each with disjoint i- and j-ranges, and a bead
+    reached from both sides gets its i-side term before its j-side one, as in the staged loops."""
+    ia = 60000
+    ja = ia + sign * off
+    c = min(nb, off)
+    nch = (nb + c - 1) // c
+    seen = []  # (bead, side) in the order the chunks add them
+    for h in range(nch):
+        q0 = _k._chunk_start(h, nch, c, ja > ia)
+        n = min(c, nb - q0)
+        assert n >= 1
+        i_side, j_side = set(range(ia + q0, ia + q0 + n)), set(range(ja + q0, ja + q0 + n))
+        assert not i_side & j_side
+        seen += [(ia + q0 + q, "i") for q in range(n)] + [(ja + q0 + q, "j") for q in range(n)]
+    assert sorted(b for b, side in seen if side == "i") == list(range(ia, ia + nb))
+    order = {}
+    for b, side in seen:
+        order.setdefault(b, []).append(side)
+    assert all(sides == ["i", "j"] for sides in order.values() if len(sides) == 2)
+
+
+@functools.cache
+def _lattice_case(lattice, cells, sites):
+    box, x = _random_packing(lattice, cells, 0.02, 0.01, seed=3)
+    s = np.mod(_site_major(x, sites) / box, 1.0)
+    return box, s, PairList.build(s, box, 2.2 * R)
+
+
+@pytest.mark.parametrize("lattice,cells,sites", [("bcc", 8, 2), ("sc", 12, 1), ("hcp", 6, 2)])
+@pytest.mark.parametrize("parallel,T", [(False, 1), (True, 2)])
+def test_fused_runs_give_the_staged_numbers(lattice, cells, sites, parallel, T):
+    """Runs through the fused loops (_run_lean_py, _run_scatter_py, in chunks where a run's ranges overlap) give
+    the staged loops' forces, sums and largest overlap bit for bit, on lean and full passes; SC and HCP site by
+    site have runs of every kind (disjoint, chunked, and offsets below FUSE_MIN)."""
+    box, s, pl = _lattice_case(lattice, cells, sites)
+    off = np.abs(pl.runs[:, 1].astype(np.int64) - pl.runs[:, 0].astype(np.int64))
+    assert (off >= pl.runs[:, 2]).any()
+    if lattice != "bcc":
+        assert ((off < pl.runs[:, 2]) & (off >= _k.FUSE_MIN)).any()  # chunked
+    rows = np.ascontiguousarray(s.T)
+    for full in (False, True):
+        got = []
+        for fuse in (True, False):
+            kern = _k.variants(M.law, parallel, fuse=fuse)
+            wk = _k.new_work(T, len(s))
+            kern["force_pass"](rows, box, pl.rest_i, pl.rest_j, pl.rest_shift, pl.runs, R, M.k, M.kso, wk.fbuf,
+                               wk.acc, full, True)
+            got.append((wk.fbuf.copy(), wk.acc.copy()))
+        assert np.array_equal(got[0][0], got[1][0]) and np.array_equal(got[0][1], got[1][1])
+        assert np.abs(got[0][0]).max() > 0

@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit, prange
 
 from beadpress.engine._kernels.layout import Control, Pairs, System, Work
-from beadpress.engine._kernels.specialise import clone, law_suffix
+from beadpress.engine._kernels.specialise import NoAlias, clone, law_suffix
 from beadpress.engine.contact import HERTZ
 
 # OpenMP layer, with passive waiting unless the user chose otherwise: a step has two parallel regions, and
@@ -88,6 +88,87 @@ def _max_bits(m, a, n):
     return m
 
 
+#: Whether runs take the fused loops (_run_lean_py, _run_scatter_py); False compiles the staged loops alone
+#: (``variants(..., fuse=False)``: the tests' check that both give the same numbers).
+FUSE = True
+
+#: Shortest chunk of a run the fused loops take (:func:`_chunk_start`); runs whose i- and j-ranges are closer
+#: (SC's x neighbours, offset 1) take the staged loops.
+FUSE_MIN = 8
+
+
+@njit(cache=True, inline="always")
+def _chunk_start(h, nch, c, up):
+    """First pair of the h-th chunk (of ``nch``, c pairs each) of a run to evaluate, h = 0, 1, ...
+
+    A run's pairs are (ia + q, ja + q); with offset |ja - ia| = c < n its i- and j-ranges overlap, but chunks of
+    c pairs do not.  The staged loops scatter the whole run's i-side, then its j-side, so a bead reached from
+    both sides (ia + q1 = ja + q2) gets its i-side term first; that term's chunk is the later one when
+    ja > ia (``up``: q1 = q2 + c), the earlier one otherwise.  Taking the chunks last-first when ``up``, and
+    first-first otherwise, keeps that order for every bead: the fused loops add the same terms in the same order
+    as the staged ones, hence the same forces bit for bit."""
+    return (nch - 1 - h) * c if up else h * c
+
+
+def _run_lean_py(s0, s1, s2, gi0, gi1, gi2, gj0, gj1, gj2, dl, ia, ja, nb, L0, L1, L2, twoR, k):
+    """Forces of one constant-offset run on a lean step, gathered, evaluated and scattered in one loop.
+
+    The pairs (ia + q, ja + q), q < nb (nearest images), as in :func:`force_pass_py`: the branch vector
+    d = (b - rint(b)) L with b = s_j - s_i, the law, F d / r subtracted from f_i (rows ``gi*``) and added to f_j
+    (rows ``gj*``); the overlap of pair q into ``dl[q]``.  The same operations, in the same order per bead, as
+    force_pass's staged gather / law / scatter loops, so the same numbers bit for bit.
+
+    Compiled with every array argument ``noalias`` (:class:`~beadpress.engine._kernels.specialise.NoAlias`),
+    which is what lets LLVM vectorise the one loop: without it the six read-modify-write rows would need more
+    run-time alias checks than it will emit, and it keeps the loop scalar.  The caller passes the same force
+    rows as ``gi*`` and ``gj*``, which is sound only because the two ranges it touches, [ia, ia + nb) and
+    [ja, ja + nb), are disjoint (nb <= |ja - ia|: the caller cuts a run into such chunks, :func:`_chunk_start`):
+    no element is reached through both names.
+    ``ia``, ``ja``, ``nb`` are unsigned, so that numba adds no negative-index wrap-around, which would hide the
+    unit stride from the vectoriser.
+    """
+    for q in range(nb):
+        x = s0[ja + q] - s0[ia + q]
+        y = s1[ja + q] - s1[ia + q]
+        z = s2[ja + q] - s2[ia + q]
+        x -= np.rint(x)
+        y -= np.rint(y)
+        z -= np.rint(z)
+        d0 = x * L0
+        d1 = y * L1
+        d2 = z * L2
+        r, delta, f, e, kn = _pair_law(d0, d1, d2, twoR, k)  # noqa: F821 (bound by _compile)
+        fr = f / r
+        f0 = fr * d0
+        f1 = fr * d1
+        f2 = fr * d2
+        dl[q] = delta
+        gi0[ia + q] -= f0
+        gi1[ia + q] -= f1
+        gi2[ia + q] -= f2
+        gj0[ja + q] += f0
+        gj1[ja + q] += f1
+        gj2[ja + q] += f2
+
+
+def _run_scatter_py(b0a, b1a, b2a, fra, gi0, gi1, gi2, gj0, gj1, gj2, ia, ja, nb):
+    """Scatter of one run on a full step: F = fra[q] * (b0a, b1a, b2a)[q] (F / r times the branch vector, as
+    staged by force_pass's law loop) subtracted from f_i and added to f_j, in one loop; the same numbers as the
+    staged product and scatter loops.  ``noalias``, with the same force rows as ``gi*`` and ``gj*`` over
+    disjoint ranges, and unsigned ``ia``, ``ja``, ``nb``: see :func:`_run_lean_py`."""
+    for q in range(nb):
+        fr = fra[q]
+        f0 = fr * b0a[q]
+        f1 = fr * b1a[q]
+        f2 = fr * b2a[q]
+        gi0[ia + q] -= f0
+        gi1[ia + q] -= f1
+        gi2[ia + q] -= f2
+        gj0[ja + q] += f0
+        gj1[ja + q] += f1
+        gj2[ja + q] += f2
+
+
 def force_pass_py(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic):
     """Forces added into fbuf[t] (zero on entry), energy/virial/stiffness sums into acc[t], T = fbuf.shape[0].
 
@@ -155,6 +236,18 @@ def force_pass_py(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic):
                 ia = np.int64(runs[m0 + blk, 0])
                 ja = np.int64(runs[m0 + blk, 1])
                 nb = np.int64(runs[m0 + blk, 2])
+                # the fused loops take chunks of c pairs whose i- and j-ranges are disjoint (_chunks)
+                c = min(nb, abs(ja - ia))
+                fuse = FUSE and c >= min(nb, FUSE_MIN)
+                if fuse and not full:
+                    nch = (nb + c - 1) // c
+                    for h in range(nch):
+                        q0 = _chunk_start(h, nch, c, ja > ia)
+                        n = min(c, nb - q0)
+                        _run_lean(s0, s1, s2, g0, g1, g2, g0, g1, g2, dla,  # noqa: F821 (bound by _compile)
+                                  np.uint64(ia + q0), np.uint64(ja + q0), np.uint64(n), L0, L1, L2, twoR, k)
+                        maxbits = _max_bits(maxbits, dlb, n)
+                    continue
                 for q in range(nb):
                     b0a[q] = s0[ja + q] - s0[ia + q]
                 for q in range(nb):
@@ -166,6 +259,8 @@ def force_pass_py(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic):
             else:
                 ia = 0
                 ja = 0
+                c = 0
+                fuse = False
                 start = p0 + (blk - nrun) * BLOCK
                 nb = min(BLOCK, p1 - start)
                 mi = mic
@@ -225,6 +320,16 @@ def force_pass_py(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic):
                     k0 += ks + abs(d0) * dk
                     k1 += ks + abs(d1) * dk
                     k2 += ks + abs(d2) * dk
+                if run and fuse:
+                    maxbits = _max_bits(maxbits, dlb, nb)
+                    nch = (nb + c - 1) // c
+                    for h in range(nch):
+                        q0 = _chunk_start(h, nch, c, ja > ia)
+                        q1 = min(q0 + c, nb)
+                        _run_scatter(b0a[q0:q1], b1a[q0:q1], b2a[q0:q1], fra[q0:q1],  # noqa: F821 (by _compile)
+                                     g0, g1, g2, g0, g1, g2, np.uint64(ia + q0), np.uint64(ja + q0),
+                                     np.uint64(q1 - q0))
+                    continue
                 for q in range(nb):
                     fr = fra[q]
                     b0a[q] = fr * b0a[q]
@@ -913,7 +1018,7 @@ def lean_pass_py(sy: System, pr: Pairs, wk: Work):
                pr.minimum_image)
 
 
-def _compile(parallel: bool, law) -> dict:
+def _compile(parallel: bool, law, fuse: bool = True) -> dict:
     """Compile the templates ``*_py`` into serial or parallel (prange) variants, for the contact law ``law``.
 
     ``law`` is a :class:`beadpress.engine.contact.ScalarLaw` (e.g. :data:`~beadpress.engine.contact.HERTZ`);
@@ -926,9 +1031,14 @@ def _compile(parallel: bool, law) -> dict:
     """
     ns = dict(globals())
     ns["contact_law"] = law.pair
-    suffix = ("_parallel" if parallel else "_serial") + law_suffix(law)
+    ns["FUSE"] = fuse
+    suffix = ("_parallel" if parallel else "_serial") + law_suffix(law) + ("" if fuse else "_staged")
     out = {}
     ns["_pair_law"] = njit(cache=True, inline="always")(clone(_pair_law_py, ns, "_pair_law" + suffix))
+    ns["_run_scatter"] = njit(cache=True, fastmath=FASTMATH, error_model="numpy", pipeline_class=NoAlias)(
+        clone(_run_scatter_py, ns, "_run_scatter" + suffix))
+    ns["_run_lean"] = njit(cache=True, fastmath=FASTMATH, error_model="numpy", pipeline_class=NoAlias)(
+        clone(_run_lean_py, ns, "_run_lean" + suffix))
     # sum_forces: evaluate(); chunk_steps before run_chunk, which calls it
     for name in ("force_pass", "sum_forces", "kick_drift", "chunk_steps", "run_chunk", "lean_pass"):
         fm = FASTMATH if name in ("force_pass", "kick_drift") else set()
@@ -943,12 +1053,12 @@ def _compile(parallel: bool, law) -> dict:
 _VARIANTS: dict = {}
 
 
-def variants(law=HERTZ, parallel: bool = False) -> dict:
+def variants(law=HERTZ, parallel: bool = False, fuse: bool = True) -> dict:
     """The compiled kernels {force_pass, sum_forces, kick_drift, run_chunk} for ``law``, serial or parallel
-    (compiled once per process, cached on disk)."""
-    key = (law, parallel)
+    (compiled once per process, cached on disk); ``fuse=False``: runs in the staged loops only (:data:`FUSE`)."""
+    key = (law, parallel, fuse)
     if key not in _VARIANTS:
-        _VARIANTS[key] = _compile(parallel, law)
+        _VARIANTS[key] = _compile(parallel, law, fuse)
     return _VARIANTS[key]
 
 

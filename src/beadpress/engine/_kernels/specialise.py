@@ -11,6 +11,20 @@ the step kernel (:func:`beadpress.engine._kernels.engine.variants`) and the Hess
 import types
 import zlib
 
+from numba.core.compiler import CompilerBase, DefaultPassBuilder
+
+
+class NoAlias(CompilerBase):
+    """numba's default nopython pipeline with every pointer argument marked ``noalias`` (numba's own
+    ``flags.noalias``, which its parallel lowering sets for the gufuncs it proves alias-free, but which
+    ``@njit`` does not expose): ``@njit(pipeline_class=NoAlias)``.  The function's caller promises that no
+    memory is reached through two of its array arguments; LLVM may then vectorise loops over several
+    read-modify-write arrays without run-time alias checks (``_kernels.engine._run_lean_py``)."""
+
+    def define_pipelines(self):
+        self.state.flags.noalias = True
+        return [DefaultPassBuilder.define_nopython_pipeline(self.state)]
+
 
 def clone(template, ns: dict, name: str):
     """A copy of the function ``template`` named ``name`` that resolves its globals in ``ns`` (not compiled)."""
