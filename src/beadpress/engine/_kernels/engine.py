@@ -110,6 +110,17 @@ def _chunk_start(h, nch, c, up):
     return (nch - 1 - h) * c if up else h * c
 
 
+@njit(cache=True, inline="always")
+def _scatter_pair(gi0, gi1, gi2, gj0, gj1, gj2, ia, ja, q, f0, f1, f2):
+    """Pair q of a run: F = (f0, f1, f2) subtracted from f_i (rows ``gi*`` at ia + q), added to f_j (``gj*``)."""
+    gi0[ia + q] -= f0
+    gi1[ia + q] -= f1
+    gi2[ia + q] -= f2
+    gj0[ja + q] += f0
+    gj1[ja + q] += f1
+    gj2[ja + q] += f2
+
+
 def _run_lean_py(s0, s1, s2, gi0, gi1, gi2, gj0, gj1, gj2, dl, ia, ja, nb, L0, L1, L2, twoR, k):
     """Forces of one constant-offset run on a lean step, gathered, evaluated and scattered in one loop.
 
@@ -143,12 +154,7 @@ def _run_lean_py(s0, s1, s2, gi0, gi1, gi2, gj0, gj1, gj2, dl, ia, ja, nb, L0, L
         f1 = fr * d1
         f2 = fr * d2
         dl[q] = delta
-        gi0[ia + q] -= f0
-        gi1[ia + q] -= f1
-        gi2[ia + q] -= f2
-        gj0[ja + q] += f0
-        gj1[ja + q] += f1
-        gj2[ja + q] += f2
+        _scatter_pair(gi0, gi1, gi2, gj0, gj1, gj2, ia, ja, q, f0, f1, f2)
 
 
 def _run_scatter_py(b0a, b1a, b2a, fra, gi0, gi1, gi2, gj0, gj1, gj2, ia, ja, nb):
@@ -161,12 +167,7 @@ def _run_scatter_py(b0a, b1a, b2a, fra, gi0, gi1, gi2, gj0, gj1, gj2, ia, ja, nb
         f0 = fr * b0a[q]
         f1 = fr * b1a[q]
         f2 = fr * b2a[q]
-        gi0[ia + q] -= f0
-        gi1[ia + q] -= f1
-        gi2[ia + q] -= f2
-        gj0[ja + q] += f0
-        gj1[ja + q] += f1
-        gj2[ja + q] += f2
+        _scatter_pair(gi0, gi1, gi2, gj0, gj1, gj2, ia, ja, q, f0, f1, f2)
 
 
 def force_pass_py(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic):
@@ -320,7 +321,7 @@ def force_pass_py(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic):
                     k0 += ks + abs(d0) * dk
                     k1 += ks + abs(d1) * dk
                     k2 += ks + abs(d2) * dk
-                if run and fuse:
+                if fuse:  # a run (fuse is False for the other pairs)
                     maxbits = _max_bits(maxbits, dlb, nb)
                     nch = (nb + c - 1) // c
                     for h in range(nch):
