@@ -28,3 +28,30 @@ def test_bench_bad_sizes():
     p = subprocess.run([sys.executable, "-m", "beadpress.cli", "bench", "--sizes", "4,x"], capture_output=True,
                        text=True, timeout=60)
     assert p.returncode == 2 and "--sizes" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_vs_probe_table_reads_a_stored_log(tmp_path):
+    """benchmarks/vs_probe_table.py renders each window of a stored vs_probe log: its time, commit, rounds and
+    median (the docs' probe tables are made by it, not typed)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "vs_probe_table.py"
+    spec = importlib.util.spec_from_file_location("vs_probe_table", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    log = tmp_path / "w.log"
+    log.write_text("== window 1 22:37:11 commit 68c47e9\n"
+                   "round  beadpress bead-steps/s  probe bead-steps/s  ratio\n"
+                   "    1               9.000e+07           4.000e+07   2.25\n"
+                   "    2               1.000e+08           4.000e+07   2.50\n"
+                   "    3               8.000e+07           2.000e+07   4.00\n"
+                   "median ratio beadpress / probe: 2.50 over 3 rounds\n"
+                   "== window 23:09:50 d9ffbb3, no study running\n"
+                   "    1               5.000e+07           2.500e+07   2.00\n")
+    ws = mod.windows(log)
+    assert [(w["time"], w["commit"], len(w["rounds"])) for w in ws] == [("22:37:11", "68c47e9", 3),
+                                                                     ("23:09:50", "d9ffbb3", 1)]
+    text = mod.table(log)
+    assert "| 22:37 | 68c47e9 | 2.25, 2.50, 4.00 | 2.50 | 8.00–10.00 | 2.00–4.00 |" in text
+    assert "2 windows: medians 2.00–2.50" in text
