@@ -80,7 +80,7 @@ def test_compressed_bcc_is_unstable_and_its_modes_are_named():
 def test_sparse_path_agrees_with_the_dense_one():
     box, pos = _ideal("bcc", 4)
     d = certify(box, pos, M.radius, M.k, P, dense_max=10**6)
-    s = certify(box, pos, M.radius, M.k, P, dense_max=0)
+    s = certify(box, pos, M.radius, M.k, P, dense_max=0, lattice=False)  # the iterative solver, not Bloch's
     assert s.method.startswith("sparse") and d.method.startswith("dense")
     np.testing.assert_allclose(s.lowest[:3], d.lowest[:3], rtol=1e-6)
 
@@ -157,7 +157,7 @@ def test_iterative_solver_agrees_with_dense_eigh(case):
     if case == "bcc-perturbed":  # splits the degenerate negative cluster of the ideal lattice
         pos = pos + np.random.default_rng(2).normal(0, 1e-3 * M.radius, pos.shape)
     d = certify(box, pos, M.radius, M.k, P, dense_max=10**6)
-    s = certify(box, pos, M.radius, M.k, P, dense_max=0)
+    s = certify(box, pos, M.radius, M.k, P, dense_max=0, lattice=False)  # the iterative solver, not Bloch's
     assert s.method.startswith("sparse") and "NOT converged" not in s.method
     np.testing.assert_allclose(s.relative, d.relative, rtol=0, atol=1e-8)
     assert s.stable == d.stable

@@ -271,6 +271,8 @@ def save_certificate(path, cert, key: str) -> None:
     from beadpress.engine.stability import _VECTORS
 
     arrays = {f: np.asarray(getattr(cert, f), dtype=np.float64) for f in _VECTORS if getattr(cert, f) is not None}
+    if cert.bloch is not None:  # an ideal lattice's negative modes (beadpress.engine.bloch.Modes), as arrays
+        arrays.update({"bloch_" + name: a for name, a in cert.bloch.arrays().items()})
     buf = _io.BytesIO()
     np.savez(buf, key=np.array(key), fields=np.array(json.dumps(cert.to_dict(), default=files.jsonable)), **arrays)
     files.atomic_write(path, buf.getvalue())
@@ -287,6 +289,11 @@ def load_certificate(path, key: str):
                 return None
             d = json.loads(str(z["fields"][()]))
             vec = {f: np.array(z[f]) for f in _VECTORS if f in z.files}
+            lat = {f[6:]: np.array(z[f]) for f in z.files if f.startswith("bloch_")}
+        if lat:
+            from beadpress.engine.bloch import Modes
+
+            vec["bloch"] = Modes(**lat)
         return Certificate(**d, **vec)
     except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile, EOFError):
         return None

@@ -499,9 +499,8 @@ class Simulation:
         (loading.kick).  The pair-list drift bound grows by the bead displacement; the cell change is checked
         by the step kernel's rebuild test; convergence is tested afresh (see below)."""
         rng = np.random.default_rng([int(self.config.packing.seed), int(self.kicks), KICK_STREAM])
-        g = rng.standard_normal(len(cert.modes))
-        mode = np.tensordot(g, cert.modes, axes=1)
-        strain = g @ cert.modes_strain
+        g = rng.standard_normal(cert.mode_count)
+        mode, strain = cert.combine(g)
         st, R = self.state, self.material.radius
         big = max(float(np.sqrt((mode**2).sum(1)).max()), float((np.abs(strain) * st.lengths).max()) / 2)
         if big == 0.0:

@@ -101,13 +101,28 @@ class Certificate:
     mode_strain: np.ndarray | None = None  # its cell part as log-strains (3,) (same normalisation); not in to_dict
     modes: np.ndarray | None = None  # every computed negative mode, bead parts (negative_modes, K, 3); not in to_dict
     modes_strain: np.ndarray | None = None  # their cell parts as log-strains (negative_modes, 3); not in to_dict
+    bloch: object | None = None  # or, at an ideal lattice, its negative modes (beadpress.engine.bloch.Modes)
 
     def to_dict(self) -> dict:
-        return {f.name: copy.deepcopy(getattr(self, f.name)) for f in fields(self) if f.name not in _VECTORS}
+        return {f.name: copy.deepcopy(getattr(self, f.name)) for f in fields(self)
+                if f.name not in _VECTORS + _OBJECTS}
+
+    @property
+    def mode_count(self) -> int:
+        """How many negative modes the kick combines (``modes``, or the ideal lattice's ``bloch`` modes)."""
+        return self.bloch.count if self.bloch is not None else len(self.modes)
+
+    def combine(self, g) -> tuple[np.ndarray, np.ndarray]:
+        """sum_k g_k (mode_k bead part (K, 3) [m], mode_k log-strains (3,)) over the negative modes, g (mode_count,)."""
+        if self.bloch is not None:
+            return self.bloch.combine(g)
+        return np.tensordot(g, self.modes, axes=1), g @ self.modes_strain
 
 
-#: The Certificate's vector fields (not serialised).
+#: The Certificate's vector fields (not serialised) ...
 _VECTORS = ("mode", "mode_strain", "modes", "modes_strain")
+#: ... and its objects of vectors (checkpoint.save_certificate stores their arrays()).
+_OBJECTS = ("bloch",)
 
 
 def _pairs(box, s, radius):
@@ -125,10 +140,29 @@ def _pair_terms(box, pos, radius: float, k: float, goal, cell: bool, law=HERTZ):
     """The per-pair terms of the module docstring's Hessian: (i, j, Kp (P, 3, 3), C (P, 3, 3) bead component x
     strain coordinate, already divided by ell, or None; E (3, 3) cell-cell block in eta, or None; ell (3,)).
     F and kn of every contact are the contact ``law``'s (a :class:`beadpress.engine.contact.ScalarLaw`)."""
-    from beadpress.engine._kernels import hessian as _kh
-
     K = pos.shape[0]
     i, j, d, r = _pairs(box, pos / box, radius)
+    Kp, C, E, ell = _pair_blocks(d, radius, k, box, K, goal, cell, law, r=r)
+    return i, j, Kp, C, E, ell
+
+
+def _pair_blocks(d, radius: float, k: float, box, K: int, goal, cell: bool, law=HERTZ, r=None):
+    """Kp (P, 3, 3), C (P, 3, 3) or None, E (3, 3) or None, ell (3,) of :func:`_pair_terms` for branch vectors
+    ``d`` (P, 3) [m] of K beads in ``box``; a pair out of contact (|d| >= 2R) has zero blocks."""
+    from beadpress.engine._kernels import hessian as _kh
+
+    if r is None:
+        r = np.sqrt((d * d).sum(1))
+    touch = r < 2.0 * radius
+    if not touch.all():  # blocks of the contacts only, zeros for the rest
+        Kt, Ct, Et, ell = _pair_blocks(d[touch], radius, k, box, K, goal, cell, law, r=r[touch])
+        Kp = np.zeros((len(d), 3, 3))
+        Kp[touch] = Kt
+        C = None
+        if cell:
+            C = np.zeros((len(d), 3, 3))
+            C[touch] = Ct
+        return Kp, C, Et, ell
     delta = 2.0 * radius - r
     F = np.empty_like(delta)
     kn = np.empty_like(delta)
@@ -147,7 +181,7 @@ def _pair_terms(box, pos, radius: float, k: float, goal, cell: bool, law=HERTZ):
         C = C / ell[None, None, :]
         E = (d[:, :, None] * Kp * d[:, None, :]).sum(0) - np.diag((F[:, None] * nv * d).sum(0))
         E = (E + p * V) / np.outer(ell, ell)
-    return i, j, Kp, C, E, ell
+    return Kp, C, E, ell
 
 
 def largest_eigenvalue_bound(box, positions, radius: float, k: float, law=HERTZ) -> float:
@@ -533,7 +567,7 @@ def _sparse_lowest(op: HessianOperator, scale: float, nev: int, guess=None):
 
 
 def certify(box, positions, radius: float, k: float, goal, *, cell: bool = True, eigenvalues: int = REPORTED,
-            dense_max: int = DENSE_MAX, warm=None, floor: float = 0.0, law=HERTZ) -> Certificate:
+            dense_max: int = DENSE_MAX, warm=None, floor: float = 0.0, law=HERTZ, lattice: bool = True) -> Certificate:
     """The stability certificate of a packing (see the module docstring for H, the DOFs and the test).
 
     ``box`` (3,) m, ``positions`` (K, 3) m, ``radius`` m, ``k`` the law's constant, ``goal`` (3,) Pa, ``law``
@@ -541,12 +575,21 @@ def certify(box, positions, radius: float, k: float, goal, *, cell: bool = True,
     the resolvable floor relative to the scale (:func:`resolvable_floor`); an eigenvalue is negative only below
     -max(floor, NEGATIVE_TOL) x scale.  ``warm``:
     start vectors for the iterative solver, ``(modes (g, K, 3), modes_strain (g, 3))`` as a previous
-    certificate's ``modes``/``modes_strain`` (same bead order), or None."""
+    certificate's ``modes``/``modes_strain`` (same bead order), or None.  ``lattice``: above ``dense_max``, a
+    state near its ideal SC or BCC lattice is certified by that lattice's Bloch spectrum with the Weyl bound to
+    its own (:mod:`beadpress.engine.bloch`) when that bound decides the verdict; the negative modes are then the
+    ideal lattice's below -(floor + bound) (``bloch``; ``modes`` None), every one of them a direction of negative
+    curvature of the state's Hessian."""
     box = np.asarray(box, dtype=np.float64)
     pos = np.asarray(positions, dtype=np.float64)
     K = pos.shape[0]
     n = 3 * K + (3 if cell else 0)
     nev = max(1, min(eigenvalues, n - 4))
+    floor = max(float(floor), NEGATIVE_TOL)
+    if n > dense_max and lattice:
+        c = _lattice_certificate(box, pos, radius, k, goal, cell, law, floor, nev, n)
+        if c is not None:
+            return c
     if n <= dense_max:
         H, ell = hessian(box, pos, radius, k, goal, cell=cell, law=law)
         diag = H.diagonal()[:3 * K]
@@ -574,7 +617,6 @@ def certify(box, positions, radius: float, k: float, goal, *, cell: bool = True,
                 guess = np.vstack([guess, (np.asarray(warm[1], dtype=np.float64) * ell[None]).T])
         w, v, note = _sparse_lowest(op, scale, nev, guess)
         method = f"sparse (LOBPCG, two-grid V-cycle preconditioner, translations as constraints; {note})"
-    floor = max(float(floor), NEGATIVE_TOL)
     tol = floor * scale
     neg = int((w < -tol).sum())
     zero = int((np.abs(w) <= tol).sum())
@@ -595,6 +637,40 @@ def certify(box, positions, radius: float, k: float, goal, *, cell: bool = True,
                        floor=floor, mode=bead, mode_strain=np.asarray(strain, dtype=np.float64),
                        modes=np.ascontiguousarray(v[:3 * K, :neg].T).reshape(neg, K, 3),
                        modes_strain=(v[3 * K:, :neg] / ell[:, None]).T if cell else np.zeros((neg, 3)))
+
+
+def _lattice_certificate(box, pos, radius, k, goal, cell, law, floor, nev, n):
+    """:func:`certify` of a state near its ideal SC / BCC lattice (:func:`beadpress.engine.bloch.spectrum`), or None
+    when it is no such lattice or the Weyl bound leaves the verdict open (then the iterative solver decides)."""
+    from beadpress.engine import bloch
+
+    sp = bloch.spectrum(box, pos, radius, k, goal, floor, cell=cell, law=law, blocks=_pair_blocks)
+    if sp is None:
+        return None
+    scale, b, vals = sp.scale, sp.bound, sp.values
+    tol = floor * scale
+    sure = int((vals < -tol - b).sum())  # negative in H too (Weyl)
+    maybe = int((vals < -tol + b).sum())
+    if not (sure > 0 or vals[0] > tol + b):
+        return None
+    bead, strain, sfrac = sp.lowest
+    snorm = float(np.linalg.norm(strain)) if sfrac > 1e-9 else 0.0
+    nvec = dominant_wave_vector(box, pos, bead, radius)
+    w = vals[:nev]
+    lat = sp.lattice
+    method = (f"Bloch (the ideal {lat.name} {lat.cells}^3 lattice, beads within "
+              f"{float(np.abs(lat.offset).max(initial=0.0)) / radius:.1e} R of its sites; its eigenvalues, "
+              f"the state's within {b / scale:.1e} x scale: Weyl bound)")
+    return Certificate(stable=sure == 0, lowest=[float(x) for x in w], relative=[float(x / scale) for x in w],
+                       scale=scale, negative_modes=sure, negative_modes_complete=sure == maybe,
+                       zero_modes=int((np.abs(vals) <= tol - b).sum()) if tol > b else 0,
+                       wave_vector=[int(x) for x in nvec], wave_vector_per_m=(2 * np.pi * nvec / box).tolist(),
+                       strain_fraction=float(sfrac),
+                       strain_direction=(strain / snorm).tolist() if snorm > 0 else [0.0, 0.0, 0.0],
+                       goal=[float(x) for x in np.asarray(goal, dtype=float)], dof=int(n), method=method,
+                       floor=floor, mode=bead, mode_strain=np.asarray(strain, dtype=np.float64),
+                       modes=None if sure else np.zeros((0, len(pos), 3)),
+                       modes_strain=None if sure else np.zeros((0, 3)), bloch=sp.modes if sure else None)
 
 
 def resolvable_floor(unbalanced: float) -> float:
