@@ -91,16 +91,16 @@ def assemble(K, i, j, Kp, C):
 _ROWS_PER_TASK = 256
 
 
-@njit(cache=True, parallel=True)
-def block_matmat(indptr, indices, blocks, coupling, X, Xc, Y, Yc):
+def block_matmat_py(indptr, indices, blocks, coupling, X, Xc, Y, Yc):
     """The operator's product in one pass: Y[r] = sum_b blocks[b] @ X[indices[b]] + coupling[r] @ Xc over the
     blocks b of row r, and the cell rows Yc[t] = sum_r coupling[r]^T @ X[r] over the rows r of task t (the
     caller sums the tasks and adds the cell-cell block).  X, Y (K, 3, m) and Xc (3, m), float64 or float32;
     coupling (K, 3, 3) H[u_r, eta] (zeros without the cell); Yc (tasks, 3, m), tasks = ceil(K /
     _ROWS_PER_TASK).  A task sums each row in a scratch (3, m) row; the inner loops run over the m columns
-    (contiguous: SIMD)."""
+    (contiguous: SIMD).  The template of :func:`block_matmat`'s clones: ``COLUMNS`` (bound per clone) > 0 is m
+    as a compile-time constant (the column loops unrolled), 0 reads m from X."""
     K = X.shape[0]
-    m = X.shape[2]
+    m = COLUMNS if COLUMNS > 0 else X.shape[2]  # noqa: F821 (bound by the clone)
     tasks = (K + _ROWS_PER_TASK - 1) // _ROWS_PER_TASK
     for t in prange(tasks):
         acc = np.empty((3, m), dtype=Y.dtype)
@@ -133,6 +133,20 @@ def block_matmat(indptr, indices, blocks, coupling, X, Xc, Y, Yc):
             for a in range(3):
                 for q in range(m):
                     Y[r, a, q] = acc[a, q]
+
+
+#: Block widths m with a clone of their own (the LOBPCG block of a run's certificate is 3 columns, and its
+#: residuals and preconditioner take 1-3): the same sums in the same order as the generic clone, bit for bit,
+#: 17-45 % faster on BCC 30^3 (docs/performance.md, "The certificate's product with fixed block widths").
+FIXED_COLUMNS = (1, 2, 3, 4)
+_BLOCK_MATMAT = {m: njit(cache=True, parallel=True)(clone(block_matmat_py, dict(globals(), COLUMNS=m),
+                                                          f"block_matmat_{m}")) for m in (0,) + FIXED_COLUMNS}
+
+
+def block_matmat(indptr, indices, blocks, coupling, X, Xc, Y, Yc):
+    """:func:`block_matmat_py` compiled, for m = X.shape[2] in :data:`FIXED_COLUMNS` by a clone with m fixed."""
+    m = X.shape[2]
+    return _BLOCK_MATMAT[m if m in FIXED_COLUMNS else 0](indptr, indices, blocks, coupling, X, Xc, Y, Yc)
 
 
 @njit(cache=True)
