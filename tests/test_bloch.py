@@ -59,7 +59,7 @@ def test_weyl_bound_holds_for_a_perturbed_lattice_and_its_modes_curve_down(latti
     sp = bloch.spectrum(box, pos, M.radius, M.k, P, floor=1e-7, blocks=_pair_blocks)
     dense, H = _dense(box, pos, P)
     gap = np.abs(dense - sp.values).max()
-    assert 0 < gap <= sp.bound < 1e-2 * sp.scale  # seen: the bound ~10x the largest shift
+    assert 0 < gap <= sp.bound < 1e-2 * sp.scale  # seen: gap 3e-5, bound 2.3e-4 and 2.6e-4 x scale (7-9x)
     c = certify(box, pos, M.radius, M.k, P, dense_max=0)
     assert c.method.startswith("Bloch") and not c.stable and c.negative_modes == sp.modes.count
     K = len(pos)
