@@ -220,11 +220,11 @@ def spectrum(box, positions, radius: float, k: float, goal, floor: float, cell: 
     d = (s[j] + sh - s[i]) * box
     d0 = d - (lat.offset[j] - lat.offset[i])  # the same pair at the ideal sites
     terms = [blocks(dd, radius, k, box, K, goal, cell, law) for dd in (d, d0)]
-    (Kp, C, E, ell), (Kp0, C0, E0, _) = terms
+    (Kp, C, E, ell), (Kp0, _, E0, _) = terms
     other = i != j  # a bead's contact with its own image adds nothing to H (its four blocks cancel)
     i, j, Kp, Kp0, d0 = i[other], j[other], Kp[other], Kp0[other], d0[other]
     if cell:
-        C, C0 = C[other], C0[other]
+        C = C[other]
     live0 = np.abs(Kp0).reshape(len(Kp0), -1).max(1, initial=0.0) > 0
     Z = np.bincount(i[live0], minlength=K) + np.bincount(j[live0], minlength=K)
     if not len(Z) or Z.min() != Z.max() or Z[0] == 0:
@@ -246,8 +246,10 @@ def spectrum(box, positions, radius: float, k: float, goal, floor: float, cell: 
     cell_values = np.zeros(0)
     cell_vectors = np.zeros((3, 0))
     if cell:
-        dC = C - C0
-        B = np.zeros((K, 3, 3))  # the coupling H[u_r, eta_c] difference: +C at j, -C at i
+        # the state's coupling H[u_r, eta_c] (+C at j, -C at i) is all of the difference: the ideal lattice's is
+        # zero (inversion symmetry of a Bravais lattice), which the spectrum below assumes
+        dC = C
+        B = np.zeros((K, 3, 3))
         for c in range(9):
             a, b = divmod(c, 3)
             B[:, a, b] = (np.bincount(j, dC[:, a, b], minlength=K) - np.bincount(i, dC[:, a, b], minlength=K))
