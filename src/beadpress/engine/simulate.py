@@ -455,9 +455,9 @@ class Simulation:
 
         A branch (:func:`branch`) takes its first stop's certificate from the trunk's file
         (``shared_certificate``, :data:`beadpress.engine.rundir.BRANCH_CERTIFICATE`) when its
-        :meth:`state_key` is this state's: the same state and config give the same certificate, bit for bit,
-        and at an unstable ideal lattice it costs far more than the run (SC 12^3: ~100 CPU-s, 429 negative
-        modes, against ~8 s of steps)."""
+        :meth:`state_key` is this state's: the same state and config give the same certificate, bit for bit
+        (at a state off its lattice the iterative solver's can cost more than the run's steps; at a near-ideal
+        SC / BCC lattice it is Bloch's, :mod:`beadpress.engine.bloch`, a second at 54 000 beads)."""
         from threadpoolctl import threadpool_limits
 
         from beadpress.engine import stability

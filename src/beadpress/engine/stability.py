@@ -34,7 +34,10 @@ row), the translations moved to the top of the spectrum (H + c T T^T) and the wh
 (``numpy.linalg.eigh``; every negative mode is counted).  Above that H is a compiled block-sparse operator
 (:class:`HessianOperator`) and the lowest eigenpairs, in the complement of the translations, come from LOBPCG
 (:func:`_lobpcg`) with a two-grid V-cycle preconditioner (:func:`_two_level`); cost and memory
-linear in the beads (docs/performance.md).
+linear in the beads (docs/performance.md).  A state near its ideal SC or BCC lattice is certified there by
+that lattice's whole spectrum (Bloch's theorem) and Weyl's bound to its own (:mod:`beadpress.engine.bloch`),
+when the bound decides the verdict: the unstable ideal lattice has thousands of negative modes, which the
+iterative solver could neither converge cheaply nor hold.
 
 The packing is *stable* when no eigenvalue is below -:data:`NEGATIVE_TOL` x the mean diagonal stiffness
 (zero modes of beads without contacts are counted as zero, not negative).  The softest mode is described by
