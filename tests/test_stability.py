@@ -320,3 +320,16 @@ def test_relaxation_step_keeps_the_fastest_mode_stable_and_beats_the_runs():
     omega_dt = np.sqrt(np.linalg.eigvalsh(H.toarray()).max() / cfg.material.mass) * _relaxation_step(sim)
     assert 0.4 * RELAX_OMEGA_DT < omega_dt <= RELAX_OMEGA_DT  # a bound, not loose by more than 2.5x
     assert _relaxation_step(sim) > 2 * sim.dt  # the run's own step is far from leapfrog's limit
+
+
+def test_wave_vector_search_on_threads_finds_the_same_vector():
+    from beadpress.engine.stability import dominant_wave_vector
+
+    box, pos = blat.build("bcc", 20, M.radius, perturbation=0.05, seed=2)  # 16 000 beads: 8 chunks
+    rng = np.random.default_rng(5)
+    plane = np.cos(2 * np.pi * (3 * pos[:, 0] / box[0] - 2 * pos[:, 2] / box[2]))[:, None] * np.ones((1, 3))
+    for f in (plane, rng.standard_normal(pos.shape), rng.standard_normal(pos.shape)):
+        one = dominant_wave_vector(box, pos, f, M.radius)
+        np.testing.assert_array_equal(dominant_wave_vector(box, pos, f, M.radius, threads=2), one)
+        np.testing.assert_array_equal(dominant_wave_vector(box, pos, f, M.radius, threads=3), one)
+    assert sorted(np.abs(dominant_wave_vector(box, pos, plane, M.radius))) == [0, 2, 3]

@@ -478,7 +478,7 @@ class Simulation:
         def certify(box, pos, info):
             with threadpool_limits(1, "blas"):  # BLAS threads only contend with the numba ones (and a sweep's)
                 return stability.certify(box, pos, m.radius, m.k, self.goal, law=m.law, eigenvalues=RUN_EIGENVALUES,
-                                         floor=stability.resolvable_floor(info["unbalanced"]))
+                                         floor=stability.resolvable_floor(info["unbalanced"]), threads=self.threads)
 
         box, pos, info = self.relaxed(target=RELAX_STAGE, max_steps=budget)
         cert = certify(box, pos, info)

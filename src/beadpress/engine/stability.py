@@ -570,7 +570,8 @@ def _sparse_lowest(op: HessianOperator, scale: float, nev: int, guess=None):
 
 
 def certify(box, positions, radius: float, k: float, goal, *, cell: bool = True, eigenvalues: int = REPORTED,
-            dense_max: int = DENSE_MAX, warm=None, floor: float = 0.0, law=HERTZ, lattice: bool = True) -> Certificate:
+            dense_max: int = DENSE_MAX, warm=None, floor: float = 0.0, law=HERTZ, lattice: bool = True,
+            threads: int = 1) -> Certificate:
     """The stability certificate of a packing (see the module docstring for H, the DOFs and the test).
 
     ``box`` (3,) m, ``positions`` (K, 3) m, ``radius`` m, ``k`` the law's constant, ``goal`` (3,) Pa, ``law``
@@ -582,7 +583,8 @@ def certify(box, positions, radius: float, k: float, goal, *, cell: bool = True,
     state near its ideal SC or BCC lattice is certified by that lattice's Bloch spectrum with the Weyl bound to
     its own (:mod:`beadpress.engine.bloch`) when that bound decides the verdict; the negative modes are then the
     ideal lattice's below -(floor + bound) (``bloch``; ``modes`` None), every one of them a direction of negative
-    curvature of the state's Hessian."""
+    curvature of the state's Hessian.  ``threads``: Python threads for the softest mode's wave-vector search
+    (:func:`dominant_wave_vector`); the compiled products use numba's thread count of the moment."""
     box = np.asarray(box, dtype=np.float64)
     pos = np.asarray(positions, dtype=np.float64)
     K = pos.shape[0]
@@ -590,7 +592,7 @@ def certify(box, positions, radius: float, k: float, goal, *, cell: bool = True,
     nev = max(1, min(eigenvalues, n - 4))
     floor = max(float(floor), NEGATIVE_TOL)
     if n > dense_max and lattice:
-        c = _lattice_certificate(box, pos, radius, k, goal, cell, law, floor, nev, n)
+        c = _lattice_certificate(box, pos, radius, k, goal, cell, law, floor, nev, n, threads)
         if c is not None:
             return c
     if n <= dense_max:
@@ -630,7 +632,7 @@ def certify(box, positions, radius: float, k: float, goal, *, cell: bool = True,
     strain = mode[3 * K:] / ell if cell else np.zeros(3)
     sfrac = float((mode[3 * K:] ** 2).sum()) if cell else 0.0
     snorm = float(np.linalg.norm(strain)) if sfrac > 1e-9 else 0.0
-    nvec = dominant_wave_vector(box, pos, bead, radius)
+    nvec = dominant_wave_vector(box, pos, bead, radius, threads=threads)
     return Certificate(stable=neg == 0, lowest=[float(x) for x in w], relative=[float(x / scale) for x in w],
                        scale=scale, negative_modes=neg, negative_modes_complete=complete, zero_modes=zero,
                        wave_vector=[int(x) for x in nvec], wave_vector_per_m=(2 * np.pi * nvec / box).tolist(),
@@ -642,7 +644,7 @@ def certify(box, positions, radius: float, k: float, goal, *, cell: bool = True,
                        modes_strain=(v[3 * K:, :neg] / ell[:, None]).T if cell else np.zeros((neg, 3)))
 
 
-def _lattice_certificate(box, pos, radius, k, goal, cell, law, floor, nev, n):
+def _lattice_certificate(box, pos, radius, k, goal, cell, law, floor, nev, n, threads=1):
     """:func:`certify` of a state near its ideal SC / BCC lattice (:func:`beadpress.engine.bloch.spectrum`), or None
     when it is no such lattice or the Weyl bound leaves the verdict open (then the iterative solver decides)."""
     from beadpress.engine import bloch
@@ -658,7 +660,7 @@ def _lattice_certificate(box, pos, radius, k, goal, cell, law, floor, nev, n):
         return None
     bead, strain, sfrac = sp.lowest
     snorm = float(np.linalg.norm(strain)) if sfrac > 1e-9 else 0.0
-    nvec = dominant_wave_vector(box, pos, bead, radius)
+    nvec = dominant_wave_vector(box, pos, bead, radius, threads=threads)
     w = vals[:nev]
     lat = sp.lattice
     method = (f"Bloch (the ideal {lat.name} {lat.cells}^3 lattice, beads within "
@@ -689,22 +691,35 @@ def resolvable_floor(unbalanced: float) -> float:
     return max(NEGATIVE_TOL, u) if math.isfinite(u) else 1.0
 
 
-def dominant_wave_vector(box, positions, field, radius: float, max_n: int = 16) -> np.ndarray:
+def dominant_wave_vector(box, positions, field, radius: float, max_n: int = 16, threads: int = 1) -> np.ndarray:
     """Integer n (3,) maximising |sum_i field_i exp(-2 pi i n . s_i)|^2 over |n_a| <= min(L_a / (2R), max_n)
-    (s = x / L scaled positions; field (K, 3)); among (near-)equal maxima, the smallest |n|."""
+    (s = x / L scaled positions; field (K, 3)); among (near-)equal maxima (within 1e-6), the smallest |n|.
+    ``threads`` > 1: the sum over beads split over that many Python threads (the same terms added in another
+    order: the power differs in round-off, far inside the 1e-6 of a tie)."""
     box = np.asarray(box, dtype=np.float64)
     s = np.mod(np.asarray(positions, dtype=np.float64) / box, 1.0)
     M = [int(min(math.ceil(box[a] / (2.0 * radius)), max_n)) for a in range(3)]
     ns = [np.arange(-m, m + 1) for m in M]
     # the field is real, so P(-n) = P(n): only n0 >= 0 is computed, the rest mirrored
     n0 = np.arange(0, M[0] + 1)
-    A = 0.0
-    for c in range(0, len(s), 2048):  # in chunks of beads: E01 of all beads at once is ~1 GB at 54 000 beads
-        sc, fc = s[c:c + 2048], field[c:c + 2048]
-        E = [np.exp(-2j * np.pi * sc[:, a:a + 1] * (n0 if a == 0 else ns[a])[None, :]) for a in range(3)]
-        E01 = (E[0][:, :, None] * E[1][:, None, :]).reshape(len(sc), -1)  # (k, n0*n1)
-        B = E[2][:, :, None] * fc[:, None, :]  # (k, n2, 3)
-        A = A + E01.T @ B.reshape(len(sc), -1)  # (n0*n1, n2*3)
+
+    def part(first):  # the sum over chunks first, first + threads, ... of 2048 beads (E01 of all is ~1 GB at 54 000)
+        A = 0.0
+        for c in range(first * 2048, len(s), threads * 2048):
+            sc, fc = s[c:c + 2048], field[c:c + 2048]
+            E = [np.exp(-2j * np.pi * sc[:, a:a + 1] * (n0 if a == 0 else ns[a])[None, :]) for a in range(3)]
+            E01 = (E[0][:, :, None] * E[1][:, None, :]).reshape(len(sc), -1)  # (k, n0*n1)
+            B = E[2][:, :, None] * fc[:, None, :]  # (k, n2, 3)
+            A = A + E01.T @ B.reshape(len(sc), -1)  # (n0*n1, n2*3)
+        return A
+
+    if threads <= 1 or len(s) <= 2048:
+        A = part(0)
+    else:  # numpy's exp and GEMM release the GIL: the chunks' sums on threads, added in a fixed order
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(threads) as ex:
+            A = sum(ex.map(part, range(threads)))
     half = (np.abs(A) ** 2).reshape(len(n0), len(ns[1]), len(ns[2]), 3).sum(-1)
     P = np.concatenate([half[:0:-1, ::-1, ::-1], half], axis=0)  # n0 = -M0 .. M0
     best = P.max()
