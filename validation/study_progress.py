@@ -4,6 +4,7 @@
     python validation/study_progress.py table ROWS.json [--verdict certified|as-stopped]   # print the tables
     python validation/study_progress.py docs ROWS.json NAME docs/reproduction.md    # rewrite that doc's block
     python validation/study_progress.py totals ROWS.json ... [--docs NAME docs/reproduction.md]   # cost per part
+    python validation/study_progress.py compare BEFORE.json AFTER.json [--docs NAME docs/reproduction.md]
 
 ``store`` keeps every finished run's row of the results table (``results_table``: verdicts, phi, steps,
 as-stopped state, stability, provenance columns) so the tables can be rendered again without the sweep.
@@ -14,7 +15,9 @@ the text between ``<!-- study_progress:NAME -->`` and ``<!-- /study_progress:NAM
 ``totals`` takes the stored rows of several sweeps (the parts of one study, any sweep ``store`` can read) and
 prints, or writes into the doc's block, one row per part and their sum: finished runs of the grid, summed run
 CPU time (core-seconds and core-hours: the runs' own ``cpu_s``), summed run wall time, bead-steps (a seed that
-continued another's run counted from its branch point) and bead-steps per core-second.
+continued another's run counted from its branch point) and bead-steps per core-second.  ``compare`` takes two
+stored rows files of one sweep (two invocations, e.g. two commits) and sums the runs' CPU time in both over the
+runs finished in both, by lattice and band of N, with the share of runs whose certified verdict is the same.
 """
 
 from __future__ import annotations
@@ -112,6 +115,32 @@ def totals(rows_list: list) -> str:
     return "\n".join([head, "", *out])
 
 
+def compare(before: Path, after: Path) -> str:
+    """The runs finished in both stored rows files: CPU time before and after by lattice and N band."""
+    a = {r["name"]: r for r in json.loads(Path(before).read_text())["runs"]}
+    b = {r["name"]: r for r in json.loads(Path(after).read_text())["runs"]}
+    both = sorted(set(a) & set(b))
+    bands = ((2, 9), (10, 19), (20, 30))
+    out = ["| lattice | N | runs in both | CPU s before | CPU s after | after / before | same certified verdict |",
+           "|---|---|---|---|---|---|---|"]
+    rows = []
+    for lat in sorted({a[n]["lattice"] for n in both}):
+        for lo, hi in bands:
+            ns = [n for n in both if a[n]["lattice"] == lat and lo <= int(a[n]["N"]) <= hi]
+            if ns:
+                rows.append((lat, f"{lo}–{hi}", ns))
+    rows.append(("**all**", "", both))
+    for lat, band, ns in rows:
+        cb = sum(a[n].get("cpu_s") or 0.0 for n in ns)
+        ca = sum(b[n].get("cpu_s") or 0.0 for n in ns)
+        same = sum(1 for n in ns if a[n].get("phase") == b[n].get("phase"))
+        out.append(f"| {lat} | {band} | {len(ns)} | {cb:.0f} | {ca:.0f} | {ca / cb if cb else float('nan'):.2f} | "
+                   f"{same} / {len(ns)} |")
+    head = (f"*Rendered by `python validation/study_progress.py compare {Path(before).as_posix()} "
+            f"{Path(after).as_posix()}`: each run's own CPU time, the runs finished in both.*")
+    return "\n".join([head, "", *out])
+
+
 def docs(rows: Path, name: str, doc: Path) -> None:
     from beadpress.study.report import replace_block
 
@@ -131,6 +160,10 @@ def main(argv=None) -> int:
     p.add_argument("rows", type=Path)
     p.add_argument("name")
     p.add_argument("doc", type=Path)
+    p = sub.add_parser("compare")
+    p.add_argument("before", type=Path)
+    p.add_argument("after", type=Path)
+    p.add_argument("--docs", nargs=2, metavar=("NAME", "DOC"))
     p = sub.add_parser("totals")
     p.add_argument("rows", type=Path, nargs="+")
     p.add_argument("--docs", nargs=2, metavar=("NAME", "DOC"))
@@ -139,8 +172,8 @@ def main(argv=None) -> int:
         store(a.sweep, a.rows)
     elif a.cmd == "table":
         print(render(a.rows, a.verdict))
-    elif a.cmd == "totals":
-        text = totals(a.rows)
+    elif a.cmd in ("totals", "compare"):
+        text = totals(a.rows) if a.cmd == "totals" else compare(a.before, a.after)
         if a.docs:
             from beadpress.study.report import replace_block
 
