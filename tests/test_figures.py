@@ -121,9 +121,13 @@ def test_figure_cli_png_pdf_and_errors(study, tmp_path):
 def test_size_sweep_figure_markers_by_phase(study):
     out, _ = study
     fig = figures.size_sweep(out / "sweeps" / "size")
-    leg = [t.get_text() for ax in fig.axes for lg in [ax.get_legend()] if lg for t in lg.get_texts()]
+    legends = [lg for ax in fig.axes for lg in [ax.get_legend()] if lg] + list(fig.legends)
+    leg = [t.get_text() for lg in legends for t in lg.get_texts()]
     assert "defect-free cI16" in leg and "SC, mean ± sd" in leg and "BCC, mean ± sd" in leg
     assert fig.axes[0].get_ylabel().startswith("$E/E_0$")
+    # every verdict has a marker style of its own, up to 36 of them (shape x fill)
+    styles = figures.phase_markers([f"verdict {i}" for i in range(36)])
+    assert len(set(styles.values())) == 36
 
 
 def test_render_colourings(study, tmp_path, capsys):

@@ -43,13 +43,27 @@ _PHASE_ORDER = ["defect-free sc", "defective sc", "defect-free bcc", "defective 
 NOTES: list = []
 
 
+#: Fill styles that tell markers of one shape apart: open, then filled, then half-filled (36 verdicts unique).
+_FILLS = ("none", "full", "left")
+
+
 def phase_markers(phases) -> dict:
-    """A stable marker per phase verdict (order of _PHASE_ORDER, then first appearance)."""
+    """A stable marker style per phase verdict (order of _PHASE_ORDER, then first appearance): (shape, fill),
+    fill in :data:`_FILLS`; unique for up to len(_MARKERS) x len(_FILLS) verdicts (:func:`marker_kw`)."""
     uniq = []
     for p in list(_PHASE_ORDER) + list(phases):
         if p in set(phases) and p not in uniq:
             uniq.append(p)
-    return {p: _MARKERS[i % len(_MARKERS)] for i, p in enumerate(uniq)}
+    n = len(_MARKERS)
+    return {p: (_MARKERS[i % n], _FILLS[(i // n) % len(_FILLS)]) for i, p in enumerate(uniq)}
+
+
+def marker_kw(style, colour) -> dict:
+    """matplotlib keywords of a :func:`phase_markers` style drawn in ``colour``."""
+    shape, fill = style
+    if fill == "none":
+        return dict(marker=shape, color=colour, mfc="none")
+    return dict(marker=shape, color=colour, mfc=colour, fillstyle=fill, mfcalt="none")
 
 
 def _phase_label(p) -> str:
@@ -84,8 +98,15 @@ RIGHT = dict(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)
 def _phase_legend(ax, markers, place=None):
     from matplotlib.lines import Line2D
 
-    handles = [Line2D([], [], ls="", marker=m, color="0.3", mfc="none", label=p) for p, m in markers.items()]
+    handles = [Line2D([], [], ls="", label=p, **marker_kw(m, "0.3")) for p, m in markers.items()]
+    if place == "figure":  # below the whole figure, in rows of 4 (the caller leaves room: _legend_rows)
+        return ax.figure.legend(handles=handles, title="structure verdict", loc="outside lower center",
+                                ncols=min(4, len(handles)))
     return ax.legend(handles=handles, title="structure verdict", **(place or RIGHT))
+
+
+def _legend_rows(n: int, ncols: int = 4) -> int:
+    return -(-n // ncols)
 
 
 def _one_value(df, source, col, kind, what, other) -> None:
@@ -119,7 +140,8 @@ def size_sweep(source):
     _one_value(df, source, "dsigma", "size-sweep", "Δσ0/σ0 (loading.dsigma)", "stress-sweep or outcome-map")
     _one_value(df, source, "sigma0", "size-sweep", "σ0 (loading.sigma0)", "outcome-map")
     markers = phase_markers(df["phase"].unique())
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4.2), constrained_layout=True)
+    # the verdicts' legend below the figure: its rows add height, so the panels keep theirs
+    fig, axes = plt.subplots(1, 3, figsize=(13, 5.4 + 0.2 * _legend_rows(len(markers))), constrained_layout=True)
     panels = [("E/E0", r"$E/E_0$ (energy per bead / ideal crystal)"),
               ("H/H0", r"$H/H_0$ (enthalpy per bead / ideal crystal)"),
               ("phi", r"packing fraction $\varphi$")]
@@ -137,8 +159,7 @@ def size_sweep(source):
             ax.errorbar(x + dx, m, yerr=sd, fmt="-", color=c, lw=1, elinewidth=1.2, capsize=2.5, alpha=0.85,
                         label=f"{lat.upper()}, mean ± sd")
             for ph, g in d.groupby("phase"):
-                ax.plot(g["N"] + dx, g[col], ls="", marker=markers[ph], color=c, mfc="none", ms=6, mew=1.0,
-                        alpha=0.8)
+                ax.plot(g["N"] + dx, g[col], ls="", ms=6, mew=1.0, alpha=0.8, **marker_kw(markers[ph], c))
             if col == "phi":
                 ax.axhline(float(d["phi0"].iloc[0]), color=c, ls=":", lw=1, label=rf"$\varphi_0$ ideal {lat.upper()}")
         if col != "phi":
@@ -147,7 +168,7 @@ def size_sweep(source):
         ax.set_ylabel(label)
     axes[0].legend(title=f"initial lattice ({nlab} seeds per N)", **BELOW)
     axes[2].legend(**BELOW)
-    _phase_legend(axes[1], markers, BELOW)
+    _phase_legend(axes[1], markers, "figure")
     s0 = df["sigma0"].iloc[0] if "sigma0" in df else float("nan")
     fig.suptitle(rf"Collapse of SC and BCC crystals against cell size, $\sigma_0$ = {s0:g} Pa "
                  f"(error bars: sd over {nlab} seeds; markers: single runs)")
@@ -302,8 +323,8 @@ def stress_sweep(source):
         ax.errorbar(x + dx, m, yerr=sd, fmt=ls, color=colour, lw=1, elinewidth=1.2, capsize=2.5, alpha=0.85,
                     label=label)
         for ph, g in df.groupby("phase"):
-            ax.plot(g["dsigma"] + dx, g[col].astype(float), ls="", marker=markers[ph], color=colour, mfc="none",
-                    ms=6, alpha=0.8)
+            ax.plot(g["dsigma"] + dx, g[col].astype(float), ls="", ms=6, alpha=0.8,
+                    **marker_kw(markers[ph], colour))
 
     ax = axes[0, 0]
     mean_sd(ax, "E/E0", "k", label=f"mean ± sd ({nlab} seeds)")
