@@ -138,3 +138,31 @@ def test_a_run_kicks_an_ideal_sc_lattice_with_the_bloch_modes_and_resumes_the_sa
     assert st["negative_modes"] >= 3 * (6**2 - 1)  # the transverse waves with a zero component at least
     s = run(Config().with_overrides(base + ["loading.max_kicks=1"]), write=False).summary
     assert s["kicks"] == 1 and s["steps"] > stop["steps"]
+
+
+def test_a_branch_from_a_bloch_certified_stop_is_the_run_from_step_zero(tmp_path):
+    """SC 6^3 (above DENSE_MAX: the stop's certificate is Bloch's) under YADE's splitting residues: a seed
+    continued from the trunk's first stop, taking the trunk's stored Bloch certificate, ends as the run of that
+    seed from step 0, bit for bit."""
+    import dataclasses
+
+    from beadpress.engine import simulate as S
+    from beadpress.engine.config import Config
+
+    base = Config.from_dict({"packing": {"lattice": "sc", "cells": 6, "perturbation": 0.0, "noise_model": "splitting",
+                                         "noise": 1.0}, "loading": {"max_strain_rate": 1.0, "kick": 0.0},
+                             "output": {"identify": False}})
+
+    def cfg(seed):
+        return dataclasses.replace(base, packing=dataclasses.replace(base.packing, seed=seed))
+
+    trunk = S.run(cfg(0), out=tmp_path / "s0", branch_point=True)
+    assert trunk.summary["kicks"] >= 1 and (tmp_path / "s0" / "branch-certificate.npz").exists()
+    with np.load(tmp_path / "s0" / "branch-certificate.npz") as z:
+        assert "bloch_n" in z.files and "modes" not in z.files  # the stop's certificate was Bloch's
+    alone = S.run(cfg(1), out=tmp_path / "s1")
+    branched = S.branch(tmp_path / "s0", cfg(1), tmp_path / "b1")
+    for f in ("scaled", "velocity", "lengths", "controller", "ids"):
+        assert getattr(alone.state, f).tobytes() == getattr(branched.state, f).tobytes(), f
+    assert alone.summary["kicks"] == branched.summary["kicks"] >= 1
+    assert getattr(trunk.state, "scaled").tobytes() != getattr(alone.state, "scaled").tobytes()  # another kick
