@@ -165,4 +165,4 @@ def test_a_branch_from_a_bloch_certified_stop_is_the_run_from_step_zero(tmp_path
     for f in ("scaled", "velocity", "lengths", "controller", "ids"):
         assert getattr(alone.state, f).tobytes() == getattr(branched.state, f).tobytes(), f
     assert alone.summary["kicks"] == branched.summary["kicks"] >= 1
-    assert getattr(trunk.state, "scaled").tobytes() != getattr(alone.state, "scaled").tobytes()  # another kick
+    assert trunk.state.scaled.tobytes() != alone.state.scaled.tobytes()  # another kick
