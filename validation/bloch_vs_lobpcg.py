@@ -2,6 +2,7 @@
 iterative solver's (LOBPCG), on the same relaxed state, with their costs.
 
     python validation/bloch_vs_lobpcg.py RUN_DIR [RUN_DIR ...] [--json OUT.json]
+    python validation/bloch_vs_lobpcg.py --table OUT.json [--docs DOC NAME]   # the stored rows as a Markdown table
 
 RUN_DIR: a trunk run of a seed-free sweep (its ``branch.npz`` holds the first stop, the state the run
 certifies there).  For each: the state relaxed as ``Simulation.certify`` relaxes it (one thread), then
@@ -65,11 +66,41 @@ def compare(run_dir: Path) -> dict:
     return out
 
 
+def table(rows_file: Path) -> str:
+    """The stored rows of ``--json`` as the Markdown table of docs/performance.md."""
+    import beadpress
+
+    rows = json.loads(Path(rows_file).read_text())
+    out = [f"*Rendered by `python validation/bloch_vs_lobpcg.py --table {Path(rows_file).as_posix()}` (certificates of "
+           f"beadpress {beadpress.__version__} at the commit that wrote the file; stops of the full study's trunks).*",
+           "", "| stop | beads | Bloch CPU s | LOBPCG CPU s | negative modes: Bloch / LOBPCG | lowest (x scale) | "
+           "LOBPCG's modes in the Bloch span |", "|---|---:|---:|---:|---|---|---:|"]
+    for d in rows:
+        b, g = d["bloch"], d["lobpcg"]
+        name = d["run"].split("_seed")[0].replace("lattice=", "").replace("_cells=", " ").upper() + "³"
+        span = f"{d['lobpcg_in_bloch_span']:.9f}" if "lobpcg_in_bloch_span" in d else "–"
+        out.append(f"| {name} | {d['beads']} | {b['cpu_s']:.1f} | {g['cpu_s']:.1f} | {b['negative_modes']}"
+                   f"{'' if b['complete'] else '+'} / {g['negative_modes']}{'' if g['complete'] else '+'} | "
+                   f"{b['lowest_relative']:.7g} / {g['lowest_relative']:.7g} | {span} |")
+    return "\n".join(out)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("runs", nargs="+", type=Path)
+    ap.add_argument("runs", nargs="*", type=Path)
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--table", type=Path, help="print the stored rows of this file as a table")
+    ap.add_argument("--docs", nargs=2, metavar=("DOC", "NAME"))
     a = ap.parse_args(argv)
+    if a.table:
+        text = table(a.table)
+        if a.docs:
+            from beadpress.study.report import replace_block
+
+            replace_block(Path(a.docs[0]), "bloch_vs_lobpcg", a.docs[1], text)
+        else:
+            print(text)
+        return 0
     rows = []
     for r in a.runs:
         d = compare(r)
