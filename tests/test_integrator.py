@@ -137,6 +137,34 @@ def test_kick_spans_cover_every_bead_once(T):
         assert sum(hi - lo for lo, hi, shared in spans if not shared) > 0.5 * K
 
 
+def test_pair_list_keeps_its_kick_spans_until_rebuilt():
+    """The kick spans are the pair list's, made once per build (and thread and bead count): the same as the
+    kernel's function gives, returned again unchanged, and made afresh after a rebuild."""
+    from beadpress.engine._kernels import engine as _k
+
+    sim = Simulation.from_config(Config().with_overrides(["packing.cells=16", "engine.threads=1"]))
+    pl, K = sim.pairs, sim.beads
+    spans, sp0 = pl.kick_spans(2, K)
+    ref, ref0 = _k.kick_spans(pl.runs, pl.rest_i, pl.rest_j, K, 2)
+    assert np.array_equal(spans, ref) and np.array_equal(sp0, ref0)
+    assert pl.kick_spans(2, K)[0] is spans
+    assert len(pl.kick_spans(1, K)[0]) == 1  # one thread: one span
+    pl.rebuild(sim.state.scaled, sim.state.lengths)
+    again = pl.kick_spans(2, K)[0]
+    assert again is not spans and np.array_equal(again, _k.kick_spans(pl.runs, pl.rest_i, pl.rest_j, K, 2)[0])
+
+
+def test_force_buffers_are_zero_after_a_stop_before_the_kick():
+    """The kernel's force buffers are zero between calls, also after it stops between a force pass and the
+    kick (convergence): the next call adds into them without zeroing them first."""
+    sim = Simulation.from_config(Config().with_overrides(["packing.cells=3", "engine.threads=1"]))
+    from beadpress.engine._kernels import engine as _k
+
+    assert sim.advance(200_000) == _k.CONVERGED
+    assert not sim._work.fbuf.any()
+    assert sim.forces().max_overlap > 0.0  # the stop has contacts: the pass left forces there to clear
+
+
 def test_kick_of_unshared_spans_reads_the_own_buffer():
     """Two threads, spans marked unshared: each thread's beads take their forces from its own buffer alone
     (the other holds zeros there), as the reference with both buffers summed."""

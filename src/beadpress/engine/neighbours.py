@@ -8,6 +8,7 @@ import numpy as np
 
 from beadpress.engine._kernels import neighbors as _nb
 from beadpress.engine._kernels.engine import BLOCK
+from beadpress.engine._kernels.engine import kick_spans as _kick_spans
 
 #: Shortest constant-offset run of pairs the force pass takes as a run (shorter ones go to the rest list):
 #: a run costs a few loop set-ups, so very short runs are cheaper as scalar pairs.
@@ -36,6 +37,8 @@ class PairList:
     rest_i: np.ndarray = field(init=False, repr=False)
     rest_j: np.ndarray = field(init=False, repr=False)
     rest_shift: np.ndarray = field(init=False, repr=False)
+    #: kick spans per thread count, made on first use after each build (see :meth:`kick_spans`)
+    _spans: dict = field(init=False, repr=False, default_factory=dict)
 
     def __post_init__(self) -> None:
         self._split()
@@ -64,6 +67,7 @@ class PairList:
         new = PairList.build(scaled, lengths, self.rlist, parallel)
         self.i, self.j, self.shift, self.lengths = new.i, new.j, new.shift, new.lengths
         self.runs, self.rest_i, self.rest_j, self.rest_shift = new.runs, new.rest_i, new.rest_j, new.rest_shift
+        self._spans = {}
         self.drift[0] = 0.0
         self.builds += 1
 
@@ -75,6 +79,15 @@ class PairList:
         has shrunk by 2R/rlist (> 0.9): an edge then still exceeds 2.7 rlist, more than twice any listed
         pair's span (at most rlist L/Lb plus twice the drift bound)."""
         return bool(self.lengths.min() >= 3.0 * self.rlist)
+
+    def kick_spans(self, threads: int, beads: int) -> tuple:
+        """``(spans, sp0)``: which of the ``beads`` beads each of ``threads`` threads kicks, for this list's split
+        of the force pass (``_kernels.engine.kick_spans``).  Made once per build, thread count and bead count:
+        it walks every pair (0.7 ms at BCC 30^3, about one step), which the kernel did on every call before."""
+        key = (int(threads), int(beads))
+        if key not in self._spans:
+            self._spans[key] = _kick_spans(self.runs, self.rest_i, self.rest_j, key[1], key[0])
+        return self._spans[key]
 
     def __len__(self) -> int:
         return int(self.i.shape[0])

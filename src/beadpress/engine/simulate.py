@@ -307,7 +307,7 @@ class Simulation:
                                 self.min_cell, st.ids, self.noise_amplitude,
                                 NOISE_MODELS.index(self.config.packing.noise_model), int(self.config.packing.seed))
         pairs = _layout.Pairs(pl.rest_i, pl.rest_j, pl.rest_shift, pl.runs, pl.drift, pl.lengths, pl.rlist,
-                              pl.minimum_image)
+                              pl.minimum_image, *pl.kick_spans(self._work.fbuf.shape[0], self.beads))
         ctl = self.controller
         if st.step < self.hold_until:  # after a kick: no convergence test (it would stop every step unmoved)
             ctl = dataclasses.replace(ctl, max_unbalanced=-1.0)

@@ -914,6 +914,14 @@ def run_chunk_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps):
     return status, done
 
 
+@njit(cache=True)
+def _consumed(fbuf):
+    """Zero the force buffers (T, 3, K) that a step's kick has not consumed (a return between force pass and
+    kick), so that the next call's force pass adds into zeros, as after a kick."""
+    for q in range(fbuf.shape[0]):
+        fbuf[q, :, :] = 0.0
+
+
 def chunk_steps_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps):
     """Advance up to ``nsteps`` steps from step number ``step0``, on the component rows ``wk.s``, ``wk.u``.
 
@@ -957,17 +965,20 @@ def chunk_steps_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps)
     rp = np.empty(3)
     twoR = 2.0 * R
     inv_m = 1.0 / mass
-    for q in range(fbuf.shape[0]):  # the force pass adds into zeroed buffers
-        fbuf[q, :, :] = 0.0
-    spans, sp0 = kick_spans(runs, pi, pj, s.shape[1], fbuf.shape[0])
+    # the force pass adds into zeroed buffers: the kick leaves them so, and every return before it zeroes them
+    # (_consumed); the kick spans are the list's, made once per build (PairList.kick_spans)
+    spans = pr.spans
+    sp0 = pr.sp0
     for n in range(nsteps):
         step = step0 + n
         full = needs_sums(step, ctl)
         force_pass(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic)
         reduce_acc(acc, tot)
         if not (tot[A_ENERGY] < 1e300):
+            _consumed(fbuf)
             return FAIL_NAN, n
         if tot[A_MAXOV] > sy.max_overlap:
+            _consumed(fbuf)
             return FAIL_OVERLAP, n
         for a in range(3):
             rp[a] = rate[a]  # the previous velocity gradient (YADE's prevVelGrad), for the splitting residue
@@ -975,6 +986,7 @@ def chunk_steps_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps)
         if conv:
             # Stop at the state where convergence was verified (its force pass is the one YADE reports;
             # YADE's doneHook lets Newton move the beads once more, which changes nothing it records).
+            _consumed(fbuf)
             return CONVERGED, n + 1
         for a in range(3):
             Ln[a] = L[a] * (1.0 + dt * rate[a])
@@ -1094,13 +1106,16 @@ def force_sums(s, box, pairs, radius, k, kso, *, law=HERTZ, threads: int = 1, fu
         runs = NO_RUNS
     s = np.ascontiguousarray(np.asarray(s, dtype=np.float64).T)  # the kernel's component rows (3, K)
     kern = variants(law, parallel)
-    wk = new_work(threads, s.shape[1])
-    f = np.zeros((s.shape[1], 3))
-    kern["force_pass"](s, box, pi, pj, ps, runs, radius, k, kso, wk.fbuf, wk.acc, full, mic)
-    kern["sum_forces"](wk.fbuf, f)
-    reduce_acc(wk.acc, wk.tot)
-    tot = wk.tot
+    # only the buffers a pass needs (new_work's component rows of s and u would be 2 x 3K zeros for nothing);
+    # f is written whole by sum_forces
+    fbuf = np.zeros((threads, 3, s.shape[1]))
+    acc = np.zeros((threads, NACC))
+    tot = np.zeros(NACC)
+    f = np.empty((s.shape[1], 3))
+    kern["force_pass"](s, box, pi, pj, ps, runs, radius, k, kso, fbuf, acc, full, mic)
+    kern["sum_forces"](fbuf, f)
+    reduce_acc(acc, tot)
     return dict(forces=f, energy=float(tot[A_ENERGY]), virial=tot[A_VIR:A_VIR + 6].copy(),
                 contacts=int(tot[A_NCONT]), max_overlap=float(tot[A_MAXOV]),
                 stiffness=tot[A_STIFF:A_STIFF + 3].copy(), sum_contact_force=float(tot[A_SUMFC]),
-                sum_net_force=float(net_force_sum(wk.fbuf)))
+                sum_net_force=float(net_force_sum(fbuf)))

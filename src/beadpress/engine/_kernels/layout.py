@@ -89,6 +89,8 @@ class Pairs(NamedTuple):
     lengths: np.ndarray  # (3,) cell edges at the build, m
     rlist: float  # list radius, m
     minimum_image: bool  # every listed pair is its nearest image (see PairList.minimum_image)
+    spans: np.ndarray  # (S, 3) int64 which beads each thread kicks (engine.kick_spans of this list and T threads)
+    sp0: np.ndarray  # (T + 1,) int64 thread t's spans are rows sp0[t] to sp0[t + 1]
 
 
 class Control(NamedTuple):
