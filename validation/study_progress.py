@@ -110,7 +110,8 @@ def totals(rows_list: list) -> str:
     out.append(f"| **all** | {tot['n']} / {tot['grid']}{note} | {c:.0f} | **{c / 3600:.2f}** | {tot['wall']:.0f} | "
                f"{tot['bs']:.3g} | {rate:.3g} | {', '.join(sorted(commits_all)) or '–'} |")
     head = (f"*Rendered by `python validation/study_progress.py totals` from "
-            f"{', '.join(f'`{Path(r).as_posix()}`' for r in rows_list)}: the runs finished so far, each run's own "
+            f"{', '.join(f'`{Path(r).as_posix()}`' for r in rows_list)}: "
+            f"{'every run of the grid' if tot['n'] == tot['grid'] else 'the runs finished so far'}, each run's own "
             "CPU time (one thread per run).*")
     return "\n".join([head, "", *out])
 

@@ -82,8 +82,8 @@ class PairList:
 
     def kick_spans(self, threads: int, beads: int) -> tuple:
         """``(spans, sp0)``: which of the ``beads`` beads each of ``threads`` threads kicks, for this list's split
-        of the force pass (``_kernels.engine.kick_spans``).  Made once per build, thread count and bead count:
-        it walks every pair (0.7 ms at BCC 30^3, about one step), which the kernel did on every call before."""
+        of the force pass (``_kernels.engine.kick_spans``).  Made once per build, thread count and bead count,
+        not per kernel call: it walks every pair (0.7 ms at BCC 30^3, about one step)."""
         key = (int(threads), int(beads))
         if key not in self._spans:
             self._spans[key] = _kick_spans(self.runs, self.rest_i, self.rest_j, key[1], key[0])
