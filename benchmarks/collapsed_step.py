@@ -59,7 +59,7 @@ def main(argv=None) -> int:
 
     def passes(i, j, shift, runs, full):
         return lambda: fp(wk.s, sy.L, i, j, shift, runs, sy.radius, sy.k, sy.kso, wk.fbuf, wk.acc, full,
-                          pr.minimum_image)
+                          pr.minimum_image, sy.max_overlap, False)
 
     n_run, n_rest = int(pr.runs[:, 2].sum()), len(pr.i)
     rows = [("forces-only pass, all pairs", _best_ms(passes(pr.i, pr.j, pr.shift, pr.runs, False)), n_run + n_rest),

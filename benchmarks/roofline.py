@@ -132,7 +132,8 @@ def kernel(cells: int) -> dict:
 
     def passes(full):
         return lambda: [kern["force_pass"](w2.s, sy.L, pr.i, pr.j, pr.shift, pr.runs, sy.radius, sy.k, sy.kso, w2.fbuf,
-                                           w2.acc, full, pr.minimum_image) for _ in range(10)]
+                                           w2.acc, full, pr.minimum_image, sy.max_overlap, False)
+                        for _ in range(10)]
 
     spans = _k.even_spans(1, K)
     kick = lambda: [kern["kick_drift"](s2, u2, w2.fbuf, sy.L, 1.0 / sy.mass, 0.0, sy.damping, sy.mass, w2.acc, *spans)

@@ -1,6 +1,7 @@
 """The compiled force pass equals the NumPy reference (tests/reference.py) on random packings."""
 
 import functools
+import itertools
 
 import numpy as np
 import pytest
@@ -168,6 +169,11 @@ def test_run_pass_matches_reference(parallel, T, full):
     scale = np.abs(f_ref).max()
     np.testing.assert_allclose(r["forces"], f_ref, atol=1e-10 * scale)
     assert r["max_overlap"] == plain["max_overlap"]
+    # the run loop's blow-up check: some overlap above the limit, on the runs' lean loops as on the plain list
+    for lim in (0.5 * plain["max_overlap"], 2.0 * plain["max_overlap"]):
+        flag = _k.force_sums(s, box, (pl.rest_i, pl.rest_j, pl.rest_shift), R, M.k, M.kso, threads=T, full=full,
+                             mic=True, parallel=parallel, runs=pl.runs, overlap_limit=lim)["over_limit"]
+        assert flag == (lim < plain["max_overlap"])
     if full:
         assert r["contacts"] == n_ref
         assert r["energy"] == pytest.approx(e_ref, rel=1e-11)
@@ -211,22 +217,30 @@ def _lattice_case(lattice, cells, sites):
 @pytest.mark.parametrize("lattice,cells,sites", [("bcc", 8, 2), ("sc", 12, 1), ("hcp", 6, 2)])
 @pytest.mark.parametrize("parallel,T", [(False, 1), (True, 2)])
 def test_fused_runs_give_the_staged_numbers(lattice, cells, sites, parallel, T):
-    """Runs through the fused loops (_run_lean_py, _run_scatter_py, in chunks where a run's ranges overlap) give
-    the staged loops' forces, sums and largest overlap bit for bit, on lean and full passes; SC and HCP site by
-    site have runs of every kind (disjoint, chunked, and offsets below FUSE_MIN)."""
+    """Runs through the fused loops (_run_gather_py + _run_lean_py, _run_scatter_py, in chunks where a run's
+    ranges overlap) give the staged loops' forces, sums and largest overlap bit for bit, on lean and full
+    passes, and the same blow-up flag (A_OVER) for a limit below and above the largest overlap, whether the
+    lean pass tracks the largest overlap or only counts; SC and HCP site by site have runs of every kind
+    (disjoint, chunked, and offsets below FUSE_MIN)."""
     box, s, pl = _lattice_case(lattice, cells, sites)
     off = np.abs(pl.runs[:, 1].astype(np.int64) - pl.runs[:, 0].astype(np.int64))
     assert (off >= pl.runs[:, 2]).any()
     if lattice != "bcc":
         assert ((off < pl.runs[:, 2]) & (off >= _k.FUSE_MIN)).any()  # chunked
     rows = np.ascontiguousarray(s.T)
-    for full in (False, True):
+    biggest = _k.force_sums(s, box, (pl.i, pl.j, pl.shift), R, M.k, M.kso, mic=True)["max_overlap"]
+    assert biggest > 0
+    for full, track, lim in itertools.product((False, True), (False, True), (0.5 * biggest, 2.0 * biggest)):
         got = []
         for fuse in (True, False):
             kern = _k.variants(M.law, parallel, fuse=fuse)
             wk = _k.new_work(T, len(s))
             kern["force_pass"](rows, box, pl.rest_i, pl.rest_j, pl.rest_shift, pl.runs, R, M.k, M.kso, wk.fbuf,
-                               wk.acc, full, True)
+                               wk.acc, full, True, lim, track)
             got.append((wk.fbuf.copy(), wk.acc.copy()))
-        assert np.array_equal(got[0][0], got[1][0]) and np.array_equal(got[0][1], got[1][1])
+        assert np.array_equal(got[0][0], got[1][0])
+        assert got[0][1][:, _k.A_OVER].any() == (lim < biggest) == got[1][1][:, _k.A_OVER].any()
+        if full or track:
+            assert np.array_equal(got[0][1], got[1][1])
+            assert got[0][1][:, _k.A_MAXOV].max() == biggest
         assert np.abs(got[0][0]).max() > 0

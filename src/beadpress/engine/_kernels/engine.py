@@ -47,7 +47,8 @@ A_SUMFI = 13
 A_KIN = 14
 A_DISP = 15
 A_BAD = 16
-NACC = 17
+A_OVER = 17  # 1 when some pair's overlap exceeds the pass's limit (force_pass's ``lim``), else 0
+NACC = 18
 
 #: Pairs per block of the force pass: gather branch vectors, evaluate the law on contiguous arrays (SIMD),
 #: scatter forces.  Small enough to stay in L1.
@@ -88,7 +89,8 @@ def _max_bits(m, a, n):
     return m
 
 
-#: Whether runs take the fused loops (_run_lean_py, _run_scatter_py); False compiles the staged loops alone
+#: Whether runs take the fused loops (_run_gather_py + _run_lean_py, _run_scatter_py); False compiles the staged
+#: loops alone
 #: (``variants(..., fuse=False)``: the tests' check that both give the same numbers).
 FUSE = True
 
@@ -121,23 +123,16 @@ def _scatter_pair(gi0, gi1, gi2, gj0, gj1, gj2, ia, ja, q, f0, f1, f2):
     gj2[ja + q] += f2
 
 
-def _run_lean_py(s0, s1, s2, gi0, gi1, gi2, gj0, gj1, gj2, dl, ia, ja, nb, L0, L1, L2, twoR, k):
-    """Forces of one constant-offset run on a lean step, gathered, evaluated and scattered in one loop.
+def _run_gather_py(s0, s1, s2, b0a, b1a, b2a, ra, ia, ja, nb, L0, L1, L2):
+    """Branch vectors and distances of one constant-offset run on a lean step, into L1 buffers.
 
-    The pairs (ia + q, ja + q), q < nb (nearest images), as in :func:`force_pass_py`: the branch vector
-    d = (b - rint(b)) L with b = s_j - s_i, the law, F d / r subtracted from f_i (rows ``gi*``) and added to f_j
-    (rows ``gj*``); the overlap of pair q into ``dl[q]``.  The same operations, in the same order per bead, as
-    force_pass's staged gather / law / scatter loops, so the same numbers bit for bit.
-
-    Compiled with every array argument ``noalias`` (:class:`~beadpress.engine._kernels.specialise.NoAlias`),
-    which is what lets LLVM vectorise the one loop: without it the six read-modify-write rows would need more
-    run-time alias checks than it will emit, and it keeps the loop scalar.  The caller passes the same force
-    rows as ``gi*`` and ``gj*``, which is sound only because the two ranges it touches, [ia, ia + nb) and
-    [ja, ja + nb), are disjoint (nb <= |ja - ia|: the caller cuts a run into such chunks, :func:`_chunk_start`):
-    no element is reached through both names.
-    ``ia``, ``ja``, ``nb`` are unsigned, so that numba adds no negative-index wrap-around, which would hide the
-    unit stride from the vectoriser.
-    """
+    The pairs (ia + q, ja + q), q < nb (nearest images), as in :func:`force_pass_py`: d = (b - rint(b)) L with
+    b = s_j - s_i into ``b*a[q]``, r = |d| into ``ra[q]``.  Reads the position rows only, so the run needs no
+    cutting into chunks here; :func:`_run_lean_py` then evaluates the law and scatters.  Two loops rather than
+    one: the square root of r here and the law's square root and division there are three divider operations
+    per pair, and in one loop their latency chains leave the divider idle part of the time (split: 12 % faster
+    lean pass, BCC 30^3, docs/performance.md, fourteenth session).  ``noalias``; ``ia``, ``ja``, ``nb``
+    unsigned: see :func:`_run_lean_py`."""
     for q in range(nb):
         x = s0[ja + q] - s0[ia + q]
         y = s1[ja + q] - s1[ia + q]
@@ -148,13 +143,45 @@ def _run_lean_py(s0, s1, s2, gi0, gi1, gi2, gj0, gj1, gj2, dl, ia, ja, nb, L0, L
         d0 = x * L0
         d1 = y * L1
         d2 = z * L2
-        r, delta, f, e, kn = _pair_law(d0, d1, d2, twoR, k)  # noqa: F821 (bound by _compile)
+        b0a[q] = d0
+        b1a[q] = d1
+        b2a[q] = d2
+        ra[q] = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+
+
+def _run_lean_py(b0a, b1a, b2a, ra, gi0, gi1, gi2, gj0, gj1, gj2, dl, ia, ja, nb, twoR, k, lim):
+    """Forces of one constant-offset run (chunk) on a lean step from its gathered branch vectors and
+    distances (:func:`_run_gather_py`), evaluated and scattered in one loop; returns the number of its pairs
+    whose overlap exceeds ``lim`` [m].
+
+    As in :func:`force_pass_py`: delta = max(2R - r, 0), the law, F d / r subtracted from f_i (rows ``gi*``
+    at ia + q) and added to f_j (rows ``gj*`` at ja + q); the overlap of pair q into ``dl[q]``.  The same
+    operations, in the same order per bead, as force_pass's staged gather / law / scatter loops, so the same
+    numbers bit for bit.  The count replaces a maximum of the overlaps on the steps that only need to know
+    whether one is too large (a float max does not vectorise without ``nnan``; a count does).
+
+    Compiled with every array argument ``noalias`` (:class:`~beadpress.engine._kernels.specialise.NoAlias`),
+    which is what lets LLVM vectorise the one loop: without it the six read-modify-write rows would need more
+    run-time alias checks than it will emit, and it keeps the loop scalar.  The caller passes the same force
+    rows as ``gi*`` and ``gj*``, which is sound only because the two ranges it touches, [ia, ia + nb) and
+    [ja, ja + nb), are disjoint (nb <= |ja - ia|: the caller cuts a run into such chunks, :func:`_chunk_start`):
+    no element is reached through both names.
+    ``ia``, ``ja``, ``nb`` are unsigned, so that numba adds no negative-index wrap-around, which would hide the
+    unit stride from the vectoriser.
+    """
+    over = 0.0
+    for q in range(nb):
+        r = ra[q]
+        delta = max(twoR - r, 0.0)
+        f, e, kn = contact_law(delta, k)  # noqa: F821 (bound by _compile)
         fr = f / r
-        f0 = fr * d0
-        f1 = fr * d1
-        f2 = fr * d2
+        f0 = fr * b0a[q]
+        f1 = fr * b1a[q]
+        f2 = fr * b2a[q]
         dl[q] = delta
+        over += 1.0 if delta > lim else 0.0
         _scatter_pair(gi0, gi1, gi2, gj0, gj1, gj2, ia, ja, q, f0, f1, f2)
+    return over
 
 
 def _run_scatter_py(b0a, b1a, b2a, fra, gi0, gi1, gi2, gj0, gj1, gj2, ia, ja, nb):
@@ -170,7 +197,7 @@ def _run_scatter_py(b0a, b1a, b2a, fra, gi0, gi1, gi2, gj0, gj1, gj2, ia, ja, nb
         _scatter_pair(gi0, gi1, gi2, gj0, gj1, gj2, ia, ja, q, f0, f1, f2)
 
 
-def force_pass_py(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic):
+def force_pass_py(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic, lim, track):
     """Forces added into fbuf[t] (zero on entry), energy/virial/stiffness sums into acc[t], T = fbuf.shape[0].
 
     Structure of arrays: ``s`` (3, K) scaled positions, one contiguous row per component; ``fbuf`` (T, 3, K).
@@ -184,6 +211,9 @@ def force_pass_py(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic):
     ``mic``: the listed image of every pair is its nearest one (true while every cell edge exceeds twice any
     listed pair's span, see PairList.minimum_image), so d = (b - rint(b)) L with b = s_j - s_i, computed in
     the vectorised law loop, replaces the image-shift loads of the gather; otherwise n = ps[p] is used.
+    ``lim`` [m]: acc[t, A_OVER] = 1 when some pair's overlap exceeds it, else 0 (the blow-up check).  The largest
+    overlap acc[t, A_MAXOV] is of every pair on full passes and when ``track``; otherwise of the pairs in no
+    run only (a lean step needs the check, not the value).
 
     The pairs are ``runs`` (M, 3) uint32 rows (i0, j0, n), each the n pairs (i0 + t, j0 + t) (nearest images,
     n <= BLOCK; see neighbors.pair_runs), and the list (pi, pj, ps) of the other pairs, sorted by i.  A run's
@@ -210,8 +240,10 @@ def force_pass_py(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic):
         dla = np.empty(BLOCK)
         dlb = dla.view(np.int64)
         fra = np.empty(BLOCK)
+        ra = np.empty(BLOCK)
         mb = np.zeros(1, np.int64)
         maxbits = np.int64(0)
+        over = 0.0
         energy = 0.0
         ncont = 0.0
         sumfc = 0.0
@@ -245,9 +277,15 @@ def force_pass_py(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic):
                     for h in range(nch):
                         q0 = _chunk_start(h, nch, c, ja > ia)
                         n = min(c, nb - q0)
-                        _run_lean(s0, s1, s2, g0, g1, g2, g0, g1, g2, dla,  # noqa: F821 (bound by _compile)
-                                  np.uint64(ia + q0), np.uint64(ja + q0), np.uint64(n), L0, L1, L2, twoR, k)
-                        maxbits = _max_bits(maxbits, dlb, n)
+                        iu = np.uint64(ia + q0)
+                        ju = np.uint64(ja + q0)
+                        nu = np.uint64(n)
+                        _run_gather(s0, s1, s2, b0a, b1a, b2a, ra, iu, ju, nu,  # noqa: F821 (bound by _compile)
+                                    L0, L1, L2)
+                        over += _run_lean(b0a, b1a, b2a, ra, g0, g1, g2, g0, g1, g2,  # noqa: F821 (_compile)
+                                          dla, iu, ju, nu, twoR, k, lim)
+                        if track:
+                            maxbits = _max_bits(maxbits, dlb, n)
                     continue
                 for q in range(nb):
                     b0a[q] = s0[ja + q] - s0[ia + q]
@@ -394,13 +432,15 @@ def force_pass_py(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic):
             g1[ic] -= fi1
             g2[ic] -= fi2
         mb[0] = maxbits
+        maxov = mb.view(np.float64)[0]
         a = acc[t]
         for q in range(NACC):
             a[q] = 0.0
+        a[A_OVER] = 1.0 if over > 0.0 or maxov > lim else 0.0
         a[A_ENERGY] = energy
         a[A_NCONT] = ncont
         a[A_SUMFC] = sumfc
-        a[A_MAXOV] = mb.view(np.float64)[0]
+        a[A_MAXOV] = maxov
         a[A_VIR + 0] = wxx
         a[A_VIR + 1] = wyy
         a[A_VIR + 2] = wzz
@@ -972,12 +1012,12 @@ def chunk_steps_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps)
     for n in range(nsteps):
         step = step0 + n
         full = needs_sums(step, ctl)
-        force_pass(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic)
+        force_pass(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic, sy.max_overlap, full)
         reduce_acc(acc, tot)
         if not (tot[A_ENERGY] < 1e300):
             _consumed(fbuf)
             return FAIL_NAN, n
-        if tot[A_MAXOV] > sy.max_overlap:
+        if tot[A_OVER] > 0.0:  # an overlap above sy.max_overlap
             _consumed(fbuf)
             return FAIL_OVERLAP, n
         for a in range(3):
@@ -1028,7 +1068,7 @@ def lean_pass_py(sy: System, pr: Pairs, wk: Work):
     """One forces-only pass (as on the controller's prediction steps) of the variant at the component rows
     ``wk.s`` (to be filled by the caller, ``to_rows``), into ``wk.fbuf``."""
     force_pass(wk.s, sy.L, pr.i, pr.j, pr.shift, pr.runs, sy.radius, sy.k, sy.kso, wk.fbuf, wk.acc, False,
-               pr.minimum_image)
+               pr.minimum_image, sy.max_overlap, False)
 
 
 def _compile(parallel: bool, law, fuse: bool = True) -> dict:
@@ -1050,6 +1090,8 @@ def _compile(parallel: bool, law, fuse: bool = True) -> dict:
     ns["_pair_law"] = njit(cache=True, inline="always")(clone(_pair_law_py, ns, "_pair_law" + suffix))
     ns["_run_scatter"] = njit(cache=True, fastmath=FASTMATH, error_model="numpy", pipeline_class=NoAlias)(
         clone(_run_scatter_py, ns, "_run_scatter" + suffix))
+    ns["_run_gather"] = njit(cache=True, fastmath=FASTMATH, error_model="numpy", pipeline_class=NoAlias)(
+        clone(_run_gather_py, ns, "_run_gather" + suffix))
     ns["_run_lean"] = njit(cache=True, fastmath=FASTMATH, error_model="numpy", pipeline_class=NoAlias)(
         clone(_run_lean_py, ns, "_run_lean" + suffix))
     # sum_forces: evaluate(); chunk_steps before run_chunk, which calls it
@@ -1092,14 +1134,15 @@ def new_work(threads: int, beads: int) -> Work:
 
 
 def force_sums(s, box, pairs, radius, k, kso, *, law=HERTZ, threads: int = 1, full: bool = True,
-               mic: bool = False, parallel: bool = False, runs=None) -> dict:
+               mic: bool = False, parallel: bool = False, runs=None, overlap_limit: float = math.inf) -> dict:
     """One force pass at scaled positions ``s`` (K, 3) in the cell ``box`` (3,) over ``pairs`` = (i, j, shift)
     and, when given, the constant-offset ``runs`` (M, 3) (then ``pairs`` are the pairs in no run; see
     force_pass and PairList.runs).
 
     Returns ``forces`` (K, 3) [N], ``energy`` [J, total], ``virial`` (6,) xx yy zz yz xz xy [N m],
     ``contacts``, ``max_overlap`` [m], ``stiffness`` (3,) [N/m], ``sum_contact_force`` and
-    ``sum_net_force`` [N] (the sums only when ``full``; forces and max_overlap always).
+    ``sum_net_force`` [N] (the sums only when ``full``; forces and max_overlap always), and ``over_limit``:
+    whether some pair's overlap exceeds ``overlap_limit`` [m] (the run loop's blow-up check).
     """
     pi, pj, ps = pairs
     if runs is None:
@@ -1112,10 +1155,10 @@ def force_sums(s, box, pairs, radius, k, kso, *, law=HERTZ, threads: int = 1, fu
     acc = np.zeros((threads, NACC))
     tot = np.zeros(NACC)
     f = np.empty((s.shape[1], 3))
-    kern["force_pass"](s, box, pi, pj, ps, runs, radius, k, kso, fbuf, acc, full, mic)
+    kern["force_pass"](s, box, pi, pj, ps, runs, radius, k, kso, fbuf, acc, full, mic, overlap_limit, True)
     kern["sum_forces"](fbuf, f)
     reduce_acc(acc, tot)
     return dict(forces=f, energy=float(tot[A_ENERGY]), virial=tot[A_VIR:A_VIR + 6].copy(),
                 contacts=int(tot[A_NCONT]), max_overlap=float(tot[A_MAXOV]),
                 stiffness=tot[A_STIFF:A_STIFF + 3].copy(), sum_contact_force=float(tot[A_SUMFC]),
-                sum_net_force=float(net_force_sum(fbuf)))
+                sum_net_force=float(net_force_sum(fbuf)), over_limit=bool(tot[A_OVER] > 0.0))
