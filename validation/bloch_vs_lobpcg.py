@@ -101,6 +101,17 @@ def main(argv=None) -> int:
         else:
             print(text)
         return 0
+    if not a.runs:
+        print("bloch_vs_lobpcg: no RUN_DIR given (a trunk run of a seed-free sweep), and no --table FILE",
+              file=sys.stderr)
+        return 2
+    from beadpress.engine import rundir
+
+    for r in a.runs:
+        if not (r / rundir.BRANCH).is_file():
+            print(f"bloch_vs_lobpcg: RUN_DIR {str(r)!r}: no {rundir.BRANCH} there (a trunk run of a seed-free "
+                  "sweep holds one)", file=sys.stderr)
+            return 2
     rows = []
     for r in a.runs:
         d = compare(r)
