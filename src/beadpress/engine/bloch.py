@@ -169,13 +169,6 @@ class Modes:
                 "weight": self.weight, "strain": self.strain}
 
 
-def _bead_blocks(i, j, blocks, K: int) -> np.ndarray:
-    """sum over each bead's pairs (either end) of the pair blocks (P, 3, 3): (K, 3, 3), the diagonal blocks."""
-    flat = blocks.reshape(-1, 9)
-    return np.stack([np.bincount(i, flat[:, c], minlength=K) + np.bincount(j, flat[:, c], minlength=K)
-                     for c in range(9)], 1).reshape(K, 3, 3)
-
-
 def _norm2(blocks: np.ndarray) -> np.ndarray:
     """Spectral norms of symmetric 3x3 blocks (P, 3, 3)."""
     if not len(blocks):
@@ -208,6 +201,7 @@ def spectrum(box, positions, radius: float, k: float, goal, floor: float, cell: 
     ``blocks``: the per-pair Hessian terms (``stability._pair_blocks``, which the certificate passes: that module
     owns the formula and calls this one)."""
     from beadpress.engine._kernels import neighbors as _nb
+    from beadpress.engine._kernels.hessian import bead_blocks
     from beadpress.engine.contact import HERTZ
 
     law = HERTZ if law is None else law
@@ -237,12 +231,12 @@ def spectrum(box, positions, radius: float, k: float, goal, floor: float, cell: 
     if not len(Z) or Z.min() != Z.max() or Z[0] == 0:
         return None  # not every site has the same contacts: not the ideal lattice's
     # the state's scale: mean |diagonal| of its bead blocks
-    D = _bead_blocks(i, j, Kp, K)
+    D = bead_blocks(i, j, Kp, K)
     scale = float(np.abs(np.diagonal(D, axis1=1, axis2=2)).mean())
     scale = scale if scale > 0 else 1.0
     # the bound b on ||H - H0||_2
     dK = Kp - Kp0
-    dD = _bead_blocks(i, j, dK, K)
+    dD = bead_blocks(i, j, dK, K)
     w = _norm2(dK)
     rows = _norm2(dD) + np.bincount(i, w, minlength=K) + np.bincount(j, w, minlength=K)
     bound = float(rows.max(initial=0.0))

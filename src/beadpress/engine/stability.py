@@ -199,9 +199,9 @@ def largest_eigenvalue_bound(box, positions, radius: float, k: float, law=HERTZ)
     i, j, Kp = i[other], j[other], Kp[other]
     if not len(i):
         return 0.0
-    flat = Kp.reshape(-1, 9)
-    D = np.stack([np.bincount(i, flat[:, c], minlength=K) + np.bincount(j, flat[:, c], minlength=K)
-                  for c in range(9)], 1).reshape(K, 3, 3)
+    from beadpress.engine._kernels.hessian import bead_blocks
+
+    D = bead_blocks(i, j, Kp, K)
     w = np.abs(np.linalg.eigvalsh(Kp)).max(1)  # ||K_p||_2 of the symmetric pair block
     return float((np.linalg.eigvalsh(D)[:, -1] + np.bincount(i, w, minlength=K) + np.bincount(j, w, minlength=K)).max())
 

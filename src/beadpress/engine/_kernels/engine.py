@@ -130,9 +130,8 @@ def _run_gather_py(s0, s1, s2, b0a, b1a, b2a, ra, ia, ja, nb, L0, L1, L2):
     b = s_j - s_i into ``b*a[q]``, r = |d| into ``ra[q]``.  Reads the position rows only, so the run needs no
     cutting into chunks here; :func:`_run_lean_py` then evaluates the law and scatters.  Two loops rather than
     one: the square root of r here and the law's square root and division there are three divider operations
-    per pair, and in one loop their latency chains leave the divider idle part of the time (split: 12 % faster
-    lean pass, BCC 30^3, docs/performance.md, fourteenth session).  ``noalias``; ``ia``, ``ja``, ``nb``
-    unsigned: see :func:`_run_lean_py`."""
+    per pair, and in one loop their latency chains leave the divider idle part of the time (docs/performance.md,
+    "Lean steps in two loops").  ``noalias``; ``ia``, ``ja``, ``nb`` unsigned: see :func:`_run_lean_py`."""
     for q in range(nb):
         x = s0[ja + q] - s0[ia + q]
         y = s1[ja + q] - s1[ia + q]
@@ -1012,7 +1011,7 @@ def chunk_steps_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps)
     for n in range(nsteps):
         step = step0 + n
         full = needs_sums(step, ctl)
-        force_pass(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic, sy.max_overlap, full)
+        force_pass(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic, sy.max_overlap, False)
         reduce_acc(acc, tot)
         if not (tot[A_ENERGY] < 1e300):
             _consumed(fbuf)

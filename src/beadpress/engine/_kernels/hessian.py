@@ -19,6 +19,14 @@ from beadpress.engine._kernels.specialise import clone, law_suffix
 from beadpress.engine.contact import HERTZ
 
 
+def bead_blocks(i, j, blocks, K: int) -> np.ndarray:
+    """The diagonal blocks (K, 3, 3) of the bead part: for each bead the sum of the pair blocks K_p ``blocks``
+    (P, 3, 3) of its pairs (i, j) at either end (NumPy; the certificate's Gershgorin bound and Bloch's)."""
+    flat = blocks.reshape(-1, 9)
+    return np.stack([np.bincount(i, flat[:, c], minlength=K) + np.bincount(j, flat[:, c], minlength=K)
+                     for c in range(9)], 1).reshape(K, 3, 3)
+
+
 def pair_law_py(delta, k, F, kn):
     """F[p] = force(delta[p], k) [N] and kn[p] = stiffness(delta[p], k) = dF/d(delta) [N/m] of the law bound as
     ``contact_force`` / ``contact_stiffness`` (by :func:`pair_law`), for overlaps delta (P,) >= 0 [m]."""
