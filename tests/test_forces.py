@@ -244,3 +244,64 @@ def test_fused_runs_give_the_staged_numbers(lattice, cells, sites, parallel, T):
             assert np.array_equal(got[0][1], got[1][1])
             assert got[0][1][:, _k.A_MAXOV].max() == biggest
         assert np.abs(got[0][0]).max() > 0
+
+
+def test_fma_rounds_once():
+    """``intrinsics.fma(a, b, c)`` is a b + c rounded once (the exact value, by fractions, rounded to the
+    nearest double), which the twice-rounded a * b + c is not for some of the same inputs."""
+    from fractions import Fraction
+
+    from numba import njit
+
+    from beadpress.engine._kernels.intrinsics import fma
+
+    one = njit(lambda a, b, c: fma(a, b, c))
+    rng = np.random.default_rng(7)
+    a, b, c = rng.standard_normal((3, 400)) * np.exp(rng.uniform(-20, 20, (3, 400)))
+    twice = 0
+    for x, y, z in zip(a, b, c, strict=True):
+        exact = float(Fraction(x) * Fraction(y) + Fraction(z))
+        assert one(x, y, z) == exact
+        twice += x * y + z != exact
+    assert twice > 0
+
+
+@pytest.mark.parametrize("parallel,T", [(False, 1), (True, 2)])
+def test_pair_forces_round_as_pinned(parallel, T):
+    """Every pair force of a run, on lean and on full passes, fused and staged, is bit for bit the written-out
+    formula the kernel has always rounded to (the YADE agreement of BCC 12^3 under examples/protocols/yade.toml
+    turns on it, docs/validation.md): d = (b - rint b) L, kd = k delta, F d / r with
+    full passes:  r = sqrt(fma(d1, d1, fma(d0, d0, d2^2))),  F / r = ((kd) sqrt(delta)) * (1 / r);
+    lean passes:  r = sqrt(fma(d2, d2, fma(d1, d1, d0^2))),  F / r = ((kd) sqrt(delta)) / r.
+    Runs taken one at a time with their i- and j-ranges disjoint, so each j bead holds exactly its pair's force."""
+    import math
+
+    from beadpress.engine._kernels.intrinsics import fma
+
+    box, s, pl = _lattice_case("bcc", 8, 2)
+    s = np.mod(s + np.random.default_rng(11).normal(scale=0.01 * R / box.max(), size=s.shape), 1.0)
+    runs = [r for r in pl.runs if abs(int(r[1]) - int(r[0])) >= int(r[2])][:60]
+    assert len(runs) >= 20
+    no = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)))
+    compiled_fma = __import__("numba").njit(lambda a, b, c: fma(a, b, c))
+    checked = 0
+    for full, fuse in itertools.product((False, True), (True, False)):
+        kern = _k.variants(M.law, parallel, fuse=fuse)
+        for ia, ja, n in (tuple(int(v) for v in r) for r in runs):
+            wk = _k.new_work(T, len(s))
+            kern["force_pass"](np.ascontiguousarray(s.T), box, *no, np.array([[ia, ja, n]], np.uint32), R, M.k,
+                               M.kso, wk.fbuf, wk.acc, full, True, math.inf, False)
+            got = wk.fbuf.sum(0)[:, ja:ja + n]
+            for q in range(n):
+                b = s[ja + q] - s[ia + q]
+                d = (b - np.rint(b)) * box
+                if full:
+                    r = math.sqrt(compiled_fma(d[1], d[1], compiled_fma(d[0], d[0], d[2] * d[2])))
+                else:
+                    r = math.sqrt(compiled_fma(d[2], d[2], compiled_fma(d[1], d[1], d[0] * d[0])))
+                delta = max(2.0 * R - r, 0.0)
+                f = (M.k * delta) * math.sqrt(delta)
+                fr = f * (1.0 / r) if full else f / r
+                assert np.array_equal(got[:, q], fr * d), (full, fuse, ia, ja, q)
+                checked += delta > 0
+    assert checked > 1000

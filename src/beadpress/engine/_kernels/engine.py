@@ -17,6 +17,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
+from beadpress.engine._kernels.intrinsics import fma
 from beadpress.engine._kernels.layout import Control, Pairs, System, Work
 from beadpress.engine._kernels.specialise import NoAlias, clone, law_suffix
 from beadpress.engine.contact import HERTZ
@@ -146,6 +147,35 @@ def _run_gather_py(s0, s1, s2, b0a, b1a, b2a, ra, ia, ja, nb, L0, L1, L2):
         b1a[q] = d1
         b2a[q] = d2
         ra[q] = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+
+
+@njit(cache=True, inline="always")
+def _distance_full(d0, d1, d2):
+    """|d| [m] of a branch vector rounded as the full pass's sums loop always has: sqrt(fma(d1, d1, fma(d0, d0,
+    d2 d2))).  That loop computed |d| in its own body, where LLVM contracted d0^2 + d1^2 + d2^2 into this
+    form (the lean pass's :func:`_run_gather_py` gets sqrt(fma(d2, d2, fma(d1, d1, d0 d0)))); written out
+    with an explicit FMA, the distances can be gathered in a loop of their own and the full pass keeps its
+    numbers bit for bit (docs/performance.md, "The full pass's distances in a loop of their own")."""
+    return math.sqrt(fma(d1, d1, fma(d0, d0, d2 * d2)))
+
+
+def _run_gather_full_py(s0, s1, s2, b0a, b1a, b2a, ra, ia, ja, nb, L0, L1, L2):
+    """:func:`_run_gather_py` for a full pass: the same branch vectors, and distances by
+    :func:`_distance_full`.  ``noalias``; ``ia``, ``ja``, ``nb`` unsigned: see :func:`_run_lean_py`."""
+    for q in range(nb):
+        x = s0[ja + q] - s0[ia + q]
+        y = s1[ja + q] - s1[ia + q]
+        z = s2[ja + q] - s2[ia + q]
+        x -= np.rint(x)
+        y -= np.rint(y)
+        z -= np.rint(z)
+        d0 = x * L0
+        d1 = y * L1
+        d2 = z * L2
+        b0a[q] = d0
+        b1a[q] = d1
+        b2a[q] = d2
+        ra[q] = _distance_full(d0, d1, d2)
 
 
 def _run_lean_py(b0a, b1a, b2a, ra, gi0, gi1, gi2, gj0, gj1, gj2, dl, ia, ja, nb, twoR, k, lim):
@@ -286,12 +316,18 @@ def force_pass_py(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic, lim, 
                         if track:
                             maxbits = _max_bits(maxbits, dlb, n)
                     continue
-                for q in range(nb):
-                    b0a[q] = s0[ja + q] - s0[ia + q]
-                for q in range(nb):
-                    b1a[q] = s1[ja + q] - s1[ia + q]
-                for q in range(nb):
-                    b2a[q] = s2[ja + q] - s2[ia + q]
+                if fuse:
+                    # a full pass over a run: branch vectors and distances first (reads only, so the whole run
+                    # at once), so that the square root's latency does not hold up the sums' loop
+                    _run_gather_full(s0, s1, s2, b0a, b1a, b2a, ra, np.uint64(ia), np.uint64(ja),  # noqa: F821
+                                     np.uint64(nb), L0, L1, L2)
+                else:
+                    for q in range(nb):
+                        b0a[q] = s0[ja + q] - s0[ia + q]
+                    for q in range(nb):
+                        b1a[q] = s1[ja + q] - s1[ia + q]
+                    for q in range(nb):
+                        b2a[q] = s2[ja + q] - s2[ia + q]
                 start = 0
                 mi = True
             else:
@@ -331,14 +367,24 @@ def force_pass_py(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic, lim, 
                     b2a[q] = s2[j] + ps[p, 2] - si2
             # the law, on contiguous arrays; the force F d / r on j replaces the scaled difference in b*a
             if full:
+                if not fuse:
+                    # branch vectors (stored back into b*a) and distances first, in a loop of their own, as
+                    # _run_gather_full_py does for a run
+                    for q in range(nb):
+                        d0, d1, d2 = _branch(b0a, b1a, b2a, q, L0, L1, L2, mi)
+                        b0a[q] = d0
+                        b1a[q] = d1
+                        b2a[q] = d2
+                        ra[q] = _distance_full(d0, d1, d2)
                 for q in range(nb):  # with the energy, virial and stiffness sums
-                    d0, d1, d2 = _branch(b0a, b1a, b2a, q, L0, L1, L2, mi)
-                    # d stored back and F / r staged: the products in a loop of their own (in this one, under
-                    # reassociation, they would round differently from the lean pass's)
-                    b0a[q] = d0
-                    b1a[q] = d1
-                    b2a[q] = d2
-                    r, delta, f, e, kn = _pair_law(d0, d1, d2, twoR, k)  # noqa: F821 (bound by _compile)
+                    d0 = b0a[q]
+                    d1 = b1a[q]
+                    d2 = b2a[q]
+                    r = ra[q]
+                    delta = max(twoR - r, 0.0)
+                    # F / r staged: the products in a loop of their own (in this one, under reassociation, they
+                    # would round differently from the lean pass's)
+                    f, e, kn = contact_law(delta, k)  # noqa: F821 (bound by _compile)
                     ks = kso * math.sqrt(delta)
                     ir = 1.0 / r
                     fr = f * ir
@@ -1091,6 +1137,8 @@ def _compile(parallel: bool, law, fuse: bool = True) -> dict:
         clone(_run_scatter_py, ns, "_run_scatter" + suffix))
     ns["_run_gather"] = njit(cache=True, fastmath=FASTMATH, error_model="numpy", pipeline_class=NoAlias)(
         clone(_run_gather_py, ns, "_run_gather" + suffix))
+    ns["_run_gather_full"] = njit(cache=True, fastmath=FASTMATH, error_model="numpy", pipeline_class=NoAlias)(
+        clone(_run_gather_full_py, ns, "_run_gather_full" + suffix))
     ns["_run_lean"] = njit(cache=True, fastmath=FASTMATH, error_model="numpy", pipeline_class=NoAlias)(
         clone(_run_lean_py, ns, "_run_lean" + suffix))
     # sum_forces: evaluate(); chunk_steps before run_chunk, which calls it
