@@ -69,3 +69,38 @@ def test_a_large_simulation_samples_with_the_parallel_pass_equal_to_the_serial_o
     np.testing.assert_allclose(fast.virial, slow.virial, rtol=1e-12)
     for a in ("energy", "sum_contact_force", "sum_net_force"):
         assert getattr(fast, a) == pytest.approx(getattr(slow, a), rel=1e-9), a
+
+
+def _state_bits(sim):
+    st = sim.state
+    return st.step, st.scaled.tobytes(), st.velocity.tobytes(), st.lengths.tobytes(), st.controller.tobytes()
+
+
+def test_a_sample_primes_the_next_step_without_changing_a_number():
+    """On two threads a sample's full pass is the kernel's, left in its buffers for the next step: the row is
+    Simulation.forces' to the bit, the run goes on bit for bit as one that never samples, and a pass that is
+    stale (a lean step next, beads moved after the sample) is thrown away, not used."""
+    from beadpress.engine.config import Config
+    from beadpress.engine.observables import sample
+    from beadpress.engine.simulate import Simulation
+
+    cfg = Config().with_overrides(["packing.cells=13", "packing.perturbation=1e-2", "engine.threads=2"])
+    a, b = Simulation.from_config(cfg), Simulation.from_config(cfg)
+    assert a.threads == 2 and a.controller.global_update == 5
+    for n in (100, 100, 3, 97, 50):  # a sample at step 203: a lean step comes next
+        a.advance(n)
+        b.advance(n)
+        row = a.sample()
+        assert a._work.primed[0] == 1
+        assert row == sample(a.state, a.forces(), R, cfg.loading.sigma0, a.material.mass)
+        assert _state_bits(a) == _state_bits(b)
+    a.advance(20)
+    b.advance(20)
+    assert _state_bits(a) == _state_bits(b) and a._work.primed[0] == 0
+    # beads moved after the sample (as a kick does): the primed pass is stale
+    a.sample()
+    for sim in (a, b):
+        sim.state.scaled[7, 1] += 1e-9
+    a.advance(30)
+    b.advance(30)
+    assert _state_bits(a) == _state_bits(b)

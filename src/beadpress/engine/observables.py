@@ -70,8 +70,12 @@ def evaluate(box, scaled, radius, k, kso=0.0, pairs=None, threads: int = 1, law=
         pairs = _nb.build_pairs(s_use, box, 2.0 * radius * (1.0 + 1e-9))
     else:  # the pairs' image shifts refer to the positions as they are (not wrapped)
         s_use = np.ascontiguousarray(scaled, dtype=np.float64)
-    r = _k.force_sums(s_use, box, pairs, radius, k, kso, law=law, threads=threads, runs=runs, mic=mic,
-                      parallel=parallel)
+    return from_sums(_k.force_sums(s_use, box, pairs, radius, k, kso, law=law, threads=threads, runs=runs, mic=mic,
+                                   parallel=parallel))
+
+
+def from_sums(r: dict) -> ForcePass:
+    """The ForcePass of a kernel pass's dict (``_kernels.engine.force_sums``, ``primed_full_pass``)."""
     return ForcePass(forces=r["forces"], energy=r["energy"], virial=_tensor(r["virial"]), contacts=r["contacts"],
                      max_overlap=r["max_overlap"], stiffness=r["stiffness"], sum_contact_force=r["sum_contact_force"],
                      sum_net_force=r["sum_net_force"])

@@ -29,7 +29,7 @@ from beadpress.engine.contact import Hertz
 from beadpress.engine.controller import PeriTriax
 from beadpress.engine.integrator import time_step
 from beadpress.engine.neighbours import PairList, spatial_sort
-from beadpress.engine.observables import evaluate, sample
+from beadpress.engine.observables import evaluate, from_sums, sample
 from beadpress.engine.state import State
 from beadpress.engine.writers import Periodic, Run, default_writers, progress_writers
 from beadpress.errors import BeadpressError, SimulationError  # noqa: F401 (SimulationError: the API)
@@ -259,17 +259,41 @@ class Simulation:
         return evaluate(st.lengths, st.scaled, m.radius, m.k, m.kso, law=m.law, **kw)
 
     def sample(self) -> dict:
+        """The observables of now (one timeseries row).  On more than one thread its full pass is the step
+        kernel's own (:meth:`forces`' numbers), made into the kernel's buffers and left there: a sample falls
+        on a step that needs the sums (``output.sample_every`` is a multiple of ``global_update`` by default),
+        and the next :meth:`advance` takes that pass as its first step's instead of making it again, while the
+        state, cell and pair list are as they were (:meth:`_primed_key`)."""
         t0 = time.perf_counter()
-        row = sample(self.state, self.forces(), self.material.radius, self.config.loading.sigma0,
-                     self.material.mass)
+        if self.threads > 1:
+            sy, pr, _, wk = self._kernel_args()
+            fp = from_sums(_k.primed_full_pass(sy, pr, wk, self.material.law))
+            self._primed = self._primed_key()
+        else:
+            fp = self.forces()
+        row = sample(self.state, fp, self.material.radius, self.config.loading.sigma0, self.material.mass)
         self.timers["sample"] += time.perf_counter() - t0
         return row
+
+    def _primed_key(self) -> tuple:
+        """What a primed pass (:meth:`sample`) depends on beside the positions: step, cell, pair list."""
+        st, pl = self.state, self.pairs
+        return st.step, st.lengths.tobytes(), id(pl), pl.builds, id(self._work)
+
+    def _unprime_if_stale(self) -> None:
+        """Clear the kernel's buffers of a sample's pass that is no longer of the present state."""
+        wk = self._work
+        if wk.primed[0] and not (getattr(self, "_primed", None) == self._primed_key()
+                                 and _k.same_rows(wk.s, self.state.scaled)):
+            wk.fbuf[:] = 0.0
+            wk.primed[0] = 0
 
     def advance(self, nsteps: int) -> int:
         """Run up to ``nsteps`` steps (rebuilding the pair list as needed).  Returns the status code
         (CHUNK_DONE or CONVERGED); raises SimulationError on numerical failure."""
         st = self.state
         left = nsteps
+        self._unprime_if_stale()
         while left > 0:
             pl = self.pairs
             t0 = time.perf_counter()

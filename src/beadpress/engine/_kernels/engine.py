@@ -1018,7 +1018,10 @@ def chunk_steps_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps)
     the next step).  Stops early on CONVERGED (right after the controller's check, leaving the beads where
     convergence was verified; the step counts as done, as YADE counts the doneHook's step), REBUILD, FAIL_NAN,
     FAIL_OVERLAP (delta > sy.max_overlap) or FAIL_CELL (an edge below ``sy.min_cell``).  ``wk.tot`` holds the
-    sums of the last force pass; ``pr.minimum_image``: see force_pass.
+    sums of the last force pass; ``pr.minimum_image``: see force_pass.  ``wk.primed[0]`` = 1: ``wk.fbuf`` and
+    ``wk.acc`` already hold the full pass of the rows ``wk.s`` (made by ``Simulation.sample`` with the same
+    variant and arguments, so the same numbers): a first step that needs the sums takes it instead of passing
+    again; any other clears the buffers first.  Cleared on entry.
 
     Pair-list validity: ``pr.drift[0]`` accumulates sum over steps of max_i |u_i| dt, a bound on every bead's
     displacement relative to the cell since the list was built; the list (built with radius rlist at cell
@@ -1054,10 +1057,16 @@ def chunk_steps_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps)
     # (_consumed); the kick spans are the list's, made once per build (PairList.kick_spans)
     spans = pr.spans
     sp0 = pr.sp0
+    # the first step's full pass may be done already: Simulation.sample's, of these rows, into these buffers
+    primed = wk.primed[0] != 0 and needs_sums(step0, ctl)
+    if wk.primed[0] != 0 and not primed:
+        _consumed(fbuf)  # a lean step comes first: its pass adds into zeroed buffers
+    wk.primed[0] = 0
     for n in range(nsteps):
         step = step0 + n
         full = needs_sums(step, ctl)
-        force_pass(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic, sy.max_overlap, False)
+        if not (n == 0 and primed):
+            force_pass(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic, sy.max_overlap, False)
         reduce_acc(acc, tot)
         if not (tot[A_ENERGY] < 1e300):
             _consumed(fbuf)
@@ -1107,6 +1116,20 @@ def chunk_steps_py(sy: System, pr: Pairs, ctl: Control, wk: Work, step0, nsteps)
         if lam * rlist - 2.0 * drift[0] * big / lam <= twoR:
             return REBUILD, n + 1
     return CHUNK_DONE, nsteps
+
+
+@njit(cache=True)
+def same_rows(rows, a):
+    """Whether the component rows ``rows`` (3, K) hold exactly the array ``a`` (K, 3) (bit for bit: -0 and 0
+    differ, and a NaN never matches)."""
+    K = a.shape[0]
+    for c in range(3):
+        for i in range(K):
+            x = rows[c, i]
+            y = a[i, c]
+            if not (x == y and math.copysign(1.0, x) == math.copysign(1.0, y)):
+                return False
+    return True
 
 
 def lean_pass_py(sy: System, pr: Pairs, wk: Work):
@@ -1177,7 +1200,7 @@ NO_RUNS = np.zeros((0, 3), np.uint32)
 def new_work(threads: int, beads: int) -> Work:
     """Zeroed scratch for ``threads`` force buffers and ``beads`` beads."""
     return Work(np.zeros((threads, 3, beads)), np.zeros((threads, NACC)), np.zeros(NACC), np.zeros((3, beads)),
-                np.zeros((3, beads)))
+                np.zeros((3, beads)), np.zeros(1, np.int64))
 
 
 def force_sums(s, box, pairs, radius, k, kso, *, law=HERTZ, threads: int = 1, full: bool = True,
@@ -1200,12 +1223,35 @@ def force_sums(s, box, pairs, radius, k, kso, *, law=HERTZ, threads: int = 1, fu
     # f is written whole by sum_forces
     fbuf = np.zeros((threads, 3, s.shape[1]))
     acc = np.zeros((threads, NACC))
-    tot = np.zeros(NACC)
     f = np.empty((s.shape[1], 3))
     kern["force_pass"](s, box, pi, pj, ps, runs, radius, k, kso, fbuf, acc, full, mic, overlap_limit, True)
+    return _sums(kern, fbuf, acc, f)
+
+
+def _sums(kern, fbuf, acc, f) -> dict:
+    """force_sums's dict from a pass's buffers: forces summed into ``f`` (K, 3), the accumulators reduced."""
+    tot = np.zeros(NACC)
     kern["sum_forces"](fbuf, f)
     reduce_acc(acc, tot)
     return dict(forces=f, energy=float(tot[A_ENERGY]), virial=tot[A_VIR:A_VIR + 6].copy(),
                 contacts=int(tot[A_NCONT]), max_overlap=float(tot[A_MAXOV]),
                 stiffness=tot[A_STIFF:A_STIFF + 3].copy(), sum_contact_force=float(tot[A_SUMFC]),
                 sum_net_force=float(net_force_sum(fbuf)), over_limit=bool(tot[A_OVER] > 0.0))
+
+
+def primed_full_pass(sy: System, pr: Pairs, wk: Work, law=HERTZ) -> dict:
+    """The full pass of the state ``sy`` as the step kernel's parallel variant makes it on a step that needs the
+    sums, made into ``wk`` and left there (``wk.primed[0]`` = 1) for the next ``run_chunk`` to take as its first
+    step's pass (chunk_steps) instead of making it again.  Returns force_sums's dict of it (the same numbers as
+    ``force_sums(..., runs=pr.runs, mic=pr.minimum_image, threads=T, parallel=True)``: the same variant,
+    arguments and buffer count; only ``over_limit`` is of ``sy.max_overlap``).  The caller keeps ``wk.s``,
+    ``sy.L`` and the pair list as they are until that call, or clears the buffers (``wk.fbuf[:] = 0``,
+    ``wk.primed[0] = 0``)."""
+    kern = variants(law, True)
+    if wk.primed[0] != 0:
+        wk.fbuf[:] = 0.0
+    to_rows(sy.s, wk.s)
+    kern["force_pass"](wk.s, sy.L, pr.i, pr.j, pr.shift, pr.runs, sy.radius, sy.k, sy.kso, wk.fbuf, wk.acc, True,
+                       pr.minimum_image, sy.max_overlap, False)
+    wk.primed[0] = 1
+    return _sums(kern, wk.fbuf, wk.acc, np.empty((wk.s.shape[1], 3)))

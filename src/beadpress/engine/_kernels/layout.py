@@ -115,6 +115,7 @@ class Work(NamedTuple):
     tot: np.ndarray  # (NACC,) the sums of the last force pass
     s: np.ndarray  # (3, K) the scaled positions as the kernel steps them (component rows; System.s on return)
     u: np.ndarray  # (3, K) the fluctuating velocities, likewise
+    primed: np.ndarray  # (1,) int64: 1 while fbuf / acc hold the full pass of the rows s (Simulation.sample's)
 
 
 def control(goal, mask, max_rate, rel_tol, abs_tol, max_unbalanced, grow_damping, global_update,
