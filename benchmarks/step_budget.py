@@ -102,22 +102,20 @@ def _sqrt_fma_loop(x, o, n):
             o[q] = _sqrt_fma(x[q])
 
 
-@njit(**_opts)
-def _law_loop(x, o, n):
-    for _ in range(n):
-        for q in range(x.shape[0]):
-            r = math.sqrt(x[q])
-            d = max(2.0 - r, 0.0)
-            o[q] = d * math.sqrt(d) / r
+def _law(root):
+    """The lean law's loop (two square roots and a division per pair) with ``root`` for the law's own root."""
+    @njit(**_opts)
+    def loop(x, o, n):
+        for _ in range(n):
+            for q in range(x.shape[0]):
+                r = math.sqrt(x[q])
+                d = max(2.0 - r, 0.0)
+                o[q] = d * root(d) / r
+    return loop
 
 
-@njit(**_opts)
-def _law_fma_loop(x, o, n):
-    for _ in range(n):
-        for q in range(x.shape[0]):
-            r = math.sqrt(x[q])
-            d = max(2.0 - r, 0.0)
-            o[q] = d * _sqrt_fma(d) / r
+_law_loop = _law(njit(inline="always")(lambda d: math.sqrt(d)))
+_law_fma_loop = _law(_sqrt_fma)
 
 
 def _best(fn, reps=7, clock=time.thread_time):

@@ -9,7 +9,6 @@ the commit is the one the file's name gives (``study_profile-<commit>.json``).
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -34,18 +33,9 @@ def table(path: Path) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("json", type=Path)
-    ap.add_argument("--docs", nargs=2, metavar=("DOC", "NAME"))
-    a = ap.parse_args(argv)
-    text = table(a.json)
-    if not a.docs:
-        print(text)
-        return 0
-    from beadpress.study.report import replace_block
+    from beadpress.study.report import table_main
 
-    replace_block(a.docs[0], "study_profile", a.docs[1], text)
-    return 0
+    return table_main(argv, __doc__.splitlines()[0], "json", "study_profile", table)
 
 
 if __name__ == "__main__":

@@ -10,7 +10,6 @@ text between ``<!-- vs_probe:NAME -->`` and ``<!-- /vs_probe:NAME -->``.
 
 from __future__ import annotations
 
-import argparse
 import re
 import statistics
 import sys
@@ -50,18 +49,9 @@ def table(path: Path) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("log", type=Path)
-    ap.add_argument("--docs", nargs=2, metavar=("DOC", "NAME"))
-    a = ap.parse_args(argv)
-    text = table(a.log)
-    if not a.docs:
-        print(text)
-        return 0
-    from beadpress.study.report import replace_block
+    from beadpress.study.report import table_main
 
-    replace_block(a.docs[0], "vs_probe", a.docs[1], text)
-    return 0
+    return table_main(argv, __doc__.splitlines()[0], "log", "vs_probe", table)
 
 
 if __name__ == "__main__":

@@ -37,6 +37,24 @@ def replace_block(doc, tag: str, name: str, text: str) -> None:
     doc.write_text(s[:i] + "\n" + text + "\n" + s[j:])
 
 
+def table_main(argv, description: str, source: str, tag: str, table) -> int:
+    """The command line of a script that renders a stored result as a markdown table: ``SOURCE`` (a path; the
+    argument is named ``source``), printed as ``table(path)``, or with ``--docs DOC NAME`` written into DOC's
+    block ``tag:NAME`` (:func:`replace_block`).  Returns the exit status."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description=description)
+    ap.add_argument(source, type=Path)
+    ap.add_argument("--docs", nargs=2, metavar=("DOC", "NAME"))
+    a = ap.parse_args(argv)
+    text = table(getattr(a, source))
+    if a.docs:
+        replace_block(a.docs[0], tag, a.docs[1], text)
+    else:
+        print(text)
+    return 0
+
+
 def _fmt(v, spec=".4f"):
     try:
         if isinstance(v, float) and math.isnan(v):

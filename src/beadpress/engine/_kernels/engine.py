@@ -124,44 +124,36 @@ def _scatter_pair(gi0, gi1, gi2, gj0, gj1, gj2, ia, ja, q, f0, f1, f2):
     gj2[ja + q] += f2
 
 
-def _run_gather_py(s0, s1, s2, b0a, b1a, b2a, ra, ia, ja, nb, L0, L1, L2):
-    """Branch vectors and distances of one constant-offset run on a lean step, into L1 buffers.
-
-    The pairs (ia + q, ja + q), q < nb (nearest images), as in :func:`force_pass_py`: d = (b - rint(b)) L with
-    b = s_j - s_i into ``b*a[q]``, r = |d| into ``ra[q]``.  Reads the position rows only, so the run needs no
-    cutting into chunks here; :func:`_run_lean_py` then evaluates the law and scatters.  Two loops rather than
-    one: the square root of r here and the law's square root and division there are three divider operations
-    per pair, and in one loop their latency chains leave the divider idle part of the time (docs/performance.md,
-    "Lean steps in two loops").  ``noalias``; ``ia``, ``ja``, ``nb`` unsigned: see :func:`_run_lean_py`."""
-    for q in range(nb):
-        x = s0[ja + q] - s0[ia + q]
-        y = s1[ja + q] - s1[ia + q]
-        z = s2[ja + q] - s2[ia + q]
-        x -= np.rint(x)
-        y -= np.rint(y)
-        z -= np.rint(z)
-        d0 = x * L0
-        d1 = y * L1
-        d2 = z * L2
-        b0a[q] = d0
-        b1a[q] = d1
-        b2a[q] = d2
-        ra[q] = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+@njit(cache=True, inline="always")
+def _distance_lean(d0, d1, d2):
+    """|d| [m] of a branch vector as a lean pass rounds it: sqrt(fma(d2, d2, fma(d1, d1, d0 d0))), the form
+    LLVM gave d0^2 + d1^2 + d2^2 in the lean loops, written out (``_kernels/intrinsics.fma``) so that no change
+    of a loop around it can move it (tests/test_forces.py, ``test_pair_forces_round_as_pinned``)."""
+    return math.sqrt(fma(d2, d2, fma(d1, d1, d0 * d0)))
 
 
 @njit(cache=True, inline="always")
 def _distance_full(d0, d1, d2):
     """|d| [m] of a branch vector rounded as the full pass's sums loop always has: sqrt(fma(d1, d1, fma(d0, d0,
     d2 d2))).  That loop computed |d| in its own body, where LLVM contracted d0^2 + d1^2 + d2^2 into this
-    form (the lean pass's :func:`_run_gather_py` gets sqrt(fma(d2, d2, fma(d1, d1, d0 d0)))); written out
-    with an explicit FMA, the distances can be gathered in a loop of their own and the full pass keeps its
-    numbers bit for bit (docs/performance.md, "The full pass's distances in a loop of their own")."""
+    form (not :func:`_distance_lean`'s); written out with an explicit FMA, the distances can be gathered in a
+    loop of their own and the full pass keeps its numbers bit for bit (docs/performance.md, "The full pass's
+    distances in a loop of their own")."""
     return math.sqrt(fma(d1, d1, fma(d0, d0, d2 * d2)))
 
 
-def _run_gather_full_py(s0, s1, s2, b0a, b1a, b2a, ra, ia, ja, nb, L0, L1, L2):
-    """:func:`_run_gather_py` for a full pass: the same branch vectors, and distances by
-    :func:`_distance_full`.  ``noalias``; ``ia``, ``ja``, ``nb`` unsigned: see :func:`_run_lean_py`."""
+def _run_gather_py(s0, s1, s2, b0a, b1a, b2a, ra, ia, ja, nb, L0, L1, L2):
+    """Branch vectors and distances of one constant-offset run, into L1 buffers.
+
+    The pairs (ia + q, ja + q), q < nb (nearest images), as in :func:`force_pass_py`: d = (b - rint(b)) L with
+    b = s_j - s_i into ``b*a[q]``, r = |d| into ``ra[q]`` by ``_distance``: compiled twice (``_compile``), as
+    ``_run_gather`` with :func:`_distance_lean` for a lean step's runs, which :func:`_run_lean_py` then
+    evaluates and scatters, and as ``_run_gather_full`` with :func:`_distance_full` for a full step's, which
+    the sums' loop reads.  Reads the position rows only, so the run needs no cutting into chunks here.  Two
+    loops rather than one: the square root of r here and the law's square root and division there are three
+    divider operations per pair, and in one loop their latency chains leave the divider idle part of the time
+    (docs/performance.md, "Lean steps in two loops").  ``noalias``; ``ia``, ``ja``, ``nb`` unsigned: see
+    :func:`_run_lean_py`."""
     for q in range(nb):
         x = s0[ja + q] - s0[ia + q]
         y = s1[ja + q] - s1[ia + q]
@@ -175,7 +167,7 @@ def _run_gather_full_py(s0, s1, s2, b0a, b1a, b2a, ra, ia, ja, nb, L0, L1, L2):
         b0a[q] = d0
         b1a[q] = d1
         b2a[q] = d2
-        ra[q] = _distance_full(d0, d1, d2)
+        ra[q] = _distance(d0, d1, d2)  # noqa: F821 (bound by _compile)
 
 
 def _run_lean_py(b0a, b1a, b2a, ra, gi0, gi1, gi2, gj0, gj1, gj2, dl, ia, ja, nb, twoR, k, lim):
@@ -369,7 +361,7 @@ def force_pass_py(s, L, pi, pj, ps, runs, R, k, kso, fbuf, acc, full, mic, lim, 
             if full:
                 if not fuse:
                     # branch vectors (stored back into b*a) and distances first, in a loop of their own, as
-                    # _run_gather_full_py does for a run
+                    # _run_gather_full does for a run
                     for q in range(nb):
                         d0, d1, d2 = _branch(b0a, b1a, b2a, q, L0, L1, L2, mi)
                         b0a[q] = d0
@@ -1158,10 +1150,9 @@ def _compile(parallel: bool, law, fuse: bool = True) -> dict:
     ns["_pair_law"] = njit(cache=True, inline="always")(clone(_pair_law_py, ns, "_pair_law" + suffix))
     ns["_run_scatter"] = njit(cache=True, fastmath=FASTMATH, error_model="numpy", pipeline_class=NoAlias)(
         clone(_run_scatter_py, ns, "_run_scatter" + suffix))
-    ns["_run_gather"] = njit(cache=True, fastmath=FASTMATH, error_model="numpy", pipeline_class=NoAlias)(
-        clone(_run_gather_py, ns, "_run_gather" + suffix))
-    ns["_run_gather_full"] = njit(cache=True, fastmath=FASTMATH, error_model="numpy", pipeline_class=NoAlias)(
-        clone(_run_gather_full_py, ns, "_run_gather_full" + suffix))
+    for name, distance in (("_run_gather", _distance_lean), ("_run_gather_full", _distance_full)):
+        ns[name] = njit(cache=True, fastmath=FASTMATH, error_model="numpy", pipeline_class=NoAlias)(
+            clone(_run_gather_py, dict(ns, _distance=distance), name + suffix))
     ns["_run_lean"] = njit(cache=True, fastmath=FASTMATH, error_model="numpy", pipeline_class=NoAlias)(
         clone(_run_lean_py, ns, "_run_lean" + suffix))
     # sum_forces: evaluate(); chunk_steps before run_chunk, which calls it
