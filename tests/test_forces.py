@@ -246,16 +246,22 @@ def test_fused_runs_give_the_staged_numbers(lattice, cells, sites, parallel, T):
         assert np.abs(got[0][0]).max() > 0
 
 
+@functools.cache
+def _fma():
+    """``intrinsics.fma`` callable from Python (compiled on first use)."""
+    from numba import njit
+
+    from beadpress.engine._kernels.intrinsics import fma
+
+    return njit(lambda a, b, c: fma(a, b, c))
+
+
 def test_fma_rounds_once():
     """``intrinsics.fma(a, b, c)`` is a b + c rounded once (the exact value, by fractions, rounded to the
     nearest double), which the twice-rounded a * b + c is not for some of the same inputs."""
     from fractions import Fraction
 
-    from numba import njit
-
-    from beadpress.engine._kernels.intrinsics import fma
-
-    one = njit(lambda a, b, c: fma(a, b, c))
+    one = _fma()
     rng = np.random.default_rng(7)
     a, b, c = rng.standard_normal((3, 400)) * np.exp(rng.uniform(-20, 20, (3, 400)))
     twice = 0
@@ -276,14 +282,12 @@ def test_pair_forces_round_as_pinned(parallel, T):
     Runs taken one at a time with their i- and j-ranges disjoint, so each j bead holds exactly its pair's force."""
     import math
 
-    from beadpress.engine._kernels.intrinsics import fma
-
     box, s, pl = _lattice_case("bcc", 8, 2)
     s = np.mod(s + np.random.default_rng(11).normal(scale=0.01 * R / box.max(), size=s.shape), 1.0)
     runs = [r for r in pl.runs if abs(int(r[1]) - int(r[0])) >= int(r[2])][:60]
     assert len(runs) >= 20
     no = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)))
-    compiled_fma = __import__("numba").njit(lambda a, b, c: fma(a, b, c))
+    compiled_fma = _fma()
     checked = 0
     for full, fuse in itertools.product((False, True), (True, False)):
         kern = _k.variants(M.law, parallel, fuse=fuse)

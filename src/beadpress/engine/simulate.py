@@ -229,6 +229,7 @@ class Simulation:
         K = self.state.scaled.shape[0]
         T = self.threads
         self._work = _k.new_work(T, K)
+        self._primed = None  # _primed_key of the pass a sample left in _work (sample, _unprime_if_stale)
         R = self.material.radius
         self.rlist = 2.0 * R + self.config.engine.skin * R
         t0 = time.perf_counter()
@@ -283,8 +284,7 @@ class Simulation:
     def _unprime_if_stale(self) -> None:
         """Clear the kernel's buffers of a sample's pass that is no longer of the present state."""
         wk = self._work
-        if wk.primed[0] and not (getattr(self, "_primed", None) == self._primed_key()
-                                 and _k.same_rows(wk.s, self.state.scaled)):
+        if wk.primed[0] and not (self._primed == self._primed_key() and _k.same_rows(wk.s, self.state.scaled)):
             wk.fbuf[:] = 0.0
             wk.primed[0] = 0
 

@@ -61,8 +61,9 @@ FASTMATH = {"reassoc", "contract", "nsz"}
 
 
 def _pair_law_py(d0, d1, d2, twoR, k):
-    """(r, delta, F, U, kn) of a pair with branch vector d; delta = 0 (law gives zeros) when apart."""
-    r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    """(r, delta, F, U, kn) of a pair with branch vector d, r as a lean pass rounds it (:func:`_distance_lean`);
+    delta = 0 (law gives zeros) when apart."""
+    r = _distance_lean(d0, d1, d2)
     delta = max(twoR - r, 0.0)
     f, e, kn = contact_law(delta, k)  # noqa: F821 (bound by _compile)
     return r, delta, f, e, kn
