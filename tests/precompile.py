@@ -22,10 +22,22 @@ SETS = ("structure", "engine")
 def structure() -> None:
     """Identification (Classifier, grains, templates, symmetry) of beadpress's own cI16 and hcp end frames
     and of a dense random packing (amorphous: the grains' and PTM's paths on disorder), the descriptors' numpy
-    reference and the close-packed fits' wide seed search."""
+    reference and the close-packed fits' wide seed search; first, two engine kernels that take no simulation
+    and that the engine set reaches only late (the frame writer's formatter, the bead re-sort, the parallel
+    force pass called from Python): ~25 s that balance the two sets (before, side by side, ~105 s and ~77 s)."""
     sys.path.insert(0, os.path.join(HERE, "structure"))
     import numpy as np
     from structure_helpers import random_dense_packing
+
+    from beadpress.engine import io, neighbours
+    from beadpress.engine._kernels import engine as _k
+
+    rows = np.random.default_rng(0).random((4, 3))
+    io._rows("X ", rows)
+    neighbours.spatial_sort(rows, 0.25)
+    # the parallel force pass called from Python (as the sample's primed pass is), on any typed pair list
+    pairs = np.array([0], np.uint32), np.array([1], np.uint32), np.zeros((1, 3), np.int8)
+    _k.force_sums(rows, np.ones(3), pairs, 0.3, 1.0, 1.0, threads=2, parallel=True)
 
     from beadpress.structure import _features, _templates, identify
     from beadpress.structure.io import read_structure
@@ -45,10 +57,11 @@ def structure() -> None:
 
 def engine() -> None:
     """A small run through the CLI's path (written, no identification: that is the other set), the stability
-    certificate on the sparse path, the forces-only pass alone, the bead re-sort, the law's functions called
+    certificate on the sparse path, the forces-only pass alone, the law's functions called
     from Python, the parallel pair-list build and the parallel twin of every serial step kernel (same
-    signatures; a real parallel run needs >= PARALLEL_MIN_BEADS beads)."""
-    from beadpress.engine import neighbours, simulate
+    signatures; a real parallel run needs >= PARALLEL_MIN_BEADS beads).  The frame formatter and the bead
+    re-sort and the Python-called parallel force pass are the structure set's (it makes them first)."""
+    from beadpress.engine import simulate
     from beadpress.engine._kernels import engine as _k
     from beadpress.engine._kernels import neighbors as _nb
     from beadpress.engine.config import Config
@@ -65,7 +78,6 @@ def engine() -> None:
             parallel[name].compile(sig)
     # after the twins: the suite runs these serial only
     sim.lean_force_pass()()  # the benchmark's pass alone
-    neighbours.spatial_sort(sim.state.scaled, 0.25)  # the bead re-sort
     for f in (sim.material.force, sim.material.stiffness, sim.material.energy, sim.material.overlap):
         f(1e-6)  # the law called from Python (the material's methods)
     sim.material.law.pair(1e-6, sim.material.k)

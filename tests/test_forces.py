@@ -214,6 +214,12 @@ def _lattice_case(lattice, cells, sites):
     return box, s, PairList.build(s, box, 2.2 * R)
 
 
+#: The tests that compile the staged variants (variants(..., fuse=False): test-only, ~15 s of compiling each on
+#: two threads) share one worker, so that they are compiled once per suite.
+STAGED = pytest.mark.xdist_group("staged-variants")
+
+
+@STAGED
 @pytest.mark.parametrize("lattice,cells,sites", [("bcc", 8, 2), ("sc", 12, 1), ("hcp", 6, 2)])
 @pytest.mark.parametrize("parallel,T", [(False, 1), (True, 2)])
 def test_fused_runs_give_the_staged_numbers(lattice, cells, sites, parallel, T):
@@ -272,6 +278,7 @@ def test_fma_rounds_once():
     assert twice > 0
 
 
+@STAGED
 @pytest.mark.parametrize("parallel,T", [(False, 1), (True, 2)])
 def test_pair_forces_round_as_pinned(parallel, T):
     """Every pair force of a run, on lean and on full passes, fused and staged, is bit for bit the written-out
@@ -286,7 +293,7 @@ def test_pair_forces_round_as_pinned(parallel, T):
     s = np.mod(s + np.random.default_rng(11).normal(scale=0.01 * R / box.max(), size=s.shape), 1.0)
     runs = [r for r in pl.runs if abs(int(r[1]) - int(r[0])) >= int(r[2])][:60]
     assert len(runs) >= 20
-    no = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)))
+    no = (pl.rest_i[:0], pl.rest_j[:0], pl.rest_shift[:0])  # no other pairs, typed as a run's are (one compile)
     compiled_fma = _fma()
     checked = 0
     for full, fuse in itertools.product((False, True), (True, False)):
