@@ -3,8 +3,10 @@
 Every kernel is ``cache=True``, but on a cold cache each worker (and each ``beadpress`` subprocess a test
 starts before the cache is written) compiles the same kernels itself: on two cores the suite paid the
 compilation (~1.5 min) twice.  ``conftest.py`` runs ``python tests/precompile.py structure`` and
-``... engine`` side by side from the xdist controller (the two sets share no kernel, so they are compiled
-once, on both cores); the workers then load them from the cache.  It only calls the package's own entry
+``... engine`` side by side from the xdist controller (the two sets compile different kernels, so each is
+compiled once, on both cores; the one signature both reach, the parallel force pass called from Python, the
+structure set makes in its first seconds and the engine set ~a minute later loads from the cache); the
+workers then load them from the cache.  It only calls the package's own entry
 points on small cells, so it compiles the signatures real runs use (and nothing is asserted here: a
 kernel that compiles differently in a test is compiled there, as before).
 
