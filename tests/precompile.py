@@ -24,9 +24,10 @@ SETS = ("structure", "engine")
 def structure() -> None:
     """Identification (Classifier, grains, templates, symmetry) of beadpress's own cI16 and hcp end frames
     and of a dense random packing (amorphous: the grains' and PTM's paths on disorder), the descriptors' numpy
-    reference and the close-packed fits' wide seed search; first, two engine kernels that take no simulation
+    reference and the close-packed fits' wide seed search; first, the engine kernels that take no simulation
     and that the engine set reaches only late (the frame writer's formatter, the bead re-sort, the parallel
-    force pass called from Python): ~25 s that balance the two sets (before, side by side, ~105 s and ~77 s)."""
+    force pass called from Python): ~25 s that balance the two sets (alone ~105 s and ~77 s before, ~82 s each
+    side by side now)."""
     sys.path.insert(0, os.path.join(HERE, "structure"))
     import numpy as np
     from structure_helpers import random_dense_packing
@@ -61,8 +62,8 @@ def engine() -> None:
     """A small run through the CLI's path (written, no identification: that is the other set), the stability
     certificate on the sparse path, the forces-only pass alone, the law's functions called
     from Python, the parallel pair-list build and the parallel twin of every serial step kernel (same
-    signatures; a real parallel run needs >= PARALLEL_MIN_BEADS beads).  The frame formatter and the bead
-    re-sort and the Python-called parallel force pass are the structure set's (it makes them first)."""
+    signatures; a real parallel run needs >= PARALLEL_MIN_BEADS beads).  The frame formatter, the bead re-sort
+    and the Python-called parallel force pass are the structure set's (it makes them first)."""
     from beadpress.engine import simulate
     from beadpress.engine._kernels import engine as _k
     from beadpress.engine._kernels import neighbors as _nb

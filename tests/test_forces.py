@@ -293,7 +293,7 @@ def test_pair_forces_round_as_pinned(parallel, T):
     s = np.mod(s + np.random.default_rng(11).normal(scale=0.01 * R / box.max(), size=s.shape), 1.0)
     runs = [r for r in pl.runs if abs(int(r[1]) - int(r[0])) >= int(r[2])][:60]
     assert len(runs) >= 20
-    no = (pl.rest_i[:0], pl.rest_j[:0], pl.rest_shift[:0])  # no other pairs, typed as a run's are (one compile)
+    no = (pl.rest_i[:0], pl.rest_j[:0], pl.rest_shift[:0])  # no other pairs, typed as a list's (no extra compile)
     compiled_fma = _fma()
     checked = 0
     for full, fuse in itertools.product((False, True), (True, False)):
