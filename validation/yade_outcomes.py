@@ -1,10 +1,12 @@
 """Outcome-by-outcome comparison of beadpress with YADE 2023.02a (docs/validation.md).
 
     python validation/yade_outcomes.py run OUT.jsonl [--protocol examples/protocols/yade.toml] [--seeds 0,1,2]
-                                       CASE ...            # CASE = lattice:N[:dsigma], e.g. bcc:12 sc:4:0.0
+                                       [--set KEY=VALUE ...] CASE ...   # CASE = lattice:N[:dsigma], e.g. bcc:12
     python validation/yade_outcomes.py table OUT.jsonl [--yade DIR]   # markdown table vs the YADE runs
 
-``run`` appends one JSON line per (case, seed) (beadpress API, write=False, one thread); ``table`` names
+``run`` appends one JSON line per (case, seed) (beadpress API, write=False, one thread; ``--set``: more
+config settings on top of the protocol, e.g. ``packing.perturbation=1e-14`` for round-off-sized variants of
+a deterministic protocol, stored in the row as ``overrides``); ``table`` names
 YADE's final frames (``<lattice>_N<N>_ds<d>.json.xyz``) with the same structure verdict
 (:func:`beadpress.structure.phase_summary`) and prints, per case, YADE's outcome, beadpress's outcomes per
 seed, whether the most frequent one equals YADE's (verdict equal and phi within 1e-3 relative) and the
@@ -40,7 +42,7 @@ def _case(text):
     return parts[0], int(parts[1]), float(parts[2]) if len(parts) > 2 else 0.0
 
 
-def run_cases(out, protocol, seeds, cases) -> None:
+def run_cases(out, protocol, seeds, cases, overrides=()) -> None:
     from beadpress.engine.config import Config
     from beadpress.engine.simulate import run
 
@@ -49,11 +51,12 @@ def run_cases(out, protocol, seeds, cases) -> None:
         lat, n, ds = _case(text)
         for seed in seeds:
             cfg = base.with_overrides([f'packing.lattice="{lat}"', f"packing.cells={n}", f"packing.seed={seed}",
-                                       f"loading.dsigma={ds}", "engine.threads=1"])
+                                       f"loading.dsigma={ds}", "engine.threads=1", *overrides])
             t = time.time()
             s = run(cfg, write=False).summary
             st = s.get("stability", {})
-            row = dict(lattice=lat, cells=n, dsigma=ds, seed=seed, protocol=_rel(protocol), steps=s["steps"],
+            row = dict(lattice=lat, cells=n, dsigma=ds, seed=seed, protocol=_rel(protocol),
+                       **({"overrides": list(overrides)} if overrides else {}), steps=s["steps"],
                        status=s["status"].split(" (")[0], kicks=s.get("kicks"), phase=s.get("phase"),
                        phi=s["phi"], strain=[float(x) for x in s["strain"]], coordination=s["coordination"],
                        stable=st.get("stable"), lowest_relative=(st.get("relative") or [None])[0],
@@ -89,12 +92,12 @@ def table(out, dirs) -> str:
     rows = [json.loads(line) for line in Path(out).read_text().splitlines() if line.strip()]
     by = collections.defaultdict(list)
     for r in rows:
-        by[(r["lattice"], r["cells"], r["dsigma"])].append(r)
+        by[(r["lattice"], r["cells"], r["dsigma"], tuple(r.get("overrides", ())))].append(r)
     lines = ["| case | YADE: verdict (φ), mean strain | beadpress per seed: verdict (φ) [status] "
              "| most frequent = YADE? | strain Δ |", "|---|---|---|---|---|"]
     agree = total = 0
-    for (lat, n, ds) in sorted(by, key=lambda k: (k[0], k[2], k[1])):
-        rs = sorted(by[(lat, n, ds)], key=lambda r: r["seed"])
+    for (lat, n, ds, sets) in sorted(by, key=lambda k: (k[0], k[2], k[1], k[3])):
+        rs = sorted(by[(lat, n, ds, sets)], key=lambda r: r["seed"])
         y = yade_outcome(lat, n, ds, dirs)
         cnt = collections.Counter(r["phase"] for r in rs)
         top, k = cnt.most_common(1)[0]
@@ -115,7 +118,7 @@ def table(out, dirs) -> str:
             verdict = f"{'yes' if same else 'no'} ({k}/{len(rs)} {top})"
             agree += same
             total += 1
-        case = f"{lat.upper()} {n}³" + (f" dσ={ds:g}" if ds else "")
+        case = f"{lat.upper()} {n}³" + (f" dσ={ds:g}" if ds else "") + "".join(f", {s}" for s in sets)
         lines.append(f"| {case} | {ycell} | {per} | {verdict} | {dstrain} |")
     lines.append("")
     lines.append(f"Most frequent outcome equals YADE's in {agree} of {total} cases.")
@@ -130,12 +133,15 @@ def main(argv=None) -> int:
     r.add_argument("cases", nargs="+")
     r.add_argument("--protocol", default=str(HERE.parent / "examples" / "protocols" / "yade.toml"))
     r.add_argument("--seeds", default="0,1,2")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a config setting on top of the protocol (repeatable)")
     t = sub.add_parser("table")
     t.add_argument("out")
     t.add_argument("--yade", action="append", default=None)
     a = ap.parse_args(argv)
     if a.cmd == "run":
-        run_cases(a.out, a.protocol if a.protocol != "none" else None, [int(s) for s in a.seeds.split(",")], a.cases)
+        run_cases(a.out, a.protocol if a.protocol != "none" else None, [int(s) for s in a.seeds.split(",")], a.cases,
+                  a.set)
     else:
         print(table(a.out, a.yade or YADE_DIRS))
     return 0
