@@ -2,11 +2,11 @@
 
     python validation/yade_outcomes.py run OUT.jsonl [--protocol examples/protocols/yade.toml] [--seeds 0,1,2]
                                        [--set KEY=VALUE ...] CASE ...   # CASE = lattice:N[:dsigma], e.g. bcc:12
-    python validation/yade_outcomes.py table OUT.jsonl [--yade DIR]   # markdown table vs the YADE runs
+    python validation/yade_outcomes.py table OUT.jsonl [--yade DIR] [--docs DOC NAME]   # markdown table vs YADE
 
 ``run`` appends one JSON line per (case, seed) (beadpress API, write=False, one thread; ``--set``: more
 config settings on top of the protocol, e.g. ``packing.perturbation=1e-14`` for round-off-sized variants of
-a deterministic protocol, stored in the row as ``overrides``); ``table`` names
+a deterministic protocol, stored in the row as ``overrides``; each row names the commit it ran at); ``table`` names
 YADE's final frames (``<lattice>_N<N>_ds<d>.json.xyz``) with the same structure verdict
 (:func:`beadpress.structure.phase_summary`) and prints, per case, YADE's outcome, beadpress's outcomes per
 seed, whether the most frequent one equals YADE's (verdict equal and phi within 1e-3 relative) and the
@@ -45,6 +45,9 @@ def _case(text):
 def run_cases(out, protocol, seeds, cases, overrides=()) -> None:
     from beadpress.engine.config import Config
     from beadpress.engine.simulate import run
+    from beadpress.provenance import provenance
+
+    commit = provenance()["commit"]
 
     base = Config.from_toml(protocol) if protocol else Config()
     for text in cases:
@@ -60,7 +63,7 @@ def run_cases(out, protocol, seeds, cases, overrides=()) -> None:
                        status=s["status"].split(" (")[0], kicks=s.get("kicks"), phase=s.get("phase"),
                        phi=s["phi"], strain=[float(x) for x in s["strain"]], coordination=s["coordination"],
                        stable=st.get("stable"), lowest_relative=(st.get("relative") or [None])[0],
-                       wall_s=round(time.time() - t, 1))
+                       wall_s=round(time.time() - t, 1), commit=commit)
             with open(out, "a") as fh:
                 fh.write(json.dumps(row) + "\n")
             print(json.dumps(row), flush=True)
@@ -122,6 +125,10 @@ def table(out, dirs) -> str:
         lines.append(f"| {case} | {ycell} | {per} | {verdict} | {dstrain} |")
     lines.append("")
     lines.append(f"Most frequent outcome equals YADE's in {agree} of {total} cases.")
+    commits = sorted({str(r["commit"])[:7] for r in rows if r.get("commit")})
+    if commits:  # rows from before the commit was stored name none
+        lines.append(f"(rendered by `python validation/yade_outcomes.py table {_rel(out)}`; rows of commit "
+                     f"{', '.join(commits)}, verdicts by that commit's classifier)")
     return "\n".join(lines)
 
 
@@ -138,12 +145,20 @@ def main(argv=None) -> int:
     t = sub.add_parser("table")
     t.add_argument("out")
     t.add_argument("--yade", action="append", default=None)
+    t.add_argument("--docs", nargs=2, metavar=("DOC", "NAME"), help="write the table into DOC's block "
+                   "yade_outcomes:NAME instead of printing it")
     a = ap.parse_args(argv)
     if a.cmd == "run":
         run_cases(a.out, a.protocol if a.protocol != "none" else None, [int(s) for s in a.seeds.split(",")], a.cases,
                   a.set)
     else:
-        print(table(a.out, a.yade or YADE_DIRS))
+        text = table(a.out, a.yade or YADE_DIRS)
+        if a.docs:
+            from beadpress.study.report import replace_block
+
+            replace_block(a.docs[0], "yade_outcomes", a.docs[1], text)
+        else:
+            print(text)
     return 0
 
 
