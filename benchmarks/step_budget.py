@@ -28,19 +28,10 @@ import numpy as np
 from numba import njit, types
 from numba.extending import intrinsic
 
+from beadpress.engine._kernels.intrinsics import fma as _fma
 from beadpress.engine._kernels.specialise import NoAlias
 
 FM = {"reassoc", "contract", "nsz"}
-
-
-@intrinsic
-def _fma(typingctx, a, b, c):
-    """a * b + c rounded once (llvm.fma)."""
-    def codegen(context, builder, sig, args):
-        fn = builder.module.declare_intrinsic("llvm.fma", [llir.DoubleType()],
-                                              llir.FunctionType(llir.DoubleType(), [llir.DoubleType()] * 3))
-        return builder.call(fn, args)
-    return types.float64(types.float64, types.float64, types.float64), codegen
 
 
 @intrinsic
