@@ -282,6 +282,26 @@ def test_coarse_matrix_is_the_galerkin_product_of_the_interpolation():
     np.testing.assert_allclose(kh.coarse_matrix(i, j, Kp, idx, w, G**3), ref, rtol=0, atol=1e-10 * np.abs(ref).max())
 
 
+def test_restriction_is_the_transposed_interpolation_for_any_split():
+    """P^T R of the compiled restriction against the dense interpolation, and the same numbers bit for bit
+    whatever the split of its components over threads (each entry summed over beads in one order)."""
+    from beadpress.engine._kernels import hessian as kh
+
+    box, pos = blat.build("bcc", 3, M.radius, perturbation=0.02, seed=5)
+    scaled = np.ascontiguousarray(np.mod(pos / box, 1.0))
+    G = 3
+    idx, w = kh.coarse_weights(scaled, G)
+    Pm = _interpolation(scaled, G)
+    K = len(pos)
+    for m in (1, 3):
+        R = np.random.default_rng(m).standard_normal((K, 3, m)).astype(np.float32)
+        one = kh.restrict(idx, w, R, G**3, 1)
+        ref = (Pm.T @ R.reshape(3 * K, m).astype(np.float64)).reshape(G**3, 3, m)
+        np.testing.assert_allclose(one, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+        for parts in (2, 5, 64):
+            assert np.array_equal(kh.restrict(idx, w, R, G**3, parts), one)
+
+
 def test_two_grid_preconditioner_is_symmetric_positive_definite():
     """The V-cycle (damped Jacobi sweeps around the coarse correction) is a fixed SPD operator on a stable packing:
     what LOBPCG needs; a damping past 2 / rho (rho the spectral radius of D^-1 H) would make it indefinite."""

@@ -438,7 +438,7 @@ SMOOTH_WEIGHT = 1.5
 POWER_ITERS = 12
 
 
-def _two_level(op: HessianOperator, scale: float):
+def _two_level(op: HessianOperator, scale: float, threads: int = 1):
     """Preconditioner: a symmetric two-grid V-cycle on H in float32 -- SMOOTH damped block-Jacobi sweeps
     (:func:`_block_jacobi`, omega D^-1), the coarse-grid correction P A_c^-1 P^T of the residual, SMOOTH sweeps
     again (the multiplicative two-level Schwarz method; Toselli & Widlund, Domain Decomposition Methods,
@@ -448,7 +448,8 @@ def _two_level(op: HessianOperator, scale: float):
     until positive definite: the grid's translations are exact zero modes).  The soft modes of a packing are
     long waves, which Jacobi alone resolves in O(N) iterations and the coarse grid in O(1); the sweeps take the
     waves between the grid's and the beads' scales.  float32 throughout (a preconditioner need not be exact:
-    half the memory traffic and twice the SIMD width of float64); returns float64."""
+    half the memory traffic and twice the SIMD width of float64); returns float64.  ``threads``: the
+    restriction's split (:func:`beadpress.engine._kernels.hessian.restrict`; the same numbers for any)."""
     import scipy.linalg as sl
 
     from beadpress.engine._kernels import hessian as _kh
@@ -490,7 +491,7 @@ def _two_level(op: HessianOperator, scale: float):
 
         def coarse(R):  # P A_c^-1 P^T R
             m = R.shape[1]
-            rc = _kh.restrict(idx, w, R[:3 * K].reshape(K, 3, m), nodes).reshape(nc, m)
+            rc = _kh.restrict(idx, w, R[:3 * K].reshape(K, 3, m), nodes, threads).reshape(nc, m)
             if cell:
                 rc = np.vstack([rc, R[3 * K:]])
             zc = Ac_inv @ rc.astype(f32)
@@ -525,7 +526,7 @@ def _two_level(op: HessianOperator, scale: float):
     return apply
 
 
-def _sparse_lowest(op: HessianOperator, scale: float, nev: int, guess=None):
+def _sparse_lowest(op: HessianOperator, scale: float, nev: int, guess=None, threads: int = 1):
     """Lowest eigenpairs of the operator without the three translations (constraints): (w (c,) [N/m]
     ascending, v (n, c) orthonormal, note), the c >= nev converged ones (a block of c + GUARD).  While every
     converged eigenvalue is negative, c doubles (the block is capped by BLOCK_BYTES), so that a degenerate
@@ -542,7 +543,7 @@ def _sparse_lowest(op: HessianOperator, scale: float, nev: int, guess=None):
     def matmat(Z):
         return op.matmat(Z) / scale
 
-    prec = _two_level(op, scale)
+    prec = _two_level(op, scale, threads)
     cap = max(nev + GUARD, min(n - 3, int(BLOCK_BYTES / (12 * 8 * n))))
     want = max(1, min(nev, cap - GUARD, n - 3))  # eigenpairs to converge
     m = min(want + GUARD, n - 3)
@@ -584,7 +585,8 @@ def certify(box, positions, radius: float, k: float, goal, *, cell: bool = True,
     its own (:mod:`beadpress.engine.bloch`) when that bound decides the verdict; the negative modes are then the
     ideal lattice's below -(floor + bound) (``bloch``; ``modes`` None), every one of them a direction of negative
     curvature of the state's Hessian.  ``threads``: Python threads for the softest mode's wave-vector search
-    (:func:`dominant_wave_vector`); the compiled products use numba's thread count of the moment."""
+    (:func:`dominant_wave_vector`) and the preconditioner's restriction's split (the same numbers for any); the
+    compiled products use numba's thread count of the moment."""
     box = np.asarray(box, dtype=np.float64)
     pos = np.asarray(positions, dtype=np.float64)
     K = pos.shape[0]
@@ -620,7 +622,7 @@ def certify(box, positions, radius: float, k: float, goal, *, cell: bool = True,
             guess = g.reshape(len(g), 3 * K).T
             if cell:
                 guess = np.vstack([guess, (np.asarray(warm[1], dtype=np.float64) * ell[None]).T])
-        w, v, note = _sparse_lowest(op, scale, nev, guess)
+        w, v, note = _sparse_lowest(op, scale, nev, guess, threads)
         method = f"sparse (LOBPCG, two-grid V-cycle preconditioner, translations as constraints; {note})"
     tol = floor * scale
     neg = int((w < -tol).sum())

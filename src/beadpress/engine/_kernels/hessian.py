@@ -219,18 +219,27 @@ def coarse_matrix(i, j, Kp, idx, w, nodes):
     return A
 
 
-@njit(cache=True)
-def restrict(idx, w, R, nodes):
-    """P^T R: R (K, 3, m) bead vectors -> (nodes, 3, m)."""
+@njit(cache=True, parallel=True)
+def restrict(idx, w, R, nodes, parts=1):
+    """P^T R: R (K, 3, m) bead vectors (C-contiguous) -> (nodes, 3, m).
+
+    The 3m components of a node's vector split into ``parts`` (threads), each running over every bead for its
+    own: an entry is the same sum, over beads in order, whatever the split (the same numbers as one part; a
+    split over beads would add partial sums and round differently)."""
     K, m = R.shape[0], R.shape[2]
-    out = np.zeros((nodes, 3, m))
-    for r in range(K):
-        for q in range(8):
-            g, c = idx[r, q], w[r, q]
-            for a in range(3):
-                for e in range(m):
-                    out[g, a, e] += c * R[r, a, e]
-    return out
+    cols = 3 * m
+    Rf = R.reshape(K, cols)
+    out = np.zeros((nodes, cols))
+    T = max(1, min(parts, cols))
+    for t in prange(T):
+        c0 = (cols * t) // T
+        c1 = (cols * (t + 1)) // T
+        for r in range(K):
+            for q in range(8):
+                g, c = idx[r, q], w[r, q]
+                for e in range(c0, c1):
+                    out[g, e] += c * Rf[r, e]
+    return out.reshape(nodes, 3, m)
 
 
 @njit(cache=True, parallel=True)
