@@ -152,13 +152,9 @@ def main(argv=None) -> int:
         run_cases(a.out, a.protocol if a.protocol != "none" else None, [int(s) for s in a.seeds.split(",")], a.cases,
                   a.set)
     else:
-        text = table(a.out, a.yade or YADE_DIRS)
-        if a.docs:
-            from beadpress.study.report import replace_block
+        from beadpress.study.report import emit
 
-            replace_block(a.docs[0], "yade_outcomes", a.docs[1], text)
-        else:
-            print(text)
+        emit(table(a.out, a.yade or YADE_DIRS), a.docs, "yade_outcomes")
     return 0
 
 

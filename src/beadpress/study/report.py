@@ -47,12 +47,17 @@ def table_main(argv, description: str, source: str, tag: str, table) -> int:
     ap.add_argument(source, type=Path)
     ap.add_argument("--docs", nargs=2, metavar=("DOC", "NAME"))
     a = ap.parse_args(argv)
-    text = table(getattr(a, source))
-    if a.docs:
-        replace_block(a.docs[0], tag, a.docs[1], text)
+    emit(table(getattr(a, source)), a.docs, tag)
+    return 0
+
+
+def emit(text: str, docs, tag: str) -> None:
+    """A rendered table printed, or with ``docs`` = (DOC, NAME) written into DOC's block ``tag:NAME``
+    (:func:`replace_block`): the ``--docs DOC NAME`` option of the table scripts."""
+    if docs:
+        replace_block(docs[0], tag, docs[1], text)
     else:
         print(text)
-    return 0
 
 
 def _fmt(v, spec=".4f"):
